@@ -1,0 +1,139 @@
+"""Throughput of the world: the compiled core, the Gymnasium env with observations, and the pure-Python reference.
+
+Prints, for 16 agents on a 16x16 POGEMA map (density 0.3) with random actions:
+  (a) agent-steps per second of the compiled core in a long rollout (envs.core.random_rollout),
+  (b) joint steps per second of MAPFEnv.step, observations included (resets counted),
+  (c) joint steps per second of a pure-Python loop over envs.reference.reference_step,
+and numba's first-call time with a cold and a warm on-disk cache (each in a fresh interpreter).
+
+    python benchmarks/env_throughput.py [--agents 16] [--size 16] [--seconds 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+import envs
+from envs.core import random_rollout
+from envs.random import new_rng, py_random_below
+from envs.reference import reference_step
+from envs.rules import COLLISION_RULES, NOTHING
+
+_FIRST_CALL = """
+import time
+t0 = time.perf_counter()
+import numpy as np, envs
+from envs.core import random_rollout
+from envs.random import new_rng
+t1 = time.perf_counter()
+sc = envs.pogema_scenario(size=16, density=0.3, num_agents=16, seed=0)
+env = envs.MAPFEnv(sc)
+env.reset(seed=0)
+env.step(np.zeros(16, dtype=np.int64))
+w = env.world
+random_rollout(w.free, w.goals, sc.starts.copy(), np.ones(16, bool), 10, 0, 0, new_rng(0), w.workspace())
+t2 = time.perf_counter()
+print(f"{t1 - t0:.3f} {t2 - t1:.3f}")
+"""
+
+
+def _timed(fn, seconds: float) -> tuple[float, float]:
+    """Run `fn` (returning a count) until `seconds` pass; returns (count, elapsed)."""
+    total, start = 0, time.perf_counter()
+    while (elapsed := time.perf_counter() - start) < seconds:
+        total += fn()
+    return total, elapsed
+
+
+def core_rate(sc: envs.Scenario, collision: int, seconds: float) -> float:
+    env = envs.MAPFEnv(sc)
+    w, n = env.world, sc.num_agents
+    ws, rng = w.workspace(), new_rng(0)
+    steps = 100_000
+
+    def rollout() -> int:
+        return random_rollout(w.free, w.goals, sc.starts.copy(), np.ones(n, dtype=bool), steps, collision,
+                              NOTHING, rng, ws)
+
+    rollout()  # compile
+    count, elapsed = _timed(rollout, seconds)
+    return count / elapsed
+
+
+def env_rate(sc: envs.Scenario, seconds: float) -> float:
+    env = envs.MAPFEnv(sc)
+    actions = np.random.default_rng(0).integers(0, 5, (4096, sc.num_agents))
+    env.reset(seed=0)
+
+    def run() -> int:
+        for a in actions:
+            *_, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+        return len(actions)
+
+    run()
+    count, elapsed = _timed(run, seconds)
+    return count / elapsed
+
+
+def reference_rate(sc: envs.Scenario, seconds: float) -> float:
+    env = envs.MAPFEnv(sc)
+    w = env.world
+    rng = [0]
+
+    def run() -> int:
+        pos, act = sc.starts.copy(), np.ones(sc.num_agents, dtype=bool)
+        for _ in range(64):
+            acts = [py_random_below(rng, 5) for _ in range(sc.num_agents)]
+            pos, act, _ = reference_step(w.free, w.goals, pos, act, acts, w.collision, NOTHING, rng)
+        return 64
+
+    count, elapsed = _timed(run, seconds)
+    return count / elapsed
+
+
+def first_call_seconds(cold: bool) -> tuple[float, float]:
+    """(import time, first reset+step+rollout time) in a fresh interpreter."""
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory() as cache:
+        if cold:
+            env["NUMBA_CACHE_DIR"] = cache
+        out = subprocess.run([sys.executable, "-c", _FIRST_CALL], capture_output=True, text=True, env=env, check=True)
+    imp, first = (float(x) for x in out.stdout.split())
+    return imp, first
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--agents", type=int, default=16, help="number of agents (default 16)")
+    parser.add_argument("--size", type=int, default=16, help="map side (default 16)")
+    parser.add_argument("--density", type=float, default=0.3, help="obstacle density (default 0.3)")
+    parser.add_argument("--seconds", type=float, default=2.0, help="time per measurement (default 2)")
+    args = parser.parse_args()
+    sc = envs.pogema_scenario(size=args.size, density=args.density, num_agents=args.agents, seed=0)
+    print(f"scenario: {sc}")
+    for name, code in COLLISION_RULES.items():
+        rate = core_rate(sc, code, args.seconds)
+        print(f"(a) compiled core, {name:>15}: {rate / 1e6:8.2f} M agent-steps/s  "
+              f"({rate / args.agents / 1e6:.2f} M joint steps/s)")
+    env_steps = env_rate(sc, args.seconds)
+    ref_steps = reference_rate(sc, args.seconds)
+    print(f"(b) MAPFEnv.step with observations: {env_steps:10,.0f} joint steps/s")
+    print(f"(c) pure-Python reference loop:     {ref_steps:10,.0f} joint steps/s  "
+          f"(env is {env_steps / ref_steps:.1f}x faster, with observations)")
+    for cold in (True, False):
+        imp, first = first_call_seconds(cold)
+        print(f"first call, {'cold' if cold else 'warm'} numba cache: import {imp:.2f} s, "
+              f"first reset+step+rollout {first:.2f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,140 @@
+"""`MAPFEnv`: the Gymnasium env, a thin shell over the compiled core and the state arrays."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from envs.errors import ActionError
+from envs.metrics import episode_metrics
+from envs.observation import local_observations
+from envs.random import new_rng
+from envs.render import render_ansi, render_rgb
+from envs.core import first_invalid_action
+from envs.rules import NUM_ACTIONS, collision_code, on_target_code
+from envs.scenario import Scenario
+from envs.state import EnvState, World, advance, initial_state, is_solved
+
+
+class MAPFEnv(gymnasium.Env):
+    """n agents on a grid, one joint action per step; reward = (1/n) * (number of agents reaching their goal).
+
+    Observations: (n, 3, 2r+1, 2r+1) float32, POGEMA's default view per agent (obstacles, agents, target).
+    `info` holds `positions` (n, 2), `active` (n,), `step`, and at episode end `metrics`.
+    """
+
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+
+    def __init__(self, scenario: Scenario, collision: str = "random_priority", on_target: str = "finish",
+                 max_episode_steps: int = 64, obs_radius: int = 5, render_mode: str | None = None,
+                 r_target: float = 1.0):
+        if not isinstance(scenario, Scenario):
+            raise TypeError(f"scenario must be an envs.Scenario, got {type(scenario).__name__}")
+        if int(max_episode_steps) < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
+        if int(obs_radius) < 0:
+            raise ValueError(f"obs_radius must be >= 0, got {obs_radius}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.scenario = scenario
+        self.collision = collision
+        self.on_target = on_target
+        self.max_episode_steps = int(max_episode_steps)
+        self.obs_radius = int(obs_radius)
+        self.render_mode = render_mode
+        self.r_target = float(r_target)
+        self.world = World(free=np.ascontiguousarray(scenario.grid.free), goals=np.array(scenario.goals, dtype=np.int64),
+                           collision=collision_code(collision), on_target=on_target_code(on_target),
+                           max_episode_steps=self.max_episode_steps)
+        n = scenario.num_agents
+        size = 2 * self.obs_radius + 1
+        self.num_agents = n
+        self.action_space = spaces.MultiDiscrete(np.full(n, NUM_ACTIONS, dtype=np.int64))
+        self.observation_space = spaces.Box(0.0, 1.0, shape=(n, 3, size, size), dtype=np.float32)
+        self._ws = self.world.workspace()
+        self._arrived = np.zeros(n, dtype=bool)
+        self._obs = np.zeros((n, 3, size, size), dtype=np.float32)
+        self._state: EnvState | None = None
+        self._finished = False
+
+    # --- Gymnasium API -------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        rng = new_rng(int(self.np_random.integers(0, 2**63 - 1)))
+        self._state = initial_state(self.world, self.scenario.starts, rng)
+        self._finished = self._done(self._state)
+        return self._observe(), self._info()
+
+    def step(self, actions):
+        state = self._require_state()
+        if self._finished:
+            raise RuntimeError("the episode has ended; call reset() before step()")
+        acts = self._check_actions(actions)
+        count, terminated = advance(self.world, state, acts, self._ws, self._arrived)
+        truncated = not terminated and state.step >= self.max_episode_steps
+        self._finished = terminated or truncated
+        info = self._info()
+        if self._finished:
+            info["metrics"] = episode_metrics(state.arrival, state.step, self.max_episode_steps)
+        return self._observe(), self.r_target * count / self.num_agents, terminated, truncated, info
+
+    def render(self):
+        state = self._require_state()
+        if self.render_mode == "ansi":
+            return render_ansi(self.world.free, self.world.goals, state.positions, state.active)
+        if self.render_mode == "rgb_array":
+            return render_rgb(self.world.free, self.world.goals, state.positions, state.active)
+        return None
+
+    # --- snapshots for planners -----------------------------------------------------------------
+    def get_state(self) -> EnvState:
+        """A copy of everything that changes (positions, active flags, arrivals, step, random generator)."""
+        return self._require_state().copy()
+
+    def set_state(self, state: EnvState) -> None:
+        """Restore a snapshot taken by `get_state` (of this env or one with the same scenario)."""
+        if not isinstance(state, EnvState) or state.positions.shape != (self.num_agents, 2):
+            raise ValueError(f"set_state needs an EnvState of {self.num_agents} agents from get_state()")
+        self._state = state.copy()
+        self._finished = self._done(self._state)
+
+    @property
+    def state(self) -> EnvState:
+        """The live state (read it, do not mutate it; use get_state() for a copy)."""
+        return self._require_state()
+
+    # --- helpers ------------------------------------------------------------------------------
+    def _require_state(self) -> EnvState:
+        if self._state is None:
+            raise RuntimeError("call reset() before using the env")
+        return self._state
+
+    def _done(self, state: EnvState) -> bool:
+        return state.step >= self.max_episode_steps or is_solved(self.world, state)
+
+    def _check_actions(self, actions) -> np.ndarray:
+        acts = np.asarray(actions)
+        if acts.shape != (self.num_agents,):
+            raise ActionError(f"expected {self.num_agents} actions (one per agent), got shape {acts.shape}")
+        if acts.dtype != np.int64:
+            if acts.dtype.kind in "iub" or (acts.dtype.kind == "f" and np.all(acts == np.round(acts))):
+                acts = acts.astype(np.int64)
+            else:
+                raise ActionError(f"actions must be integers in 0..{NUM_ACTIONS - 1}, got dtype {acts.dtype}")
+        bad = first_invalid_action(acts)
+        if bad >= 0:
+            raise ActionError(f"agent {bad}: action {acts[bad]} is outside 0..{NUM_ACTIONS - 1}")
+        return acts
+
+    def _observe(self) -> np.ndarray:
+        state = self._state
+        local_observations(self.world.free, self.world.goals, state.positions, state.active,
+                           self.obs_radius, self._obs)
+        return self._obs.copy()
+
+    def _info(self) -> dict[str, Any]:
+        state = self._state
+        return {"positions": state.positions.copy(), "active": state.active.copy(), "step": state.step}

@@ -1,0 +1,33 @@
+"""Scenario generators: POGEMA's random maps and placement, labmaze mazes, and the paper's cooperative selection."""
+
+from envs.generators.cooperative import (
+    bfs_distances,
+    bottleneck_pairs,
+    cooperative_scenario,
+    fill_empty_small_components,
+    fill_small_components,
+    forced_cells,
+    rank_cooperative,
+    shortest_path_lengths,
+)
+from envs.generators.labmaze_maps import PAPER_MAZE_PARAMS, grid_from_labmaze_text, labmaze_grid, labmaze_scenario
+from envs.generators.pogema import max_placeable_agents, pogema_obstacles, pogema_placement, pogema_scenario
+
+__all__ = [
+    "PAPER_MAZE_PARAMS",
+    "bfs_distances",
+    "bottleneck_pairs",
+    "cooperative_scenario",
+    "fill_empty_small_components",
+    "fill_small_components",
+    "forced_cells",
+    "grid_from_labmaze_text",
+    "labmaze_grid",
+    "labmaze_scenario",
+    "max_placeable_agents",
+    "pogema_obstacles",
+    "pogema_placement",
+    "pogema_scenario",
+    "rank_cooperative",
+    "shortest_path_lengths",
+]

@@ -1,0 +1,87 @@
+"""`MAPFParallelEnv`: the PettingZoo ParallelEnv view of `MAPFEnv` (agents `agent_0`, ...).
+
+Every agent gets the team reward of the paper (shared by all agents); a finished agent is
+terminated and leaves `agents`; at the step limit everyone left is truncated.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from envs.env import MAPFEnv
+from envs.rules import NUM_ACTIONS
+from envs.scenario import Scenario
+
+
+class MAPFParallelEnv(ParallelEnv):
+    """The same world as `MAPFEnv` with per-agent dictionaries; takes the same options."""
+
+    metadata = {"render_modes": ["ansi", "rgb_array"], "name": "mapf_parallel_v0", "is_parallelizable": True}
+
+    def __init__(self, scenario: Scenario, **env_kwargs: Any):
+        self._env = MAPFEnv(scenario, **env_kwargs)
+        self.render_mode = self._env.render_mode
+        self.possible_agents = [f"agent_{i}" for i in range(scenario.num_agents)]
+        self._index = {name: i for i, name in enumerate(self.possible_agents)}
+        self.agents: list[str] = []
+        self._obs_space = spaces.Box(0.0, 1.0, shape=self._env.observation_space.shape[1:], dtype=np.float32)
+        self._act_space = spaces.Discrete(NUM_ACTIONS)
+
+    @property
+    def env(self) -> MAPFEnv:
+        """The underlying joint env (for planners: `env.world`, `env.get_state()`)."""
+        return self._env
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._obs_space
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return self._act_space
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        obs, info = self._env.reset(seed=seed, options=options)
+        if seed is not None:
+            for i, space in enumerate((self._act_space, self._obs_space)):
+                space.seed(seed + i)
+        self.agents = [name for name in self.possible_agents if info["active"][self._index[name]]]
+        return ({a: obs[self._index[a]] for a in self.agents},
+                {a: self._agent_info(info, self._index[a]) for a in self.agents})
+
+    def step(self, actions: dict[str, int]):
+        unknown = set(actions) - set(self.agents)
+        if unknown:
+            raise ValueError(f"actions for agents not in play: {sorted(unknown)}; in play: {self.agents}")
+        joint = np.zeros(len(self.possible_agents), dtype=np.int64)
+        for name, a in actions.items():
+            joint[self._index[name]] = int(a)
+        obs, reward, terminated, truncated, info = self._env.step(joint)
+        acting = self.agents
+        done_agent = {a: not info["active"][self._index[a]] or terminated for a in acting}
+        observations = {a: obs[self._index[a]] for a in acting}
+        rewards = {a: float(reward) for a in acting}
+        terminations = {a: bool(done_agent[a]) for a in acting}
+        truncations = {a: bool(truncated and not done_agent[a]) for a in acting}
+        infos = {a: self._agent_info(info, self._index[a]) for a in acting}
+        self.agents = [a for a in acting if not (terminations[a] or truncations[a])]
+        return observations, rewards, terminations, truncations, infos
+
+    def render(self):
+        return self._env.render()
+
+    def state(self) -> np.ndarray:
+        """A global view: the joint observation of every agent, stacked."""
+        return self._env._observe()
+
+    def close(self) -> None:
+        self._env.close()
+
+    @staticmethod
+    def _agent_info(info: dict, i: int) -> dict:
+        out = {"position": info["positions"][i].copy(), "active": bool(info["active"][i]), "step": info["step"]}
+        if "metrics" in info:
+            out["metrics"] = info["metrics"]
+        return out

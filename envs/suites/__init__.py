@@ -1,0 +1,263 @@
+"""The paper's two evaluation suites, shipped as JSON files in `envs/data/`, and the command that rebuilds them.
+
+- `cooperative-16x16`: the 100 POGEMA random maps (16x16, density 0.3, 16 agents, seeds 0..1999)
+  whose agents are most forced together (`envs.generators.cooperative`), small empty components filled;
+- `labmaze-15x15`: 100 labmaze mazes (seeds 0..99, the paper's parameters) with POGEMA's placement of
+  16 agents (placement seed = maze seed).
+
+Rebuild (bit for bit) with `python -m envs.suites regenerate [--suite NAME] [--out DIR] [--check]`.
+See docs/suites.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import importlib.metadata
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Callable, Iterator, Mapping, Sequence, overload
+
+import numpy as np
+
+from envs.errors import EnvsError
+from envs.generators import cooperative as coop
+from envs.generators import labmaze_maps
+from envs.grid import Grid
+from envs.scenario import Scenario
+
+COOPERATIVE = "cooperative-16x16"
+LABMAZE = "labmaze-15x15"
+SUITE_NAMES: tuple[str, ...] = (COOPERATIVE, LABMAZE)
+DATA_DIR = Path(__file__).resolve().parent.parent / "data"
+GENERATED_ON = "2026-12-12"
+FORMAT_VERSION = 1
+SUITE_SIZE = 100
+SUITE_AGENTS = 16
+LABMAZE_SEEDS = range(0, 100)  # maze seeds, also the placement seeds; training should avoid them
+STATS_AGENTS = (4, 8, 16)  # the paper's agent counts: suite statistics are over the first k agents
+
+
+class SuiteError(EnvsError, ValueError):
+    """An unknown suite name, or a suite file that is malformed or does not match its suite."""
+
+
+@dataclass(frozen=True)
+class Suite(Sequence[Scenario]):
+    """An immutable sequence of scenarios with the seeds they were made from and the file's metadata."""
+
+    name: str
+    scenarios: tuple[Scenario, ...]
+    seeds: tuple[int, ...]
+    info: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @overload
+    def __getitem__(self, index: int) -> Scenario: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> "Suite": ...
+
+    def __getitem__(self, index: int | slice) -> "Scenario | Suite":
+        if isinstance(index, slice):
+            return Suite(self.name, self.scenarios[index], self.seeds[index], self.info)
+        return self.scenarios[index]
+
+    def __len__(self) -> int:
+        return len(self.scenarios)
+
+    def __iter__(self) -> Iterator[Scenario]:
+        return iter(self.scenarios)
+
+
+def suite_path(name: str, data_dir: str | Path | None = None) -> Path:
+    """Where the file of suite `name` lives (in `data_dir`, default the package's `envs/data/`)."""
+    _check_name(name)
+    return Path(data_dir if data_dir is not None else DATA_DIR) / f"{name}.json"
+
+
+def _check_name(name: str) -> None:
+    if name not in SUITE_NAMES:
+        raise SuiteError(f"unknown suite {name!r}; known suites: {', '.join(SUITE_NAMES)}")
+
+
+def entry_name(suite: str, index: int, seed: int) -> str:
+    """A suite scenario's name, e.g. `cooperative-16x16/017 (seed 1234)`."""
+    return f"{suite}/{index:03d} (seed {seed})"
+
+
+def load_suite(name: str, data_dir: str | Path | None = None) -> Suite:
+    """The 100 scenarios of suite `name` (one of `SUITE_NAMES`), read from its JSON file."""
+    path = suite_path(name, data_dir).resolve()
+    try:
+        stamp = path.stat().st_mtime_ns
+    except FileNotFoundError:
+        stamp = -1
+    return _load_cached(str(path), name, stamp)
+
+
+@functools.lru_cache(maxsize=8)
+def _load_cached(path: str, name: str, stamp: int) -> Suite:
+    """Parse and validate a suite file; cached per (path, modification time)."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise SuiteError(f"{path}: suite file missing; rebuild it with `python -m envs.suites regenerate --suite {name}`") from None
+    except json.JSONDecodeError as exc:
+        raise SuiteError(f"{path}: not valid JSON ({exc})") from None
+    if data.get("suite") != name or data.get("format") != FORMAT_VERSION:
+        raise SuiteError(f"{path}: expected suite {name!r} format {FORMAT_VERSION}, "
+                         f"got suite {data.get('suite')!r} format {data.get('format')!r}")
+    scenarios, seeds = [], []
+    for i, entry in enumerate(data["scenarios"]):
+        grid = Grid.from_string("\n".join(entry["map"]), name=entry["name"])
+        scenarios.append(Scenario(grid, entry["starts"], entry["goals"], name=entry["name"]))
+        seeds.append(int(entry["seed"]))
+    info = MappingProxyType({k: v for k, v in data.items() if k != "scenarios"})
+    return Suite(name, tuple(scenarios), tuple(seeds), info)
+
+
+# --- building -----------------------------------------------------------------------------------
+
+def _entry(suite: str, index: int, seed: int, scenario: Scenario, **extra: Any) -> dict[str, Any]:
+    return {"index": index, "name": entry_name(suite, index, seed), "seed": seed, **extra,
+            "map": scenario.grid.to_string().split("\n"),
+            "starts": scenario.starts.tolist(), "goals": scenario.goals.tolist()}
+
+
+def suite_stats(scenarios: Sequence[Scenario]) -> dict[str, Any]:
+    """Mean BFS shortest-path length (agents ignored) of the first k agents, k = 4, 8, 16, over the suite."""
+    lengths = np.array([coop.shortest_path_lengths(sc) for sc in scenarios])
+    return {"mean_shortest_path": {str(k): round(float(lengths[:, :k].mean()), 4) for k in STATS_AGENTS}}
+
+
+def cooperative_entry(index: int, seed: int) -> tuple[dict[str, Any], Scenario]:
+    """The file entry and scenario of the cooperative suite's `index`-th map, made from `seed`."""
+    candidate = coop.cooperative_candidate(seed)
+    scenario = coop.fill_empty_small_components(candidate, coop.COOPERATIVE_MIN_COMPONENT)
+    entry = _entry(COOPERATIVE, index, seed, scenario, score=coop.bottleneck_pairs(candidate))
+    return entry, scenario
+
+
+def labmaze_entry(index: int, seed: int) -> tuple[dict[str, Any], Scenario]:
+    """The file entry and scenario of the labmaze suite's `index`-th maze, made from `seed`."""
+    scenario = labmaze_maps.labmaze_scenario(seed, num_agents=SUITE_AGENTS)
+    return _entry(LABMAZE, index, seed, scenario), scenario
+
+
+def build_cooperative(progress: bool = False) -> dict[str, Any]:
+    """The cooperative suite's file content: rank seeds 0..1999, keep the 100 hardest, fill small empty components."""
+    ranking = coop.rank_cooperative(coop.COOPERATIVE_SEEDS, progress=progress)
+    kept = ranking[:SUITE_SIZE]
+    entries, scenarios = zip(*(cooperative_entry(i, seed) for i, (seed, _) in enumerate(kept)))
+    seeds = coop.COOPERATIVE_SEEDS
+    meta = {
+        "description": ("POGEMA 1.4.0 random maps (GridConfig(size=16, density=0.3, num_agents=16, seed=s)), "
+                        f"seeds {seeds.start}..{seeds.stop - 1}, ranked by bottleneck pairs (agent pairs whose "
+                        "forced shortest-path cells meet), highest first, ties by smaller seed; the 100 highest "
+                        "kept, then free components under 5 cells holding no start or goal filled."),
+        "generator": {"pogema": "1.4.0", "size": coop.COOPERATIVE_SIZE, "density": coop.COOPERATIVE_DENSITY,
+                      "num_agents": coop.COOPERATIVE_AGENTS, "seeds": [seeds.start, seeds.stop - 1],
+                      "measure": "bottleneck_pairs", "keep": SUITE_SIZE,
+                      "fill_components_smaller_than": coop.COOPERATIVE_MIN_COMPONENT,
+                      "score_range": [kept[-1][1], kept[0][1]]},
+    }
+    return _document(COOPERATIVE, meta, list(entries), list(scenarios))
+
+
+def build_labmaze(progress: bool = False) -> dict[str, Any]:
+    """The labmaze suite's file content: mazes of seeds 0..99 with POGEMA's placement of 16 agents."""
+    labmaze_maps._import_labmaze()
+    seeds = list(LABMAZE_SEEDS)
+    if progress:
+        from tqdm import tqdm
+        seeds = tqdm(seeds, desc="building labmaze mazes", unit="maze")
+    entries, scenarios = zip(*(labmaze_entry(i, seed) for i, seed in enumerate(seeds)))
+    meta = {
+        "description": ("labmaze.RandomMaze with the paper's parameters, random_seed s for s in 0..99; '*' walls, "
+                        "everything else free; free components under 4 cells blocked (min_component_size); "
+                        "POGEMA 1.4.0's placement of 16 agents on the maze with seed s."),
+        "generator": {"labmaze": importlib.metadata.version("labmaze"), **labmaze_maps.PAPER_MAZE_PARAMS,
+                      "min_component_size": labmaze_maps.PAPER_MIN_COMPONENT_SIZE,
+                      "seeds": [LABMAZE_SEEDS.start, LABMAZE_SEEDS.stop - 1], "placement": "pogema 1.4.0, seed = maze seed",
+                      "num_agents": SUITE_AGENTS},
+    }
+    return _document(LABMAZE, meta, list(entries), list(scenarios))
+
+
+def _document(name: str, meta: dict[str, Any], entries: list[dict], scenarios: list[Scenario]) -> dict[str, Any]:
+    return {"suite": name, "format": FORMAT_VERSION, "generated_on": GENERATED_ON,
+            "command": f"python -m envs.suites regenerate --suite {name}", **meta,
+            "stats": suite_stats(scenarios), "scenarios": entries}
+
+
+BUILDERS: Mapping[str, Callable[..., dict[str, Any]]] = MappingProxyType(
+    {COOPERATIVE: build_cooperative, LABMAZE: build_labmaze})
+
+
+def dumps_entry(entry: Mapping[str, Any]) -> str:
+    """One scenario entry as JSON text: scalars and cells on a line each, map rows one per line."""
+    head = ", ".join(f"{json.dumps(k)}: {json.dumps(v)}" for k, v in entry.items() if k not in ("map", "starts", "goals"))
+    rows = ",\n".join(f"      {json.dumps(row)}" for row in entry["map"])
+    return (f"    {{{head},\n"
+            f"     \"starts\": {json.dumps(entry['starts'])},\n"
+            f"     \"goals\": {json.dumps(entry['goals'])},\n"
+            f"     \"map\": [\n{rows}\n     ]}}")
+
+
+def dumps_suite(document: Mapping[str, Any]) -> str:
+    """A suite document as the exact text of its file (deterministic, diff-friendly, valid JSON)."""
+    meta = {k: v for k, v in document.items() if k != "scenarios"}
+    meta_text = json.dumps(meta, indent=2)[:-2]  # drop the closing "\n}"
+    entries = ",\n".join(dumps_entry(e) for e in document["scenarios"])
+    return f"{meta_text},\n  \"scenarios\": [\n{entries}\n  ]\n}}\n"
+
+
+def regenerate(name: str, progress: bool = False) -> str:
+    """The exact file text of suite `name`, built from scratch."""
+    _check_name(name)
+    return dumps_suite(BUILDERS[name](progress=progress))
+
+
+# --- command line -------------------------------------------------------------------------------
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m envs.suites", description=__doc__.split("\n\n")[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    regen = commands.add_parser(
+        "regenerate", help="rebuild suite files from their seeds",
+        description="Rebuild suite files from their seeds, bit for bit (the cooperative suite scores all "
+                    "2000 seeds: a few seconds; labmaze needs `pip install mapf-hybrid[maze]`).")
+    regen.add_argument("--suite", action="append", choices=SUITE_NAMES, metavar="NAME",
+                       help=f"a suite to rebuild (repeatable; default: all of {', '.join(SUITE_NAMES)})")
+    regen.add_argument("--out", type=Path, default=DATA_DIR, metavar="DIR",
+                       help="folder to write NAME.json into (default: the package's envs/data/)")
+    regen.add_argument("--check", action="store_true",
+                       help="write nothing; exit 1 if a file in --out differs from a fresh build")
+    regen.add_argument("--quiet", action="store_true", help="no progress bars")
+    commands.add_parser("list", help="print the known suites and their sizes")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "list":
+        for name in SUITE_NAMES:
+            suite = load_suite(name)
+            print(f"{name}: {len(suite)} scenarios, {suite[0].num_agents} agents, "
+                  f"{suite[0].grid.rows}x{suite[0].grid.cols}; {suite.info.get('description', '')}")
+        return 0
+    status = 0
+    for name in args.suite or SUITE_NAMES:
+        text = regenerate(name, progress=not args.quiet)
+        path = suite_path(name, args.out)
+        if args.check:
+            same = path.exists() and path.read_text() == text
+            print(f"{path}: {'matches a fresh build' if same else 'DIFFERS from a fresh build'}")
+            status = status or (0 if same else 1)
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text)
+            print(f"wrote {path} ({len(text)} bytes)")
+    return status

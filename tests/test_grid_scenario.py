@@ -1,0 +1,110 @@
+"""Grids and scenarios: parsing, round trips, MovingAI files, and an actionable error for every bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import envs
+
+MAP = "..#.\n....\n#..."
+
+
+def test_text_round_trip_and_free_array():
+    grid = envs.Grid.from_string(MAP)
+    assert grid.shape == (3, 4) and grid.num_free == 10
+    assert grid.free.dtype == bool and not grid.free[0, 2] and grid.free[0, 3]
+    assert envs.Grid.from_string(grid.to_string()) == grid
+    with pytest.raises(ValueError):
+        grid.free[0, 0] = False  # read-only
+
+
+@given(st.integers(1, 8), st.integers(1, 8), st.data())
+def test_any_grid_round_trips_through_text(rows, cols, data):
+    cells = data.draw(st.lists(st.booleans(), min_size=rows * cols, max_size=rows * cols))
+    grid = envs.Grid(np.array(cells, dtype=bool).reshape(rows, cols))
+    assert envs.Grid.from_string(grid.to_string()) == grid
+
+
+@pytest.mark.parametrize("text, message", [
+    ("", "empty"),
+    ("...\n..\n...", r"ragged rows: row 1 has 2 cells, row 0 has 3"),
+    ("..x\n...", r"unknown character 'x' at row 0, column 2"),
+])
+def test_bad_map_text_is_refused(text, message):
+    with pytest.raises(envs.GridError, match=message):
+        envs.Grid.from_string(text)
+
+
+def test_movingai_map_and_scen(tmp_path):
+    (tmp_path / "m.map").write_text("type octile\nheight 3\nwidth 4\nmap\n..@.\n.T..\nG..S\n")
+    scen = "version 1\n0\tm.map\t4\t3\t0\t0\t3\t2\t5\n0\tm.map\t4\t3\t3\t0\t0\t2\t5\n"
+    (tmp_path / "m.scen").write_text(scen)
+    sc = envs.Scenario.from_movingai(tmp_path / "m.map", tmp_path / "m.scen")
+    assert sc.grid.to_string() == "..#.\n.#..\n...."
+    assert sc.starts.tolist() == [[0, 0], [0, 3]] and sc.goals.tolist() == [[2, 3], [2, 0]]
+    assert envs.Scenario.from_movingai(tmp_path / "m.map", tmp_path / "m.scen", num_agents=1).num_agents == 1
+    with pytest.raises(envs.ScenarioError, match="asked for 3 agents, the file has 2"):
+        envs.Scenario.from_movingai(tmp_path / "m.map", tmp_path / "m.scen", num_agents=3)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("type octile\nheight 2\nwidth 2\n..\n..\n", "no 'map' line"),
+    ("type octile\nheight x\nwidth 2\nmap\n..\n..\n", "integer 'height' and 'width'"),
+    ("type octile\nheight 3\nwidth 2\nmap\n..\n..\n", "height 3, the map has 2 rows"),
+    ("type octile\nheight 2\nwidth 3\nmap\n..\n..\n", "width 3, the map rows have 2"),
+    ("type octile\nheight 2\nwidth 2\nmap\n.#\n..\n", r"unknown character '#' at row 0, column 1"),
+])
+def test_bad_movingai_maps_are_refused(tmp_path, text, message):
+    path = tmp_path / "bad.map"
+    path.write_text(text)
+    with pytest.raises(envs.GridError, match=message):
+        envs.Grid.from_movingai(path)
+
+
+def test_bad_scen_lines_are_refused(tmp_path):
+    (tmp_path / "m.map").write_text("type octile\nheight 2\nwidth 2\nmap\n..\n..\n")
+    (tmp_path / "short.scen").write_text("version 1\n0 m.map 2 2 0 0\n")
+    with pytest.raises(envs.ScenarioError, match=r"short.scen:2: expected 9 fields"):
+        envs.Scenario.from_movingai(tmp_path / "m.map", tmp_path / "short.scen")
+    (tmp_path / "size.scen").write_text("version 1\n0 m.map 3 2 0 0 1 1 2\n")
+    with pytest.raises(envs.ScenarioError, match=r"size.scen:2: scenario is for a 2x3 map"):
+        envs.Scenario.from_movingai(tmp_path / "m.map", tmp_path / "size.scen")
+
+
+GRID = envs.Grid.from_string("..#.\n..#.\n....\n##..")
+
+
+@pytest.mark.parametrize("starts, goals, message", [
+    ([(0, 0)], [(0, 1), (1, 1)], "starts and goals differ in length: 1 starts, 2 goals"),
+    ([], [], "at least one agent"),
+    ([(5, 0)], [(0, 1)], r"agent 0: start \(5, 0\) is off the 4x4 grid"),
+    ([(0, 0)], [(0, -1)], r"agent 0: goal \(0, -1\) is off the 4x4 grid"),
+    ([(0, 2)], [(0, 1)], r"agent 0: start \(0, 2\) is on an obstacle"),
+    ([(0, 0)], [(3, 0)], r"agent 0: goal \(3, 0\) is on an obstacle"),
+    ([(0, 0), (0, 0)], [(0, 1), (1, 1)], r"agents 0 and 1 share the start cell \(0, 0\)"),
+    ([(0, 0), (1, 0)], [(0, 1), (0, 1)], r"agents 0 and 1 share the goal cell \(0, 1\)"),
+    ([(0, 0)], [[1, 2, 3]], r"pairs"),
+])
+def test_bad_scenarios_are_refused(starts, goals, message):
+    with pytest.raises(envs.ScenarioError, match=message):
+        envs.Scenario(GRID, starts, goals)
+
+
+def test_unreachable_goal_and_too_many_agents():
+    split = envs.Grid.from_string("..#..")
+    with pytest.raises(envs.ScenarioError, match=r"agent 0: goal \(0, 4\) is unreachable from start \(0, 0\)"):
+        envs.Scenario(split, [(0, 0)], [(0, 4)])
+    tiny = envs.Grid.from_string(".#.")
+    with pytest.raises(envs.ScenarioError, match="3 agents but the grid has only 2 free cells"):
+        envs.Scenario(tiny, [(0, 0), (0, 2), (0, 1)], [(0, 0), (0, 2), (0, 1)])
+
+
+def test_first_k_and_dict_round_trip():
+    sc = envs.Scenario(GRID, [(0, 0), (1, 0), (2, 0)], [(2, 3), (0, 3), (2, 2)], name="demo")
+    assert sc.first(2).num_agents == 2 and sc.first(2).starts.tolist() == [[0, 0], [1, 0]]
+    assert envs.Scenario.from_dict(sc.to_dict()) == sc
+    with pytest.raises(envs.ScenarioError, match=r"1 <= k <= 3, got 4"):
+        sc.first(4)
