@@ -1,0 +1,220 @@
+"""The algorithm registry: every name `mapf-hybrid eval --algos` accepts, and how to build each one.
+
+An *agent* is anything with `act(env) -> (n,) int64` and `reset()`: the tree-free policies of
+`policies` ("random", "astar", "pibt") and every MCTS preset of `hybrid` (built with
+`hybrid.make_planner(name, seed=seed, **overrides)`). Both packages are imported only when an agent
+is built, so the command line starts fast and this module works before the planners exist.
+
+A spec string `name:key=value,key=value` builds `name` with overrides, so an ablation is one
+command: `subgoal_mamcts_plus:iterations=200,reuse_tree=false`. Values are read as bool
+(`true`/`false`), `none`, int, float, or else kept as text. The full string is the row label.
+
+Tests and plugins add algorithms with `register(name, factory)` (see `registered` for a scoped
+version); a factory is called as `factory(seed=seed, **overrides)`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import sys
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Callable, Iterator, Mapping, Protocol, runtime_checkable
+
+import numpy as np
+
+from hybrid.errors import HybridError
+
+# The MCTS presets the planners' module promises (DESIGN.md); `hybrid.PRESETS`, once it exists, wins.
+DEFAULT_PRESETS: tuple[str, ...] = ("joint_mcts", "mamcts", "subgoal_mamcts", "subgoal_mamcts_plus")
+# Tree-free policies: registry name -> class name in the `policies` package.
+POLICY_CLASSES: Mapping[str, str] = MappingProxyType(
+    {"random": "RandomPolicy", "astar": "AStarPolicy", "pibt": "PIBTPolicy"})
+
+
+class AlgorithmError(HybridError, ValueError):
+    """An unknown algorithm name, a malformed `name:key=value` spec, or overrides an algorithm rejects."""
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """What the evaluation runner drives: one joint action per call, a fresh start per episode."""
+
+    def act(self, env: Any) -> np.ndarray: ...
+
+    def reset(self) -> None: ...
+
+
+AgentFactory = Callable[..., Agent]  # called as factory(seed=seed, **overrides)
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """A parsed `--algos` entry: the registry `name`, its `overrides`, and the `label` rows are shown under."""
+
+    label: str
+    name: str
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+
+
+# --- the registry -------------------------------------------------------------------------------
+
+_REGISTERED: dict[str, AgentFactory] = {}
+
+
+def _policy_factory(name: str) -> AgentFactory:
+    class_name = POLICY_CLASSES[name]
+
+    def build(seed: int, **overrides: Any) -> Agent:
+        cls = getattr(importlib.import_module("policies"), class_name, None)
+        if cls is None:
+            raise AlgorithmError(f"algorithm {name!r} needs policies.{class_name}, which this install does not have")
+        return cls(seed=seed, **overrides)
+
+    build.__doc__ = f"policies.{class_name}(seed=seed, **overrides)"
+    return build
+
+
+def _planner_factory(name: str) -> AgentFactory:
+    def build(seed: int, **overrides: Any) -> Agent:
+        package = importlib.import_module("hybrid")
+        make_planner = getattr(package, "make_planner", None)
+        if make_planner is None:
+            raise AlgorithmError(f"algorithm {name!r} needs hybrid.make_planner, which this install does not have")
+        return make_planner(name, seed=seed, **overrides)
+
+    build.__doc__ = f"hybrid.make_planner({name!r}, seed=seed, **overrides)"
+    return build
+
+
+def preset_names() -> tuple[str, ...]:
+    """The MCTS presets: the keys of `hybrid.PRESETS` when the planners define it, else `DEFAULT_PRESETS`."""
+    package = sys.modules.get("hybrid") or importlib.import_module("hybrid")
+    presets = getattr(package, "PRESETS", None)
+    return tuple(presets) if presets is not None else DEFAULT_PRESETS
+
+
+class _Algorithms(Mapping[str, AgentFactory]):
+    """name -> factory: the policies, the MCTS presets (read live from `hybrid.PRESETS`), then registered ones."""
+
+    def _table(self) -> dict[str, AgentFactory]:
+        table: dict[str, AgentFactory] = {name: _policy_factory(name) for name in POLICY_CLASSES}
+        table.update({name: _planner_factory(name) for name in preset_names()})
+        table.update(_REGISTERED)
+        return table
+
+    def __getitem__(self, name: str) -> AgentFactory:
+        return self._table()[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._table())
+
+    def __len__(self) -> int:
+        return len(self._table())
+
+    def __repr__(self) -> str:
+        return f"ALGORITHMS({', '.join(self)})"
+
+
+ALGORITHMS: Mapping[str, AgentFactory] = _Algorithms()
+
+
+def algorithm_names() -> tuple[str, ...]:
+    """Every name `make_agent` accepts, in registry order (policies, MCTS presets, registered)."""
+    return tuple(ALGORITHMS)
+
+
+def register(name: str, factory: AgentFactory, *, replace: bool = False) -> None:
+    """Add `factory` under `name` (called as `factory(seed=seed, **overrides)`); `replace` to shadow one."""
+    if not name or not name.replace("_", "").replace("-", "").isalnum():
+        raise AlgorithmError(f"algorithm names are letters, digits, '_' and '-'; got {name!r}")
+    if not callable(factory):
+        raise AlgorithmError(f"the factory for {name!r} must be callable, got {type(factory).__name__}")
+    if name in ALGORITHMS and not replace:
+        raise AlgorithmError(f"algorithm {name!r} is already registered; pass replace=True to shadow it")
+    _REGISTERED[name] = factory
+
+
+def unregister(name: str) -> None:
+    """Remove an algorithm added with `register` (the built-in names cannot be removed)."""
+    if name not in _REGISTERED:
+        raise AlgorithmError(f"{name!r} was not added with register(); registered: {sorted(_REGISTERED)}")
+    del _REGISTERED[name]
+
+
+@contextlib.contextmanager
+def registered(name: str, factory: AgentFactory) -> Iterator[None]:
+    """`register(name, factory)` for the duration of a `with` block (tests)."""
+    register(name, factory)
+    try:
+        yield
+    finally:
+        _REGISTERED.pop(name, None)
+
+
+# --- specs --------------------------------------------------------------------------------------
+
+def parse_value(text: str) -> Any:
+    """An override value: `true`/`false` -> bool, `none` -> None, then int, then float, else the text."""
+    lowered = text.strip().lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    if lowered in ("none", "null"):
+        return None
+    for convert in (int, float):
+        try:
+            return convert(text.strip())
+        except ValueError:
+            pass
+    return text.strip()
+
+
+def parse_spec(spec: str) -> AlgoSpec:
+    """Parse `name` or `name:key=value,key=value` (checks the name against the registry)."""
+    label = spec.strip()
+    name, sep, rest = label.partition(":")
+    name = name.strip()
+    check_name(name)
+    overrides: dict[str, Any] = {}
+    if sep:
+        if not rest.strip():
+            raise AlgorithmError(f"{spec!r}: nothing after ':'; expected name:key=value,key=value")
+        for item in rest.split(","):
+            key, eq, value = item.partition("=")
+            key = key.strip()
+            if not eq or not key.isidentifier():
+                raise AlgorithmError(f"{spec!r}: {item.strip()!r} is not key=value (key a Python identifier)")
+            if key in overrides:
+                raise AlgorithmError(f"{spec!r}: {key!r} given twice")
+            if key == "seed":
+                raise AlgorithmError(f"{spec!r}: the seed comes from --seed and the episode, not an override")
+            overrides[key] = parse_value(value)
+    return AlgoSpec(label=label, name=name, overrides=MappingProxyType(overrides))
+
+
+def check_name(name: str) -> None:
+    """Raise `AlgorithmError` listing the valid names unless `name` is in the registry."""
+    names = algorithm_names()
+    if name not in names:
+        raise AlgorithmError(f"unknown algorithm {name!r}; valid: {', '.join(names)}")
+
+
+def make_agent(name: str, seed: int, **overrides: Any) -> Agent:
+    """Build algorithm `name` (a plain name or a `name:key=value,...` spec) seeded with `seed`.
+
+    Keyword `overrides` are merged over the spec's. Errors from the algorithm's own constructor
+    about its arguments (TypeError, ValueError) come back as `AlgorithmError` naming the spec.
+    """
+    spec = parse_spec(name)
+    kwargs = {**spec.overrides, **overrides}
+    factory = ALGORITHMS[spec.name]
+    try:
+        agent = factory(seed=int(seed), **kwargs)
+    except AlgorithmError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise AlgorithmError(f"cannot build {spec.label!r}: {exc}") from exc
+    if not (callable(getattr(agent, "act", None)) and callable(getattr(agent, "reset", None))):
+        raise AlgorithmError(f"{spec.label!r} built a {type(agent).__name__}, which lacks act(env) and reset()")
+    return agent

@@ -1,0 +1,305 @@
+"""The `mapf-hybrid` command line (also `python -m hybrid`): eval, render, suites, algos.
+
+Each sub-command is a `Command` in `COMMANDS` (a help line, a function adding its flags, a function
+running it), so `train` and `bench` are one entry each when they come. Usage errors (a bad flag, an
+unknown suite or algorithm, an out-of-range count) print one line and exit 2; a Ctrl-C during
+`eval` exits 130 after saying how to resume.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+PROG = "mapf-hybrid"
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: `prog: error: message (see prog --help)`, exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class UsageError(ValueError):
+    """A flag value the parser could not check by itself (reported like an argparse error, exit 2)."""
+
+
+@dataclass(frozen=True)
+class Command:
+    """A sub-command: `configure(parser)` adds its flags, `run(args)` does it and returns the exit code."""
+
+    help: str
+    description: str
+    configure: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+def _positive(text: str) -> int:
+    value = _integer(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _non_negative(text: str) -> int:
+    value = _integer(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _integer(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+
+
+def _add_env_flags(parser: argparse.ArgumentParser) -> None:
+    from envs.rules import COLLISION_RULES, ON_TARGET_MODES
+
+    parser.add_argument("--collision", default="random_priority", choices=list(COLLISION_RULES),
+                        help="conflict rule: random_priority (the paper's: a random contender wins), priority "
+                             "(agent index order, POGEMA's default), soft (classic MAPF). Default: %(default)s")
+    parser.add_argument("--on-target", default="finish", choices=list(ON_TARGET_MODES),
+                        help="finish: an agent leaves the grid at its goal (the paper's); nothing: it stays. "
+                             "Default: %(default)s")
+    parser.add_argument("--max-steps", type=_positive, default=64, metavar="K",
+                        help="episode length limit K_max in joint steps (default: %(default)s, the paper's)")
+    parser.add_argument("--seed", type=_non_negative, default=0,
+                        help="base seed; episode (map m, k agents) uses seed*1000000 + m*1000 + k for the env and "
+                             "the algorithm, so every algorithm sees the same seed on the same (m, k) "
+                             "(default: %(default)s)")
+
+
+# --- eval ---------------------------------------------------------------------------------------
+
+def _configure_eval(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--suite", required=True,
+                        help="the benchmark suite (see `mapf-hybrid suites`): cooperative-16x16 (Table 1) or "
+                             "labmaze-15x15 (Table 2)")
+    parser.add_argument("--agents", type=_positive, nargs="+", default=[4, 8, 16], metavar="K",
+                        help="agent counts; each episode keeps a map's first K agents (default: 4 8 16)")
+    parser.add_argument("--algos", nargs="+", required=True, metavar="ALGO",
+                        help="algorithms (see `mapf-hybrid algos`), each NAME or NAME:key=value,key=value to "
+                             "override parameters (e.g. subgoal_mamcts_plus:iterations=200,reuse_tree=false); "
+                             "values are read as true/false, none, int, float or text; the whole string labels "
+                             "the table column")
+    parser.add_argument("--maps", type=_positive, default=None, metavar="N",
+                        help="play the suite's first N maps, 0..N-1 (default: all)")
+    parser.add_argument("--workers", type=_integer, default=1, metavar="W",
+                        help="episodes run in W processes at once; results do not depend on W (default: 1)")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
+                        help="output folder: episodes.jsonl (one line per finished episode; rerunning with the "
+                             "same DIR skips those), results.csv, results.md, results.png")
+    _add_env_flags(parser)
+    parser.add_argument("--compare-paper", action=argparse.BooleanOptionalAction, default=None,
+                        help="put the paper's Table 1/2 numbers beside ours (default: on for the paper's suites "
+                             "with the paper's env settings)")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar (it is off anyway when stderr is not a terminal)")
+
+
+def _run_eval(args: argparse.Namespace) -> int:
+    from hybrid import report as rep
+    from hybrid.agents import make_agent
+    from hybrid.evaluate import EnvSettings, EvalPlan, EvaluationInterrupted, load_named_suite, run_evaluation
+    from hybrid.paper_tables import PAPER_ENV, paper_table
+
+    if args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    scenarios = load_named_suite(args.suite)
+    algos = tuple(dict.fromkeys(a.strip() for a in args.algos))
+    plan = EvalPlan(suite=args.suite, maps=args.maps if args.maps is not None else len(scenarios),
+                    agents=tuple(dict.fromkeys(args.agents)), algos=algos, seed=args.seed,
+                    env=EnvSettings(collision=args.collision, on_target=args.on_target, max_steps=args.max_steps))
+    plan.check(scenarios)
+    for label in algos:  # bad overrides fail here, in one line, before any episode runs
+        make_agent(label, seed=0)
+    compare = args.compare_paper
+    if compare is None:
+        compare = paper_table(args.suite) is not None and plan.env.as_dict() == dict(PAPER_ENV)
+    paper = paper_table(args.suite) if compare else None
+    if compare and paper is None:
+        print(f"{PROG} eval: note: the paper has no table for suite {args.suite!r}", file=sys.stderr)
+
+    try:
+        run = run_evaluation(plan, args.out, scenarios=scenarios, workers=args.workers,
+                             progress=False if args.no_progress else None)
+    except EvaluationInterrupted as exc:
+        print(f"\n{PROG} eval: {exc}; rerun the same command to resume:\n  {args.command_line}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if run.skipped:
+        print(f"resumed: {run.skipped} of {len(run.records)} episodes were already in {run.path}", file=sys.stderr)
+    report = rep.build_report(run.records, suite=plan.suite, maps=plan.maps, seed=plan.seed, paper=paper,
+                              command=args.command_line)
+    paths = rep.write_report(report, args.out)
+    print(rep.format_table(report))
+    print(rep.format_timing_table(report))
+    print("wrote " + ", ".join(str(p) for p in [run.path, *paths.values()]))
+    return 0
+
+
+# --- render -------------------------------------------------------------------------------------
+
+def _configure_render(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--suite", required=True, help="the suite (see `mapf-hybrid suites`)")
+    parser.add_argument("--map", type=_non_negative, default=0, metavar="M", help="map index (default: 0)")
+    parser.add_argument("--agents", type=_positive, default=None, metavar="K",
+                        help="keep the map's first K agents (default: all)")
+    parser.add_argument("--algo", required=True, metavar="ALGO",
+                        help="the algorithm, NAME or NAME:key=value,... as in `eval --algos`")
+    parser.add_argument("--out", type=Path, required=True, metavar="FILE",
+                        help="FILE.gif: the episode animated; FILE.png: its last frame")
+    _add_env_flags(parser)
+    parser.add_argument("--fps", type=_positive, default=4, help="GIF frames per second (default: %(default)s)")
+    parser.add_argument("--scale", type=_positive, default=2,
+                        help="enlarge each 16-pixel cell by this integer factor (default: %(default)s)")
+
+
+def _run_render(args: argparse.Namespace) -> int:
+    import numpy as np
+    from PIL import Image
+
+    from hybrid.agents import make_agent
+    from hybrid.evaluate import EnvSettings, EvaluationError, episode_seed, load_named_suite, run_episode
+
+    suffix = args.out.suffix.lower()
+    if suffix not in (".gif", ".png"):
+        raise UsageError(f"--out must end in .gif or .png, got {args.out.name!r}")
+    scenarios = load_named_suite(args.suite)
+    if args.map >= len(scenarios):
+        raise EvaluationError(f"--map must be in 0..{len(scenarios) - 1} (suite {args.suite!r}), got {args.map}")
+    scenario = scenarios[args.map]
+    k = args.agents if args.agents is not None else scenario.num_agents
+    if k > scenario.num_agents:
+        raise EvaluationError(f"--agents {k} is out of range: map {args.map} has {scenario.num_agents} agents")
+    scenario = scenario.first(k)
+    env = EnvSettings(collision=args.collision, on_target=args.on_target, max_steps=args.max_steps)
+    seed = episode_seed(args.seed, args.map, k)
+    agent = make_agent(args.algo, seed=seed)
+    frames: list[np.ndarray] = []
+
+    def grab(e) -> None:
+        frames.append(e.render())
+
+    kwargs = {**env.env_kwargs(), "render_mode": "rgb_array"}
+    outcome = run_episode(scenario, agent, kwargs, seed, observer=grab)
+    scale = args.scale
+    images = [Image.fromarray(np.kron(f, np.ones((scale, scale, 1), dtype=np.uint8)) if scale > 1 else f)
+              for f in frames]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    if suffix == ".png":
+        images[-1].save(args.out)
+    else:
+        step_ms = max(20, round(1000 / args.fps))
+        durations = [step_ms] * (len(images) - 1) + [step_ms * 4]  # hold the last frame
+        images[0].save(args.out, save_all=True, append_images=images[1:], duration=durations, loop=0)
+    m = outcome.metrics
+    print(f"{args.suite} map {args.map}, {k} agents, {args.algo}, seed {seed}: CSR {m['CSR']:g}, ISR {m['ISR']:.2f}, "
+          f"EL {m['EL']:.2f}, {m['steps']} steps; wrote {args.out} ({len(images)} frames)")
+    return 0
+
+
+# --- suites, algos ------------------------------------------------------------------------------
+
+def _configure_nothing(parser: argparse.ArgumentParser) -> None:
+    return None
+
+
+def _run_suites(args: argparse.Namespace) -> int:
+    from hybrid.evaluate import load_named_suite, suite_names
+    from hybrid.paper_tables import paper_table
+
+    for name in suite_names():
+        scenarios = load_named_suite(name)
+        first = scenarios[0]
+        table = paper_table(name)
+        extra = f"; the paper's Table {table.number}" if table else ""
+        print(f"{name}: {len(scenarios)} maps, {first.grid.rows}x{first.grid.cols}, "
+              f"{min(sc.num_agents for sc in scenarios)} agents per map{extra}")
+    return 0
+
+
+def _run_algos(args: argparse.Namespace) -> int:
+    from hybrid.agents import ALGORITHMS
+
+    for name, factory in ALGORITHMS.items():
+        doc = (factory.__doc__ or "").strip().splitlines()
+        print(f"{name}: {doc[0] if doc else ''}")
+    return 0
+
+
+COMMANDS: dict[str, Command] = {
+    "eval": Command(
+        help="evaluate algorithms on a suite: the paper's tables with 95%% CIs",
+        description=("Play every (map, agent count, algorithm) episode of a suite, writing one JSON line per "
+                     "finished episode to DIR/episodes.jsonl (a rerun with the same --out resumes), then print "
+                     "and write the table in the paper's layout (ISR, CSR, EL with 95% confidence intervals), "
+                     "results.csv, results.md, results.png and the decision time per step. Example: "
+                     "mapf-hybrid eval --suite cooperative-16x16 --agents 4 8 16 --algos subgoal_mamcts astar "
+                     "--maps 100 --workers 2 --out results/coop"),
+        configure=_configure_eval, run=_run_eval),
+    "render": Command(
+        help="play one episode and write it as an animated GIF or a PNG of its last frame",
+        description=("Play one episode of a suite (the same seed as `eval` gives it) and draw it with "
+                     "env.render(): FILE.gif animates every step, FILE.png is the last frame."),
+        configure=_configure_render, run=_run_render),
+    "suites": Command(help="list the available suites", description="List the suites `eval --suite` accepts.",
+                      configure=_configure_nothing, run=_run_suites),
+    "algos": Command(help="list the available algorithms",
+                     description="List the names `eval --algos` accepts (overrides: NAME:key=value,...).",
+                     configure=_configure_nothing, run=_run_algos),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with one sub-parser per entry of `COMMANDS`."""
+    from hybrid.evaluate import package_version
+
+    parser = _Parser(prog=PROG, description=("Monte-Carlo Tree Search for multi-agent pathfinding: evaluate "
+                                             "planners on the paper's suites, render episodes."),
+                     epilog="Run `mapf-hybrid COMMAND --help` for a command's flags.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name, command in COMMANDS.items():
+        p = sub.add_parser(name, help=command.help, description=command.description)
+        command.configure(p)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (0 ok, 1 failed episode, 2 usage error, 130 Ctrl-C)."""
+    from envs.errors import EnvsError
+    from hybrid.agents import AlgorithmError
+    from hybrid.evaluate import EpisodeFailed, EvaluationError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    args.command_line = " ".join([PROG, *map(shlex.quote, argv)])
+    prog = f"{PROG} {args.command}"
+    try:
+        return COMMANDS[args.command].run(args)
+    except (UsageError, EvaluationError, AlgorithmError, EnvsError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except EpisodeFailed as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"\n{prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED

@@ -1,0 +1,15 @@
+"""The exceptions of the `hybrid` package: one family, raised at the Python edge with what is wrong."""
+
+from __future__ import annotations
+
+
+class HybridError(Exception):
+    """Base class of every error the `hybrid` package raises on purpose."""
+
+
+class ConfigError(HybridError, ValueError):
+    """A planner preset name, an override name or an override value is not valid; the message lists what is."""
+
+
+class EvaluatorError(HybridError, ValueError):
+    """An injected leaf value or prior returned something of the wrong shape or with non-finite values."""

@@ -1,0 +1,520 @@
+"""Running evaluation episodes: one episode (`run_episode`), a whole plan with resume and workers (`run_evaluation`).
+
+An evaluation is a plan: a suite, its first `maps` maps, agent counts, algorithm labels (see
+`hybrid.agents`), a base seed and the env settings. Episode (map m, k agents, algorithm a) plays
+`suite[m].first(k)` with env and agent both seeded by `episode_seed(base, m, k)`, so every
+algorithm meets the same collision draws' seed on the same (m, k), and the same plan gives the
+same results whatever the number of workers.
+
+Results go to `DIR/episodes.jsonl`, one JSON object per line, appended and flushed as each episode
+ends; a rerun with the same `DIR` skips the episodes already there (a truncated last line left by
+a crash is dropped), so an interrupted run loses at most the episodes in flight.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import importlib.metadata
+import json
+import multiprocessing
+import os
+import signal
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from hybrid.agents import Agent, AlgorithmError, make_agent, parse_spec
+from hybrid.errors import HybridError
+
+EPISODES_FILE = "episodes.jsonl"
+SEED_MAP_STRIDE = 1_000  # episode_seed = base * SEED_BASE_STRIDE + map * SEED_MAP_STRIDE + agents
+SEED_BASE_STRIDE = 1_000_000
+RECORD_FORMAT = 1
+REQUIRED_FIELDS = ("suite", "map", "agents", "algo", "seed", "CSR", "ISR", "EL", "makespan", "SoC", "steps",
+                   "decision_time", "wall_time")
+
+
+class EvaluationError(HybridError, ValueError):
+    """A plan that cannot run: unknown suite, agent counts or maps out of range, bad workers, a mixed log."""
+
+
+class EpisodeFailed(HybridError, RuntimeError):
+    """An episode crashed or broke the rules (the validator's message and the episode's key are in the text)."""
+
+
+class EvaluationInterrupted(KeyboardInterrupt):
+    """Ctrl-C during `run_evaluation`: what was finished is on disk; `done` of `total` episodes are saved."""
+
+    def __init__(self, done: int, total: int, path: Path):
+        super().__init__(f"interrupted: {done} of {total} episodes saved in {path}")
+        self.done, self.total, self.path = done, total, path
+
+
+# --- suites -------------------------------------------------------------------------------------
+
+SuiteLoader = Callable[[], Sequence[Any]]  # () -> a sequence of envs.Scenario
+_EXTRA_SUITES: dict[str, SuiteLoader] = {}
+
+
+def suite_names() -> tuple[str, ...]:
+    """The suites `load_named_suite` knows: `envs.SUITE_NAMES`, then any added with `register_suite`."""
+    import envs
+
+    return tuple(envs.SUITE_NAMES) + tuple(n for n in _EXTRA_SUITES if n not in envs.SUITE_NAMES)
+
+
+def register_suite(name: str, loader: SuiteLoader) -> None:
+    """Make `loader()` (a sequence of Scenarios) available as suite `name` (tests, custom benchmarks)."""
+    _EXTRA_SUITES[name] = loader
+
+
+def unregister_suite(name: str) -> None:
+    _EXTRA_SUITES.pop(name, None)
+
+
+def load_named_suite(name: str) -> Sequence[Any]:
+    """The scenarios of suite `name`, with an error listing the known suites for an unknown one."""
+    import envs
+
+    if name in _EXTRA_SUITES:
+        return _EXTRA_SUITES[name]()
+    if name in envs.SUITE_NAMES:
+        return envs.load_suite(name)
+    raise EvaluationError(f"unknown suite {name!r}; known suites: {', '.join(suite_names())}")
+
+
+# --- the plan -----------------------------------------------------------------------------------
+
+def episode_seed(base: int, map_index: int, agents: int) -> int:
+    """The seed of episode (map, agents): `base * 1_000_000 + map * 1_000 + agents` (maps, agents < 1000)."""
+    if not (0 <= map_index < SEED_BASE_STRIDE // SEED_MAP_STRIDE and 0 < agents < SEED_MAP_STRIDE and base >= 0):
+        raise EvaluationError(f"episode_seed needs base >= 0, 0 <= map < 1000, 0 < agents < 1000; "
+                              f"got base={base}, map={map_index}, agents={agents}")
+    return base * SEED_BASE_STRIDE + map_index * SEED_MAP_STRIDE + agents
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    """The env options every episode of a plan shares (recorded in each JSON line)."""
+
+    collision: str = "random_priority"
+    on_target: str = "finish"
+    max_steps: int = 64
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for `envs.MAPFEnv`."""
+        return {"collision": self.collision, "on_target": self.on_target, "max_episode_steps": self.max_steps}
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"collision": self.collision, "on_target": self.on_target, "max_steps": self.max_steps}
+
+
+@dataclass(frozen=True, order=True)
+class Episode:
+    """One unit of work and its key in the log: (suite, map, agents, algo label, seed)."""
+
+    suite: str
+    map: int
+    agents: int
+    algo: str
+    seed: int
+
+    @property
+    def key(self) -> tuple[str, int, int, str, int]:
+        return (self.suite, self.map, self.agents, self.algo, self.seed)
+
+
+@dataclass(frozen=True)
+class EvalPlan:
+    """What to run: suite `suite`, maps 0..maps-1, each agent count, each algorithm label, seeded from `seed`."""
+
+    suite: str
+    maps: int
+    agents: tuple[int, ...]
+    algos: tuple[str, ...]
+    seed: int = 0
+    env: EnvSettings = field(default_factory=EnvSettings)
+
+    def episodes(self) -> list[Episode]:
+        """Every episode in the order they are run: by agent count, then map, then algorithm."""
+        return [Episode(self.suite, m, k, a, episode_seed(self.seed, m, k))
+                for k in self.agents for m in range(self.maps) for a in self.algos]
+
+    def check(self, scenarios: Sequence[Any]) -> None:
+        """Raise `EvaluationError` (or `AlgorithmError`) naming the first thing wrong with this plan on `scenarios`."""
+        from envs.rules import COLLISION_RULES, ON_TARGET_MODES
+
+        if not self.agents:
+            raise EvaluationError("no agent counts given")
+        if not self.algos:
+            raise EvaluationError("no algorithms given")
+        if not 1 <= self.maps <= len(scenarios):
+            raise EvaluationError(f"maps must be in 1..{len(scenarios)} (suite {self.suite!r} has "
+                                  f"{len(scenarios)} maps), got {self.maps}")
+        if self.maps > SEED_BASE_STRIDE // SEED_MAP_STRIDE:
+            raise EvaluationError(f"at most {SEED_BASE_STRIDE // SEED_MAP_STRIDE} maps (the seed formula), got {self.maps}")
+        most = min(sc.num_agents for sc in scenarios[:self.maps])
+        for k in self.agents:
+            if not 1 <= k <= most:
+                raise EvaluationError(f"agent count {k} is out of range: suite {self.suite!r} has {most} agents per map")
+        if self.seed < 0:
+            raise EvaluationError(f"seed must be >= 0, got {self.seed}")
+        if self.env.collision not in COLLISION_RULES:
+            raise EvaluationError(f"unknown collision rule {self.env.collision!r}; valid: {', '.join(COLLISION_RULES)}")
+        if self.env.on_target not in ON_TARGET_MODES:
+            raise EvaluationError(f"unknown on-target mode {self.env.on_target!r}; valid: {', '.join(ON_TARGET_MODES)}")
+        if self.env.max_steps < 1:
+            raise EvaluationError(f"max steps must be >= 1, got {self.env.max_steps}")
+        for label in self.algos:
+            parse_spec(label)
+
+
+# --- one episode --------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class EpisodeOutcome:
+    """What one played episode gives: the env's end metrics, the time of each `act` call, the wall time."""
+
+    metrics: Mapping[str, float]  # CSR, ISR, EL, makespan, SoC, steps (envs.metrics.episode_metrics)
+    decision_times: tuple[float, ...]  # seconds per act() call, one per step
+    wall_time: float  # seconds for the whole episode, validation included
+
+
+def run_episode(scenario: Any, agent: Agent, env_kwargs: Mapping[str, Any], seed: int,
+                observer: Callable[[Any], None] | None = None) -> EpisodeOutcome:
+    """Play `scenario` with `agent` to the end in `envs.MAPFEnv(scenario, **env_kwargs)` reset with `seed`.
+
+    Each `agent.act(env)` is timed with `time.perf_counter`. The recorded positions are checked
+    with `envs.validate.validate_episode`; a broken rule raises `envs.validate.InvalidSolution`.
+    `observer(env)` (rendering) is called after the reset and after every step.
+    """
+    import envs
+    from envs.metrics import episode_metrics
+    from envs.validate import validate_episode
+
+    started = time.perf_counter()
+    env = envs.MAPFEnv(scenario, **env_kwargs)
+    _, info = env.reset(seed=int(seed))
+    agent.reset()
+    if observer is not None:
+        observer(env)
+    positions: list[np.ndarray] = []
+    active: list[np.ndarray] = []
+    times: list[float] = []
+    done = bool(np.all(env.state.arrival >= 0))  # every agent already on its goal: nothing to play
+    metrics = episode_metrics(env.state.arrival, 0, env.max_episode_steps) if done else None
+    while not done:
+        tick = time.perf_counter()
+        actions = agent.act(env)
+        times.append(time.perf_counter() - tick)
+        _, _, terminated, truncated, info = env.step(actions)
+        positions.append(info["positions"])
+        active.append(info["active"])
+        if observer is not None:
+            observer(env)
+        done = terminated or truncated
+        if done:
+            metrics = info["metrics"]
+    validate_episode(env.world.free, env.world.goals, scenario.starts, positions, active, env.world.on_target)
+    return EpisodeOutcome(metrics=dict(metrics), decision_times=tuple(times), wall_time=time.perf_counter() - started)
+
+
+def package_version() -> str:
+    try:
+        return importlib.metadata.version("mapf-hybrid")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def episode_record(episode: Episode, scenario: Any, env: EnvSettings, outcome: EpisodeOutcome) -> dict[str, Any]:
+    """The JSON line of a finished episode."""
+    times = np.asarray(outcome.decision_times, dtype=float)
+    spec = parse_spec(episode.algo)
+    m = outcome.metrics
+    return {
+        "suite": episode.suite, "map": episode.map, "agents": episode.agents, "algo": episode.algo,
+        "seed": episode.seed, "algo_name": spec.name, "overrides": dict(spec.overrides),
+        "scenario": getattr(scenario, "name", ""), **env.as_dict(),
+        "CSR": float(m["CSR"]), "ISR": float(m["ISR"]), "EL": float(m["EL"]),
+        "makespan": int(m["makespan"]), "SoC": int(m["SoC"]), "steps": int(m["steps"]),
+        "decision_time": {"mean": float(times.mean()) if times.size else 0.0,
+                          "p95": float(np.percentile(times, 95)) if times.size else 0.0,
+                          "max": float(times.max()) if times.size else 0.0,
+                          "per_step": [float(t) for t in times]},
+        "wall_time": float(outcome.wall_time), "version": package_version(), "format": RECORD_FORMAT,
+    }
+
+
+@dataclass(frozen=True)
+class _Task:
+    episode: Episode
+    scenario: Any
+    env: EnvSettings
+
+
+_WARMED: set[str] = set()  # algorithm labels this process has already warmed up
+
+
+def warm_up(label: str, scenario: Any, env_kwargs: Mapping[str, Any], seed: int) -> None:
+    """One untimed `act` of a throwaway agent on a throwaway env, once per label and process.
+
+    Numba compiles (or loads from its cache) a kernel on its first call; without this the first
+    episode's first decision would carry that one-time cost into the decision-time statistics.
+    Results are unaffected: the episode itself uses a fresh agent and env.
+    """
+    import envs
+
+    if label in _WARMED:
+        return
+    env = envs.MAPFEnv(scenario, **env_kwargs)
+    env.reset(seed=int(seed))
+    if not bool(np.all(env.state.arrival >= 0)):
+        agent = make_agent(label, seed=seed)
+        agent.reset()
+        agent.act(env)
+    _WARMED.add(label)
+
+
+def _run_task(task: _Task) -> dict[str, Any]:
+    """Build the agent, play the episode, return its record (runs in a worker or in the parent)."""
+    from envs.validate import InvalidSolution
+
+    ep = task.episode
+    where = f"episode map={ep.map} agents={ep.agents} algo={ep.algo!r} seed={ep.seed}"
+    try:
+        warm_up(ep.algo, task.scenario, task.env.env_kwargs(), ep.seed)
+        agent = make_agent(ep.algo, seed=ep.seed)
+        outcome = run_episode(task.scenario, agent, task.env.env_kwargs(), ep.seed)
+    except InvalidSolution as exc:
+        raise EpisodeFailed(f"{where} is invalid: {exc}") from None
+    except AlgorithmError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - re-raised with the episode named, picklable across processes
+        raise EpisodeFailed(f"{where} failed: {type(exc).__name__}: {exc}") from None
+    return episode_record(ep, task.scenario, task.env, outcome)
+
+
+# --- the log ------------------------------------------------------------------------------------
+
+def read_episodes(path: str | Path) -> list[dict[str, Any]]:
+    """The records of an episodes.jsonl file; a truncated (unparsable, unterminated) last line is skipped."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    records = []
+    for lineno, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            if lineno == len(lines):  # the unterminated tail a crash can leave
+                continue
+            raise EvaluationError(f"{path}:{lineno}: not a JSON line; fix or remove it to resume") from None
+        missing = [k for k in REQUIRED_FIELDS if not isinstance(record, dict) or k not in record]
+        if missing:
+            raise EvaluationError(f"{path}:{lineno}: not an episode record (missing {', '.join(missing)})")
+        records.append(record)
+    return records
+
+
+class EpisodeLog:
+    """An episodes.jsonl opened for appending (exclusively locked), after dropping any truncated last line."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "a+b")
+        try:
+            fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._file.close()
+            raise EvaluationError(f"{self.path} is being written by another run; wait for it or use another --out") from None
+        self._drop_partial_tail()
+        self.records = read_episodes(self.path)
+
+    def _drop_partial_tail(self) -> None:
+        self._file.seek(0)
+        data = self._file.read()
+        if data and not data.endswith(b"\n"):
+            keep = data.rfind(b"\n") + 1
+            tail = data[keep:]
+            try:
+                json.loads(tail)
+            except json.JSONDecodeError:
+                self._file.truncate(keep)
+            else:
+                self._file.write(b"\n")
+            self._file.flush()
+
+    def append(self, record: Mapping[str, Any]) -> None:
+        """Write one record as one line and flush it to the OS (one write call, so a line is whole or absent)."""
+        self._file.write((json.dumps(record, separators=(",", ":")) + "\n").encode())
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> "EpisodeLog":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def record_key(record: Mapping[str, Any]) -> tuple[str, int, int, str, int]:
+    return (record["suite"], int(record["map"]), int(record["agents"]), record["algo"], int(record["seed"]))
+
+
+def _check_settings(records: Iterable[Mapping[str, Any]], env: EnvSettings, path: Path) -> None:
+    want = env.as_dict()
+    for record in records:
+        have = {k: record.get(k) for k in want}
+        if have != want:
+            raise EvaluationError(f"{path} holds episodes run with {have}, this run asks for {want}; "
+                                  "use another --out")
+
+
+# --- running a plan -----------------------------------------------------------------------------
+
+def _worker_signals() -> None:
+    """Workers leave Ctrl-C to the parent (which stops them) and die on SIGTERM as usual."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+class _Pool:
+    """Runs tasks in the parent (workers=1) or in forked worker processes, yielding records as they finish."""
+
+    def __init__(self, tasks: Sequence[_Task], workers: int):
+        self._tasks = tasks
+        self._executor: ProcessPoolExecutor | None = None
+        if workers > 1 and len(tasks) > 1:
+            self._executor = ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
+                                                 mp_context=multiprocessing.get_context("fork"),
+                                                 initializer=_worker_signals)
+            # Submitted in plan order; the fork context starts every worker at the first submit.
+            self._pending: set[Future] = {self._executor.submit(_run_task, t) for t in tasks}
+
+    def results(self) -> Iterator[dict[str, Any]]:
+        if self._executor is None:
+            for task in self._tasks:
+                yield _run_task(task)
+            return
+        while self._pending:
+            finished, self._pending = wait(self._pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                yield future.result()
+
+    def __enter__(self) -> "_Pool":
+        return self
+
+    def __exit__(self, exc_type: type | None, *exc: object) -> None:
+        if self._executor is None:
+            return
+        if exc_type is None:
+            self._executor.shutdown(wait=True)
+            return
+        # Interrupted or failed: stop the episodes in flight now instead of waiting for them.
+        terminate = getattr(self._executor, "terminate_workers", None)  # Python >= 3.14
+        if terminate is not None:
+            terminate()
+        else:
+            for process in list(getattr(self._executor, "_processes", {}).values()):
+                process.terminate()
+        self._executor.shutdown(wait=True, cancel_futures=True)
+
+
+@dataclass(frozen=True)
+class EvalRun:
+    """The outcome of `run_evaluation`: the plan's records in plan order and how many were run or found."""
+
+    plan: EvalPlan
+    records: tuple[dict[str, Any], ...]
+    ran: int
+    skipped: int
+    path: Path
+
+
+def run_evaluation(plan: EvalPlan, out_dir: str | Path, scenarios: Sequence[Any] | None = None, workers: int = 1,
+                   progress: bool | None = None) -> EvalRun:
+    """Run every episode of `plan` not already in `out_dir/episodes.jsonl`, appending each record as it ends.
+
+    `scenarios` defaults to `load_named_suite(plan.suite)`. `progress`: a tqdm bar (None: only on a
+    terminal). Ctrl-C raises `EvaluationInterrupted` once the finished lines are safely written.
+    """
+    if workers < 1:
+        raise EvaluationError(f"workers must be >= 1, got {workers}")
+    scenarios = load_named_suite(plan.suite) if scenarios is None else scenarios
+    plan.check(scenarios)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise EvaluationError(f"--out {out_dir} exists and is not a folder")
+    wanted = plan.episodes()
+    with EpisodeLog(out_dir / EPISODES_FILE) as log:
+        _check_settings(log.records, plan.env, log.path)
+        done: dict[tuple, dict[str, Any]] = {}
+        for record in log.records:
+            done.setdefault(record_key(record), record)
+        todo = [ep for ep in wanted if ep.key not in done]
+        skipped = len(wanted) - len(todo)
+        tasks = [_Task(ep, scenarios[ep.map].first(ep.agents), plan.env) for ep in todo]
+        isr = [done[ep.key]["ISR"] for ep in wanted if ep.key in done]
+        ran = 0
+        try:
+            with _sigterm_as_interrupt(), _Pool(tasks, workers) as pool, \
+                    _progress_bar(len(wanted), skipped, progress) as bar:
+                if isr:
+                    bar.set_postfix(ISR=f"{np.mean(isr):.3f}")
+                for record in pool.results():
+                    log.append(record)
+                    done[record_key(record)] = record
+                    ran += 1
+                    isr.append(record["ISR"])
+                    bar.update(1)
+                    bar.set_postfix(ISR=f"{np.mean(isr):.3f}")
+        except KeyboardInterrupt:
+            raise EvaluationInterrupted(skipped + ran, len(wanted), log.path) from None
+    records = tuple(done[ep.key] for ep in wanted)
+    return EvalRun(plan=plan, records=records, ran=ran, skipped=skipped, path=log.path)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """Treat SIGTERM like Ctrl-C while episodes run, so workers are stopped and the log is closed cleanly."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def _progress_bar(total: int, initial: int, enabled: bool | None) -> Iterator[Any]:
+    from tqdm import tqdm
+
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    bar = tqdm(total=total, initial=initial, desc="episodes", unit="ep", disable=not enabled, dynamic_ncols=True)
+    try:
+        yield bar
+    finally:
+        bar.close()

@@ -1,0 +1,385 @@
+"""Aggregating episode records into the paper's tables: 95% confidence intervals, text, CSV, markdown, PNG.
+
+Per algorithm and agent count over the episodes (one per map):
+- ISR and EL: the mean and Student's t interval (`scipy.stats.t`, n - 1 degrees of freedom), shown
+  as `mean ± half-width`; a single episode has no interval (shown `± n/a`), identical values `± 0.00`.
+- CSR: binary per episode, so the Wilson score interval of the success proportion
+  (`scipy.stats.binomtest(...).proportion_ci(method="wilson")`); it is asymmetric and stays inside
+  [0, 1], so it is shown as `mean [low, high]` rather than a `±` that would cross 0 or 1.
+- Decision time: the mean and 95th percentile of the per-step `act` times pooled over the episodes.
+With the paper's numbers (`hybrid.paper_tables`), a paper row follows each agent count; a `*` marks a
+paper value outside our interval.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import textwrap
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from hybrid.paper_tables import PAPER_DECISION_SECONDS_16, PaperCell, PaperTable
+
+CONFIDENCE = 0.95
+METRICS = ("ISR", "CSR", "EL")
+
+
+# --- confidence intervals -----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Interval:
+    """A mean with a confidence interval [low, high] (NaN bounds when there is too little data)."""
+
+    mean: float
+    low: float
+    high: float
+
+    @property
+    def half(self) -> float:
+        """Half the interval's width (the `±` of a symmetric interval)."""
+        return (self.high - self.low) / 2
+
+    def contains(self, value: float, tol: float = 1e-9) -> bool:
+        return not math.isnan(self.low) and self.low - tol <= value <= self.high + tol
+
+
+def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> Interval:
+    """The mean of `values` and Student's t confidence interval (n-1 degrees of freedom)."""
+    from scipy import stats
+
+    x = np.asarray(values, dtype=float)
+    if x.size == 0:
+        raise ValueError("t_interval needs at least one value")
+    mean = float(x.mean())
+    if x.size == 1:
+        return Interval(mean, math.nan, math.nan)
+    sem = float(stats.sem(x))
+    if sem == 0.0:
+        return Interval(mean, mean, mean)
+    half = float(stats.t.ppf((1 + confidence) / 2, x.size - 1)) * sem
+    return Interval(mean, mean - half, mean + half)
+
+
+def wilson_interval(successes: int, n: int, confidence: float = CONFIDENCE) -> Interval:
+    """The success proportion `successes / n` and its Wilson score interval."""
+    from scipy import stats
+
+    if n < 1 or not 0 <= successes <= n:
+        raise ValueError(f"wilson_interval needs 0 <= successes <= n and n >= 1, got {successes} of {n}")
+    ci = stats.binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return Interval(successes / n, float(ci.low), float(ci.high))
+
+
+# --- aggregation --------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class CellSummary:
+    """One algorithm at one agent count, over its episodes."""
+
+    algo: str
+    agents: int
+    episodes: int
+    ISR: Interval
+    CSR: Interval
+    EL: Interval
+    makespan: float  # means over episodes
+    SoC: float
+    steps: float
+    decision_mean: float  # seconds per step, pooled over every step of every episode
+    decision_p95: float
+    decision_max: float
+    wall_time: float  # seconds, summed over episodes
+
+    def metric(self, name: str) -> Interval:
+        return getattr(self, name)
+
+
+def summarize_cell(algo: str, agents: int, records: Sequence[Mapping[str, Any]]) -> CellSummary:
+    """Aggregate the records of one (algorithm, agent count)."""
+    if not records:
+        raise ValueError(f"no episodes for {algo!r} with {agents} agents")
+    csr = [float(r["CSR"]) for r in records]
+    if any(v not in (0.0, 1.0) for v in csr):
+        raise ValueError(f"{algo!r}, {agents} agents: CSR must be 0 or 1 per episode")
+    times = np.concatenate([np.asarray(r["decision_time"]["per_step"], dtype=float) for r in records])
+    return CellSummary(
+        algo=algo, agents=agents, episodes=len(records),
+        ISR=t_interval([r["ISR"] for r in records]),
+        CSR=wilson_interval(int(sum(csr)), len(csr)),
+        EL=t_interval([r["EL"] for r in records]),
+        makespan=float(np.mean([r["makespan"] for r in records])),
+        SoC=float(np.mean([r["SoC"] for r in records])),
+        steps=float(np.mean([r["steps"] for r in records])),
+        decision_mean=float(times.mean()) if times.size else 0.0,
+        decision_p95=float(np.percentile(times, 95)) if times.size else 0.0,
+        decision_max=float(times.max()) if times.size else 0.0,
+        wall_time=float(sum(r["wall_time"] for r in records)),
+    )
+
+
+@dataclass(frozen=True)
+class Report:
+    """The tables of one evaluation: cells by (algo, agents), in the given algorithm and agent order."""
+
+    suite: str
+    algos: tuple[str, ...]
+    agents: tuple[int, ...]
+    cells: Mapping[tuple[str, int], CellSummary]
+    maps: int
+    seed: int
+    env: Mapping[str, Any]
+    paper: PaperTable | None = None
+    command: str | None = field(default=None, compare=False)
+
+    def cell(self, algo: str, agents: int) -> CellSummary | None:
+        return self.cells.get((algo, agents))
+
+    def paper_cell(self, algo: str, agents: int) -> PaperCell | None:
+        """The paper's numbers for `algo` (only an exact paper algorithm name, no overrides)."""
+        return self.paper.get(algo, agents) if self.paper is not None else None
+
+
+def build_report(records: Iterable[Mapping[str, Any]], *, suite: str | None = None, maps: int | None = None,
+                 seed: int = 0, paper: PaperTable | None = None, command: str | None = None) -> Report:
+    """Group `records` by (algo, agents) and summarize; algorithms in first-seen order, agent counts sorted."""
+    records = list(records)
+    if not records:
+        raise ValueError("no episode records to report")
+    groups: dict[tuple[str, int], list[Mapping[str, Any]]] = {}
+    algos: list[str] = []
+    for r in records:
+        if r["algo"] not in algos:
+            algos.append(r["algo"])
+        groups.setdefault((r["algo"], int(r["agents"])), []).append(r)
+    agents = tuple(sorted({k for _, k in groups}))
+    cells = {key: summarize_cell(key[0], key[1], rs) for key, rs in groups.items()}
+    env = {k: records[0].get(k) for k in ("collision", "on_target", "max_steps")}
+    return Report(suite=suite or records[0]["suite"], algos=tuple(algos), agents=agents, cells=cells,
+                  maps=maps if maps is not None else len({r["map"] for r in records}), seed=seed, env=env,
+                  paper=paper, command=command)
+
+
+# --- formatting ---------------------------------------------------------------------------------
+
+def _num(x: float, digits: int = 2) -> str:
+    return "n/a" if math.isnan(x) else f"{x:.{digits}f}"
+
+
+def format_interval(metric: str, iv: Interval) -> str:
+    """`mean ± half` for ISR and EL, `mean [low, high]` for CSR (Wilson)."""
+    if metric == "CSR":
+        return f"{_num(iv.mean)} [{_num(iv.low)}, {_num(iv.high)}]"
+    return f"{_num(iv.mean)} ± {_num(iv.half)}"
+
+
+def format_paper_value(metric: str, value: float, ours: Interval | None) -> str:
+    """The paper's number as printed, `*` when it lies outside our interval."""
+    outside = ours is not None and not math.isnan(ours.low) and not ours.contains(value)
+    return f"{float(value)!r}{'*' if outside else ''}"  # repr: the shortest text, as the paper prints it (1.0, 18.8)
+
+
+def format_seconds(seconds: float) -> str:
+    """A duration with a unit that keeps 3 significant figures readable: 850 µs, 12.3 ms, 4.20 s."""
+    if seconds < 1e-3:
+        return f"{seconds * 1e6:.0f} µs"
+    if seconds < 1.0:
+        return f"{seconds * 1e3:.3g} ms"
+    return f"{seconds:.3g} s"
+
+
+def _metric_rows(report: Report) -> tuple[list[str], list[list[str]]]:
+    """Header and body of the paper-layout table, one cell list per row (paper rows after ours)."""
+    header = ["Agents"] + [m for _ in report.algos for m in METRICS]
+    body = []
+    for k in report.agents:
+        row = [str(k)]
+        for algo in report.algos:
+            cell = report.cell(algo, k)
+            row += [format_interval(m, cell.metric(m)) if cell else "" for m in METRICS]
+        body.append(row)
+        if report.paper is not None and any(report.paper_cell(a, k) for a in report.algos):
+            prow = [f"{k} paper"]
+            for algo in report.algos:
+                pc, cell = report.paper_cell(algo, k), report.cell(algo, k)
+                prow += [format_paper_value(m, getattr(pc, m), cell.metric(m) if cell else None) if pc else ""
+                         for m in METRICS]
+            body.append(prow)
+    return header, body
+
+
+def _legend(report: Report) -> str:
+    env = report.env
+    text = (f"{report.suite}, {report.maps} maps, seed {report.seed} ({env.get('collision')}, "
+            f"on_target={env.get('on_target')}, {env.get('max_steps')} steps). Mean ± 95% CI half-width "
+            "(ISR, EL: Student t); CSR: mean [95% Wilson interval]. EL: mean arrival step, max steps if not arrived.")
+    if report.paper is not None:
+        text += (f" 'paper' rows: Table {report.paper.number} of the paper ({report.paper.caption.strip()}); "
+                 "* = outside our interval.")
+    return text
+
+
+def format_table(report: Report) -> str:
+    """The paper-layout table as aligned text: rows = agent counts, column groups = algorithms."""
+    header, body = _metric_rows(report)
+    width = [max(len(r[j]) for r in [header] + body) for j in range(len(header))]
+    groups = []
+    for g, algo in enumerate(report.algos):
+        span = sum(width[1 + 3 * g:4 + 3 * g]) + 2 * 2
+        if len(algo) > span:  # a long label (an ablation spec) widens its group's last column
+            width[3 + 3 * g] += len(algo) - span
+            span = len(algo)
+        groups.append(algo.center(span))
+    sep = " | "
+    lines = [" " * width[0] + sep + sep.join(groups)]
+
+    def line(cells: list[str]) -> str:
+        parts = [cells[0].ljust(width[0])]
+        for g in range(len(report.algos)):
+            parts.append("  ".join(cells[j].rjust(width[j]) for j in range(1 + 3 * g, 4 + 3 * g)))
+        return sep.join(parts)
+
+    lines.append(line(header))
+    lines.append("-" * len(lines[-1]))
+    lines += [line(r) for r in body]
+    return "\n".join(lines) + "\n" + textwrap.fill(_legend(report), width=max(100, len(lines[-1]))) + "\n"
+
+
+def _timing_rows(report: Report) -> tuple[list[str], list[list[str]]]:
+    header = ["Agents"] + list(report.algos)
+    body = []
+    for k in report.agents:
+        row = [str(k)]
+        for algo in report.algos:
+            cell = report.cell(algo, k)
+            row.append(f"{format_seconds(cell.decision_mean)} / {format_seconds(cell.decision_p95)}" if cell else "")
+        body.append(row)
+    return header, body
+
+
+def _paper_timing_note(report: Report) -> str | None:
+    if report.paper is None:
+        return None
+    known = [f"{a} {PAPER_DECISION_SECONDS_16[a]:g} s" for a in report.algos if a in PAPER_DECISION_SECONDS_16]
+    return ("paper, 16 agents, mean over both suites: " + ", ".join(known)) if known else None
+
+
+def format_timing_table(report: Report) -> str:
+    """Decision time per step (mean / 95th percentile of `act`) by agent count and algorithm."""
+    header, body = _timing_rows(report)
+    width = [max(len(r[j]) for r in [header] + body) for j in range(len(header))]
+    lines = ["Decision time per step, mean / p95:"]
+    for row in [header] + body:
+        lines.append(row[0].ljust(width[0]) + " | " + " | ".join(c.rjust(w) for c, w in zip(row[1:], width[1:])))
+    note = _paper_timing_note(report)
+    if note:
+        lines.append(note)
+    return "\n".join(lines) + "\n"
+
+
+CSV_COLUMNS = ("suite", "algo", "agents", "episodes",
+               "ISR_mean", "ISR_low", "ISR_high", "ISR_half",
+               "CSR_mean", "CSR_low", "CSR_high",
+               "EL_mean", "EL_low", "EL_high", "EL_half",
+               "makespan_mean", "SoC_mean", "steps_mean",
+               "decision_mean_s", "decision_p95_s", "decision_max_s", "wall_time_s",
+               "paper_ISR", "paper_CSR", "paper_EL")
+TIMING_COLUMNS = ("decision_mean_s", "decision_p95_s", "decision_max_s", "wall_time_s")
+
+
+def to_csv(report: Report) -> str:
+    """One row per (algorithm, agent count): every interval bound, means, timings, the paper's numbers."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    for algo in report.algos:
+        for k in report.agents:
+            c = report.cell(algo, k)
+            if c is None:
+                continue
+            pc = report.paper_cell(algo, k)
+            writer.writerow([
+                report.suite, algo, k, c.episodes,
+                c.ISR.mean, c.ISR.low, c.ISR.high, c.ISR.half,
+                c.CSR.mean, c.CSR.low, c.CSR.high,
+                c.EL.mean, c.EL.low, c.EL.high, c.EL.half,
+                c.makespan, c.SoC, c.steps,
+                c.decision_mean, c.decision_p95, c.decision_max, c.wall_time,
+                *((pc.ISR, pc.CSR, pc.EL) if pc else ("", "", "")),
+            ])
+    return out.getvalue()
+
+
+def _md_table(header: list[str], body: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---:" if j else ":---" for j in range(len(header))) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in body]
+    return "\n".join(lines) + "\n"
+
+
+def to_markdown(report: Report) -> str:
+    """The results page: the command, the paper-layout table, the decision-time table."""
+    header, body = _metric_rows(report)
+    header = [header[0]] + [f"{algo} {m}" for algo in report.algos for m in METRICS]
+    parts = [f"# Evaluation: {report.suite}\n"]
+    if report.command:
+        parts.append(f"Made with:\n\n```\n{report.command}\n```\n")
+    parts.append(_legend(report) + "\n")
+    parts.append(_md_table(header, body))
+    theader, tbody = _timing_rows(report)
+    parts.append("\nDecision time per step (mean / 95th percentile of `act`):\n")
+    parts.append(_md_table(theader, tbody))
+    note = _paper_timing_note(report)
+    if note:
+        parts.append(f"\n{note[0].upper()}{note[1:]}.\n")
+    return "\n".join(parts)
+
+
+def plot(report: Report, path: str | Path) -> Path:
+    """ISR, CSR and EL against agent count, one line per algorithm with 95% CI error bars (PNG)."""
+    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: no global backend, nothing left open
+
+    path = Path(path)
+    fig = Figure(figsize=(13, 4), layout="constrained")
+    axes = fig.subplots(1, 3)
+    colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, algo in enumerate(report.algos):
+        colour = colours[i % len(colours)]
+        ks = [k for k in report.agents if report.cell(algo, k)]
+        for ax, metric in zip(axes, METRICS):
+            ivs = [report.cell(algo, k).metric(metric) for k in ks]
+            mean = np.array([iv.mean for iv in ivs])
+            err = np.nan_to_num(np.array([[iv.mean - iv.low for iv in ivs], [iv.high - iv.mean for iv in ivs]]))
+            ax.errorbar(ks, mean, yerr=err, marker="o", capsize=3, color=colour, label=algo)
+            pks = [k for k in ks if report.paper_cell(algo, k)]
+            if pks:
+                ax.plot(pks, [getattr(report.paper_cell(algo, k), metric) for k in pks], linestyle="--",
+                        marker="s", markerfacecolor="none", color=colour, label=f"{algo} (paper)")
+    for ax, metric in zip(axes, METRICS):
+        ax.set_xlabel("agents")
+        ax.set_ylabel(metric)
+        ax.set_xticks(list(report.agents))
+        ax.grid(alpha=0.3)
+        if metric in ("ISR", "CSR"):
+            ax.set_ylim(-0.03, 1.03)
+        else:
+            ax.set_ylim(0, (report.env.get("max_steps") or 64) * 1.03)
+    axes[0].legend(fontsize="small")
+    fig.suptitle(f"{report.suite}: {report.maps} maps, mean and 95% CI")
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def write_report(report: Report, out_dir: str | Path) -> dict[str, Path]:
+    """Write results.csv, results.md and results.png into `out_dir`; returns their paths."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {"csv": out_dir / "results.csv", "markdown": out_dir / "results.md", "png": out_dir / "results.png"}
+    paths["csv"].write_text(to_csv(report))
+    paths["markdown"].write_text(to_markdown(report))
+    plot(report, paths["png"])
+    return paths

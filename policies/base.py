@@ -1,0 +1,97 @@
+"""What every tree-free policy shares: the `Policy` protocol, its error, and episode bookkeeping.
+
+A policy maps the env's current state to one joint action. It reads only `env.world` (the static
+arrays) and `env.get_state()` (a copy of the mutable state), never an env's private fields, so it
+also works on the simulation envs a planner drives with `set_state`.
+
+Policies are seeded (`Policy(seed=0)`) and draw every random number from an `envs.random`
+SplitMix64 generator; `reset()` re-seeds it, so an episode's actions depend only on the seed and on
+what the env does, not on which episodes came before (parallel evaluation gives the same numbers).
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from envs.state import EnvState, World
+
+
+class PolicyError(ValueError):
+    """A policy was built with bad arguments or asked to act on something that is not an env."""
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """A per-step action chooser with no search tree."""
+
+    def act(self, env: Any) -> np.ndarray:
+        """(n,) int64 joint action in 0..4 for the env's current state; inactive agents get 0 (wait)."""
+        ...
+
+    def reset(self) -> None:
+        """Forget per-episode memory and re-seed; called between episodes (also done automatically)."""
+        ...
+
+
+def check_seed(seed: object) -> int:
+    """`seed` as a non-negative int, or a `PolicyError` saying what was given."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or int(seed) < 0:
+        raise PolicyError(f"seed must be a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
+def read_env(env: Any) -> tuple[World, EnvState]:
+    """The env's `World` and a copy of its state, the only two things a policy may look at."""
+    world = getattr(env, "world", None)
+    get_state = getattr(env, "get_state", None)
+    if not isinstance(world, World) or not callable(get_state):
+        raise PolicyError(f"act(env) needs an env with .world and .get_state() (an envs.MAPFEnv; for a "
+                          f"MAPFParallelEnv pass its .env), got {type(env).__name__}")
+    return world, get_state()
+
+
+class Continuity(enum.IntEnum):
+    """How the state a policy is asked about relates to the one it saw last."""
+
+    NEW_EPISODE = 0  # step 0, another scenario, or nothing seen yet: memory must be cleared
+    SAME_STEP = 1  # the same step again (asked twice): keep memory, do not advance it
+    NEXT_STEP = 2  # one step later: the ordinary case
+    JUMP = 3  # any other step (a planner restored an unrelated snapshot): history is broken
+
+
+class EpisodeTracker:
+    """Notices new episodes and broken histories from the world and the state's step counter.
+
+    A scenario counts as changed when the free cells or the goals differ; another `World` object
+    with the same map and goals (a planner's simulation env) is the same scenario.
+    """
+
+    def __init__(self) -> None:
+        self._world: World | None = None
+        self._step = -1
+
+    def clear(self) -> None:
+        """Forget what was seen; the next `observe` reports a new episode."""
+        self._world = None
+        self._step = -1
+
+    def observe(self, world: World, step: int) -> Continuity:
+        """Record `(world, step)` and say how it follows the previous observation."""
+        same_world = self._world is not None and (world is self._world or _same_scenario(world, self._world))
+        previous = self._step
+        self._world, self._step = world, int(step)
+        if not same_world or step == 0:
+            return Continuity.NEW_EPISODE
+        if step == previous:
+            return Continuity.SAME_STEP
+        if step == previous + 1:
+            return Continuity.NEXT_STEP
+        return Continuity.JUMP
+
+
+def _same_scenario(a: World, b: World) -> bool:
+    return (a.free.shape == b.free.shape and a.goals.shape == b.goals.shape
+            and np.array_equal(a.free, b.free) and np.array_equal(a.goals, b.goals))

@@ -1,0 +1,292 @@
+"""The `mapf-hybrid` command line: help, one-line usage errors (exit 2), eval end to end with resume, workers,
+the paper columns, render, suites, algos, and Ctrl-C (exit 130, then resume)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_evaluate import GreedyPolicy, tiny_suite  # noqa: E402
+
+from hybrid import agents, cli, evaluate, report  # noqa: E402
+
+PYTHON = sys.executable
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def tiny():
+    evaluate.register_suite("tiny", tiny_suite)
+    with agents.registered("greedy", GreedyPolicy):
+        yield
+    evaluate.unregister_suite("tiny")
+
+
+def run_cli(capsys, *argv) -> tuple[int, str, str]:
+    code = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def eval_args(out: Path, *extra) -> list:
+    return ["eval", "--suite", "tiny", "--agents", 2, 4, "--algos", "greedy", "random", "--maps", 3,
+            "--out", out, "--no-progress", *extra]
+
+
+def main_table(stdout: str) -> str:
+    """The printed paper-layout table, without the decision-time part (timings differ run to run)."""
+    return stdout.split("Decision time per step")[0]
+
+
+def csv_without_timings(path: Path) -> list[dict]:
+    return [{k: v for k, v in row.items() if k not in report.TIMING_COLUMNS}
+            for row in csv.DictReader(io.StringIO(path.read_text()))]
+
+
+# --- help ---------------------------------------------------------------------------------------
+
+def test_top_level_help(capsys):
+    code, out, _ = run_cli(capsys, "--help")
+    assert code == 0
+    for name in ("eval", "render", "suites", "algos"):
+        assert name in out
+    assert set(cli.COMMANDS) >= {"eval", "render", "suites", "algos"}
+
+
+@pytest.mark.parametrize("command", list(cli.COMMANDS))
+def test_every_flag_is_explained(capsys, command):
+    code, out, _ = run_cli(capsys, command, "--help")
+    assert code == 0
+    sub = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for action in sub.choices[command]._actions:
+        assert action.help, f"{command} {action.option_strings} has no help"
+        for flag in action.option_strings:
+            assert flag in out
+
+
+def test_eval_help_documents_seed_formula_and_overrides(capsys):
+    _, out, _ = run_cli(capsys, "eval", "--help")
+    flat = " ".join(out.split())
+    assert "seed*1000000 + m*1000 + k" in flat
+    assert "NAME:key=value" in flat and "episodes.jsonl" in flat
+
+
+def test_no_command_is_a_usage_error(capsys):
+    code, _, err = run_cli(capsys)
+    assert code == 2 and "COMMAND" in err
+
+
+def test_python_dash_m_and_console_script():
+    done = subprocess.run([PYTHON, "-m", "hybrid", "--help"], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert done.returncode == 0 and "eval" in done.stdout
+    script = Path(PYTHON).with_name("mapf-hybrid")
+    if script.exists():
+        done = subprocess.run([str(script), "--version"], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0 and done.stdout.startswith("mapf-hybrid ")
+
+
+# --- usage errors -------------------------------------------------------------------------------
+
+COOP = ["eval", "--suite", "cooperative-16x16", "--no-progress"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["eval", "--suite", "nope", "--algos", "random"], "unknown suite 'nope'; known suites: cooperative-16x16"),
+    (COOP + ["--algos", "nope"], "unknown algorithm 'nope'; valid: random, astar, pibt"),
+    (COOP + ["--algos", "random", "--agents", "4", "17"], "agent count 17 is out of range: suite "
+                                                          "'cooperative-16x16' has 16 agents per map"),
+    (COOP + ["--algos", "random", "--maps", "101"], "maps must be in 1..100"),
+    (COOP + ["--algos", "random", "--maps", "0"], "argument --maps: must be >= 1, got 0"),
+    (COOP + ["--algos", "random", "--workers", "0"], "--workers must be >= 1, got 0"),
+    (COOP + ["--algos", "random", "--agents", "x"], "argument --agents: not an integer: 'x'"),
+    (COOP + ["--algos", "random", "--bogus"], "unrecognized arguments: --bogus"),
+    (COOP + ["--algos", "random", "--collision", "bump"], "argument --collision: invalid choice: 'bump'"),
+    (COOP + ["--algos", "random:bogus=1"], "cannot build 'random:bogus=1'"),
+    (COOP + ["--algos", "random:bogus"], "is not key=value"),
+    (["render", "--suite", "cooperative-16x16", "--algo", "random", "--out", "{tmp}/x.mp4"],
+     "--out must end in .gif or .png"),
+    (["render", "--suite", "cooperative-16x16", "--algo", "random", "--map", "100", "--out", "{tmp}/x.gif"],
+     "--map must be in 0..99"),
+    (["render", "--suite", "cooperative-16x16", "--algo", "random", "--agents", "17", "--out", "{tmp}/x.gif"],
+     "--agents 17 is out of range"),
+])
+def test_usage_errors_are_one_line_exit_2(capsys, tmp_path, argv, message):
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    out_dir = tmp_path / "out"
+    if argv[0] == "eval":
+        argv += ["--out", str(out_dir)]
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 2
+    assert message in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not out_dir.exists()
+
+
+def test_missing_required_flag(capsys):
+    code, _, err = run_cli(capsys, "eval", "--suite", "tiny")
+    assert code == 2 and "the following arguments are required: --algos, --out" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+# --- eval end to end ----------------------------------------------------------------------------
+
+def test_eval_end_to_end_resume_and_determinism(capsys, tiny, tmp_path):
+    code, out, err = run_cli(capsys, *eval_args(tmp_path / "a"))
+    assert code == 0, err
+    for name in ("episodes.jsonl", "results.csv", "results.md", "results.png"):
+        assert (tmp_path / "a" / name).exists()
+    assert len((tmp_path / "a" / "episodes.jsonl").read_text().splitlines()) == 12
+    assert "greedy" in out and "random" in out and "Decision time per step" in out
+    assert "paper" not in main_table(out)  # the paper has no table for this suite
+    assert "mapf-hybrid eval --suite tiny" in (tmp_path / "a" / "results.md").read_text()
+
+    code, again, err = run_cli(capsys, *eval_args(tmp_path / "a"))  # resume: nothing left to run
+    assert code == 0 and "resumed: 12 of 12 episodes" in err
+    assert len((tmp_path / "a" / "episodes.jsonl").read_text().splitlines()) == 12
+    assert main_table(again) == main_table(out)
+
+    code, fresh, _ = run_cli(capsys, *eval_args(tmp_path / "b"))  # the same command from scratch
+    assert code == 0 and main_table(fresh) == main_table(out)
+    assert csv_without_timings(tmp_path / "b" / "results.csv") == csv_without_timings(tmp_path / "a" / "results.csv")
+
+
+def test_eval_workers_same_table(capsys, tiny, tmp_path):
+    code, one, _ = run_cli(capsys, *eval_args(tmp_path / "one", "--workers", 1))
+    assert code == 0
+    code, two, _ = run_cli(capsys, *eval_args(tmp_path / "two", "--workers", 2))
+    assert code == 0
+    assert main_table(one) == main_table(two)
+    assert csv_without_timings(tmp_path / "one" / "results.csv") == csv_without_timings(tmp_path / "two" / "results.csv")
+
+
+def test_eval_override_label_is_the_row(capsys, tiny, tmp_path):
+    code, out, err = run_cli(capsys, "eval", "--suite", "tiny", "--agents", 4, "--maps", 2, "--no-progress",
+                             "--algos", "random", "random:avoid_obstacles=false", "--out", tmp_path)
+    assert code == 0, err
+    assert "random:avoid_obstacles=false" in out
+    rows = list(csv.DictReader((tmp_path / "results.csv").open()))
+    assert [r["algo"] for r in rows] == ["random", "random:avoid_obstacles=false"]
+
+
+def test_compare_paper_default_and_flags(capsys, tmp_path):
+    base = ["eval", "--suite", "cooperative-16x16", "--agents", 4, "--algos", "astar", "--maps", 2, "--no-progress"]
+    code, out, _ = run_cli(capsys, *base, "--out", tmp_path / "a")
+    assert code == 0 and "4 paper" in out and "0.84" in out and "Table 1" in out
+    code, out, _ = run_cli(capsys, *base, "--out", tmp_path / "b", "--no-compare-paper")
+    assert code == 0 and "paper" not in main_table(out)
+    code, out, _ = run_cli(capsys, *base, "--out", tmp_path / "c", "--max-steps", 32)  # not the paper's settings
+    assert code == 0 and "paper" not in main_table(out)
+    code, out, _ = run_cli(capsys, *base, "--out", tmp_path / "d", "--max-steps", 32, "--compare-paper")
+    assert code == 0 and "4 paper" in out
+
+
+def test_failed_episode_exits_1(capsys, tiny, tmp_path):
+    from test_evaluate import TeleportingPolicy
+
+    with agents.registered("teleport", TeleportingPolicy):
+        code, _, err = run_cli(capsys, "eval", "--suite", "tiny", "--agents", 4, "--algos", "teleport",
+                               "--maps", 1, "--out", tmp_path, "--no-progress")
+    assert code == 1 and "is invalid" in err and "Traceback" not in err
+
+
+# --- render, suites, algos ----------------------------------------------------------------------
+
+def test_render_gif_and_png(capsys, tiny, tmp_path):
+    code, out, err = run_cli(capsys, "render", "--suite", "tiny", "--map", 2, "--agents", 4, "--algo", "greedy",
+                             "--out", tmp_path / "ep.gif", "--scale", 1)
+    assert code == 0, err
+    steps = int(out.split(" steps;")[0].rsplit(" ", 1)[1])
+    with Image.open(tmp_path / "ep.gif") as gif:
+        assert gif.n_frames == steps + 1 and gif.size == (5 * 16, 5 * 16)
+    code, _, _ = run_cli(capsys, "render", "--suite", "tiny", "--map", 2, "--algo", "greedy",
+                         "--out", tmp_path / "last.png", "--scale", 3)
+    assert code == 0
+    with Image.open(tmp_path / "last.png") as png:
+        assert png.size == (5 * 16 * 3, 5 * 16 * 3)
+
+
+def test_suites_and_algos(capsys, tiny):
+    code, out, _ = run_cli(capsys, "suites")
+    assert code == 0
+    assert "cooperative-16x16: 100 maps, 16x16, 16 agents per map; the paper's Table 1" in out
+    assert "labmaze-15x15: 100 maps, 15x15" in out and "tiny: 3 maps, 5x5, 4 agents per map" in out
+    code, out, _ = run_cli(capsys, "algos")
+    assert code == 0
+    names = [line.split(":")[0] for line in out.splitlines()]
+    assert names[:3] == ["random", "astar", "pibt"] and "subgoal_mamcts" in names and "greedy" in names
+
+
+# --- Ctrl-C -------------------------------------------------------------------------------------
+
+INTERRUPT_SCRIPT = """
+import os, sys, time
+sys.path.insert(0, {tests!r})
+from test_evaluate import GreedyPolicy, tiny_suite
+from hybrid import agents, cli, evaluate
+
+class Slow(GreedyPolicy):
+    def act(self, env):
+        time.sleep(float(os.environ.get("SLOW", "0")))
+        return super().act(env)
+
+evaluate.register_suite("tiny", tiny_suite)
+agents.register("slow", Slow)
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("workers", [1, 2])
+def test_ctrl_c_saves_lines_exits_130_and_resumes(tmp_path, workers):
+    script = tmp_path / "run.py"
+    script.write_text(INTERRUPT_SCRIPT.format(tests=str(Path(__file__).resolve().parent)))
+    out = tmp_path / "out"
+    argv = [PYTHON, str(script), "eval", "--suite", "tiny", "--agents", "2", "4", "--algos", "slow",
+            "--maps", "3", "--out", str(out), "--workers", str(workers), "--no-progress"]
+    log = out / "episodes.jsonl"
+    proc = subprocess.Popen(argv, env={**os.environ, "SLOW": "0.02"}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (log.exists() and log.read_text().count("\n") >= 1):
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "rerun the same command to resume" in err and "Traceback" not in err
+    saved = log.read_text()
+    assert saved.endswith("\n") and 1 <= saved.count("\n") < 6
+
+    done = subprocess.run(argv, env={**os.environ, "SLOW": "0"}, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert f"resumed: {saved.count(chr(10))} of 6 episodes" in done.stderr
+    assert log.read_text().startswith(saved) and log.read_text().count("\n") == 6
+
+
+# --- the docs -----------------------------------------------------------------------------------
+
+DOC = ROOT / "docs" / "evaluation.md"
+
+
+def test_doc_examples_parse_and_every_flag_is_documented():
+    text = DOC.read_text()
+    block = text.split("## Running")[1].split("```")[1]
+    commands = [line.split() for line in block.strip().splitlines()]
+    assert commands and all(c[0] == "mapf-hybrid" for c in commands)
+    parser = cli.build_parser()
+    for argv in commands:
+        parser.parse_args(argv[1:])
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for action in sub.choices["eval"]._actions:
+        for flag in action.option_strings:
+            assert flag in text or flag in ("-h", "--help"), flag
