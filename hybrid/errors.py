@@ -13,3 +13,7 @@ class ConfigError(HybridError, ValueError):
 
 class EvaluatorError(HybridError, ValueError):
     """An injected leaf value or prior returned something of the wrong shape or with non-finite values."""
+
+
+class SearchInputError(HybridError, ValueError):
+    """An argument of `hybrid.search` (state, generator, subgoals, agent order, ranking, tree) is malformed."""

@@ -21,6 +21,12 @@ finished (inactive under `on_target="finish"`) are off the grid and block no one
 following moves (into a cell vacated in the same step) and rotations: `collision="soft"` executes them
 all; under `"priority"` and `"random_priority"` a follower moves only if its leader was ordered first
 (random order: half the time), and a rotation does not move at all; the others then wait a step.
+
+The kernel `pibt_step` is shared with the search in `hybrid` (its "pibt" default policy). It runs the
+recursion of priority inheritance on an explicit stack inside one function: a numba call that passes
+arrays costs ~0.2 us in reference counting, which made the recursive version about three times slower.
+It can also plan around agents whose actions are given (`fixed`, the ones the search tree has decided):
+their target cells are claimed first. `reference_pibt_step` is its recursive plain-Python twin.
 """
 
 from __future__ import annotations
@@ -46,6 +52,8 @@ class PIBTScratch(NamedTuple):
     next_cell: np.ndarray  # (n,) int64, the cell each agent picked (row * cols + col), or NOBODY
     candidates: np.ndarray  # (n, 5) int64, an agent's candidate cells, best first
     tie: np.ndarray  # (5,) uint64, random tie-break keys of the candidates being sorted
+    stack: np.ndarray  # (n,) int64, the agents whose pick is under way, the one asked first at the bottom
+    next_k: np.ndarray  # (n,) int64, the index in `candidates` of the next cell each agent on the stack tries
 
 
 def make_pibt_scratch(rows: int, cols: int, num_agents: int) -> PIBTScratch:
@@ -55,110 +63,172 @@ def make_pibt_scratch(rows: int, cols: int, num_agents: int) -> PIBTScratch:
                        occupied_next=np.full(cells, NOBODY, dtype=np.int64),
                        next_cell=np.full(num_agents, NOBODY, dtype=np.int64),
                        candidates=np.zeros((num_agents, NUM_ACTIONS), dtype=np.int64),
-                       tie=np.zeros(NUM_ACTIONS, dtype=np.uint64))
+                       tie=np.zeros(NUM_ACTIONS, dtype=np.uint64),
+                       stack=np.zeros(num_agents, dtype=np.int64),
+                       next_k=np.zeros(num_agents, dtype=np.int64))
 
 
 @njit(cache=True)
-def _sort_candidates(free, dist, positions, agent, rng, scratch):
-    """Write the agent's candidate cells, best first, into scratch.candidates[agent]; return how many."""
+def fill_move_table(free, moves, num_moves):
+    """moves[r, c, :num_moves[r, c]]: the actions from (r, c) that stay on free cells, wait first, in action order."""
     rows, cols = free.shape
-    r0, c0 = positions[agent, 0], positions[agent, 1]
-    cand, tie = scratch.candidates[agent], scratch.tie
-    count = 0
-    for a in range(NUM_ACTIONS):  # wait first, then up, down, left, right: the order of the draws
-        r, c = r0 + MOVES[a, 0], c0 + MOVES[a, 1]
-        if not (0 <= r < rows and 0 <= c < cols) or not free[r, c]:
-            continue
-        key_d = dist[agent, r, c]
-        key_t = random_u64(rng)
-        cell = r * cols + c
-        k = count  # insertion sort on (distance, tie-break)
-        while k > 0:
-            pr, pc = cand[k - 1] // cols, cand[k - 1] % cols
-            if dist[agent, pr, pc] < key_d or (dist[agent, pr, pc] == key_d and tie[k - 1] < key_t):
-                break
-            cand[k] = cand[k - 1]
-            tie[k] = tie[k - 1]
-            k -= 1
-        cand[k] = cell
-        tie[k] = key_t
-        count += 1
-    return count
+    for r in range(rows):
+        for c in range(cols):
+            moves[r, c, 0] = 0
+            k = 1
+            for a in range(1, NUM_ACTIONS):
+                nr, nc = r + MOVES[a, 0], c + MOVES[a, 1]
+                if 0 <= nr < rows and 0 <= nc < cols and free[nr, nc]:
+                    moves[r, c, k] = a
+                    k += 1
+            num_moves[r, c] = k
+
+
+def move_table(free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`pibt_step`'s move table of a grid: moves (rows, cols, 5) int64 and num_moves (rows, cols) int64."""
+    rows, cols = free.shape
+    moves, num_moves = np.zeros((rows, cols, NUM_ACTIONS), np.int64), np.zeros((rows, cols), np.int64)
+    fill_move_table(np.ascontiguousarray(free, dtype=np.bool_), moves, num_moves)
+    return moves, num_moves
 
 
 @njit(cache=True)
-def _pick(free, dist, positions, agent, rng, scratch):
-    """PIBT's vertex assignment for `agent` (recursive through priority inheritance); True if it moved freely."""
-    cols = free.shape[1]
-    here = positions[agent, 0] * cols + positions[agent, 1]
-    now, nxt, picked = scratch.occupied_now, scratch.occupied_next, scratch.next_cell
-    count = _sort_candidates(free, dist, positions, agent, rng, scratch)
-    for k in range(count):
-        cell = scratch.candidates[agent, k]
-        if nxt[cell] != NOBODY:
-            continue  # vertex conflict: claimed already
-        other = now[cell]
-        if other != NOBODY and picked[other] == here:
-            continue  # swap conflict: the occupant moves into our cell
-        picked[agent] = cell
-        nxt[cell] = agent
-        if other != NOBODY and other != agent and picked[other] == NOBODY:
-            if not _pick(free, dist, positions, other, rng, scratch):
-                continue  # the occupant cannot leave (it now stays and holds the cell): backtrack
-        return True
-    picked[agent] = here
-    nxt[here] = agent
-    return False
+def pibt_step(free, dist, moves, num_moves, positions, active, order, fixed, rng, scratch, actions):
+    """One PIBT step for the active agents in priority `order` ((m,) agent indices, highest first): writes
+    the joint action to `actions` (n,) int64, 0 for inactive agents.
 
-
-@njit(cache=True)
-def pibt_step(free, dist, positions, active, order, rng, scratch, next_positions, out):
-    """One PIBT step: fill `next_positions` (n, 2) and the joint action `out` (n,) int64.
-
-    `order` lists the active agents from the highest priority down; inactive agents wait and keep
-    their position. `dist` is (n, rows, cols) BFS distances to each goal.
+    `dist` is (n, rows, cols) BFS distances to each goal, `moves` / `num_moves` the grid's `move_table`,
+    `scratch` a `PIBTScratch`. Agents with `fixed[i]` (active, not in `order`) keep the action already in
+    `actions[i]`: the cell it aims at (their own if that is off the grid or an obstacle) is claimed for
+    them before anyone picks, so PIBT plans the others around them. With no agent fixed this is the
+    plain PIBT step of the module docstring.
     """
     rows, cols = free.shape
     n = positions.shape[0]
     now, nxt, picked = scratch.occupied_now, scratch.occupied_next, scratch.next_cell
+    cand_all, tie, stack, next_k = scratch.candidates, scratch.tie, scratch.stack, scratch.next_k
     for i in range(n):
         picked[i] = NOBODY
         if active[i]:
             now[positions[i, 0] * cols + positions[i, 1]] = i
-    for k in range(order.shape[0]):
-        i = order[k]
-        if picked[i] == NOBODY:
-            _pick(free, dist, positions, i, rng, scratch)
     for i in range(n):
-        out[i] = 0
-        next_positions[i, 0] = positions[i, 0]
-        next_positions[i, 1] = positions[i, 1]
+        if active[i] and fixed[i]:
+            r, c = positions[i, 0] + MOVES[actions[i], 0], positions[i, 1] + MOVES[actions[i], 1]
+            if not (0 <= r < rows and 0 <= c < cols and free[r, c]):
+                r, c = positions[i, 0], positions[i, 1]
+            picked[i] = r * cols + c
+            nxt[r * cols + c] = i
+    for q in range(order.shape[0]):
+        root = order[q]
+        if picked[root] != NOBODY:
+            continue
+        # depth-first vertex assignment; frame = (agent on stack, next candidate index in next_k[agent])
+        top = 0
+        stack[0] = root
+        fresh = True  # the agent on top was just pushed: sort its candidates first
+        child_result = -1  # -1: no child returned; 0: child failed; 1: child succeeded
+        while top >= 0:
+            agent = stack[top]
+            r0, c0 = positions[agent, 0], positions[agent, 1]
+            here = r0 * cols + c0
+            if fresh:  # candidates: own cell and free neighbours, one draw each, sorted on (distance, draw)
+                for j in range(num_moves[r0, c0]):
+                    a = moves[r0, c0, j]
+                    r, c = r0 + MOVES[a, 0], c0 + MOVES[a, 1]
+                    key_d = dist[agent, r, c]
+                    key_t = random_u64(rng)
+                    k = j  # insertion sort
+                    while k > 0:
+                        prev = cand_all[agent, k - 1]
+                        prev_d = dist[agent, prev // cols, prev % cols]
+                        if prev_d < key_d or (prev_d == key_d and tie[k - 1] < key_t):
+                            break
+                        cand_all[agent, k] = prev
+                        tie[k] = tie[k - 1]
+                        k -= 1
+                    cand_all[agent, k] = r * cols + c
+                    tie[k] = key_t
+                next_k[agent] = 0
+                fresh = False
+            if child_result == 1:  # the occupant it displaced could move: so does this agent
+                top -= 1
+                continue
+            if child_result == 0:  # the occupant could not move: backtrack to the next candidate
+                next_k[agent] += 1
+                child_result = -1
+            count = num_moves[r0, c0]
+            pushed = False
+            done = False
+            while next_k[agent] < count:
+                cell = cand_all[agent, next_k[agent]]
+                if nxt[cell] != NOBODY:  # vertex conflict: claimed already
+                    next_k[agent] += 1
+                    continue
+                other = now[cell]
+                if other != NOBODY and picked[other] == here:  # swap conflict: the occupant moves into our cell
+                    next_k[agent] += 1
+                    continue
+                picked[agent] = cell
+                nxt[cell] = agent
+                if other != NOBODY and other != agent and picked[other] == NOBODY:  # priority inheritance
+                    top += 1
+                    stack[top] = other
+                    fresh = True
+                    pushed = True
+                    break
+                done = True
+                break
+            if pushed:
+                continue
+            if done:
+                child_result = 1
+            else:  # no valid candidate: it stays
+                picked[agent] = here
+                nxt[here] = agent
+                child_result = 0
+            top -= 1
+    for i in range(n):
         if not active[i]:
+            actions[i] = 0
             continue
         now[positions[i, 0] * cols + positions[i, 1]] = NOBODY
         nxt[picked[i]] = NOBODY
-        r, c = picked[i] // cols, picked[i] % cols
-        next_positions[i, 0] = r
-        next_positions[i, 1] = c
-        for a in range(1, NUM_ACTIONS):
-            if positions[i, 0] + MOVES[a, 0] == r and positions[i, 1] + MOVES[a, 1] == c:
-                out[i] = a
+        if fixed[i]:
+            continue
+        dr = picked[i] // cols - positions[i, 0]
+        dc = picked[i] % cols - positions[i, 1]
+        actions[i] = 1 if dr == -1 else 2 if dr == 1 else 3 if dc == -1 else 4 if dc == 1 else 0
 
 
 def reference_pibt_step(free: np.ndarray, dist: np.ndarray, positions: np.ndarray, active: np.ndarray,
-                        order: np.ndarray, rng: list[int]) -> tuple[np.ndarray, np.ndarray]:
-    """Plain-Python twin of `pibt_step` over tuples and dicts; returns (next_positions, actions)."""
+                        order: np.ndarray, rng: list[int], fixed: dict[int, int] | None = None) -> np.ndarray:
+    """Plain-Python twin of `pibt_step` (recursive, over tuples and dicts); returns the joint action (n,).
+
+    `fixed` maps the agents PIBT plans around to their actions (returned as given).
+    """
+    fixed = {} if fixed is None else fixed
     rows, cols = free.shape
-    here = [tuple(p) for p in positions.tolist()]
+    steps = [tuple(m) for m in MOVES.tolist()]
+    here = [tuple(p) for p in np.asarray(positions).tolist()]
     occupied_now = {here[i]: i for i in range(len(here)) if active[i]}
     occupied_next: dict[tuple[int, int], int] = {}
     picked: dict[int, tuple[int, int]] = {}
 
+    def target(i: int, a: int) -> tuple[tuple[int, int], bool]:
+        cell = (here[i][0] + steps[a][0], here[i][1] + steps[a][1])
+        return cell, 0 <= cell[0] < rows and 0 <= cell[1] < cols and bool(free[cell])
+
+    for i, a in fixed.items():
+        if active[i]:
+            cell, ok = target(i, a)
+            picked[i] = cell if ok else here[i]
+            occupied_next[picked[i]] = i
+
     def candidates(i: int) -> list[tuple[int, int]]:
         keyed = []
-        for dr, dc in MOVES.tolist():
-            cell = (here[i][0] + dr, here[i][1] + dc)
-            if 0 <= cell[0] < rows and 0 <= cell[1] < cols and free[cell]:
+        for a in range(len(steps)):
+            cell, ok = target(i, a)
+            if ok:
                 keyed.append((int(dist[i][cell]), py_random_u64(rng), cell))
         return [cell for _, _, cell in sorted(keyed)]
 
@@ -178,16 +248,13 @@ def reference_pibt_step(free: np.ndarray, dist: np.ndarray, positions: np.ndarra
         occupied_next[here[i]] = i
         return False
 
-    for i in order.tolist():
+    for i in np.asarray(order).tolist():
         if i not in picked:
             pick(i)
-    moves = [tuple(m) for m in MOVES.tolist()]
-    next_positions = np.array(positions, dtype=np.int64, copy=True)
     actions = np.zeros(len(here), dtype=np.int64)
     for i, cell in picked.items():
-        next_positions[i] = cell
-        actions[i] = moves.index((cell[0] - here[i][0], cell[1] - here[i][1]))
-    return next_positions, actions
+        actions[i] = fixed[i] if i in fixed else steps.index((cell[0] - here[i][0], cell[1] - here[i][1]))
+    return actions
 
 
 def priority_order(priorities: np.ndarray, active: np.ndarray) -> np.ndarray:
@@ -207,6 +274,9 @@ class PIBTPolicy:
         self._tracker = EpisodeTracker()
         self._scratch: PIBTScratch | None = None
         self._dist: np.ndarray | None = None  # (n, rows, cols) BFS distances of the current scenario
+        self._moves: np.ndarray | None = None  # (rows, cols, 5) and (rows, cols): the map's `move_table`
+        self._num_moves: np.ndarray | None = None
+        self._unfixed: np.ndarray | None = None  # (n,) bool, all False: no agent's action is given
         self.reset()
 
     def reset(self) -> None:
@@ -226,9 +296,8 @@ class PIBTPolicy:
         priorities = (state.step - self._last_on_goal) + self._tie
         order = priority_order(priorities, state.active)
         out = np.zeros(n, dtype=np.int64)
-        next_positions = np.empty((n, 2), dtype=np.int64)
-        pibt_step(world.free, self._dist, state.positions, state.active, order, self._rng, self._scratch,
-                  next_positions, out)
+        pibt_step(world.free, self._dist, self._moves, self._num_moves, state.positions, state.active, order,
+                  self._unfixed, self._rng, self._scratch, out)
         return out
 
     def _start_episode(self, world) -> None:
@@ -236,6 +305,8 @@ class PIBTPolicy:
         n = world.num_agents
         rows, cols = world.free.shape
         self._dist = goal_distances(world.free, world.goals)
+        self._moves, self._num_moves = move_table(world.free)
+        self._unfixed = np.zeros(n, dtype=np.bool_)
         if self._scratch is None or self._scratch.next_cell.shape[0] != n or \
                 self._scratch.occupied_now.shape[0] != rows * cols:
             self._scratch = make_pibt_scratch(rows, cols, n)

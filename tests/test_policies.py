@@ -19,7 +19,7 @@ from envs.validate import validate_episode
 from policies.astar import (NO_PATH, astar_actions, astar_search, make_astar_scratch, reference_astar,
                             reference_astar_actions, stuck_agents)
 from policies.distances import reference_distance_tables
-from policies.pibt import make_pibt_scratch, pibt_step, priority_order, reference_pibt_step
+from policies.pibt import make_pibt_scratch, move_table, pibt_step, priority_order, reference_pibt_step
 from policies.random_policy import random_actions, reference_random_actions
 from tests.conftest import random_scenario
 
@@ -161,31 +161,37 @@ def test_stuck_rule():
     assert not stuck_agents(active, now, None).any()
 
 
-@PROPERTY
-@given(situations(max_side=6, max_agents=10), st.data())
-def test_pibt_step_agrees_with_reference_and_is_conflict_free(situation, data):
+@settings(max_examples=300, deadline=None)
+@given(situations(max_side=7, max_agents=10), st.booleans(), st.data())
+def test_pibt_step_agrees_with_reference_and_is_conflict_free(situation, plan_around, data):
+    """The kernel moves and draws as its twin, and the agents it plans have no vertex or swap conflict. With
+    `plan_around`, some agents' actions are given (the search tree's): they keep them, and the others are
+    planned around the cells they aim at (one boxed in by them stays, as any agent with no free candidate)."""
     free, starts, goals, active, seed = situation
     n = len(starts)
     dist = reference_distance_tables(free, goals)
+    fixed = np.zeros(n, dtype=bool)
+    if plan_around:
+        fixed = np.array(data.draw(st.lists(st.booleans(), min_size=n, max_size=n)), dtype=bool)
+    out = np.array(data.draw(st.lists(st.integers(0, 4), min_size=n, max_size=n)), dtype=np.int64)
+    given_actions = {int(i): int(out[i]) for i in np.flatnonzero(active & fixed)}
     priorities = np.array(data.draw(st.permutations(range(n))), dtype=np.float64)
-    order = priority_order(priorities, active)
+    order = priority_order(priorities, active & ~fixed)
     rng = new_rng(seed)
     py = [int(rng[0])]
+    expected = reference_pibt_step(free, dist, starts, active, order, py, given_actions)
     scratch = make_pibt_scratch(*free.shape, n)
-    nxt, out = np.empty((n, 2), dtype=np.int64), np.empty(n, dtype=np.int64)
-    pibt_step(free, dist, starts, active, order, rng, scratch, nxt, out)
-    ref_next, ref_out = reference_pibt_step(free, dist, starts, active, order, py)
-    assert nxt.tolist() == ref_next.tolist() and out.tolist() == ref_out.tolist()
+    pibt_step(free, dist, *move_table(free), starts, active, order, fixed, rng, scratch, out)
+    assert out.tolist() == expected.tolist()
     assert int(rng[0]) == py[0]
     assert np.all(scratch.occupied_now == -1) and np.all(scratch.occupied_next == -1)
-    assert np.array_equal(nxt, starts + MOVES[out]), "actions match the proposed cells"
     assert np.all(out[~active] == 0)
-    moving = np.flatnonzero(active)
-    cells = {tuple(nxt[i]) for i in moving}
-    assert len(cells) == len(moving), "vertex conflict"
-    for i in moving:
+    nxt = starts + MOVES[out]
+    planned = np.flatnonzero(active & ~fixed)  # every active agent when none is fixed
+    assert len({tuple(nxt[i]) for i in planned}) == len(planned), "vertex conflict"
+    for i in planned:
         assert free[tuple(nxt[i])]
-        for j in moving:
+        for j in planned:
             if i != j and tuple(nxt[i]) == tuple(starts[j]) and tuple(nxt[j]) == tuple(starts[i]):
                 raise AssertionError(f"agents {i} and {j} swap")
 
@@ -196,7 +202,7 @@ def test_pibt_top_agent_takes_its_best_cell():
     goals = np.array([[1, 2], [1, 0]], dtype=np.int64)  # agent 0 wants agent 1's cell, agent 1 wants 0's
     dist = reference_distance_tables(free, goals)
     for seed in range(10):
-        nxt, _ = reference_pibt_step(free, dist, starts, np.ones(2, dtype=bool), np.array([0, 1]), [seed])
+        nxt = starts + MOVES[reference_pibt_step(free, dist, starts, np.ones(2, dtype=bool), np.array([0, 1]), [seed])]
         assert nxt[0].tolist() == [1, 2], "priority inheritance pushes agent 1 aside"
         assert nxt[1].tolist() in ([0, 2], [2, 2])
 

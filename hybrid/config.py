@@ -1,0 +1,142 @@
+"""Search settings as one frozen dataclass, and the named presets (the paper's three and ours).
+
+A preset is a `SearchConfig` with some fields bound (the mctx way: one search, arguments bound);
+`hybrid.make_planner(name, **overrides)` replaces fields by name, so an ablation is a list of
+override sets. Every field is validated here, at the edge, with a `ConfigError` naming the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any, Callable, Mapping
+
+from envs.state import World
+from hybrid.errors import ConfigError
+from hybrid.ordering import ORDERS
+from hybrid.rollouts import POLICIES
+from hybrid.sim import Params
+from hybrid.tree import TREE_KINDS
+
+EXPAND_ORDERS = ("random", "heuristic")
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """Everything that decides how one planner searches. Defaults: the paper's settings, MAMCTS tree."""
+
+    tree: str = "agents"  # "agents": MAMCTS agent levels; "joint": Joint MCTS (joint actions as edges)
+    iterations: int = 1000  # selection-expansion iterations per decision (also the tree's node budget)
+    time_budget: float | None = None  # seconds per decision (anytime: stop early once spent); None: no limit
+    seed: int = 0  # the search's generator (collision outcomes and policy draws in simulation)
+    c_p: float = 1.0  # exploration coefficient C_p of UCT (of PUCT with a prior)
+    gamma: float = 0.9  # discount per joint step
+    r_target: float = 1.0  # reward for an agent reaching its goal (divided by n, eq. 2)
+    r_subgoal: float = 0.0  # reward for an agent reaching its subgoal (divided by n); 0 turns subgoals off
+    rollout_depth: int | None = None  # joint steps simulated by the default policies; None: to the episode's end
+    rollout_policy: str = "random"  # default policy of the simulation: "random" | "astar_subgoal" | "pibt"
+    fill_policy: str = "random"  # the same choice, for the actions the tree did not decide (MAMCTS: levels below
+    #                              the leaf or the final chain, and followers; Joint MCTS: new joint actions)
+    epsilon: float = 0.2  # A*-subgoal policy: probability of a random valid action instead of a shortest move
+    normalize_values: bool = False  # min-max normalise values in the selection score (MuZero)
+    reuse_tree: bool = False  # keep the subtree of the chosen joint action for the next decision
+    agent_order: str = "index"  # MAMCTS level order: "index" (the paper) | "conflicts" (most conflicted first)
+    tree_agents: int | None = None  # MAMCTS: levels for only the first this many agents of the order; the
+    #                                 others follow the fill policy at every step; None: every active agent
+    widening_alpha: float = 0.0  # progressive widening: ceil(widening_k * visits**alpha) children; 0: off
+    widening_k: float = 1.0
+    expand_order: str = "random"  # MAMCTS: which untried action a node expands first: "random" | "heuristic"
+    value_fn: Callable | None = None  # Python leaf value (hybrid.parts.ValueFn); None: compiled rollout return
+    prior_fn: Callable | None = None  # Python prior (hybrid.parts.PriorFn); None: uniform (UCT)
+
+    def __post_init__(self) -> None:
+        _choice("tree", self.tree, tuple(TREE_KINDS))
+        _choice("rollout_policy", self.rollout_policy, tuple(POLICIES))
+        _choice("fill_policy", self.fill_policy, tuple(POLICIES))
+        _choice("agent_order", self.agent_order, ORDERS)
+        _choice("expand_order", self.expand_order, EXPAND_ORDERS)
+        _integer("iterations", self.iterations, 1)
+        _integer("seed", self.seed, 0)
+        if self.rollout_depth is not None:
+            _integer("rollout_depth", self.rollout_depth, 1)
+        if self.tree_agents is not None:
+            _integer("tree_agents", self.tree_agents, 1)
+        if self.time_budget is not None:
+            _number("time_budget", self.time_budget, 0.0, math.inf, low_open=True)
+        _number("c_p", self.c_p, 0.0, math.inf)
+        _number("gamma", self.gamma, 0.0, 1.0)
+        _number("r_target", self.r_target, -math.inf, math.inf)
+        _number("r_subgoal", self.r_subgoal, -math.inf, math.inf)
+        _number("epsilon", self.epsilon, 0.0, 1.0)
+        _number("widening_alpha", self.widening_alpha, 0.0, 1.0)
+        _number("widening_k", self.widening_k, 0.0, math.inf, low_open=True)
+        for name in ("normalize_values", "reuse_tree"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        for name in ("value_fn", "prior_fn"):
+            fn = getattr(self, name)
+            if fn is not None and not callable(fn):
+                raise ConfigError(f"{name} must be None or a callable taking a hybrid.LeafBatch, got {fn!r}")
+
+    def replace(self, **overrides: Any) -> "SearchConfig":
+        """A copy with some fields replaced; unknown names raise a ConfigError listing the valid ones."""
+        unknown = sorted(set(overrides) - set(FIELD_NAMES))
+        if unknown:
+            raise ConfigError(f"unknown planner option(s) {unknown}; valid options: {list(FIELD_NAMES)}")
+        return dataclasses.replace(self, **overrides)
+
+    def params(self, world: World) -> Params:
+        """The kernel's scalar settings for this config in `world`."""
+        depth = world.max_episode_steps if self.rollout_depth is None else self.rollout_depth
+        return Params(c_p=float(self.c_p), gamma=float(self.gamma), r_target=float(self.r_target),
+                      r_subgoal=float(self.r_subgoal), rollout_depth=int(depth),
+                      rollout_policy=POLICIES[self.rollout_policy], fill_policy=POLICIES[self.fill_policy],
+                      epsilon=float(self.epsilon), normalize=bool(self.normalize_values),
+                      widen_k=float(self.widening_k), widen_alpha=float(self.widening_alpha),
+                      expand_heuristic=self.expand_order == "heuristic", use_prior=self.prior_fn is not None,
+                      collision=int(world.collision), on_target=int(world.on_target),
+                      max_steps=int(world.max_episode_steps), num_agents=int(world.num_agents))
+
+
+FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SearchConfig))
+
+
+def _choice(name: str, value: object, options: tuple[str, ...]) -> None:
+    if value not in options:
+        raise ConfigError(f"{name} must be one of {list(options)}, got {value!r}")
+
+
+def _integer(name: str, value: object, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+        raise ConfigError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+def _number(name: str, value: object, low: float, high: float, low_open: bool = False) -> None:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise ConfigError(f"{name} must be a finite number, got {value!r}")
+    if value < low or value > high or (low_open and value == low):
+        bound = f"{'>' if low_open else '>='} {low}" + ("" if high == math.inf else f" and <= {high}")
+        raise ConfigError(f"{name} must be {bound}, got {value!r}")
+
+
+# The paper's three planners as it states them, and ours (see docs/planners.md for every reading).
+PAPER = SearchConfig()
+PRESETS: Mapping[str, SearchConfig] = MappingProxyType({
+    "joint_mcts": PAPER.replace(tree="joint"),
+    "mamcts": PAPER.replace(tree="agents"),
+    "subgoal_mamcts": PAPER.replace(tree="agents", r_subgoal=0.1, rollout_depth=10),
+    "subgoal_mamcts_plus": PAPER.replace(tree="agents", r_subgoal=0.1, rollout_depth=10, rollout_policy="pibt",
+                                         fill_policy="pibt", normalize_values=True, agent_order="conflicts",
+                                         tree_agents=4),
+})
+
+
+def preset(name: str) -> SearchConfig:
+    """The preset `name`, or a ConfigError listing the presets."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ConfigError(f"unknown planner {name!r}; presets: {list(PRESETS)}") from None

@@ -1,0 +1,125 @@
+"""The injected parts that may live outside compiled code: a leaf value and a prior over actions.
+
+The compiled defaults (rollout-return value with a compiled default policy, uniform prior = UCT)
+need nothing from here. A Python evaluator (a torch network, later) is any callable taking a
+`LeafBatch` of B joint states (all agents of a state in one call) and returning
+
+- a `ValueFn`: (B,) finite floats, the value of each state (what the discounted return from it
+  would be under the search's reward);
+- a `PriorFn`: (B, n, 5) non-negative floats, a distribution over each agent's actions (the search
+  zeroes moves into obstacles and renormalises).
+
+The search then runs select + expand (compiled), calls the evaluator, and backs up (compiled); it
+currently asks for one state per call (B = 1), so batching across iterations can come later
+without changing the signature.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from typing import TYPE_CHECKING
+
+from envs.state import World
+from hybrid.errors import EvaluatorError
+
+if TYPE_CHECKING:
+    from hybrid.config import SearchConfig
+
+
+@dataclass(frozen=True, eq=False)
+class LeafBatch:
+    """B simulated joint states for an evaluator, with the world they live in."""
+
+    world: World  # the env's static arrays and rule codes
+    dist: np.ndarray  # (n, rows, cols) int64 BFS distances to each agent's goal
+    positions: np.ndarray  # (B, n, 2) int64
+    active: np.ndarray  # (B, n) bool
+    subgoals: np.ndarray  # (B, n, 2) int64, the subgoal tracker's state
+    step: np.ndarray  # (B,) int64, episode step of each state
+    rng: np.ndarray  # (1,) uint64, the search's generator: draw from it to stay reproducible
+    budget: np.ndarray  # (B,) int64, joint steps the compiled rollout-return value would simulate from here
+
+    @property
+    def size(self) -> int:
+        return self.positions.shape[0]
+
+
+class ValueFn(Protocol):
+    def __call__(self, batch: LeafBatch) -> np.ndarray:
+        """(B,) values of the batch's states."""
+
+
+class PriorFn(Protocol):
+    def __call__(self, batch: LeafBatch) -> np.ndarray:
+        """(B, n, 5) action distributions of every agent in each of the batch's states."""
+
+
+def checked_values(values: object, size: int) -> np.ndarray:
+    """The value evaluator's output as (size,) float64, or an EvaluatorError saying what is wrong."""
+    try:
+        arr = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise EvaluatorError(f"value_fn must return {size} numbers, got {type(values).__name__}") from None
+    if arr.shape != (size,):
+        raise EvaluatorError(f"value_fn must return {size} values (one per state), got shape {np.shape(values)}")
+    if not np.all(np.isfinite(arr)):
+        raise EvaluatorError(f"value_fn returned non-finite values: {arr}")
+    return arr
+
+
+def checked_priors(priors: object, size: int, num_agents: int) -> np.ndarray:
+    """The prior evaluator's output as (size, n, 5) float64, or an EvaluatorError saying what is wrong."""
+    try:
+        arr = np.asarray(priors, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise EvaluatorError(f"prior_fn must return an array of numbers, got {type(priors).__name__}") from None
+    if arr.shape != (size, num_agents, 5):
+        raise EvaluatorError(f"prior_fn must return shape ({size}, {num_agents}, 5), got {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise EvaluatorError("prior_fn must return finite, non-negative numbers")
+    return arr
+
+
+def masked_prior(prior: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """`prior` (..., 5) with invalid actions zeroed and rows renormalised (uniform over valid if all zero)."""
+    out = np.where(valid, prior, 0.0)
+    total = out.sum(axis=-1, keepdims=True)
+    uniform = valid / valid.sum(axis=-1, keepdims=True)
+    return np.where(total > 0, out / np.where(total > 0, total, 1.0), uniform)
+
+
+class RolloutValue:
+    """The compiled rollout-return leaf value behind the `ValueFn` protocol.
+
+    What the search computes itself when `value_fn` is None, as a Python evaluator: an example of the
+    protocol, and the check (tests/test_mcts.py) that the split loop builds the same tree as the
+    all-compiled one. It draws from `batch.rng`, so the search's draws stay in order. The "pibt"
+    policy uses `pibt_ranking` (agent index order if None) as its priority order.
+    """
+
+    def __init__(self, config: "SearchConfig", pibt_ranking: np.ndarray | None = None):
+        self.config = config
+        self.pibt_ranking = pibt_ranking
+
+    def __call__(self, batch: LeafBatch) -> np.ndarray:
+        from envs.core import make_workspace
+        from hybrid.rollouts import POLICIES, make_policy_scratch, rollout_value
+        from hybrid.sim import make_sim_world, sim_state
+
+        world = batch.world
+        n, (rows, cols) = world.num_agents, world.free.shape
+        sim_world = make_sim_world(world.free, world.goals, batch.dist)
+        params = self.config.params(world)
+        ws, ps = make_workspace(rows, cols, n), make_policy_scratch(rows, cols, n, self.pibt_ranking)
+        scratch = sim_state(np.zeros((n, 2)), np.zeros(n), np.zeros((n, 2)), 0)
+        actions, arrived, hit, counters = np.zeros(n, np.int64), np.zeros(n, np.bool_), np.zeros(n, np.bool_), np.zeros(2, np.int64)
+        out = np.zeros(batch.size)
+        for b in range(batch.size):
+            start = sim_state(batch.positions[b], batch.active[b], batch.subgoals[b], int(batch.step[b]))
+            out[b] = rollout_value(POLICIES[self.config.rollout_policy], sim_world, params, start, int(batch.budget[b]),
+                                   batch.rng, ws, ps, scratch, actions, arrived, hit, counters)
+        return out

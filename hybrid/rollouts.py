@@ -1,0 +1,194 @@
+"""The default policies the search simulates with, and the rollout-return leaf value.
+
+A policy is picked by an integer code (`POLICIES`), not passed as a numba function: one compiled
+search loop then serves every policy (`cache=True` keeps working, and there is no specialisation
+per function object), and a new compiled policy is one more branch in `policy_actions` and
+`rollout_return`. Policies that
+are not compiled (a torch network) plug in as the leaf value or the prior instead (`hybrid.parts`).
+
+- "random": a uniform choice among the actions that do not run into an obstacle or off the grid
+  (waiting included), as the tree offers them.
+- "astar_subgoal": with probability 1 - epsilon a move that decreases the agent's BFS distance to
+  its goal (other agents ignored; ties broken uniformly at random; wait when on the goal), otherwise
+  a "random" action.
+- "pibt": one step of PIBT (`policies.pibt.pibt_step`, the kernel of `policies.PIBTPolicy`: priority
+  inheritance with backtracking, so the proposed moves have no vertex or swap conflict) for all
+  active agents in a priority order fixed for the search (`PolicyScratch.ranking`; the planner draws
+  one per episode, as `policies.PIBTPolicy` does); the listed agents take their PIBT moves. Active
+  agents that are not listed (the ones the tree has decided) keep their actions and PIBT plans the
+  listed ones around them. Its draws
+  are PIBT's (one 64-bit draw per candidate cell of every agent that picks). About twice the cost of
+  the others.
+
+Random draws, in order, per agent: "random" draws one integer when more than one action is valid;
+"astar_subgoal" draws one float, then one integer among the candidates when there are several.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from envs.core import step_agents
+from envs.random import random_below, random_unit
+from hybrid.sim import copy_state
+from policies.pibt import PIBTScratch, make_pibt_scratch, pibt_step
+from policies.subgoals import update_subgoals
+
+RANDOM, ASTAR_SUBGOAL, PIBT = 0, 1, 2
+POLICIES = {"random": RANDOM, "astar_subgoal": ASTAR_SUBGOAL, "pibt": PIBT}
+
+
+@njit(cache=True)
+def random_action(world, r, c, rng):
+    """A uniform action among the valid ones from (r, c) (one-off use; the loops below inline this)."""
+    count = world.num_moves[r, c]
+    if count == 1:
+        return 0
+    return world.moves[r, c, random_below(rng, count)]
+
+
+@njit(cache=True)
+def astar_action(world, agent, r, c, epsilon, rng):
+    """A move down the agent's goal distance table w.p. 1 - epsilon (random among equals; wait on the goal),
+    else `random_action` (one-off use; the loops below inline this)."""
+    if random_unit(rng) < epsilon:
+        return random_action(world, r, c, rng)
+    count = world.num_closer[agent, r, c]
+    if count == 0:
+        return 0
+    if count == 1:
+        return world.closer[agent, r, c, 0]
+    return world.closer[agent, r, c, random_below(rng, count)]
+
+
+class PolicyScratch(NamedTuple):
+    """Working arrays of the policies (only "pibt" needs any)."""
+
+    pibt: PIBTScratch  # policies.pibt's arrays
+    ranking: np.ndarray  # (n,) int64, every agent from PIBT's highest priority down (fixed for a search)
+    order: np.ndarray  # (n,) int64, the active agents of `ranking`
+    plan: np.ndarray  # (n,) int64, PIBT's joint action
+    fixed: np.ndarray  # (n,) bool, agents PIBT plans around (their actions are given)
+
+
+def make_policy_scratch(rows: int, cols: int, num_agents: int, ranking: np.ndarray | None = None) -> PolicyScratch:
+    """Policy arrays; `ranking` is PIBT's priority order of all agents (agent index order if None)."""
+    n = num_agents
+    ranking = np.arange(n, dtype=np.int64) if ranking is None else np.ascontiguousarray(ranking, dtype=np.int64)
+    return PolicyScratch(make_pibt_scratch(rows, cols, n), ranking, np.zeros(n, np.int64), np.zeros(n, np.int64),
+                         np.zeros(n, np.bool_))
+
+
+# The loops below spell the policies out instead of calling `random_action` / `astar_action` per agent: a
+# numba call that passes arrays costs ~10 ns per array in reference counting (even with inline="always"),
+# which would triple the cost of a simulated step. The tests check they agree with the one-off functions.
+
+@njit(cache=True, inline="always")
+def policy_actions(code, world, positions, active, agents, start, stop, extra, epsilon, rng, ps, actions):
+    """actions[i] for i in agents[start:stop] and then in extra: policy `code`'s action if agent i is active,
+    else 0 (wait). "pibt" plans one PIBT step for all active agents in the priority order `ps.ranking`
+    and hands out the listed agents' moves (no plan, and no draw, when no agent is listed)."""
+    first = stop - start
+    total = first + extra.shape[0]
+    if total == 0:
+        return
+    if code == PIBT:  # the active agents not listed keep their actions and are planned around
+        for i in range(active.shape[0]):
+            ps.fixed[i] = True
+            ps.plan[i] = actions[i]
+        for t in range(total):
+            ps.fixed[agents[start + t] if t < first else extra[t - first]] = False
+        m = 0
+        for k in range(ps.ranking.shape[0]):
+            i = ps.ranking[k]
+            if active[i] and not ps.fixed[i]:
+                ps.order[m] = i
+                m += 1
+        pibt_step(world.free, world.dist, world.moves, world.num_moves, positions, active, ps.order[:m], ps.fixed,
+                  rng, ps.pibt, ps.plan)
+        for t in range(total):
+            i = agents[start + t] if t < first else extra[t - first]
+            actions[i] = ps.plan[i] if active[i] else 0
+        return
+    for t in range(total):
+        i = agents[start + t] if t < first else extra[t - first]
+        if not active[i]:
+            actions[i] = 0
+            continue
+        r, c = positions[i, 0], positions[i, 1]
+        if code == ASTAR_SUBGOAL and random_unit(rng) >= epsilon:
+            count = world.num_closer[i, r, c]
+            if count == 0:
+                actions[i] = 0
+            elif count == 1:
+                actions[i] = world.closer[i, r, c, 0]
+            else:
+                actions[i] = world.closer[i, r, c, random_below(rng, count)]
+        else:
+            count = world.num_moves[r, c]
+            actions[i] = 0 if count == 1 else world.moves[r, c, random_below(rng, count)]
+
+
+@njit(cache=True, inline="always")
+def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, hit, counters):
+    """Discounted return sum_j gamma^j r_j of at most `steps` joint steps of policy `code` from `state`
+    (advanced in place), stopping early when every agent has finished or the episode's last step is done.
+    The step is `hybrid.sim.simulate_step` spelled out (see the note above)."""
+    value = 0.0
+    discount = 1.0
+    positions, active, subgoals = state.positions, state.active, state.subgoals
+    n = active.shape[0]
+    last = min(steps, p.max_steps - state.step[0])
+    done = 0
+    while done < last:
+        m = 0
+        if code == PIBT:
+            for k in range(n):
+                if active[ps.ranking[k]]:
+                    ps.order[m] = ps.ranking[k]
+                    m += 1
+            if m == 0:
+                break
+            pibt_step(world.free, world.dist, world.moves, world.num_moves, positions, active, ps.order[:m],
+                      world.unfixed, rng, ps.pibt, actions)
+        else:  # policy_actions for every agent, spelled out once more: this loop is the hottest of all
+            for i in range(n):
+                if not active[i]:
+                    actions[i] = 0
+                    continue
+                m += 1
+                r, c = positions[i, 0], positions[i, 1]
+                if code == ASTAR_SUBGOAL and random_unit(rng) >= p.epsilon:
+                    count = world.num_closer[i, r, c]
+                    if count == 0:
+                        actions[i] = 0
+                    elif count == 1:
+                        actions[i] = world.closer[i, r, c, 0]
+                    else:
+                        actions[i] = world.closer[i, r, c, random_below(rng, count)]
+                else:
+                    count = world.num_moves[r, c]
+                    actions[i] = 0 if count == 1 else world.moves[r, c, random_below(rng, count)]
+            if m == 0:
+                break
+        arrivals = step_agents(world.free, world.goals, positions, active, actions, p.collision, p.on_target,
+                               rng, ws, arrived)
+        hits = 0
+        if p.r_subgoal != 0.0:
+            hits = update_subgoals(world.subgoal_cells, world.goals, positions, active, subgoals, hit)
+        done += 1
+        value += discount * (p.r_target * arrivals + p.r_subgoal * hits) / p.num_agents
+        discount *= p.gamma
+    state.step[0] += done
+    counters[0] += done
+    return value
+
+
+@njit(cache=True)
+def rollout_value(code, world, p, start, steps, rng, ws, ps, scratch_state, actions, arrived, hit, counters):
+    """`rollout_return` from a copy of `start` (left unchanged): what a Python evaluator can call."""
+    copy_state(start, scratch_state)
+    return rollout_return(code, world, p, scratch_state, steps, rng, ws, ps, actions, arrived, hit, counters)

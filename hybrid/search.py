@@ -1,0 +1,185 @@
+"""`search`: the one public MCTS routine. The tree kind, the leaf value and the prior come in as arguments.
+
+With the compiled parts (rollout-return value, uniform prior) the whole loop runs compiled, in
+chunks when a time budget is set. With a Python `value_fn` or `prior_fn` (hybrid.parts) the loop is
+split: select + expand (compiled), the evaluator (Python), backup (compiled).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs.core import make_workspace
+from envs.state import EnvState, World
+from hybrid.config import SearchConfig
+from hybrid.errors import ConfigError, SearchInputError
+from hybrid.kernels import (BACKUP, COMPLETE, EXPANDED, FILLED, ITERATIONS, LEAF, SELECT, SIM_STEPS, STATUS,
+                            agents_decide, agents_iterations, joint_decide, joint_iterations, make_scratch)
+from hybrid.ordering import agent_order
+from hybrid.parts import LeafBatch, checked_priors, checked_values, masked_prior
+from hybrid.sim import SimState, SimWorld, make_sim_world, sim_state
+from hybrid.tree import AGENTS_TREE, JOINT_TREE, ROOT, TREE_KINDS, Tree, make_tree
+from policies.distances import goal_distances
+from policies.subgoals import init_subgoals
+
+CHUNK = 64  # iterations between two looks at the clock when a time budget is set
+
+
+@dataclass(frozen=True, eq=False)
+class SearchResult:
+    """What one decision's search produced and saw."""
+
+    action: np.ndarray  # (n,) int64, the joint action chosen
+    decided: np.ndarray  # (n,) bool, chosen by the tree (False: by the fill policy, or a finished agent)
+    visit_counts: np.ndarray  # (n, 5) int64, visits of each agent's actions at its level of the chosen chain
+    #                           (joint tree: root visits summed per agent action)
+    agents: np.ndarray  # (m,) int64, the agent of each tree level (the active agents, in tree order)
+    tree: Tree  # the search tree's arrays
+    next_root: int  # the node the chosen joint action leads to (for reuse), or NO_NODE
+    iterations: int  # iterations done in this decision
+    sim_steps: int  # simulator joint steps made in this decision (tree walks, fill steps, rollouts)
+    wall_time: float  # seconds spent in `search`
+
+    @property
+    def level_visits(self) -> np.ndarray:
+        """(m, 5) int64: `visit_counts` in tree-level order."""
+        return self.visit_counts[self.agents]
+
+
+def search(world: World, state: EnvState, config: SearchConfig, rng: np.ndarray, *,
+           subgoals: np.ndarray | None = None, agents: np.ndarray | None = None,
+           tree: Tree | None = None, pibt_ranking: np.ndarray | None = None) -> SearchResult:
+    """Search from `state` of `world` and choose a joint action.
+
+    rng: (1,) uint64 SplitMix64 state (envs.random.new_rng), advanced in place; the env's own
+    generator is never used. subgoals: (n, 2) the subgoal tracker's state (computed from the
+    positions if None). agents: the level order of a new agents tree (from `config.agent_order` if
+    None). tree: a tree to continue (e.g. `hybrid.tree.reroot` of the last one) instead of a new one;
+    it needs room for `config.iterations` more nodes. pibt_ranking: the "pibt" policy's priority order
+    of all n agents (agent index order if None). With `config.tree_agents` set, only the first that
+    many agents of the order get tree levels; the others follow the fill policy at every step.
+    """
+    start = time.perf_counter()
+    if not isinstance(config, SearchConfig):
+        raise SearchInputError(f"config must be a hybrid.SearchConfig, got {type(config).__name__}")
+    kind = TREE_KINDS[config.tree]
+    n = world.num_agents
+    _check_inputs(world, state, rng, subgoals, agents, pibt_ranking)
+    dist = goal_distances(world.free, world.goals)
+    sim_world = make_sim_world(world.free, world.goals, dist)
+    if subgoals is None:
+        subgoals = np.zeros((n, 2), dtype=np.int64)
+        init_subgoals(sim_world.subgoal_cells, np.ascontiguousarray(state.positions, dtype=np.int64), subgoals)
+    root = sim_state(state.positions, state.active, subgoals, state.step)
+    if tree is None:
+        if agents is None:
+            agents = (agent_order(config.agent_order, dist, root.positions, root.active) if kind == AGENTS_TREE
+                      else np.flatnonzero(root.active))
+        agents = np.asarray(agents, dtype=np.int64)
+        cap = len(agents) if kind == JOINT_TREE or config.tree_agents is None else config.tree_agents
+        tree = make_tree(kind, config.iterations + 1, n, agents[:cap], with_prior=config.prior_fn is not None,
+                         followers=agents[cap:])
+    elif tree.kind != kind:
+        raise ConfigError(f"the tree passed in is a {'joint' if tree.kind == JOINT_TREE else 'agents'} tree, "
+                          f"the config asks for {config.tree!r}")
+    elif tree.capacity - tree.size < config.iterations:
+        raise ConfigError(f"the tree passed in has room for {tree.capacity - tree.size} nodes, "
+                          f"{config.iterations} iterations need that many")
+    params = config.params(world)
+    scratch = make_scratch(n, tree.capacity, world.free.shape[0], world.free.shape[1], pibt_ranking)
+    ws = make_workspace(world.free.shape[0], world.free.shape[1], n)
+    joint = kind == JOINT_TREE
+    if np.any(root.active):
+        evaluators = config.value_fn is not None or config.prior_fn is not None
+        if config.prior_fn is not None and tree.visits[ROOT] == 0:
+            _set_prior(tree, ROOT, root, config, world, sim_world, rng)
+        deadline = None if config.time_budget is None else start + config.time_budget
+        chunk = 1 if evaluators else CHUNK
+        done = 0
+        while done < config.iterations:
+            count = config.iterations - done if deadline is None else min(chunk, config.iterations - done)
+            if evaluators:
+                _run_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count, joint, config, world)
+            else:
+                iterations = joint_iterations if joint else agents_iterations
+                iterations(tree, sim_world, params, root, scratch, rng, ws, count, SELECT, BACKUP, 0.0)
+            done += count
+            if deadline is not None and time.perf_counter() >= deadline:
+                break
+    action = np.zeros(n, dtype=np.int64)
+    decided = np.zeros(n, dtype=np.bool_)
+    counts = np.zeros((n, 5), dtype=np.int64)
+    if joint:
+        next_root = joint_decide(tree, root, action, decided, counts)
+    else:
+        next_root = agents_decide(tree, sim_world, params, root, rng, scratch.policy, action, decided, counts)
+    return SearchResult(action=action, decided=decided, visit_counts=counts, agents=tree.agents.copy(), tree=tree,
+                        next_root=int(next_root), iterations=int(scratch.counters[ITERATIONS]),
+                        sim_steps=int(scratch.counters[SIM_STEPS]), wall_time=time.perf_counter() - start)
+
+
+def _check_inputs(world: World, state: EnvState, rng, subgoals, agents, ranking) -> None:
+    """SearchInputError naming the argument that does not fit the world's n agents."""
+    n = world.num_agents
+    if not isinstance(state, EnvState) or np.shape(state.positions) != (n, 2) or np.shape(state.active) != (n,):
+        raise SearchInputError(f"state must be an envs.EnvState of {n} agents (env.get_state())")
+    if not isinstance(rng, np.ndarray) or rng.shape != (1,) or rng.dtype != np.uint64:
+        raise SearchInputError("rng must be a (1,) uint64 array from envs.random.new_rng(seed)")
+    if subgoals is not None and np.shape(subgoals) != (n, 2):
+        raise SearchInputError(f"subgoals must have shape ({n}, 2), got {np.shape(subgoals)}")
+    if agents is not None:
+        listed = np.asarray(agents).tolist()
+        if sorted(listed) != np.flatnonzero(state.active).tolist():
+            raise SearchInputError(f"agents must list every active agent once, got {listed}")
+    if ranking is not None and sorted(np.asarray(ranking).tolist()) != list(range(n)):
+        raise SearchInputError(f"pibt_ranking must be a permutation of 0..{n - 1}")
+
+
+def _run_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count, joint, config, world):
+    """The split loop: compiled SELECT, the Python prior, compiled COMPLETE, the value (Python or compiled
+    rollout), compiled BACKUP."""
+    iterations = joint_iterations if joint else agents_iterations
+    for _ in range(count):
+        iterations(tree, sim_world, params, root, scratch, rng, ws, 1, SELECT, SELECT, 0.0)
+        expanded = scratch.info[STATUS] == EXPANDED
+        if expanded and config.prior_fn is not None:
+            _set_prior(tree, int(scratch.info[LEAF]), scratch.state, config, world, sim_world, rng)
+        if config.value_fn is None:
+            iterations(tree, sim_world, params, root, scratch, rng, ws, 1, COMPLETE, BACKUP, 0.0)
+            continue
+        iterations(tree, sim_world, params, root, scratch, rng, ws, 1, COMPLETE, COMPLETE, 0.0)
+        value = 0.0
+        if expanded:
+            batch = _batch(world, sim_world.dist, scratch.state, rng, params.rollout_depth - int(scratch.info[FILLED]))
+            value = float(checked_values(config.value_fn(batch), 1)[0])
+        iterations(tree, sim_world, params, root, scratch, rng, ws, 1, BACKUP, BACKUP, value)
+
+
+def _batch(world: World, dist: np.ndarray, state: SimState, rng: np.ndarray, budget: int = 0) -> LeafBatch:
+    return LeafBatch(world=world, dist=dist, positions=state.positions[None].copy(), active=state.active[None].copy(),
+                     subgoals=state.subgoals[None].copy(), step=state.step.copy(), rng=rng,
+                     budget=np.array([budget], dtype=np.int64))
+
+
+def _valid_mask(sim_world: SimWorld, positions: np.ndarray) -> np.ndarray:
+    """(n, 5) bool: which actions of each agent stay on free cells."""
+    mask = np.zeros((len(positions), 5), dtype=bool)
+    for i, (r, c) in enumerate(positions):
+        mask[i, sim_world.moves[r, c, :sim_world.num_moves[r, c]]] = True
+    return mask
+
+
+def _set_prior(tree: Tree, node: int, state: SimState, config: SearchConfig, world: World, sim_world: SimWorld,
+               rng: np.ndarray) -> None:
+    """Ask `config.prior_fn` for the node's decision state and store the masked priors of its edges."""
+    n = world.num_agents
+    prior = checked_priors(config.prior_fn(_batch(world, sim_world.dist, state, rng)), 1, n)[0]
+    prior = masked_prior(prior, _valid_mask(sim_world, state.positions))
+    if tree.kind == JOINT_TREE:
+        tree.prior[node * n:(node + 1) * n] = prior
+    else:
+        tree.prior[node] = prior[tree.agents[tree.level[node]]]
+

@@ -1,0 +1,146 @@
+"""The simulated world inside the search: arrays the compiled kernels share, and one shaped joint step.
+
+The search never steps an env object: it copies the root's arrays into a `SimState` and advances
+them with `envs.core.step_agents` (the paper's rollback, without pickling), under the env's own
+collision and on-target rules. Collision randomness and policy randomness are drawn from the
+search's own SplitMix64 generator, never from the env's, so the planner cannot peek at the
+env's future random priorities and each pass down the tree samples fresh outcomes (an open-loop
+tree: a node is a sequence of actions, its statistics average over the collision outcomes).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from envs.core import step_agents
+from envs.rules import MOVES
+from policies.pibt import fill_move_table
+from policies.subgoals import cached_subgoal_table, update_subgoals
+
+
+class SimWorld(NamedTuple):
+    """What never changes during a search, with per-cell move tables so the policies need no branching."""
+
+    free: np.ndarray  # (rows, cols) bool
+    goals: np.ndarray  # (n, 2) int64
+    dist: np.ndarray  # (n, rows, cols) int64 BFS distance of every cell to each agent's goal
+    moves: np.ndarray  # (rows, cols, 5) int64, the actions that stay on free cells, wait first, in action order
+    num_moves: np.ndarray  # (rows, cols) int64, how many of `moves` are filled (policies.pibt.fill_move_table)
+    closer: np.ndarray  # (n, rows, cols, 4) int64, agent's moves that decrease its goal distance, in action order
+    num_closer: np.ndarray  # (n, rows, cols) int64, how many of `closer` are filled
+    index: np.ndarray  # (n,) int64, 0..n-1 (the agent list of "every agent")
+    nobody: np.ndarray  # (0,) int64, the empty agent list
+    unfixed: np.ndarray  # (n,) bool, all False (no agent fixed, for policies.pibt.pibt_step)
+    subgoal_cells: np.ndarray  # (n, rows, cols, 2) int64, policies.subgoals.subgoal_table of `dist`
+
+
+@njit(cache=True)
+def _move_tables(free, dist, moves, num_moves, closer, num_closer):
+    rows, cols = free.shape
+    fill_move_table(free, moves, num_moves)
+    for i in range(dist.shape[0]):
+        for r in range(rows):
+            for c in range(cols):
+                k = 0
+                for a in range(1, 5):
+                    nr, nc = r + MOVES[a, 0], c + MOVES[a, 1]
+                    if 0 <= nr < rows and 0 <= nc < cols and dist[i, nr, nc] == dist[i, r, c] - 1:
+                        closer[i, r, c, k] = a
+                        k += 1
+                num_closer[i, r, c] = k
+
+
+_CACHE: dict[int, tuple[np.ndarray, "SimWorld"]] = {}
+_CACHE_LIMIT = 64
+
+
+def make_sim_world(free: np.ndarray, goals: np.ndarray, dist: np.ndarray) -> SimWorld:
+    """A `SimWorld` for `free`, `goals` and their distance tables, with the move and subgoal tables filled in.
+
+    Cached by the identity of `dist` (policies.distances.goal_distances returns one read-only table per
+    map and goals), so a planner pays for the tables once per scenario.
+    """
+    hit = _CACHE.get(id(dist))
+    if hit is not None and hit[0] is dist:
+        return hit[1]
+    rows, cols = free.shape
+    n = len(goals)
+    key = dist
+    dist = np.ascontiguousarray(dist, dtype=np.int64)
+    world = SimWorld(np.ascontiguousarray(free, dtype=np.bool_), np.ascontiguousarray(goals, dtype=np.int64),
+                     dist, np.zeros((rows, cols, 5), np.int64), np.zeros((rows, cols), np.int64),
+                     np.zeros((n, rows, cols, 4), np.int64), np.zeros((n, rows, cols), np.int64),
+                     np.arange(n, dtype=np.int64), np.zeros(0, np.int64), np.zeros(n, np.bool_),
+                     cached_subgoal_table(key))
+    _move_tables(world.free, world.dist, world.moves, world.num_moves, world.closer, world.num_closer)
+    if not key.flags.writeable:
+        if len(_CACHE) >= _CACHE_LIMIT:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[id(key)] = (key, world)
+    return world
+
+
+class SimState(NamedTuple):
+    """A joint state the search simulates from: the env's positions and flags plus the subgoal tracker."""
+
+    positions: np.ndarray  # (n, 2) int64
+    active: np.ndarray  # (n,) bool
+    subgoals: np.ndarray  # (n, 2) int64, each agent's current subgoal (policies.subgoals)
+    step: np.ndarray  # (1,) int64, joint steps taken in the episode
+
+
+class Params(NamedTuple):
+    """Scalar settings of one search, as kernel codes (built from a `SearchConfig` by `hybrid.search`)."""
+
+    c_p: float  # exploration coefficient
+    gamma: float  # discount per joint step
+    r_target: float  # reward for an agent reaching its goal
+    r_subgoal: float  # reward for an agent reaching its subgoal (0: the tracker is not run)
+    rollout_depth: int  # most joint steps simulated by the default policies after the tree (>= 1)
+    rollout_policy: int  # hybrid.rollouts code of the simulation policy
+    fill_policy: int  # hybrid.rollouts code of the policy for actions the tree did not decide
+    epsilon: float  # randomness of the A*-subgoal policy
+    normalize: bool  # min-max normalise node values in the selection score (MuZero)
+    widen_k: float  # progressive widening: a node visited k times may have ceil(widen_k * k**widen_alpha)
+    widen_alpha: float  # children; widen_alpha <= 0 turns widening off (every untried action first)
+    expand_heuristic: bool  # agents tree: expand the untried action nearest the goal first (else random)
+    use_prior: bool  # select by PUCT with the stored priors instead of UCT
+    collision: int  # envs.rules collision code
+    on_target: int  # envs.rules on-target code
+    max_steps: int  # the episode's K_max
+    num_agents: int  # n, the reward's divisor (the paper's eq. 2)
+
+
+def sim_state(positions: np.ndarray, active: np.ndarray, subgoals: np.ndarray, step: int) -> SimState:
+    """A `SimState` owning copies of the given arrays."""
+    return SimState(np.array(positions, dtype=np.int64), np.array(active, dtype=np.bool_),
+                    np.array(subgoals, dtype=np.int64), np.array([step], dtype=np.int64))
+
+
+@njit(cache=True)
+def copy_state(src, dst):
+    """Copy `SimState` src into dst in place (element loops: numba's slice assignment costs ~15x more here)."""
+    for i in range(src.active.shape[0]):
+        dst.positions[i, 0] = src.positions[i, 0]
+        dst.positions[i, 1] = src.positions[i, 1]
+        dst.active[i] = src.active[i]
+        dst.subgoals[i, 0] = src.subgoals[i, 0]
+        dst.subgoals[i, 1] = src.subgoals[i, 1]
+    dst.step[0] = src.step[0]
+
+
+@njit(cache=True)
+def simulate_step(world, p, state, actions, rng, ws, arrived, hit, counters):
+    """Apply `actions` (n,) to `state` in place with the env's rules; returns the paper's shaped reward
+    (1/n) * (r_target * arrivals + r_subgoal * subgoal hits). counters[0] counts simulator steps."""
+    arrivals = step_agents(world.free, world.goals, state.positions, state.active, actions,
+                           p.collision, p.on_target, rng, ws, arrived)
+    hits = 0
+    if p.r_subgoal != 0.0:
+        hits = update_subgoals(world.subgoal_cells, world.goals, state.positions, state.active, state.subgoals, hit)
+    state.step[0] += 1
+    counters[0] += 1
+    return (p.r_target * arrivals + p.r_subgoal * hits) / p.num_agents
