@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from envs.random import random_below
+from envs.random import random_below, shuffle
 from envs.rules import FINISH, MOVES, RANDOM_PRIORITY, SOFT
 
 _CLAIM_SLOTS = 8  # a cell is claimed by at most 4 neighbours moving in plus its own occupant
@@ -73,11 +73,7 @@ def _sequential_moves(free, positions, active, actions, collision, rng, ws):
             order[m] = i
             m += 1
     if collision == RANDOM_PRIORITY:
-        for k in range(m - 1, 0, -1):
-            j = random_below(rng, k + 1)
-            tmp = order[k]
-            order[k] = order[j]
-            order[j] = tmp
+        shuffle(order, m, rng)
     for k in range(m):
         i = order[k]
         r, c = positions[i, 0], positions[i, 1]

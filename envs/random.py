@@ -38,6 +38,16 @@ def random_unit(rng: np.ndarray) -> float:
     return float(random_u64(rng) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
+@njit(cache=True, inline="always")
+def shuffle(values: np.ndarray, count: int, rng: np.ndarray) -> None:
+    """Shuffle `values[:count]` in place, uniformly (Fisher-Yates from the last element down)."""
+    for k in range(count - 1, 0, -1):
+        j = random_below(rng, k + 1)
+        tmp = values[k]
+        values[k] = values[j]
+        values[j] = tmp
+
+
 def py_random_u64(rng: list[int]) -> int:
     """Plain-Python twin of `random_u64`; `rng` is a one-element list of ints."""
     z = (rng[0] + _GOLDEN) & _MASK

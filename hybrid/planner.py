@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.random import new_rng, random_below
+from envs.random import new_rng, shuffle
 from hybrid.config import SearchConfig, preset
 from hybrid.search import SearchResult, search
 from hybrid.tree import AGENTS_TREE, NO_NODE, reroot
@@ -75,11 +75,9 @@ class Planner:
     def __repr__(self) -> str:
         return f"Planner({self.name!r}, {self.config})"
 def _permutation(n: int, rng: np.ndarray) -> np.ndarray:
-    """A uniformly random order of 0..n-1 (Fisher-Yates with the planner's generator)."""
+    """A uniformly random order of 0..n-1 drawn from the planner's generator."""
     order = np.arange(n, dtype=np.int64)
-    for k in range(n - 1, 0, -1):
-        j = random_below(rng, k + 1)
-        order[k], order[j] = order[j], order[k]
+    shuffle(order, n, rng)
     return order
 
 
