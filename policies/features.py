@@ -1,0 +1,95 @@
+"""Per-agent network inputs for a whole joint state at once (numpy only, no torch).
+
+`agent_features(world, state, radius)` gives, for the n agents of a state:
+
+- `obs` (n, 3, 2r+1, 2r+1) float32: the env's own local view (`envs.observation.local_observations`):
+  channel 0 obstacles or off-grid, channel 1 active agents, channel 2 the goal (clipped to the border).
+- `extra` (n, NUM_EXTRA) float32, one row per agent, columns in the order of `EXTRA_NAMES`:
+
+  ===  ===============  =====================================================================
+  col  name             value
+  ===  ===============  =====================================================================
+  0    goal_distance    BFS distance d to the goal as d / (d + 2r + 1), in [0, 1); 1 if unreachable
+  1    goal_drow        goal row minus agent row, clipped to [-r, r], divided by max(r, 1)
+  2    goal_dcol        goal column minus agent column, clipped and scaled the same way
+  3-7  closer_<action>  1 if that action (wait, up, down, left, right) is legal and lowers the BFS
+                        distance to the goal (wait never does)
+  8    on_goal          1 if the agent stands on its goal
+  9    active           1 if the agent is still on the grid (0 after finishing with on_target=finish)
+  ===  ===============  =====================================================================
+
+- `legal` (n, 5) bool: the action's target cell is on the grid and free (wait is always legal).
+  Other agents do not make a move illegal; the collision rule settles those.
+
+The layout is versioned by `FEATURES_VERSION`; a checkpoint records it and is refused when it differs.
+Change the version whenever a column is added, removed, reordered or rescaled.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from envs.observation import local_observations
+from envs.rules import MOVES, NUM_ACTIONS
+from envs.state import EnvState, World
+from policies.distances import UNREACHABLE, goal_distances
+
+FEATURES_VERSION = 1
+OBS_CHANNELS = 3
+EXTRA_NAMES = ("goal_distance", "goal_drow", "goal_dcol", "closer_wait", "closer_up", "closer_down",
+               "closer_left", "closer_right", "on_goal", "active")
+NUM_EXTRA = len(EXTRA_NAMES)
+
+
+def legal_actions(free: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """(n, 5) bool: each action's target cell is on the grid and free; wait is always legal."""
+    rows, cols = free.shape
+    targets = positions[:, None, :] + MOVES[None, :, :]  # (n, 5, 2)
+    inside = (targets[..., 0] >= 0) & (targets[..., 0] < rows) & (targets[..., 1] >= 0) & (targets[..., 1] < cols)
+    r = np.clip(targets[..., 0], 0, rows - 1)
+    c = np.clip(targets[..., 1], 0, cols - 1)
+    legal = inside & free[r, c]
+    legal[:, 0] = True
+    return legal
+
+
+def agent_features(world: World, state: EnvState, radius: int,
+                   dist: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(obs (n, 3, 2r+1, 2r+1) float32, extra (n, NUM_EXTRA) float32, legal (n, 5) bool) for every agent.
+
+    `dist` is the (n, rows, cols) BFS table of `policies.distances.goal_distances`; computed (and cached
+    there) when not given.
+    """
+    radius = int(radius)
+    if radius < 0:
+        raise ValueError(f"radius must be >= 0, got {radius}")
+    free, goals = world.free, world.goals
+    positions = np.asarray(state.positions, dtype=np.int64)
+    active = np.asarray(state.active, dtype=bool)
+    n = len(positions)
+    if dist is None:
+        dist = goal_distances(free, goals)
+    size = 2 * radius + 1
+    obs = np.empty((n, OBS_CHANNELS, size, size), dtype=np.float32)
+    local_observations(free, goals, positions, active, radius, obs)
+
+    rows, cols = free.shape
+    agents = np.arange(n)
+    legal = legal_actions(free, positions)
+    targets = positions[:, None, :] + MOVES[None, :, :]  # (n, 5, 2)
+    r = np.clip(targets[..., 0], 0, rows - 1)
+    c = np.clip(targets[..., 1], 0, cols - 1)
+    here = dist[agents, positions[:, 0], positions[:, 1]]  # (n,)
+    after = dist[agents[:, None], r, c]  # (n, 5)
+    closer = legal & (after < here[:, None])
+
+    extra = np.empty((n, NUM_EXTRA), dtype=np.float32)
+    reachable = here < UNREACHABLE
+    d = here.astype(np.float64)
+    extra[:, 0] = np.where(reachable, d / (d + size), 1.0)
+    offset = np.clip(goals - positions, -radius, radius) / max(radius, 1)
+    extra[:, 1:3] = offset
+    extra[:, 3:8] = closer
+    extra[:, 8] = np.all(positions == goals, axis=1)
+    extra[:, 9] = active
+    return obs, extra, legal

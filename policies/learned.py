@@ -1,0 +1,75 @@
+"""`LearnedPolicy`: a `PolicyValueNet` acting on its own, one forward pass for all agents per step (needs torch)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from envs.state import EnvState, World
+from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed, read_env
+from policies.distances import goal_distances
+from policies.features import agent_features
+from policies.network import PolicyValueNet, load_checkpoint
+
+
+class LearnedPolicy:
+    """Actions from a network: argmax of the masked logits (`greedy`) or a seeded softmax sample.
+
+    Give a `checkpoint` directory or a `net`; with neither, an untrained net initialised from `seed`
+    is used (its actions are still always legal). Inactive agents get 0 (wait).
+    """
+
+    def __init__(self, checkpoint: str | Path | None = None, net: PolicyValueNet | None = None, seed: int = 0,
+                 greedy: bool = True):
+        if checkpoint is not None and net is not None:
+            raise PolicyError("give LearnedPolicy a checkpoint or a net, not both")
+        self.seed = check_seed(seed)
+        if checkpoint is not None:
+            net = load_checkpoint(checkpoint)
+        elif net is None:
+            net = PolicyValueNet(seed=self.seed)
+        if not isinstance(net, PolicyValueNet):
+            raise PolicyError(f"net must be a policies.PolicyValueNet, got {type(net).__name__}")
+        self.net = net.eval()
+        self.greedy = bool(greedy)
+        self._tracker = EpisodeTracker()
+        self.reset()
+
+    @property
+    def obs_radius(self) -> int:
+        return self.net.config.obs_radius
+
+    def reset(self) -> None:
+        self._generator = torch.Generator().manual_seed(self.seed)
+        self._tracker.clear()
+
+    def _forward(self, world: World, state: EnvState) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+        obs, extra, legal = agent_features(world, state, self.obs_radius, goal_distances(world.free, world.goals))
+        with torch.inference_mode():
+            logits, value = self.net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
+        return logits, value, legal
+
+    def act(self, env: Any) -> np.ndarray:
+        world, state = read_env(env)
+        if self._tracker.observe(world, state.step) == Continuity.NEW_EPISODE:
+            self._generator = torch.Generator().manual_seed(self.seed)
+        logits, _, _ = self._forward(world, state)
+        if self.greedy:
+            actions = logits.argmax(dim=1)
+        else:
+            actions = torch.multinomial(torch.softmax(logits, dim=1), 1, generator=self._generator).squeeze(1)
+        out = actions.numpy().astype(np.int64)
+        out[~state.active] = 0
+        return out
+
+    def evaluate(self, world: World, state: EnvState) -> tuple[np.ndarray, float]:
+        """(probs (n, 5) float64 over legal actions, value): the joint value is the mean over active agents
+        (0.0 when none is active)."""
+        logits, value, _ = self._forward(world, state)
+        probs = torch.softmax(logits.double(), dim=1).numpy()
+        active = np.asarray(state.active, dtype=bool)
+        joint = float(value.numpy()[active].mean()) if active.any() else 0.0
+        return probs, joint

@@ -1,0 +1,317 @@
+"""The policy-value network: features vs. a plain-Python twin, shapes and masking, checkpoints, LearnedPolicy."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import envs  # noqa: E402
+import policies  # noqa: E402
+from envs.rules import MOVES, on_target_code  # noqa: E402
+from envs.state import EnvState, World  # noqa: E402
+from envs.validate import validate_episode  # noqa: E402
+from policies.distances import UNREACHABLE, reference_distance_tables  # noqa: E402
+from policies.features import EXTRA_NAMES, FEATURES_VERSION, NUM_EXTRA, agent_features  # noqa: E402
+from policies.network import (CheckpointError, NetConfig, PolicyValueNet, load_checkpoint,  # noqa: E402
+                              save_checkpoint)
+from tests.conftest import random_scenario  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def make_state(scenario: envs.Scenario, seed: int = 0) -> tuple[World, EnvState]:
+    env = envs.MAPFEnv(scenario)
+    env.reset(seed=seed)
+    return env.world, env.get_state()
+
+
+def grid_scenario(rows: int, cols: int, agents: int, seed: int) -> envs.Scenario:
+    return random_scenario(np.random.default_rng(seed), rows, cols, 0.2, agents)
+
+
+# --- features ----------------------------------------------------------------------------------
+
+def reference_extra(free, goals, positions, active, radius):
+    """Plain-Python twin of `agent_features`' extra columns and legal mask."""
+    rows, cols = free.shape
+    dist = reference_distance_tables(free, goals)
+    extra, legal = [], []
+    for i, (r, c) in enumerate(positions.tolist()):
+        here = dist[i, r, c]
+        row_legal, closer = [], []
+        for a in range(5):
+            nr, nc = r + MOVES[a][0], c + MOVES[a][1]
+            ok = a == 0 or (0 <= nr < rows and 0 <= nc < cols and bool(free[nr, nc]))
+            row_legal.append(ok)
+            closer.append(1.0 if ok and dist[i, nr, nc] < here else 0.0)
+        size = 2 * radius + 1
+        d = 1.0 if here >= UNREACHABLE else here / (here + size)
+        clip = lambda v: max(-radius, min(radius, v)) / max(radius, 1)  # noqa: E731
+        extra.append([d, clip(goals[i][0] - r), clip(goals[i][1] - c), *closer,
+                      float(r == goals[i][0] and c == goals[i][1]), float(active[i])])
+        legal.append(row_legal)
+    return np.array(extra, dtype=np.float32), np.array(legal)
+
+
+def test_features_on_a_hand_made_corridor():
+    # row 0: . . # .   agent 0 at (0,0) -> goal (0,1); agent 1 at (1,3) -> goal (0,3); agent 2 walled in
+    # row 1: . . . .   (agent 2 at (2,3), its goal (2,3): on goal)
+    # row 2: # # # .
+    free = np.array([[1, 1, 0, 1], [1, 1, 1, 1], [0, 0, 0, 1]], dtype=bool)
+    goals = np.array([[0, 1], [0, 3], [2, 3]], dtype=np.int64)
+    positions = np.array([[0, 0], [1, 3], [2, 3]], dtype=np.int64)
+    world = World(free, goals, 0, 1, 10)
+    state = EnvState(positions, np.array([True, True, False]), np.full(3, -1), 0, np.zeros(1, np.uint64))
+    obs, extra, legal = agent_features(world, state, radius=1)
+    assert obs.shape == (3, 3, 3, 3) and extra.shape == (3, NUM_EXTRA) and legal.shape == (3, 5)
+    assert legal.tolist() == [[True, False, True, False, True], [True, True, True, True, False],
+                              [True, True, False, False, False]]
+    assert extra[0, 3:8].tolist() == [0, 0, 0, 0, 1]  # only "right" gets closer
+    assert extra[1, 3:8].tolist() == [0, 1, 0, 0, 0]  # only "up"
+    assert extra[2, 3:8].tolist() == [0, 0, 0, 0, 0] and extra[2, 8] == 1 and extra[2, 9] == 0
+    assert extra[0, 0] == pytest.approx(1 / 4)  # d = 1, window 3
+    ref_extra, ref_legal = reference_extra(free, goals, positions, state.active, 1)
+    np.testing.assert_allclose(extra, ref_extra, rtol=1e-6)
+    assert np.array_equal(legal, ref_legal)
+    assert len(EXTRA_NAMES) == NUM_EXTRA
+
+
+def test_features_agree_with_the_reference_on_random_states():
+    rng = np.random.default_rng(11)
+    for k in range(20):
+        sc = random_scenario(rng, int(rng.integers(3, 10)), int(rng.integers(3, 10)), 0.3, int(rng.integers(1, 6)))
+        world, state = make_state(sc, seed=k)
+        radius = int(rng.integers(0, 4))
+        obs, extra, legal = agent_features(world, state, radius)
+        ref_extra, ref_legal = reference_extra(world.free, world.goals, state.positions, state.active, radius)
+        np.testing.assert_allclose(extra, ref_extra, rtol=1e-6)
+        assert np.array_equal(legal, ref_legal)
+        env_obs = np.zeros_like(obs)
+        envs.observation.local_observations(world.free, world.goals, state.positions, state.active, radius, env_obs)
+        assert np.array_equal(obs, env_obs)
+
+
+# --- network shapes and masking ----------------------------------------------------------------
+
+@pytest.mark.parametrize("agents", [1, 4, 16])
+@pytest.mark.parametrize("shape", [(8, 8), (16, 16), (15, 15), (32, 20)])
+def test_output_shapes_and_masking(agents, shape):
+    sc = grid_scenario(*shape, agents, seed=agents * 100 + shape[0])
+    world, state = make_state(sc)
+    net = PolicyValueNet(NetConfig(obs_radius=3), seed=1)
+    obs, extra, legal = agent_features(world, state, 3)
+    with torch.inference_mode():
+        logits, value = net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
+    assert logits.shape == (agents, 5) and value.shape == (agents,)
+    assert torch.all(logits[~torch.from_numpy(legal)] <= -1e8)
+    assert torch.all(logits[torch.from_numpy(legal)] > -1e8)
+    assert legal[np.arange(agents), logits.argmax(1).numpy()].all()
+
+
+def test_masked_logits_never_pick_an_illegal_move():
+    net = PolicyValueNet(NetConfig(obs_radius=2), seed=4)
+    gen = torch.Generator().manual_seed(0)
+    obs = (torch.rand(256, 3, 5, 5, generator=gen) > 0.5).float()
+    extra = torch.randn(256, NUM_EXTRA, generator=gen) * 5
+    legal = torch.rand(256, 5, generator=gen) > 0.6
+    legal[:, 0] = True
+    with torch.inference_mode():
+        logits, _ = net(obs, extra, legal)
+    assert legal[torch.arange(256), logits.argmax(1)].all()
+    assert torch.softmax(logits, 1)[~legal].max() == 0
+
+
+def test_net_is_small_and_seeded_without_touching_the_global_rng():
+    before = torch.random.get_rng_state()
+    a, b, c = PolicyValueNet(seed=3), PolicyValueNet(seed=3), PolicyValueNet(seed=4)
+    assert torch.equal(torch.random.get_rng_state(), before)
+    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+    assert not all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), c.state_dict().values()))
+    assert a.num_parameters() * 4 < 400_000
+
+
+def test_config_round_trips_through_a_dict():
+    config = NetConfig(obs_radius=4, conv_channels=(8, 16), hidden=32)
+    assert NetConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+# --- checkpoints -------------------------------------------------------------------------------
+
+def random_batch(radius, n=6, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    size = 2 * radius + 1
+    legal = torch.rand(n, 5, generator=gen) > 0.4
+    legal[:, 0] = True
+    return (torch.rand(n, 3, size, size, generator=gen) > 0.5).float(), torch.rand(n, NUM_EXTRA, generator=gen), legal
+
+
+def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
+    net = PolicyValueNet(NetConfig(obs_radius=2, hidden=48), seed=9)
+    save_checkpoint(tmp_path / "ck", net, extra_meta={"trained_steps": 0})
+    meta = json.loads((tmp_path / "ck" / "model.json").read_text())
+    assert meta["features_version"] == FEATURES_VERSION and meta["extra"] == {"trained_steps": 0}
+    assert "package_version" in meta
+    loaded = load_checkpoint(tmp_path / "ck")
+    assert loaded.config == net.config
+    batch = random_batch(2)
+    with torch.inference_mode():
+        for x, y in zip(net.eval()(*batch), loaded(*batch)):
+            assert torch.equal(x, y)
+
+
+@pytest.fixture
+def checkpoint(tmp_path):
+    return save_checkpoint(tmp_path / "ck", PolicyValueNet(NetConfig(obs_radius=2), seed=0))
+
+
+def edit_json(path, change):
+    meta = json.loads((path / "model.json").read_text())
+    change(meta)
+    (path / "model.json").write_text(json.dumps(meta))
+
+
+def test_missing_files_are_refused(checkpoint, tmp_path):
+    with pytest.raises(CheckpointError, match="not a directory"):
+        load_checkpoint(tmp_path / "nowhere")
+    (checkpoint / "model.pt").unlink()
+    with pytest.raises(CheckpointError, match="missing model.pt"):
+        load_checkpoint(checkpoint)
+
+
+def test_bad_json_is_refused(checkpoint):
+    (checkpoint / "model.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        load_checkpoint(checkpoint)
+
+
+def test_unknown_and_missing_config_keys_are_named(checkpoint):
+    edit_json(checkpoint, lambda m: (m["config"].pop("hidden"), m["config"].update(width=3)))
+    with pytest.raises(CheckpointError, match=r"unknown keys \['width'\], missing keys \['hidden'\]"):
+        load_checkpoint(checkpoint)
+
+
+def test_other_features_version_is_refused(checkpoint):
+    edit_json(checkpoint, lambda m: m.update(features_version=FEATURES_VERSION + 1))
+    expected = f"features_version is {FEATURES_VERSION + 1}.*version {FEATURES_VERSION}"
+    with pytest.raises(CheckpointError, match=expected):
+        load_checkpoint(checkpoint)
+
+
+def test_shape_mismatch_names_the_key_and_both_shapes(checkpoint):
+    edit_json(checkpoint, lambda m: m["config"].update(hidden=32))
+    with pytest.raises(CheckpointError, match=r"'joint.0.weight' has shape \(64, \d+\).*needs \(32, \d+\)"):
+        load_checkpoint(checkpoint)
+
+
+def test_key_mismatch_is_named(checkpoint):
+    state = torch.load(checkpoint / "model.pt", weights_only=True)
+    state["surplus.weight"] = state.pop("value_head.bias")
+    torch.save(state, checkpoint / "model.pt")
+    expected = r"missing keys \['value_head.bias'\].*unexpected keys \['surplus.weight'\]"
+    with pytest.raises(CheckpointError, match=expected):
+        load_checkpoint(checkpoint)
+
+
+def test_corrupt_weights_are_refused(checkpoint):
+    (checkpoint / "model.pt").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="not a readable torch state_dict"):
+        load_checkpoint(checkpoint)
+
+
+# --- LearnedPolicy -----------------------------------------------------------------------------
+
+def run_episode(scenario, policy, on_target="finish", env_seed=0, max_steps=24):
+    env = envs.MAPFEnv(scenario, on_target=on_target, max_episode_steps=max_steps)
+    env.reset(seed=env_seed)
+    actions, positions, active = [], [], []
+    done = False
+    while not done:
+        before = env.get_state()
+        a = policy.act(env)
+        assert a.shape == (scenario.num_agents,) and a.dtype == np.int64
+        assert np.all(a[~before.active] == 0)
+        targets = before.positions + MOVES[a]
+        rows, cols = scenario.grid.free.shape
+        inside = (targets >= 0).all(1) & (targets[:, 0] < rows) & (targets[:, 1] < cols)
+        assert inside.all() and scenario.grid.free[targets[:, 0], targets[:, 1]].all(), "an illegal move"
+        _, _, terminated, truncated, info = env.step(a)
+        actions.append(a)
+        positions.append(info["positions"])
+        active.append(info["active"])
+        done = terminated or truncated
+    return actions, positions, active
+
+
+@pytest.mark.parametrize("greedy", [True, False])
+@pytest.mark.parametrize("on_target", ["finish", "nothing"])
+def test_learned_policy_episodes_pass_the_validator(greedy, on_target):
+    sc = envs.pogema_scenario(size=12, density=0.3, num_agents=8, seed=2)
+    _, positions, active = run_episode(sc, policies.LearnedPolicy(seed=1, greedy=greedy), on_target)
+    validate_episode(sc.grid.free, sc.goals, sc.starts, positions, active, on_target_code(on_target))
+
+
+def test_learned_policy_is_deterministic_under_a_seed(tmp_path):
+    sc = envs.pogema_scenario(size=12, density=0.3, num_agents=8, seed=3)
+    first = run_episode(sc, policies.LearnedPolicy(seed=5, greedy=False))[0]
+    policy = policies.LearnedPolicy(seed=5, greedy=False)
+    run_episode(sc, policy)  # a previous episode must not change the next one
+    assert all(np.array_equal(x, y) for x, y in zip(first, run_episode(sc, policy)[0]))
+    other = run_episode(sc, policies.LearnedPolicy(seed=6, greedy=False))[0]
+    assert not all(np.array_equal(x, y) for x, y in zip(first, other))
+    save_checkpoint(tmp_path / "ck", policies.LearnedPolicy(seed=5).net)
+    from_file = run_episode(sc, policies.LearnedPolicy(checkpoint=tmp_path / "ck", seed=5, greedy=False))[0]
+    assert all(np.array_equal(x, y) for x, y in zip(first, from_file))
+
+
+def test_evaluate_gives_legal_probabilities_and_a_value():
+    sc = envs.pogema_scenario(size=10, density=0.3, num_agents=5, seed=4)
+    world, state = make_state(sc)
+    probs, value = policies.LearnedPolicy(seed=2).evaluate(world, state)
+    _, _, legal = agent_features(world, state, 5)
+    assert probs.shape == (5, 5) and probs.dtype == np.float64 and isinstance(value, float)
+    np.testing.assert_allclose(probs.sum(1), 1.0)
+    assert np.all(probs[~legal] == 0)
+
+
+def test_learned_policy_rejects_bad_arguments(tmp_path):
+    with pytest.raises(policies.PolicyError, match="not both"):
+        policies.LearnedPolicy(checkpoint=tmp_path, net=PolicyValueNet())
+    with pytest.raises(policies.PolicyError, match="seed"):
+        policies.LearnedPolicy(seed=-1)
+
+
+# --- torch stays optional ----------------------------------------------------------------------
+
+def test_policies_import_without_torch_and_explain_the_extra():
+    code = ("import sys; sys.modules['torch'] = None\n"
+            "import policies\n"
+            "assert policies.PIBTPolicy\n"
+            "try:\n    policies.LearnedPolicy\n"
+            "except ImportError as e:\n    print(e)\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert "pip install mapf-hybrid[learn]" in result.stdout
+
+
+def test_lazy_exports_are_the_real_objects():
+    assert policies.LearnedPolicy is __import__("policies.learned").learned.LearnedPolicy
+    assert policies.CheckpointError is CheckpointError and issubclass(CheckpointError, ValueError)
+    with pytest.raises(AttributeError):
+        policies.NoSuchThing  # noqa: B018
+
+
+def test_docs_example_runs(capsys):
+    import re
+    text = (ROOT / "docs" / "network.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks
+    for block in blocks:
+        exec(compile(block, "docs/network.md", "exec"), {})
+    assert "(16,) (16, 5) 16.0" in capsys.readouterr().out
