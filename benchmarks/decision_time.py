@@ -98,7 +98,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenarios", type=int, nargs="+", default=[0], help="scenario indices in the suite")
     parser.add_argument("--agents", type=int, default=16, help="agents per scenario (the first k)")
     parser.add_argument("--iterations", type=int, default=1000, help="search iterations per decision")
-    parser.add_argument("--presets", nargs="+", default=list(hybrid.PRESETS), help="MCTS presets to time")
+    parser.add_argument("--presets", nargs="+", default=[n for n in hybrid.PRESETS if n not in hybrid.NETWORK_PRESETS],
+                        help="MCTS presets to time (the network-guided ones need a checkpoint: see docs/guidance.md)")
     parser.add_argument("--no-baselines", action="store_true", help="skip A* and PIBT")
     args = parser.parse_args(argv)
 

@@ -84,7 +84,9 @@ def _planner_factory(name: str) -> AgentFactory:
             raise AlgorithmError(f"algorithm {name!r} needs hybrid.make_planner, which this install does not have")
         return make_planner(name, seed=seed, **overrides)
 
-    build.__doc__ = f"hybrid.make_planner({name!r}, seed=seed, **overrides)"
+    network = name in getattr(sys.modules.get("hybrid"), "NETWORK_PRESETS", ())
+    build.__doc__ = (f"hybrid.make_planner({name!r}, seed=seed, **overrides)" +
+                     (f"; needs a network: {name}:checkpoint=PATH (docs/guidance.md)" if network else ""))
     return build
 
 

@@ -122,16 +122,50 @@ def _number(name: str, value: object, low: float, high: float, low_open: bool = 
         raise ConfigError(f"{name} must be {bound}, got {value!r}")
 
 
-# The paper's three planners as it states them, and ours (see docs/planners.md for every reading).
+class NetworkSlot:
+    """Stands for a network evaluator in a preset that needs one (`prior_fn` or `value_fn`).
+
+    `hybrid.make_planner(name, checkpoint=PATH)` or `net=PolicyValueNet` replaces every slot with the
+    network's evaluator (hybrid.guidance); a search that meets a slot still unfilled (a config taken
+    from `PRESETS` by hand) raises a ConfigError saying what to pass.
+    """
+
+    def __init__(self, preset: str, role: str):
+        self.preset, self.role = preset, role
+
+    def __call__(self, batch: object) -> None:
+        raise ConfigError(f"planner preset {self.preset!r} needs a network for its {self.role}: build it with "
+                          f"hybrid.make_planner({self.preset!r}, checkpoint=PATH) or net=PolicyValueNet "
+                          f"(no trained checkpoint ships yet)")
+
+    def __repr__(self) -> str:
+        return f"NetworkSlot({self.preset!r}, {self.role!r})"
+
+
+# The paper's three planners as it states them, and ours (see docs/planners.md for every reading); the
+# network-guided ones (docs/guidance.md) are ours with the network's prior (PUCT) and, for guided_mamcts,
+# its value instead of the rollout.
 PAPER = SearchConfig()
+PLUS = PAPER.replace(tree="agents", r_subgoal=0.1, rollout_depth=10, rollout_policy="pibt", fill_policy="pibt",
+                     normalize_values=True, agent_order="conflicts", tree_agents=4)
 PRESETS: Mapping[str, SearchConfig] = MappingProxyType({
     "joint_mcts": PAPER.replace(tree="joint"),
     "mamcts": PAPER.replace(tree="agents"),
     "subgoal_mamcts": PAPER.replace(tree="agents", r_subgoal=0.1, rollout_depth=10),
-    "subgoal_mamcts_plus": PAPER.replace(tree="agents", r_subgoal=0.1, rollout_depth=10, rollout_policy="pibt",
-                                         fill_policy="pibt", normalize_values=True, agent_order="conflicts",
-                                         tree_agents=4),
+    "subgoal_mamcts_plus": PLUS,
+    "guided_mamcts": PLUS.replace(prior_fn=NetworkSlot("guided_mamcts", "prior"),
+                                  value_fn=NetworkSlot("guided_mamcts", "leaf value")),
+    "nn_prior_mamcts": PLUS.replace(prior_fn=NetworkSlot("nn_prior_mamcts", "prior")),
 })
+
+
+def needs_network(config: SearchConfig) -> bool:
+    """Whether `config` still has a `NetworkSlot` to fill (a network-guided preset)."""
+    return isinstance(config.prior_fn, NetworkSlot) or isinstance(config.value_fn, NetworkSlot)
+
+
+# The presets that take `checkpoint=` / `net=` in make_planner (and need one of them).
+NETWORK_PRESETS: tuple[str, ...] = tuple(name for name, config in PRESETS.items() if needs_network(config))
 
 
 def preset(name: str) -> SearchConfig:

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from envs.random import new_rng, shuffle
-from hybrid.config import SearchConfig, preset
+from hybrid.config import NETWORK_PRESETS, SearchConfig, needs_network, preset
+from hybrid.errors import ConfigError
 from hybrid.search import SearchResult, search
 from hybrid.tree import AGENTS_TREE, NO_NODE, reroot
 from policies.base import Continuity, EpisodeTracker, read_env
@@ -81,7 +82,20 @@ def _permutation(n: int, rng: np.ndarray) -> np.ndarray:
     return order
 
 
-def make_planner(name: str, **overrides) -> Planner:
-    """The preset `name` ("joint_mcts", "mamcts", "subgoal_mamcts", "subgoal_mamcts_plus") with `overrides`
-    (any `SearchConfig` field); unknown names raise a ConfigError listing the valid ones."""
-    return Planner(preset(name).replace(**overrides), name=name)
+def make_planner(name: str, *, checkpoint=None, net=None, **overrides) -> Planner:
+    """The preset `name` (a key of `hybrid.PRESETS`) with `overrides` (any `SearchConfig` field); unknown
+    names raise a ConfigError listing the valid ones.
+
+    The network-guided presets (`hybrid.config.NETWORK_PRESETS`: "guided_mamcts", "nn_prior_mamcts") need
+    `checkpoint` (a policies.save_checkpoint directory) or `net` (a policies.PolicyValueNet); see
+    docs/guidance.md. The other presets take neither.
+    """
+    config = preset(name).replace(**overrides)
+    if needs_network(config):
+        from hybrid.guidance import attach_network
+
+        config = attach_network(config, name, checkpoint=checkpoint, net=net)
+    elif checkpoint is not None or net is not None:
+        raise ConfigError(f"planner {name!r} takes no network (checkpoint=/net=); the presets that do: "
+                          f"{list(NETWORK_PRESETS)}")
+    return Planner(config, name=name)
