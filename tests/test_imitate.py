@@ -1,0 +1,104 @@
+"""train.imitate: a tiny imitation run learns, checkpoints, resumes, logs, and keeps off the suites' seeds."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from policies.network import load_checkpoint  # noqa: E402
+from train import imitate  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = ["--scenarios", "3", "--max-size", "10", "--max-agents", "6", "--batch-size", "32", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("imitate")
+    assert imitate.main(["--out", str(out), "--epochs", "2", *TINY]) == 0
+    return out
+
+
+def read_log(out: Path) -> list[dict]:
+    with open(out / "log.csv", newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_loss_falls_and_csv_has_columns(run):
+    with open(run / "log.csv", newline="") as handle:
+        assert tuple(next(csv.reader(handle))) == imitate.CSV_COLUMNS
+    rows = read_log(run)
+    assert [int(r["epoch"]) for r in rows] == [1, 2]
+    assert float(rows[-1]["loss"]) < float(rows[0]["loss"])
+    assert all(0.0 <= float(r["accuracy"]) <= 1.0 for r in rows)
+    assert any((run / "tb").iterdir())
+
+
+def test_checkpoint_loads_with_metadata(run):
+    net = load_checkpoint(run / "epoch_0002")
+    assert net.config.obs_radius == 5
+    extra = json.loads((run / "epoch_0002" / "model.json").read_text())["extra"]
+    assert extra["epoch"] == 2 and extra["expert"] == "pibt" and extra["dataset_size"] > 0
+    assert extra["scenario_seeds"][0] >= imitate.SEED_START
+    assert (run / "epoch_0002" / imitate.OPTIMIZER_FILE).is_file()
+
+
+def test_dataset_targets_and_seeds(run):
+    with np.load(run / "dataset.npz") as data:
+        n = len(data["action"])
+        assert data["obs"].shape == (n, 3, 11, 11) and data["target"].shape == (n, 5)
+        assert np.allclose(data["target"].sum(axis=1), 1.0)
+        assert np.all(data["legal"][np.arange(n), data["action"]])
+        assert np.all((data["value"] >= 0) & (data["value"] <= 1 / (1 - 0.9)))
+        assert data["scenario_seed"].min() >= imitate.SEED_START
+
+
+def test_resume_continues_epochs(run, tmp_path):
+    out = tmp_path / "resumed"
+    out.mkdir()
+    for name in ("dataset.npz", "log.csv"):
+        (out / name).write_bytes((run / name).read_bytes())
+    src = run / "epoch_0002"
+    (out / "epoch_0002").mkdir()
+    for f in src.iterdir():
+        (out / "epoch_0002" / f.name).write_bytes(f.read_bytes())
+    assert imitate.main(["--out", str(out), "--resume", "--epochs", "1", *TINY]) == 0
+    assert [int(r["epoch"]) for r in read_log(out)] == [1, 2, 3]
+    assert json.loads((out / "epoch_0003" / "model.json").read_text())["extra"]["epoch"] == 3
+    load_checkpoint(out / "epoch_0003")
+
+
+@pytest.mark.parametrize("flags", [["--epochs", "0"], ["--seed-start", "1999"], ["--expert", "astar"],
+                                   ["--min-size", "12", "--max-size", "10"], ["--resume"]])
+def test_bad_flags_one_line_exit_2(flags, tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        imitate.main(["--out", str(tmp_path / "none"), *flags])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "error:" in err
+
+
+def test_seeds_never_overlap_suites():
+    for seed in (0, 99, 1999):
+        with pytest.raises(imitate.UsageError):
+            imitate.check_seeds_clear_of_suites([seed])
+    args = imitate.build_parser().parse_args(["--out", "x", "--scenarios", "50"])
+    specs = imitate.scenario_specs(args)
+    assert min(s.seed for s in specs) == imitate.SEED_START
+    assert all(8 <= s.size <= 20 and 0.1 <= s.density <= 0.35 and 1 <= s.num_agents <= 16 for s in specs)
+    imitate.check_seeds_clear_of_suites(s.seed for s in specs)
+
+
+@pytest.mark.parametrize("command", [[sys.executable, "-m", "train.imitate", "--help"],
+                                     [sys.executable, "train/imitate.py", "--help"]])
+def test_help_both_ways(command):
+    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "--resume" in done.stdout

@@ -1,0 +1,380 @@
+"""Imitation learning for `policies.PolicyValueNet`: an expert plays fresh POGEMA scenarios, the net learns
+its moves (policy target) and the discounted team return (value target).
+
+    python -m train.imitate --out runs/imitate --scenarios 200 --epochs 10
+    python -m train.imitate --out runs/imitate --resume --epochs 20      # 10 more epochs
+
+Dataset. Scenario i (i = 0 .. --scenarios - 1) is `envs.pogema_scenario(size=, density=, num_agents=,
+seed=--seed-start + i)`; its size (8..20), density (0.1..0.35) and agent count (2..16, at most one agent
+per 8 cells) are drawn from a generator seeded with --seed. The seeds start at 1,000,000 and must stay
+clear of the evaluation suites' (POGEMA seeds 0..1999, labmaze seeds 0..99; `docs/suites.md`): a
+--seed-start below 2000 is refused. The expert ("pibt": `policies.PIBTPolicy`; "mcts": the
+"subgoal_mamcts_plus" planner of `hybrid`, whose root visit counts give a soft target) plays one episode
+per scenario; for every active agent at every step we record `policies.features.agent_features`, the
+expert's action, its target distribution (one-hot for pibt, normalised visits for mcts) and the
+discounted return of the env's (team) reward from that step on (gamma 0.9). The dataset is saved as a
+compressed .npz (OUT/dataset.npz, or --dataset PATH) and reused when that file exists.
+
+Training. Cross-entropy of the masked logits against the target distribution plus --value-weight times
+the MSE of the value, Adam, shuffled minibatches from a torch.Generator seeded with (--seed, epoch), so a
+resumed run draws the same batches as an uninterrupted one. Each epoch appends a row to OUT/log.csv
+(epoch, loss, policy_loss, value_loss, accuracy, seconds) and writes TensorBoard scalars under --logdir.
+Every --checkpoint-every epochs and at the end, `policies.save_checkpoint` writes OUT/epoch_NNNN/ with the
+Adam state beside it (optimizer.pt); --resume continues from the highest epoch there. Ctrl-C saves a
+checkpoint (OUT/epoch_NNNN holding the completed epoch count) and exits with status 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import re
+import shlex
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as `python train/imitate.py`: make the repository root importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np
+
+SEED_START = 1_000_000  # first scenario seed; well clear of every suite's
+SUITE_SEEDS = {"cooperative-16x16 (POGEMA)": range(0, 2000), "labmaze-15x15": range(0, 100)}
+EXPERTS = ("pibt", "mcts")
+CSV_COLUMNS = ("epoch", "loss", "policy_loss", "value_loss", "accuracy", "seconds")
+CHECKPOINT_PATTERN = re.compile(r"^epoch_(\d{4,})$")
+OPTIMIZER_FILE = "optimizer.pt"
+EXIT_INTERRUPTED = 130
+
+
+class UsageError(Exception):
+    """A flag combination that argparse itself cannot reject."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with a one-line error (no usage block) and exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def check_seeds_clear_of_suites(seeds) -> None:
+    """Raise UsageError if any scenario seed lies in a seed range the evaluation suites looked at."""
+    seeds = np.asarray(list(seeds), dtype=np.int64)
+    for name, used in SUITE_SEEDS.items():
+        clash = seeds[(seeds >= used.start) & (seeds < used.stop)]
+        if clash.size:
+            raise UsageError(f"scenario seed {int(clash[0])} overlaps the {name} suite's seeds "
+                             f"{used.start}..{used.stop - 1}; use --seed-start >= 2000")
+
+
+# --- dataset ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ScenarioSpec:
+    seed: int
+    size: int
+    density: float
+    num_agents: int
+
+
+def scenario_specs(args) -> list[ScenarioSpec]:
+    """The --scenarios scenario parameters, drawn from --seed; seeds --seed-start upward."""
+    rng = np.random.default_rng(args.seed)
+    specs = []
+    for i in range(args.scenarios):
+        size = int(rng.integers(args.min_size, args.max_size + 1))
+        density = float(rng.uniform(args.min_density, args.max_density))
+        agents = int(rng.integers(args.min_agents, args.max_agents + 1))
+        specs.append(ScenarioSpec(args.seed_start + i, size, round(density, 4), max(1, min(agents, size * size // 8))))
+    check_seeds_clear_of_suites(s.seed for s in specs)
+    return specs
+
+
+def make_expert(args):
+    if args.expert == "pibt":
+        from policies import PIBTPolicy
+        return PIBTPolicy(seed=args.seed)
+    import hybrid  # optional and slow: only for --expert mcts
+    overrides = {"seed": args.seed}
+    if args.mcts_iterations is not None:
+        overrides["iterations"] = args.mcts_iterations
+    return hybrid.make_planner("subgoal_mamcts_plus", **overrides)
+
+
+def play_episode(spec: ScenarioSpec, expert, args) -> dict[str, np.ndarray]:
+    """One expert episode on `spec`: the per-(step, active agent) rows of the dataset."""
+    import envs
+    from policies.distances import goal_distances
+    from policies.features import agent_features
+
+    scenario = envs.pogema_scenario(size=spec.size, density=spec.density, num_agents=spec.num_agents, seed=spec.seed)
+    env = envs.MAPFEnv(scenario, collision=args.collision, max_episode_steps=args.max_steps, obs_radius=args.radius)
+    env.reset(seed=spec.seed)
+    expert.reset()
+    dist = goal_distances(env.world.free, env.world.goals)
+    rows = {k: [] for k in ("obs", "extra", "legal", "action", "target")}
+    step_of_row, rewards = [], []
+    done = False
+    while not done:
+        state = env.get_state()
+        obs, extra, legal = agent_features(env.world, state, args.radius, dist)
+        action = np.asarray(expert.act(env), dtype=np.int64)
+        target = np.zeros((len(action), 5), dtype=np.float32)
+        target[np.arange(len(action)), action] = 1.0
+        result = getattr(expert, "last_result", None)
+        if result is not None:  # mcts: the root visit distribution where the tree decided
+            visits = result.visit_counts.astype(np.float32)
+            use = result.decided & (visits.sum(axis=1) > 0)
+            target[use] = visits[use] / visits[use].sum(axis=1, keepdims=True)
+        active = np.asarray(state.active, dtype=bool)
+        for key, value in (("obs", obs), ("extra", extra), ("legal", legal), ("action", action), ("target", target)):
+            rows[key].append(value[active])
+        step_of_row.append(np.full(int(active.sum()), len(rewards), dtype=np.int64))
+        _, reward, terminated, truncated, _ = env.step(action)
+        rewards.append(float(reward))
+        done = terminated or truncated
+    returns = np.zeros(len(rewards) + 1)
+    for t in range(len(rewards) - 1, -1, -1):
+        returns[t] = rewards[t] + args.gamma * returns[t + 1]
+    out = {k: np.concatenate(v) for k, v in rows.items()}
+    out["obs"] = out["obs"].astype(np.uint8)  # 0/1 planes: a quarter of the bytes, compresses well
+    out["value"] = returns[np.concatenate(step_of_row)].astype(np.float32)
+    out["scenario_seed"] = np.full(len(out["action"]), spec.seed, dtype=np.int64)
+    return out
+
+
+def build_dataset(args, path: Path) -> dict[str, np.ndarray]:
+    from tqdm import tqdm
+
+    specs = scenario_specs(args)
+    expert = make_expert(args)
+    parts = [play_episode(spec, expert, args) for spec in tqdm(specs, desc=f"dataset ({args.expert})",
+                                                                  unit="scenario", disable=args.quiet)]
+    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    meta = {"expert": args.expert, "seed": args.seed, "seed_start": args.seed_start, "scenarios": args.scenarios,
+            "gamma": args.gamma, "radius": args.radius, "max_steps": args.max_steps, "collision": args.collision,
+            "specs": [vars_of(s) for s in specs]}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, meta=np.array(json.dumps(meta)), **data)
+    return data
+
+
+def vars_of(spec: ScenarioSpec) -> dict:
+    return {"seed": spec.seed, "size": spec.size, "density": spec.density, "num_agents": spec.num_agents}
+
+
+def load_dataset(path: Path, radius: int) -> tuple[dict[str, np.ndarray], dict]:
+    with np.load(path) as npz:
+        data = {k: npz[k] for k in npz.files if k != "meta"}
+        meta = json.loads(str(npz["meta"])) if "meta" in npz.files else {}
+    missing = {"obs", "extra", "legal", "action", "target", "value"} - set(data)
+    if missing:
+        raise UsageError(f"{path} is not an imitation dataset: missing arrays {sorted(missing)}")
+    if data["obs"].shape[-1] != 2 * radius + 1:
+        raise UsageError(f"{path} holds radius-{(data['obs'].shape[-1] - 1) // 2} views, but --radius is {radius}")
+    check_seeds_clear_of_suites(np.unique(data.get("scenario_seed", np.empty(0, np.int64))))
+    return data, meta
+
+
+# --- training --------------------------------------------------------------------------------------
+def latest_checkpoint(out: Path) -> tuple[Path, int] | None:
+    found = [(int(m.group(1)), p) for p in out.glob("epoch_*") if (m := CHECKPOINT_PATTERN.match(p.name)) and p.is_dir()]
+    if not found:
+        return None
+    epoch, path = max(found)
+    return path, epoch
+
+
+def train(args) -> int:
+    import torch
+    from tqdm import tqdm
+    from torch.utils.tensorboard import SummaryWriter
+
+    from policies.network import NetConfig, PolicyValueNet, load_checkpoint, save_checkpoint
+
+    out = Path(args.out)
+    if args.resume and latest_checkpoint(out) is None:  # checked before the dataset is built
+        raise UsageError(f"--resume: no epoch_NNNN checkpoint in {out}")
+    out.mkdir(parents=True, exist_ok=True)
+    dataset_path = Path(args.dataset) if args.dataset else out / "dataset.npz"
+    if dataset_path.is_file():
+        data, meta = load_dataset(dataset_path, args.radius)
+    else:
+        if args.dataset and args.resume:
+            raise UsageError(f"--dataset {dataset_path} does not exist")
+        data = build_dataset(args, dataset_path)
+        meta = {"expert": args.expert, "seed_start": args.seed_start, "scenarios": args.scenarios}
+    torch.set_num_threads(max(1, args.threads))
+    obs = torch.from_numpy(data["obs"].astype(np.float32))
+    extra = torch.from_numpy(data["extra"].astype(np.float32))
+    legal = torch.from_numpy(data["legal"].astype(bool))
+    target = torch.from_numpy(data["target"].astype(np.float32))
+    action = torch.from_numpy(data["action"].astype(np.int64))
+    value = torch.from_numpy(data["value"].astype(np.float32))
+    size = len(action)
+    if size == 0:
+        raise UsageError(f"{dataset_path} holds no samples")
+
+    start_epoch = 0
+    net = PolicyValueNet(NetConfig(obs_radius=args.radius), seed=args.seed)
+    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)
+    if args.resume:
+        last = latest_checkpoint(out)
+        if last is None:
+            raise UsageError(f"--resume: no epoch_NNNN checkpoint in {out}")
+        path, start_epoch = last
+        net = load_checkpoint(path)
+        optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)
+        if (path / OPTIMIZER_FILE).is_file():
+            optimizer.load_state_dict(torch.load(path / OPTIMIZER_FILE, weights_only=True))
+    net.train()
+
+    scenario_seeds = np.unique(data.get("scenario_seed", np.empty(0, np.int64)))
+    base_meta = {"command": shlex.join([sys.executable] + sys.argv), "dataset": str(dataset_path),
+                 "dataset_size": size, "expert": meta.get("expert"), "seed": args.seed,
+                 "scenario_seeds": [int(scenario_seeds.min()), int(scenario_seeds.max())] if scenario_seeds.size else [],
+                 "lr": args.lr, "batch_size": args.batch_size, "value_weight": args.value_weight}
+
+    def checkpoint(epoch: int) -> Path:
+        path = save_checkpoint(out / f"epoch_{epoch:04d}", net, extra_meta={**base_meta, "epoch": epoch})
+        torch.save(optimizer.state_dict(), path / OPTIMIZER_FILE)
+        return path
+
+    log_path = out / "log.csv"
+    new_log = not log_path.is_file() or not args.resume
+    writer = SummaryWriter(log_dir=str(Path(args.logdir) if args.logdir else out / "tb"))
+    epoch = start_epoch
+    end = start_epoch + args.epochs
+    try:
+        with open(log_path, "w" if new_log else "a", newline="") as handle:
+            log = csv.writer(handle)
+            if new_log:
+                log.writerow(CSV_COLUMNS)
+            bar = tqdm(range(start_epoch, end), desc="train", unit="epoch", disable=args.quiet)
+            for epoch in bar:
+                began = time.perf_counter()
+                generator = torch.Generator().manual_seed(args.seed * 1_000_003 + epoch)
+                order = torch.randperm(size, generator=generator)
+                sums = np.zeros(4)
+                for lo in range(0, size, args.batch_size):
+                    idx = order[lo:lo + args.batch_size]
+                    logits, predicted = net(obs[idx], extra[idx], legal[idx])
+                    policy_loss = -(target[idx] * torch.log_softmax(logits, dim=1)).sum(dim=1).mean()
+                    value_loss = torch.mean((predicted - value[idx]) ** 2)
+                    loss = policy_loss + args.value_weight * value_loss
+                    optimizer.zero_grad()
+                    loss.backward()
+                    optimizer.step()
+                    correct = (logits.argmax(dim=1) == action[idx]).float().sum()
+                    n = len(idx)
+                    sums += [loss.item() * n, policy_loss.item() * n, value_loss.item() * n, correct.item()]
+                means = sums / size
+                seconds = time.perf_counter() - began
+                row = dict(zip(CSV_COLUMNS, [epoch + 1, *means, seconds]))
+                log.writerow([epoch + 1] + [f"{x:.6f}" for x in means] + [f"{seconds:.3f}"])
+                handle.flush()
+                for key in CSV_COLUMNS[1:5]:
+                    writer.add_scalar(f"imitate/{key}", row[key], epoch + 1)
+                bar.set_postfix(loss=f"{means[0]:.4f}", acc=f"{means[3]:.3f}")
+                done = epoch + 1
+                if done % args.checkpoint_every == 0 or done == end:
+                    checkpoint(done)
+            epoch = end
+    except KeyboardInterrupt:
+        path = checkpoint(epoch)  # `epoch` epochs completed (weights may be part-way into the next)
+        print(f"interrupted: saved {path}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        writer.close()
+    if not args.quiet:
+        print(f"{size} samples, epochs {start_epoch + 1}..{end}, last checkpoint {out / f'epoch_{end:04d}'}")
+    return 0
+
+
+# --- command line ----------------------------------------------------------------------------------
+def _positive(kind):
+    def parse(text: str):
+        value = kind(text)
+        if value <= 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        return value
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def build_parser() -> OneLineParser:
+    p = OneLineParser(prog="python -m train.imitate", description=__doc__.split("\n\n")[0],
+                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    g = p.add_argument_group("output and resuming")
+    g.add_argument("--out", required=True, help="directory for dataset.npz, log.csv, tb/ and epoch_NNNN/ checkpoints")
+    g.add_argument("--dataset", help="dataset .npz: reused when it exists, built and saved there otherwise "
+                                     "(default OUT/dataset.npz)")
+    g.add_argument("--logdir", help="TensorBoard directory (default OUT/tb)")
+    g.add_argument("--resume", action="store_true", help="continue from the highest OUT/epoch_NNNN checkpoint, "
+                                                         "weights and Adam state, appending to log.csv")
+    g.add_argument("--checkpoint-every", type=_positive(int), default=5, help="epochs between checkpoints")
+    g.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
+    d = p.add_argument_group("dataset")
+    d.add_argument("--expert", choices=EXPERTS, default="pibt",
+                   help="pibt: policies.PIBTPolicy (fast, one-hot targets); mcts: hybrid's subgoal_mamcts_plus "
+                        "planner (slow, root visit distributions as soft targets)")
+    d.add_argument("--mcts-iterations", type=_positive(int), help="override the planner's iterations per step")
+    d.add_argument("--scenarios", type=_positive(int), default=200, help="fresh scenarios, one episode each")
+    d.add_argument("--seed-start", type=int, default=SEED_START,
+                   help="scenario seeds are SEED_START .. SEED_START + SCENARIOS - 1; must be >= 2000 "
+                        "(the suites use POGEMA seeds 0..1999 and labmaze seeds 0..99)")
+    d.add_argument("--seed", type=int, default=0, help="draws scenario sizes, the expert's and net's seeds, batches")
+    d.add_argument("--min-size", type=int, default=8)
+    d.add_argument("--max-size", type=int, default=20)
+    d.add_argument("--min-density", type=float, default=0.1)
+    d.add_argument("--max-density", type=float, default=0.35)
+    d.add_argument("--min-agents", type=int, default=2)
+    d.add_argument("--max-agents", type=int, default=16, help="also capped at size*size/8")
+    d.add_argument("--max-steps", type=_positive(int), default=64, help="episode length limit")
+    d.add_argument("--collision", default="random_priority", help="the env's collision rule")
+    d.add_argument("--gamma", type=float, default=0.9, help="discount of the value target")
+    t = p.add_argument_group("training")
+    t.add_argument("--radius", type=int, default=5, help="observation radius (NetConfig.obs_radius)")
+    t.add_argument("--epochs", type=_positive(int), default=10, help="epochs to run (more epochs with --resume)")
+    t.add_argument("--batch-size", type=_positive(int), default=256)
+    t.add_argument("--lr", type=_positive(float), default=1e-3, help="Adam learning rate")
+    t.add_argument("--value-weight", type=float, default=1.0, help="weight of the value MSE in the loss")
+    t.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    return p
+
+
+def check_args(args) -> None:
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    if not 1 <= args.min_size <= args.max_size:
+        raise UsageError(f"need 1 <= --min-size <= --max-size, got {args.min_size}, {args.max_size}")
+    if not 0.0 <= args.min_density <= args.max_density < 1.0:
+        raise UsageError(f"need 0 <= --min-density <= --max-density < 1, got {args.min_density}, {args.max_density}")
+    if not 1 <= args.min_agents <= args.max_agents:
+        raise UsageError(f"need 1 <= --min-agents <= --max-agents, got {args.min_agents}, {args.max_agents}")
+    if not 0.0 <= args.gamma <= 1.0:
+        raise UsageError(f"--gamma must be in [0, 1], got {args.gamma}")
+    if args.radius < 0:
+        raise UsageError(f"--radius must be >= 0, got {args.radius}")
+    check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.scenarios))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        check_args(args)
+        return train(args)
+    except UsageError as exc:
+        parser.error(str(exc))
+    except KeyboardInterrupt:  # before training started: nothing worth saving
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
