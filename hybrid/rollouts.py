@@ -87,6 +87,20 @@ def make_policy_scratch(rows: int, cols: int, num_agents: int, ranking: np.ndarr
 # which would triple the cost of a simulated step. The tests check they agree with the one-off functions.
 
 @njit(cache=True, inline="always")
+def _agent_action(code, world, r, c, i, epsilon, rng):
+    """Agent i's action at (r, c) under the "random" or "astar_subgoal" default policy."""
+    if code == ASTAR_SUBGOAL and random_unit(rng) >= epsilon:
+        count = world.num_closer[i, r, c]
+        if count == 0:
+            return 0
+        if count == 1:
+            return world.closer[i, r, c, 0]
+        return world.closer[i, r, c, random_below(rng, count)]
+    count = world.num_moves[r, c]
+    return 0 if count == 1 else world.moves[r, c, random_below(rng, count)]
+
+
+@njit(cache=True, inline="always")
 def policy_actions(code, world, positions, active, agents, start, stop, extra, epsilon, rng, ps, actions):
     """actions[i] for i in agents[start:stop] and then in extra: policy `code`'s action if agent i is active,
     else 0 (wait). "pibt" plans one PIBT step for all active agents in the priority order `ps.ranking`
@@ -118,18 +132,7 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
         if not active[i]:
             actions[i] = 0
             continue
-        r, c = positions[i, 0], positions[i, 1]
-        if code == ASTAR_SUBGOAL and random_unit(rng) >= epsilon:
-            count = world.num_closer[i, r, c]
-            if count == 0:
-                actions[i] = 0
-            elif count == 1:
-                actions[i] = world.closer[i, r, c, 0]
-            else:
-                actions[i] = world.closer[i, r, c, random_below(rng, count)]
-        else:
-            count = world.num_moves[r, c]
-            actions[i] = 0 if count == 1 else world.moves[r, c, random_below(rng, count)]
+        actions[i] = _agent_action(code, world, positions[i, 0], positions[i, 1], i, epsilon, rng)
 
 
 @njit(cache=True, inline="always")
@@ -154,24 +157,13 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
                 break
             pibt_step(world.free, world.dist, world.moves, world.num_moves, positions, active, ps.order[:m],
                       world.unfixed, rng, ps.pibt, actions)
-        else:  # policy_actions for every agent, spelled out once more: this loop is the hottest of all
+        else:  # every active agent by the same rule as policy_actions (a loop over all agents, no index lists)
             for i in range(n):
                 if not active[i]:
                     actions[i] = 0
                     continue
                 m += 1
-                r, c = positions[i, 0], positions[i, 1]
-                if code == ASTAR_SUBGOAL and random_unit(rng) >= p.epsilon:
-                    count = world.num_closer[i, r, c]
-                    if count == 0:
-                        actions[i] = 0
-                    elif count == 1:
-                        actions[i] = world.closer[i, r, c, 0]
-                    else:
-                        actions[i] = world.closer[i, r, c, random_below(rng, count)]
-                else:
-                    count = world.num_moves[r, c]
-                    actions[i] = 0 if count == 1 else world.moves[r, c, random_below(rng, count)]
+                actions[i] = _agent_action(code, world, positions[i, 0], positions[i, 1], i, p.epsilon, rng)
             if m == 0:
                 break
         arrivals = step_agents(world.free, world.goals, positions, active, actions, p.collision, p.on_target,
