@@ -44,10 +44,6 @@ class EnvState:
     def copy(self) -> "EnvState":
         return EnvState(self.positions.copy(), self.active.copy(), self.arrival.copy(), self.step, self.rng.copy())
 
-    def on_goal(self, world: World) -> np.ndarray:
-        """(n,) bool: the agent stands on its goal (finished agents included)."""
-        return np.all(self.positions == world.goals, axis=1)
-
 
 def initial_state(world: World, starts: np.ndarray, rng: np.ndarray) -> EnvState:
     """The state at step 0: agents on their starts; one already on its goal has arrived at step 0."""
