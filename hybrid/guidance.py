@@ -7,7 +7,7 @@ stacked into one batch and the net runs once (`torch.inference_mode`):
 - value (B,) float64: `r_target / n * sum(per-agent value over the active agents)` (0 when none is
   active). The search's reward is (1/n) r_target per arrival, so a per-agent value that estimates
   the agent's own discounted arrival reward (in units of r_target) sums to the joint return on the
-  search's scale. This is a PLACEHOLDER until the net is trained for it; the training defines the target.
+  search's scale; `train/imitate.py` trains the per-agent value on exactly that target.
 
 Torch is imported when an evaluator is built, so `import hybrid` works without it; without torch the
 constructor raises an ImportError naming `pip install mapf-hybrid[learn]`. The presets that use it

@@ -66,10 +66,10 @@ class LearnedPolicy:
         return out
 
     def evaluate(self, world: World, state: EnvState) -> tuple[np.ndarray, float]:
-        """(probs (n, 5) float64 over legal actions, value): the joint value is the mean over active agents
-        (0.0 when none is active)."""
+        """(probs (n, 5) float64 over legal actions, value): the joint value is (1/n) * the sum of the active
+        agents' values (each an agent's own discounted arrival reward), the team's return in units of r_target."""
         logits, value, _ = self._forward(world, state)
         probs = torch.softmax(logits.double(), dim=1).numpy()
         active = np.asarray(state.active, dtype=bool)
-        joint = float(value.numpy()[active].mean()) if active.any() else 0.0
+        joint = float(value.numpy()[active].sum()) / len(active)
         return probs, joint

@@ -57,8 +57,19 @@ def test_dataset_targets_and_seeds(run):
         assert data["obs"].shape == (n, 3, 11, 11) and data["target"].shape == (n, 5)
         assert np.allclose(data["target"].sum(axis=1), 1.0)
         assert np.all(data["legal"][np.arange(n), data["action"]])
-        assert np.all((data["value"] >= 0) & (data["value"] <= 1 / (1 - 0.9)))
+        assert np.all((data["value"] >= 0) & (data["value"] <= 1.0))
+        # the last row of each scenario belongs to an agent arriving in that step (pibt solves these)
+        last = np.r_[np.flatnonzero(np.diff(data["scenario_seed"])), n - 1]
+        assert np.allclose(data["value"][last], 1.0)
         assert data["scenario_seed"].min() >= imitate.SEED_START
+
+
+def test_arrival_values_are_each_agents_own_discounted_arrival():
+    arrival = np.array([3, -1, 0])  # agent 0 arrives in step 3, agent 1 never, agent 2 in step 0
+    agent = np.array([0, 0, 1, 2, 0])
+    step = np.array([0, 3, 0, 0, 2])
+    got = imitate.arrival_values(arrival, agent, step, 0.9)
+    assert np.allclose(got, [0.9 ** 3, 1.0, 0.0, 1.0, 0.9])
 
 
 def test_resume_continues_epochs(run, tmp_path):

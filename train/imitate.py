@@ -11,8 +11,9 @@ clear of the evaluation suites' (POGEMA seeds 0..1999, labmaze seeds 0..99; `doc
 --seed-start below 2000 is refused. The expert ("pibt": `policies.PIBTPolicy`; "mcts": the
 "subgoal_mamcts_plus" planner of `hybrid`, whose root visit counts give a soft target) plays one episode
 per scenario; for every active agent at every step we record `policies.features.agent_features`, the
-expert's action, its target distribution (one-hot for pibt, normalised visits for mcts) and the
-discounted return of the env's (team) reward from that step on (gamma 0.9). The dataset is saved as a
+expert's action, its target distribution (one-hot for pibt, normalised visits for mcts) and the agent's
+own discounted arrival reward gamma^k (k: steps until the step in which it reaches its goal; 0 if it
+never does; gamma 0.9), so that (1/n) * the sum over the active agents is the team's discounted return. The dataset is saved as a
 compressed .npz (OUT/dataset.npz, or --dataset PATH) and reused when that file exists.
 
 Training. Cross-entropy of the masked logits against the target distribution plus --value-weight times
@@ -116,8 +117,9 @@ def play_episode(spec: ScenarioSpec, expert, args) -> dict[str, np.ndarray]:
     expert.reset()
     dist = goal_distances(env.world.free, env.world.goals)
     rows = {k: [] for k in ("obs", "extra", "legal", "action", "target")}
-    step_of_row, rewards = [], []
-    done = False
+    step_of_row, agent_of_row = [], []
+    arrival = np.full(env.world.num_agents, -1, dtype=np.int64)  # step in which each agent reached its goal
+    t, done = 0, False
     while not done:
         state = env.get_state()
         obs, extra, legal = agent_features(env.world, state, args.radius, dist)
@@ -132,18 +134,22 @@ def play_episode(spec: ScenarioSpec, expert, args) -> dict[str, np.ndarray]:
         active = np.asarray(state.active, dtype=bool)
         for key, value in (("obs", obs), ("extra", extra), ("legal", legal), ("action", action), ("target", target)):
             rows[key].append(value[active])
-        step_of_row.append(np.full(int(active.sum()), len(rewards), dtype=np.int64))
-        _, reward, terminated, truncated, _ = env.step(action)
-        rewards.append(float(reward))
-        done = terminated or truncated
-    returns = np.zeros(len(rewards) + 1)
-    for t in range(len(rewards) - 1, -1, -1):
-        returns[t] = rewards[t] + args.gamma * returns[t + 1]
+        step_of_row.append(np.full(int(active.sum()), t, dtype=np.int64))
+        agent_of_row.append(np.flatnonzero(active))
+        _, _, terminated, truncated, _ = env.step(action)
+        arrival[active & ~np.asarray(env.get_state().active, dtype=bool)] = t
+        t, done = t + 1, terminated or truncated
     out = {k: np.concatenate(v) for k, v in rows.items()}
     out["obs"] = out["obs"].astype(np.uint8)  # 0/1 planes: a quarter of the bytes, compresses well
-    out["value"] = returns[np.concatenate(step_of_row)].astype(np.float32)
+    out["value"] = arrival_values(arrival, np.concatenate(agent_of_row), np.concatenate(step_of_row), args.gamma)
     out["scenario_seed"] = np.full(len(out["action"]), spec.seed, dtype=np.int64)
     return out
+
+
+def arrival_values(arrival: np.ndarray, agent: np.ndarray, step: np.ndarray, gamma: float) -> np.ndarray:
+    """Per-row value target: gamma ** (arrival step - row step) of the row's agent, 0 if it never arrived."""
+    when = arrival[agent]
+    return np.where(when >= 0, float(gamma) ** np.maximum(when - step, 0), 0.0).astype(np.float32)
 
 
 def build_dataset(args, path: Path) -> dict[str, np.ndarray]:
