@@ -1,6 +1,6 @@
 """Search iterations per second with the network in the loop (hybrid.guidance), next to subgoal_mamcts_plus.
 
-    python benchmarks/guided_iterations.py --agents 16 --iterations 200 --decisions 10
+    python benchmarks/guided_iterations.py --agents 16 --iterations 200 --decisions 10 --leaf-batch 1 8 16 32
 
 An untrained PolicyValueNet (seed 0; the cost does not depend on the weights) on cooperative-16x16
 scenario 0; every preset plays the same `--decisions` steps of one episode after one warm-up decision
@@ -22,9 +22,10 @@ import hybrid
 from policies.network import PolicyValueNet
 
 
-def time_preset(name: str, scenario, iterations: int, decisions: int, net) -> tuple[float, float, float]:
+def time_preset(name: str, scenario, iterations: int, decisions: int, net,
+                leaf_batch: int | None = None) -> tuple[float, float, float]:
     """(iterations/s, ms per decision, evaluator calls per iteration) over `decisions` steps after a warm-up."""
-    extra = {} if name not in hybrid.NETWORK_PRESETS else {"net": net}
+    extra = {} if name not in hybrid.NETWORK_PRESETS else {"net": net, "leaf_batch": leaf_batch}
     planner = hybrid.make_planner(name, iterations=iterations, seed=0, **extra)
     calls = [0]
     if extra:
@@ -51,17 +52,22 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--agents", type=int, default=16, help="agents (the first k of the scenario)")
     parser.add_argument("--iterations", type=int, default=200, help="search iterations per decision")
     parser.add_argument("--decisions", type=int, default=10, help="timed decisions")
+    parser.add_argument("--leaf-batch", type=int, nargs="+", default=[1, 8, 16, 32],
+                        help="leaf_batch values to time for the network presets")
     args = parser.parse_args(argv)
     scenario = envs.load_suite("cooperative-16x16")[0].first(args.agents)
     net = PolicyValueNet(seed=0)
     print(f"# {args.agents} agents, cooperative-16x16 scenario 0, {args.iterations} iterations/decision, "
           f"{args.decisions} decisions; {time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} CPUs, "
           f"torch {torch.__version__}, forward passes on 1 thread (NetworkEvaluator default)\n")
-    print("| preset | iterations/s | ms/iteration | ms/decision | forward passes/iteration |")
-    print("|---|---|---|---|---|")
-    for name in ("subgoal_mamcts_plus", "nn_prior_mamcts", "guided_mamcts"):
-        rate, ms, calls = time_preset(name, scenario, args.iterations, args.decisions, net)
-        print(f"| {name} | {rate:,.0f} | {1e3 / rate:.3f} | {ms:.1f} | {calls:.2f} |")
+    print("| preset | leaf_batch | iterations/s | ms/iteration | ms/decision | forward passes/iteration |")
+    print("|---|---|---|---|---|---|")
+    rate, ms, calls = time_preset("subgoal_mamcts_plus", scenario, args.iterations, args.decisions, net)
+    print(f"| subgoal_mamcts_plus | - | {rate:,.0f} | {1e3 / rate:.3f} | {ms:.1f} | {calls:.2f} |")
+    for name in ("nn_prior_mamcts", "guided_mamcts"):
+        for batch in args.leaf_batch:
+            rate, ms, calls = time_preset(name, scenario, args.iterations, args.decisions, net, batch)
+            print(f"| {name} | {batch} | {rate:,.0f} | {1e3 / rate:.3f} | {ms:.1f} | {calls:.3f} |")
 
 
 if __name__ == "__main__":

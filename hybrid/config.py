@@ -49,6 +49,8 @@ class SearchConfig:
     widening_alpha: float = 0.0  # progressive widening: ceil(widening_k * visits**alpha) children; 0: off
     widening_k: float = 1.0
     expand_order: str = "random"  # MAMCTS: which untried action a node expands first: "random" | "heuristic"
+    leaf_batch: int = 1  # agents tree with a Python value_fn / prior_fn: walks gathered per evaluator call
+    #                      (virtual visits spread them out); 1: strictly sequential. Joint tree: must be 1
     value_fn: Callable | None = None  # Python leaf value (hybrid.parts.ValueFn); None: compiled rollout return
     prior_fn: Callable | None = None  # Python prior (hybrid.parts.PriorFn); None: uniform (UCT)
 
@@ -59,6 +61,10 @@ class SearchConfig:
         _choice("agent_order", self.agent_order, ORDERS)
         _choice("expand_order", self.expand_order, EXPAND_ORDERS)
         _integer("iterations", self.iterations, 1)
+        _integer("leaf_batch", self.leaf_batch, 1)
+        if self.tree == "joint" and self.leaf_batch != 1:
+            raise ConfigError(f"leaf_batch must be 1 with tree='joint' (it evaluates one state at a time), "
+                              f"got {self.leaf_batch}")
         _integer("seed", self.seed, 0)
         if self.rollout_depth is not None:
             _integer("rollout_depth", self.rollout_depth, 1)
@@ -122,6 +128,9 @@ def _number(name: str, value: object, low: float, high: float, low_open: bool = 
         raise ConfigError(f"{name} must be {bound}, got {value!r}")
 
 
+PRIOR, LEAF_VALUE, ROLLOUT = "prior", "leaf value", "rollout policy"  # the roles a network takes in a preset
+
+
 class NetworkSlot:
     """Stands for a network evaluator in a preset that needs one (`prior_fn` or `value_fn`).
 
@@ -144,7 +153,8 @@ class NetworkSlot:
 
 # The paper's three planners as it states them, and ours (see docs/planners.md for every reading); the
 # network-guided ones (docs/guidance.md) are ours with the network's prior (PUCT) and, for guided_mamcts,
-# its value instead of the rollout.
+# its value instead of the rollout; nn_rollout_mamcts keeps UCT and rolls out with the network's policy.
+# The network presets gather 16 leaves per forward pass (leaf_batch, benchmarks/guided_iterations.py).
 PAPER = SearchConfig()
 PLUS = PAPER.replace(tree="agents", r_subgoal=0.1, rollout_depth=10, rollout_policy="pibt", fill_policy="pibt",
                      normalize_values=True, agent_order="conflicts", tree_agents=4)
@@ -153,9 +163,10 @@ PRESETS: Mapping[str, SearchConfig] = MappingProxyType({
     "mamcts": PAPER.replace(tree="agents"),
     "subgoal_mamcts": PAPER.replace(tree="agents", r_subgoal=0.1, rollout_depth=10),
     "subgoal_mamcts_plus": PLUS,
-    "guided_mamcts": PLUS.replace(prior_fn=NetworkSlot("guided_mamcts", "prior"),
-                                  value_fn=NetworkSlot("guided_mamcts", "leaf value")),
-    "nn_prior_mamcts": PLUS.replace(prior_fn=NetworkSlot("nn_prior_mamcts", "prior")),
+    "guided_mamcts": PLUS.replace(prior_fn=NetworkSlot("guided_mamcts", PRIOR),
+                                  value_fn=NetworkSlot("guided_mamcts", LEAF_VALUE), leaf_batch=16),
+    "nn_prior_mamcts": PLUS.replace(prior_fn=NetworkSlot("nn_prior_mamcts", PRIOR), leaf_batch=16),
+    "nn_rollout_mamcts": PLUS.replace(value_fn=NetworkSlot("nn_rollout_mamcts", ROLLOUT), leaf_batch=16),
 })
 
 

@@ -18,11 +18,11 @@ constructor raises an ImportError naming `pip install mapf-hybrid[learn]`. The p
 from __future__ import annotations
 
 import os
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
-from hybrid.config import NetworkSlot, SearchConfig
+from hybrid.config import ROLLOUT, NetworkSlot, SearchConfig
 from hybrid.errors import ConfigError
 from hybrid.parts import LeafBatch
 
@@ -39,25 +39,19 @@ def _learn_modules() -> tuple[Any, Any]:
     return torch, network
 
 
-class _AgentsView(NamedTuple):
-    """What `policies.features.agent_features` reads of a state: the agents' cells and active flags."""
-
-    positions: np.ndarray  # (n, 2) int64
-    active: np.ndarray  # (n,) bool
-
-
 class NetworkEvaluator:
     """One network, two injected parts: `prior` (a PriorFn) and `value` (a ValueFn), one forward pass per call.
 
     Give a `net` (a policies.PolicyValueNet) or a `checkpoint` directory (policies.load_checkpoint; a
     CheckpointError says what is wrong with it). `r_target` scales the value to the search's return.
     `threads`: torch threads for the forward pass (torch's own setting is restored after each call;
-    None leaves it alone). The batches are small (B * n rows), and on a loaded machine torch's default
+    None leaves it alone). `prior_only`: the value will not be asked for, so only the rows of
+    `batch.prior_agents` (the tree's levels) go through the net; the values it returns are then 0. The batches are small (B * n rows), and on a loaded machine torch's default
     of one thread per core is over 100 times slower than one thread (docs/guidance.md).
     """
 
     def __init__(self, net: Any = None, *, checkpoint: str | os.PathLike | None = None, r_target: float = 1.0,
-                 threads: int | None = 1):
+                 threads: int | None = 1, prior_only: bool = False):
         torch, network = _learn_modules()
         if (net is None) == (checkpoint is None):
             raise ConfigError("a NetworkEvaluator needs exactly one of net= (a policies.PolicyValueNet) "
@@ -75,15 +69,24 @@ class NetworkEvaluator:
         if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
             raise ConfigError(f"threads must be None or an integer >= 1, got {threads!r}")
         self.threads = threads
+        self.prior_only = bool(prior_only)
+        self._last: tuple[LeafBatch, tuple[np.ndarray, np.ndarray]] | None = None
 
     def evaluate(self, batch: LeafBatch) -> tuple[np.ndarray, np.ndarray]:
-        """(priors (B, n, 5) float64, values (B,) float64) of the batch's states, from one forward pass."""
-        from policies.features import agent_features
+        """(priors (B, n, 5) float64, values (B,) float64) of the batch's states, from one forward pass.
+
+        The last batch's result is kept, so `prior(batch)` then `value(batch)` (what the search calls
+        when the net is both) cost one pass."""
+        if self._last is not None and self._last[0] is batch:
+            return self._last[1]
+        from policies.features import batch_features
 
         size, n = batch.positions.shape[0], batch.positions.shape[1]
-        parts = [agent_features(batch.world, _AgentsView(batch.positions[b], batch.active[b]), self.radius,
-                                batch.dist) for b in range(size)]
-        obs, extra, legal = (np.concatenate([p[k] for p in parts]) for k in range(3))  # (B * n, ...)
+        obs, extra, legal = batch_features(batch.world, batch.positions, batch.active, self.radius, batch.dist)
+        rows = None  # every agent's row; with prior_only, just the agents the search reads priors of
+        if self.prior_only and batch.prior_agents is not None:
+            rows = (np.arange(size)[:, None] * n + np.asarray(batch.prior_agents)[None, :]).reshape(-1)
+            obs, extra, legal = obs[rows], extra[rows], legal[rows]
         torch = self._torch
         saved = torch.get_num_threads()
         if self.threads is not None:
@@ -91,12 +94,19 @@ class NetworkEvaluator:
         try:
             with torch.inference_mode():
                 logits, value = self.net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
-                priors = torch.softmax(logits.double(), dim=1).numpy().reshape(size, n, 5)
-                per_agent = value.double().numpy().reshape(size, n)
+                probs = torch.softmax(logits.double(), dim=1).numpy()
+                values = value.double().numpy()
         finally:
             torch.set_num_threads(saved)
+        if rows is None:
+            priors, per_agent = probs.reshape(size, n, 5), values.reshape(size, n)
+        else:  # the other agents' priors are never read: uniform; no value is asked for: 0
+            priors, per_agent = np.full((size * n, 5), 0.2), np.zeros(size * n)
+            priors[rows] = probs
+            priors, per_agent = priors.reshape(size, n, 5), per_agent.reshape(size, n)
         active = np.asarray(batch.active, dtype=bool)
         values = self.r_target / n * np.where(active, per_agent, 0.0).sum(axis=1)
+        self._last = (batch, (priors, values))
         return priors, values
 
     def prior(self, batch: LeafBatch) -> np.ndarray:
@@ -111,6 +121,60 @@ class NetworkEvaluator:
         return f"NetworkEvaluator({self.net.num_parameters()} parameters, radius {self.radius})"
 
 
+class NetworkRollout:
+    """ValueFn: the return of a rollout in which the net's policy moves every active agent.
+
+    From each state of the batch, up to `batch.budget` joint steps (the search's rollout_depth, less the
+    fill step) of the env's rules with each active agent's action drawn from the net's softmax, scored
+    with the search's reward (target and subgoal rewards, discount gamma), as the compiled rollout
+    does with its default policy. All states of the batch step together: one forward pass per step.
+    The draws come from a generator seeded by `batch.rng`, so the search stays reproducible.
+    """
+
+    def __init__(self, evaluator: NetworkEvaluator, config: SearchConfig):
+        self.evaluator, self.config = evaluator, config
+        self._world: tuple[Any, Any, Any] | None = None  # (world, dist, SimWorld) of the last call
+
+    def _sim_world(self, batch: LeafBatch):
+        from hybrid.sim import make_sim_world
+
+        if self._world is None or self._world[0] is not batch.world or self._world[1] is not batch.dist:
+            self._world = (batch.world, batch.dist, make_sim_world(batch.world.free, batch.world.goals, batch.dist))
+        return self._world[2]
+
+    def __call__(self, batch: LeafBatch) -> np.ndarray:
+        from envs.core import make_workspace
+        from envs.random import random_u64
+        from hybrid.sim import sim_state, simulate_step
+
+        world, size = batch.world, batch.size
+        n, (rows, cols) = world.num_agents, world.free.shape
+        sim_world, params = self._sim_world(batch), self.config.params(world)
+        draws = np.random.default_rng(int(random_u64(batch.rng)))
+        states = [sim_state(batch.positions[b], batch.active[b], batch.subgoals[b], int(batch.step[b]))
+                  for b in range(size)]
+        ws, arrived, hit, counters = make_workspace(rows, cols, n), np.zeros(n, np.bool_), np.zeros(n, np.bool_), np.zeros(2, np.int64)
+        returns, discount = np.zeros(size), np.ones(size)
+        for t in range(int(batch.budget.max(initial=0))):
+            live = [b for b in range(size) if batch.budget[b] > t and states[b].active.any()
+                    and states[b].step[0] < params.max_steps]
+            if not live:
+                break
+            view = LeafBatch(world=world, dist=batch.dist, positions=np.stack([states[b].positions for b in live]),
+                             active=np.stack([states[b].active for b in live]), subgoals=batch.subgoals[:0],
+                             step=batch.step[:0], rng=batch.rng, budget=batch.budget[:0])
+            probs = self.evaluator.prior(view)  # (L, n, 5), moves into walls at probability 0
+            cumulative = probs.cumsum(axis=2)
+            u = draws.random((len(live), n, 1)) * cumulative[:, :, -1:]
+            actions = np.minimum((cumulative <= u).sum(axis=2), 4).astype(np.int64)
+            for k, b in enumerate(live):
+                step_actions = np.where(states[b].active, actions[k], 0)
+                reward = simulate_step(sim_world, params, states[b], step_actions, batch.rng, ws, arrived, hit, counters)
+                returns[b] += discount[b] * reward
+                discount[b] *= params.gamma
+        return returns
+
+
 def attach_network(config: SearchConfig, name: str, checkpoint: Any = None, net: Any = None) -> SearchConfig:
     """`config` with its NetworkSlots filled by one `NetworkEvaluator` (ConfigError if neither source is given)."""
     if checkpoint is None and net is None:
@@ -118,10 +182,12 @@ def attach_network(config: SearchConfig, name: str, checkpoint: Any = None, net:
                           f"directory) or net=PolicyValueNet; no trained checkpoint ships yet")
     if checkpoint is not None and net is not None:
         raise ConfigError(f"planner {name!r}: give checkpoint= or net=, not both")
-    evaluator = NetworkEvaluator(net, checkpoint=checkpoint, r_target=config.r_target)
+    value_slot = config.value_fn if isinstance(config.value_fn, NetworkSlot) else None
+    evaluator = NetworkEvaluator(net, checkpoint=checkpoint, r_target=config.r_target,
+                                 prior_only=value_slot is None or value_slot.role == ROLLOUT)
     fields = {}
     if isinstance(config.prior_fn, NetworkSlot):
         fields["prior_fn"] = evaluator.prior
-    if isinstance(config.value_fn, NetworkSlot):
-        fields["value_fn"] = evaluator.value
+    if value_slot is not None:
+        fields["value_fn"] = NetworkRollout(evaluator, config) if value_slot.role == ROLLOUT else evaluator.value
     return config.replace(**fields)

@@ -107,7 +107,8 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
     """Phases first..last of `count` MAMCTS iterations (see the module docstring).
 
     SELECT at a node: the agent of its level picks among the actions that stay on free cells (from its
-    cell in this walk's state): with a prior, by PUCT over all of them (an unvisited edge has value 0);
+    cell in this walk's state): with a prior, by PUCT over all of them (an unvisited edge has value 0; the
+    prior is the agent's row at the joint step's level-0 node, `prior[anchor * n + agent]`);
     without, an untried one first (while progressive widening allows; the nearest to its goal first with
     `expand_heuristic`, else uniformly), else by UCT V_j/k_j + C_p sqrt(2 ln k / k_j). An agent that has
     finished in this walk only waits. Ties go to the first action in action order.
@@ -131,9 +132,11 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
             node = ROOT
             path[0] = ROOT
             plen, steps, status = 1, 0, TERMINAL
+            anchor = ROOT  # the level-0 node of the current joint step: its prior rows hold this state's priors
             while step[0] < p.max_steps:
                 lvl = level[node]
                 if lvl == 0:
+                    anchor = node
                     anyone = False
                     for i in range(n):
                         anyone = anyone or active[i]
@@ -155,7 +158,7 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
                             q, n_b = 0.0, 0
                             if ch != UNEXPANDED:
                                 q, n_b = (value_sum[ch] / visits[ch] - shift) * scale, visits[ch]
-                            score = q + p.c_p * prior[node, b] * root_k / (1 + n_b)
+                            score = q + p.c_p * prior[anchor * n + agent, b] * root_k / (1 + n_b)
                             if score > best:
                                 best, a = score, b
                         expand = children[node, a] == UNEXPANDED
@@ -255,6 +258,98 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
         _backup(visits, value_sum, tree.stops, depth, bounds, path, rewards, s.returns, info, s.counters, value,
                 p.gamma)
         first = SELECT
+
+
+# --- leaf batches for Python evaluators (agents tree) -----------------------------------------------------
+
+class Slots(NamedTuple):
+    """The walks of one leaf batch, waiting for their evaluation (one row per walk)."""
+
+    path: np.ndarray  # (K, N + 1) int64
+    rewards: np.ndarray  # (K, N + 2) float64
+    info: np.ndarray  # (K, 5) int64
+    positions: np.ndarray  # (K, n, 2) int64, the walk's state after COMPLETE (what the evaluator sees)
+    active: np.ndarray  # (K, n) bool
+    subgoals: np.ndarray  # (K, n, 2) int64
+    step: np.ndarray  # (K,) int64
+    anchor: np.ndarray  # (K,) int64, the new level-0 node whose priors this state gives, or NO_NODE
+    filled: np.ndarray  # (1,) int64, rows in use
+
+
+def make_slots(size: int, capacity: int, num_agents: int) -> Slots:
+    n = num_agents
+    return Slots(np.zeros((size, capacity + 1), np.int64), np.zeros((size, capacity + 2)), np.zeros((size, 5), np.int64),
+                 np.zeros((size, n, 2), np.int64), np.zeros((size, n), np.bool_), np.zeros((size, n, 2), np.int64),
+                 np.zeros(size, np.int64), np.full(size, NO_NODE, np.int64), np.zeros(1, np.int64))
+
+
+@njit(cache=True)
+def agents_collect(tree, world, p, root, s, rng, ws, count, defer_value, slots):
+    """Up to `count` MAMCTS iterations whose evaluations wait for one Python call (see `agents_settle`).
+
+    Each walk runs SELECT and COMPLETE. With `defer_value` (a Python leaf value) a walk that created a
+    node is parked in a slot, its path counted as visited once (a virtual visit of value 0, so the next
+    walks of the batch spread out) until `agents_settle` backs its value up; a terminal walk is backed
+    up at once with value 0. Without it the compiled rollout evaluates and backs up at once, and only
+    a walk that created a level-0 node (a new joint state, whose priors the prior evaluator must give)
+    takes a slot. Stops early when the slots are full. Returns the iterations run.
+    """
+    st = s.state
+    info = s.info
+    k = slots.filled[0]
+    done = 0
+    while done < count and k < slots.anchor.shape[0]:
+        agents_iterations(tree, world, p, root, s, rng, ws, 1, SELECT, COMPLETE, 0.0)
+        done += 1
+        expanded = info[STATUS] == EXPANDED
+        new_anchor = expanded and tree.level[info[LEAF]] == 0 and p.use_prior
+        if (defer_value and expanded) or new_anchor:
+            plen, steps = info[PATH_LEN], info[NUM_STEPS]
+            for j in range(plen):
+                slots.path[k, j] = s.path[j]
+            for t in range(steps):
+                slots.rewards[k, t] = s.rewards[t]
+            for f in range(5):
+                slots.info[k, f] = info[f]
+            for i in range(st.active.shape[0]):
+                slots.positions[k, i, 0] = st.positions[i, 0]
+                slots.positions[k, i, 1] = st.positions[i, 1]
+                slots.active[k, i] = st.active[i]
+                slots.subgoals[k, i, 0] = st.subgoals[i, 0]
+                slots.subgoals[k, i, 1] = st.subgoals[i, 1]
+            slots.step[k] = st.step[0]
+            slots.anchor[k] = info[LEAF] if new_anchor else NO_NODE
+            k += 1
+        if defer_value:
+            if expanded:
+                for j in range(info[PATH_LEN]):
+                    tree.visits[s.path[j]] += 1
+            else:
+                agents_iterations(tree, world, p, root, s, rng, ws, 1, BACKUP, BACKUP, 0.0)
+        else:
+            agents_iterations(tree, world, p, root, s, rng, ws, 1, EVALUATE, BACKUP, 0.0)
+    slots.filled[0] = k
+    return done
+
+
+@njit(cache=True)
+def agents_settle(tree, s, slots, defer_value, values, priors, gamma):
+    """Store the batch's priors (rows of each new level-0 node, (K, n, 5) already masked; empty: none) and,
+    with `defer_value`, take back each parked walk's virtual visit and back up its value; empties the slots."""
+    n = slots.active.shape[1]
+    for k in range(slots.filled[0]):
+        node = slots.anchor[k]
+        if node != NO_NODE and priors.shape[0] > 0:
+            for i in range(n):
+                for a in range(5):
+                    tree.prior[node * n + i, a] = priors[k, i, a]
+        if defer_value:
+            path, info = slots.path[k], slots.info[k]
+            for j in range(info[PATH_LEN]):
+                tree.visits[path[j]] -= 1
+            _backup(tree.visits, tree.value_sum, tree.stops, tree.depth, tree.value_bounds, path, slots.rewards[k],
+                    s.returns, info, s.counters, values[k], gamma)
+    slots.filled[0] = 0
 
 
 # --- joint tree (Joint MCTS) ---------------------------------------------------------------------------

@@ -9,9 +9,8 @@ need nothing from here. A Python evaluator (a torch network, later) is any calla
 - a `PriorFn`: (B, n, 5) non-negative floats, a distribution over each agent's actions (the search
   zeroes moves into obstacles and renormalises).
 
-The search then runs select + expand (compiled), calls the evaluator, and backs up (compiled); it
-currently asks for one state per call (B = 1), so batching across iterations can come later
-without changing the signature.
+The search then runs select + expand (compiled), calls the evaluator, and backs up (compiled). The
+agents tree gathers up to `SearchConfig.leaf_batch` states per call; the joint tree asks for one.
 """
 
 from __future__ import annotations
@@ -42,6 +41,8 @@ class LeafBatch:
     step: np.ndarray  # (B,) int64, episode step of each state
     rng: np.ndarray  # (1,) uint64, the search's generator: draw from it to stay reproducible
     budget: np.ndarray  # (B,) int64, joint steps the compiled rollout-return value would simulate from here
+    prior_agents: np.ndarray | None = None  # (m,) int64: the only agents whose priors the search reads (the
+    #                                         agents tree's levels); None: all of them
 
     @property
     def size(self) -> int:

@@ -2,7 +2,9 @@
 
 With the compiled parts (rollout-return value, uniform prior) the whole loop runs compiled, in
 chunks when a time budget is set. With a Python `value_fn` or `prior_fn` (hybrid.parts) the loop is
-split: select + expand (compiled), the evaluator (Python), backup (compiled).
+split: select + expand (compiled), the evaluator (Python), backup (compiled). The agents tree
+gathers up to `config.leaf_batch` walks per evaluator call (`kernels.agents_collect`, virtual visits
+while a walk waits for its value); the joint tree asks for one state at a time.
 """
 
 from __future__ import annotations
@@ -16,13 +18,15 @@ from envs.core import make_workspace
 from envs.state import EnvState, World
 from hybrid.config import SearchConfig
 from hybrid.errors import ConfigError, SearchInputError
-from hybrid.kernels import (BACKUP, COMPLETE, EXPANDED, FILLED, ITERATIONS, LEAF, SELECT, SIM_STEPS, STATUS,
-                            agents_decide, agents_iterations, joint_decide, joint_iterations, make_scratch)
+from hybrid.kernels import (BACKUP, COMPLETE, EXPANDED, FILLED, ITERATIONS, LEAF, SELECT, SIM_STEPS, STATUS, Slots,
+                            agents_collect, agents_decide, agents_iterations, agents_settle, joint_decide,
+                            joint_iterations, make_scratch, make_slots)
 from hybrid.ordering import agent_order
 from hybrid.parts import LeafBatch, checked_priors, checked_values, masked_prior
 from hybrid.sim import SimState, SimWorld, make_sim_world, sim_state
 from hybrid.tree import AGENTS_TREE, JOINT_TREE, ROOT, TREE_KINDS, Tree, make_tree
 from policies.distances import goal_distances
+from policies.features import legal_actions
 from policies.subgoals import init_subgoals
 
 CHUNK = 64  # iterations between two looks at the clock when a time budget is set
@@ -97,12 +101,15 @@ def search(world: World, state: EnvState, config: SearchConfig, rng: np.ndarray,
         if config.prior_fn is not None and tree.visits[ROOT] == 0:
             _set_prior(tree, ROOT, root, config, world, sim_world, rng)
         deadline = None if config.time_budget is None else start + config.time_budget
-        chunk = 1 if evaluators else CHUNK
+        chunk = (1 if joint else config.leaf_batch) if evaluators else CHUNK
+        slots = make_slots(config.leaf_batch, tree.capacity, n) if evaluators and not joint else None
         done = 0
         while done < config.iterations:
             count = config.iterations - done if deadline is None else min(chunk, config.iterations - done)
-            if evaluators:
-                _run_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count, joint, config, world)
+            if slots is not None:
+                count = _run_agents_batch(tree, sim_world, params, root, scratch, rng, ws, count, slots, config, world)
+            elif evaluators:
+                _run_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count, config, world)
             else:
                 iterations = joint_iterations if joint else agents_iterations
                 iterations(tree, sim_world, params, root, scratch, rng, ws, count, SELECT, BACKUP, 0.0)
@@ -138,10 +145,34 @@ def _check_inputs(world: World, state: EnvState, rng, subgoals, agents, ranking)
         raise SearchInputError(f"pibt_ranking must be a permutation of 0..{n - 1}")
 
 
-def _run_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count, joint, config, world):
-    """The split loop: compiled SELECT, the Python prior, compiled COMPLETE, the value (Python or compiled
-    rollout), compiled BACKUP."""
-    iterations = joint_iterations if joint else agents_iterations
+def _run_agents_batch(tree, sim_world, params, root, scratch, rng, ws, count, slots: Slots, config, world) -> int:
+    """Up to `count` MAMCTS iterations in batches of `config.leaf_batch` walks, one evaluator call per batch;
+    returns the iterations run."""
+    n = world.num_agents
+    defer = config.value_fn is not None
+    done = 0
+    while done < count:
+        done += int(agents_collect(tree, sim_world, params, root, scratch, rng, ws, count - done, defer, slots))
+        size = int(slots.filled[0])
+        values, priors = np.zeros(0), np.zeros((0, n, 5))
+        if size:
+            budget = params.rollout_depth - slots.info[:size, FILLED]
+            batch = LeafBatch(world=world, dist=sim_world.dist, positions=slots.positions[:size].copy(),
+                              active=slots.active[:size].copy(), subgoals=slots.subgoals[:size].copy(),
+                              step=slots.step[:size].copy(), rng=rng, budget=budget, prior_agents=tree.agents)
+            if config.prior_fn is not None:
+                priors = masked_prior(checked_priors(config.prior_fn(batch), size, n),
+                                      _valid_mask(sim_world, batch.positions))
+            if defer:
+                values = checked_values(config.value_fn(batch), size)
+        agents_settle(tree, scratch, slots, defer, values, priors, params.gamma)
+    return done
+
+
+def _run_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count, config, world):
+    """The joint tree's split loop: compiled SELECT, the Python prior, compiled COMPLETE, the value (Python or
+    compiled rollout), compiled BACKUP, one state per evaluator call."""
+    iterations = joint_iterations
     for _ in range(count):
         iterations(tree, sim_world, params, root, scratch, rng, ws, 1, SELECT, SELECT, 0.0)
         expanded = scratch.info[STATUS] == EXPANDED
@@ -165,11 +196,9 @@ def _batch(world: World, dist: np.ndarray, state: SimState, rng: np.ndarray, bud
 
 
 def _valid_mask(sim_world: SimWorld, positions: np.ndarray) -> np.ndarray:
-    """(n, 5) bool: which actions of each agent stay on free cells."""
-    mask = np.zeros((len(positions), 5), dtype=bool)
-    for i, (r, c) in enumerate(positions):
-        mask[i, sim_world.moves[r, c, :sim_world.num_moves[r, c]]] = True
-    return mask
+    """(..., 5) bool for positions (..., 2): which actions of each agent stay on free cells."""
+    flat = legal_actions(sim_world.free, positions.reshape(-1, 2))
+    return flat.reshape(positions.shape[:-1] + (5,))
 
 
 def _set_prior(tree: Tree, node: int, state: SimState, config: SearchConfig, world: World, sim_world: SimWorld,
@@ -178,8 +207,5 @@ def _set_prior(tree: Tree, node: int, state: SimState, config: SearchConfig, wor
     n = world.num_agents
     prior = checked_priors(config.prior_fn(_batch(world, sim_world.dist, state, rng)), 1, n)[0]
     prior = masked_prior(prior, _valid_mask(sim_world, state.positions))
-    if tree.kind == JOINT_TREE:
-        tree.prior[node * n:(node + 1) * n] = prior
-    else:
-        tree.prior[node] = prior[tree.agents[tree.level[node]]]
+    tree.prior[node * n:(node + 1) * n] = prior
 

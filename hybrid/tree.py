@@ -45,8 +45,9 @@ class Tree(NamedTuple):
     depth: np.ndarray  # (N,) int64, joint steps from the root to the node's decision point
     level: np.ndarray  # (N,) int64, agents tree: index into `agents` of the agent choosing here; joint: 0
     children: np.ndarray  # (N, 5) int64 agents tree / (0, 5) joint: child per action or UNEXPANDED
-    prior: np.ndarray  # (N, 5) float64 agents tree / (N * n, 5) joint tree, row node * n + agent / (0, 5)
-    #                    without a prior: the prior of each edge (agents) or each agent's proposal (joint)
+    prior: np.ndarray  # (N * n, 5) float64, row node * n + agent: each agent's prior over its actions in the
+    #                    node's state (agents tree: rows of level-0 nodes only, the joint state every level of
+    #                    that joint step decides in; 0.2 each until evaluated) / (0, 5) without a prior
     first_child: np.ndarray  # (N,) int64 joint tree / (0,): head of the child list or NO_NODE
     next_sibling: np.ndarray  # (N,) int64 joint tree / (0,): next child of the same parent or NO_NODE
     joint_action: np.ndarray  # (N, n) int8 joint tree / (0, n): the joint action leading to the node
@@ -89,7 +90,6 @@ def make_tree(kind: int, capacity: int, num_agents: int, agents: np.ndarray, wit
     `followers` (k,) the active agents without a level (agents tree; none by default)."""
     n_agent = capacity if kind == AGENTS_TREE else 0
     n_joint = capacity if kind == JOINT_TREE else 0
-    prior_rows = capacity if kind == AGENTS_TREE else capacity * num_agents
     tree = Tree(
         visits=np.zeros(capacity, dtype=np.int64),
         value_sum=np.zeros(capacity, dtype=np.float64),
@@ -99,7 +99,7 @@ def make_tree(kind: int, capacity: int, num_agents: int, agents: np.ndarray, wit
         depth=np.zeros(capacity, dtype=np.int64),
         level=np.zeros(capacity, dtype=np.int64),
         children=np.full((n_agent, 5), UNEXPANDED, dtype=np.int64),
-        prior=np.full((prior_rows if with_prior else 0, 5), 0.2, dtype=np.float64),
+        prior=np.full((capacity * num_agents if with_prior else 0, 5), 0.2, dtype=np.float64),
         first_child=np.full(n_joint, NO_NODE, dtype=np.int64),
         next_sibling=np.full(n_joint, NO_NODE, dtype=np.int64),
         joint_action=np.zeros((n_joint, num_agents), dtype=np.int8),
@@ -165,17 +165,15 @@ def _copy_subtree(tree, nodes, count, depth_shift, out):
             out.joint_key[k] = tree.joint_key[old]
             c = tree.first_child[old]
             out.first_child[k] = NO_NODE if c == NO_NODE else new_id[c]
-            if out.prior.shape[0] > 0 and tree.prior.shape[0] > 0:
-                n = tree.joint_action.shape[1]
-                out.prior[k * n:(k + 1) * n, :] = tree.prior[old * n:(old + 1) * n, :]
             s = tree.next_sibling[old]
             out.next_sibling[k] = NO_NODE if (k == 0 or s == NO_NODE) else new_id[s]
         else:
             for a in range(5):
                 c = tree.children[old, a]
                 out.children[k, a] = UNEXPANDED if c == UNEXPANDED else new_id[c]
-            if out.prior.shape[0] > 0 and tree.prior.shape[0] > 0:
-                out.prior[k, :] = tree.prior[old, :]
+        if out.prior.shape[0] > 0 and tree.prior.shape[0] > 0:
+            n = tree.joint_action.shape[1]
+            out.prior[k * n:(k + 1) * n, :] = tree.prior[old * n:(old + 1) * n, :]
     out.num_nodes[0] = count
     out.value_bounds[0] = lo
     out.value_bounds[1] = hi

@@ -60,36 +60,46 @@ def agent_features(world: World, state: EnvState, radius: int,
     `dist` is the (n, rows, cols) BFS table of `policies.distances.goal_distances`; computed (and cached
     there) when not given.
     """
+    positions = np.asarray(state.positions, dtype=np.int64)[None]
+    return batch_features(world, positions, np.asarray(state.active, dtype=bool)[None], radius, dist)
+
+
+def batch_features(world: World, positions: np.ndarray, active: np.ndarray, radius: int,
+                   dist: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`agent_features` of B joint states at once: positions (B, n, 2), active (B, n) -> rows (B * n, ...),
+    state b's agents in rows b * n .. b * n + n - 1 (the search's leaf batches)."""
     radius = int(radius)
     if radius < 0:
         raise ValueError(f"radius must be >= 0, got {radius}")
     free, goals = world.free, world.goals
-    positions = np.asarray(state.positions, dtype=np.int64)
-    active = np.asarray(state.active, dtype=bool)
-    n = len(positions)
+    positions = np.ascontiguousarray(positions, dtype=np.int64)
+    active = np.ascontiguousarray(active, dtype=bool)
+    states, n = positions.shape[0], positions.shape[1]
     if dist is None:
         dist = goal_distances(free, goals)
     size = 2 * radius + 1
-    obs = np.empty((n, OBS_CHANNELS, size, size), dtype=np.float32)
-    local_observations(free, goals, positions, active, radius, obs)
+    obs = np.empty((states, n, OBS_CHANNELS, size, size), dtype=np.float32)
+    for b in range(states):
+        local_observations(free, goals, positions[b], active[b], radius, obs[b])
 
     rows, cols = free.shape
-    agents = np.arange(n)
-    legal = legal_actions(free, positions)
-    targets = positions[:, None, :] + MOVES[None, :, :]  # (n, 5, 2)
+    flat = positions.reshape(-1, 2)
+    agents = np.tile(np.arange(n), states)
+    legal = legal_actions(free, flat)
+    targets = flat[:, None, :] + MOVES[None, :, :]  # (B * n, 5, 2)
     r = np.clip(targets[..., 0], 0, rows - 1)
     c = np.clip(targets[..., 1], 0, cols - 1)
-    here = dist[agents, positions[:, 0], positions[:, 1]]  # (n,)
-    after = dist[agents[:, None], r, c]  # (n, 5)
+    here = dist[agents, flat[:, 0], flat[:, 1]]  # (B * n,)
+    after = dist[agents[:, None], r, c]  # (B * n, 5)
     closer = legal & (after < here[:, None])
 
-    extra = np.empty((n, NUM_EXTRA), dtype=np.float32)
+    goal = goals[agents]
+    extra = np.empty((states * n, NUM_EXTRA), dtype=np.float32)
     reachable = here < UNREACHABLE
     d = here.astype(np.float64)
     extra[:, 0] = np.where(reachable, d / (d + size), 1.0)
-    offset = np.clip(goals - positions, -radius, radius) / max(radius, 1)
-    extra[:, 1:3] = offset
+    extra[:, 1:3] = np.clip(goal - flat, -radius, radius) / max(radius, 1)
     extra[:, 3:8] = closer
-    extra[:, 8] = np.all(positions == goals, axis=1)
-    extra[:, 9] = active
-    return obs, extra, legal
+    extra[:, 8] = np.all(flat == goal, axis=1)
+    extra[:, 9] = active.reshape(-1)
+    return obs.reshape(states * n, OBS_CHANNELS, size, size), extra, legal

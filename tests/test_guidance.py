@@ -1,5 +1,6 @@
-"""The network as the search's injected parts (hybrid.guidance): the evaluator's shapes, the two network-guided
-presets (legal, validator-clean, reproducible episodes), checkpoint errors, and the command-line spec path."""
+"""The network as the search's injected parts (hybrid.guidance): the evaluator's shapes, the network-guided
+presets (legal, validator-clean, reproducible episodes), the network rollout, checkpoint errors, and the
+command-line spec path."""
 
 from __future__ import annotations
 
@@ -17,12 +18,12 @@ from envs.rules import MOVES  # noqa: E402
 from envs.validate import validate_episode  # noqa: E402
 from hybrid.agents import make_agent  # noqa: E402
 from hybrid.errors import ConfigError  # noqa: E402
-from hybrid.guidance import NetworkEvaluator  # noqa: E402
+from hybrid.guidance import NetworkEvaluator, NetworkRollout  # noqa: E402
 from hybrid.parts import LeafBatch  # noqa: E402
 from policies.distances import goal_distances  # noqa: E402
 from policies.network import CheckpointError, NetConfig, PolicyValueNet, save_checkpoint  # noqa: E402
 
-GUIDED = ["guided_mamcts", "nn_prior_mamcts"]
+GUIDED = ["guided_mamcts", "nn_prior_mamcts", "nn_rollout_mamcts"]
 
 
 def _scenario(agents: int = 6) -> envs.Scenario:
@@ -123,7 +124,11 @@ def test_guided_presets_play_valid_reproducible_episodes(name, checkpoint):
     config = first[2].config
     plus = hybrid.PRESETS["subgoal_mamcts_plus"]
     assert (config.tree_agents, config.rollout_policy, config.agent_order) == (plus.tree_agents, "pibt", "conflicts")
-    assert callable(config.prior_fn) and first[2].last_result.tree.prior is not None
+    assert config.leaf_batch == 16
+    if name == "nn_rollout_mamcts":
+        assert config.prior_fn is None and isinstance(config.value_fn, NetworkRollout)
+        return
+    assert callable(config.prior_fn) and first[2].last_result.tree.prior.shape[0] > 0
     if name == "guided_mamcts":
         assert isinstance(config.value_fn.__self__, NetworkEvaluator)
     else:
@@ -208,3 +213,39 @@ def test_the_docs_example_runs():
     assert blocks
     for block in blocks:
         exec(compile(block, str(page), "exec"), {})
+
+
+def test_prior_only_evaluator_runs_just_the_tree_agents(checkpoint):
+    env = envs.MAPFEnv(_scenario(6))
+    env.reset(seed=0)
+    batch = _batch(env, 3)
+    full = NetworkEvaluator(checkpoint=checkpoint)
+    part = NetworkEvaluator(checkpoint=checkpoint, prior_only=True)
+    rows = []
+    part.net.register_forward_hook(lambda module, args, out: rows.append(len(args[0])))
+    levels = np.array([4, 1])
+    narrowed = LeafBatch(**{**batch.__dict__, "prior_agents": levels})
+    priors, values = part.evaluate(narrowed)
+    assert rows == [3 * len(levels)] and np.all(values == 0)
+    assert np.allclose(priors[:, levels], full.prior(batch)[:, levels], atol=1e-6)
+    assert np.allclose(np.delete(priors, levels, axis=1), 0.2)
+
+
+def test_network_rollout_scores_a_state_the_net_solves(checkpoint):
+    """One agent one step from its goal, a net that always moves there: the rollout returns r_target / n at
+    once; a finished state is worth 0."""
+    sc = envs.Scenario(envs.Grid.from_string("...\n..."), [(0, 0)], [(0, 1)])
+    env = envs.MAPFEnv(sc)
+    env.reset(seed=0)
+    net = PolicyValueNet(seed=0)
+    with torch.no_grad():
+        for param in net.parameters():
+            param.zero_()
+        net.policy_head.bias[4] = 50.0  # "right"
+    config = hybrid.PRESETS["nn_rollout_mamcts"].replace(value_fn=None, r_subgoal=0.0)
+    rollout = NetworkRollout(NetworkEvaluator(net), config)
+    world = env.world
+    batch = LeafBatch(world=world, dist=goal_distances(world.free, world.goals), positions=np.array([[[0, 0]], [[0, 1]]]),
+                      active=np.array([[True], [False]]), subgoals=np.array([[[0, 1]], [[0, 1]]]),
+                      step=np.zeros(2, np.int64), rng=np.zeros(1, np.uint64), budget=np.array([5, 5]))
+    assert np.allclose(rollout(batch), [1.0, 0.0])

@@ -311,6 +311,50 @@ def test_python_prior_steers_the_search(name):
     assert len(decided) and np.all(actions[decided] == 0)  # with zero values, the prior's favourite wins
 
 
+@pytest.mark.parametrize("leaf_batch", [4, 16])
+def test_leaf_batches_keep_the_tree_sound_and_reproducible(leaf_batch):
+    """Batched walks (virtual visits) with a Python value: every iteration backed up once, invariants hold,
+    each evaluator call sees at most leaf_batch states, and the same seed gives the same tree."""
+    env = envs.MAPFEnv(_scenario(6))
+    env.reset(seed=0)
+    config = hybrid.PRESETS["subgoal_mamcts_plus"].replace(iterations=200, leaf_batch=leaf_batch)
+    sizes = []
+
+    def value(batch):
+        sizes.append(batch.size)
+        return RolloutValue(config)(batch)
+
+    asked = []
+
+    def prior(batch):
+        asked.append(batch.prior_agents)
+        out = np.ones((batch.size, 6, 5))
+        out[:, :, 0] = 3.0
+        return out
+
+    runs = [search(env.world, env.get_state(), config.replace(value_fn=value, prior_fn=prior), new_rng(2))
+            for _ in range(2)]
+    for a, b in zip(runs[0].tree, runs[1].tree):
+        assert np.array_equal(a, b)
+    tree = runs[0].tree
+    check_invariants(tree)
+    assert tree.visits[0] == 200 == runs[0].iterations
+    assert max(sizes) <= leaf_batch and len(sizes) / 2 < 200 / leaf_batch * 1.5  # sizes: both runs
+    # priors live in the rows of level-0 nodes: evaluated ones hold the masked prior, others stay 0.2
+    n = 6
+    level0 = [node for node in range(tree.size) if tree.level[node] == 0]
+    evaluated = [node for node in level0 if not np.allclose(tree.prior[node * n:(node + 1) * n], 0.2)]
+    assert evaluated == level0 and len(tree.agents) == 4
+    roots = [agents for agents in asked if agents is None]  # each search's root: every agent's prior
+    assert len(roots) == 2 and all(np.array_equal(agents, tree.agents) for agents in asked if agents is not None)
+    assert all(np.allclose(tree.prior[node * n:(node + 1) * n], 0.2) for node in range(tree.size) if node not in level0)
+
+
+def test_joint_tree_takes_no_leaf_batch():
+    with pytest.raises(ConfigError, match="leaf_batch must be 1 with tree='joint'"):
+        hybrid.make_planner("joint_mcts", leaf_batch=4)
+
+
 def test_evaluator_errors_are_clear():
     env = envs.MAPFEnv(_scenario(3))
     env.reset(seed=0)
