@@ -81,15 +81,17 @@ class ScenarioSpec:
     num_agents: int
 
 
-def scenario_specs(args) -> list[ScenarioSpec]:
-    """The --scenarios scenario parameters, drawn from --seed; seeds --seed-start upward."""
-    rng = np.random.default_rng(args.seed)
+def scenario_specs(args, seed_start: int | None = None, rng_seed=None) -> list[ScenarioSpec]:
+    """The --scenarios scenario parameters, drawn from `rng_seed` (default --seed); seeds `seed_start`
+    (default --seed-start) upward. train.search_loop passes its own per round."""
+    rng = np.random.default_rng(args.seed if rng_seed is None else rng_seed)
+    first = args.seed_start if seed_start is None else seed_start
     specs = []
     for i in range(args.scenarios):
         size = int(rng.integers(args.min_size, args.max_size + 1))
         density = float(rng.uniform(args.min_density, args.max_density))
         agents = int(rng.integers(args.min_agents, args.max_agents + 1))
-        specs.append(ScenarioSpec(args.seed_start + i, size, round(density, 4), max(1, min(agents, size * size // 8))))
+        specs.append(ScenarioSpec(first + i, size, round(density, 4), max(1, min(agents, size * size // 8))))
     check_seeds_clear_of_suites(s.seed for s in specs)
     return specs
 
@@ -107,12 +109,25 @@ def make_expert(args):
 
 def play_episode(spec: ScenarioSpec, expert, args) -> dict[str, np.ndarray]:
     """One expert episode on `spec`: the per-(step, active agent) rows of the dataset."""
+    return expert_episode(spec, expert, radius=args.radius, gamma=args.gamma, max_steps=args.max_steps,
+                          collision=args.collision)[0]
+
+
+def expert_episode(spec: ScenarioSpec, expert, *, radius: int, gamma: float, max_steps: int,
+                   collision: str) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """One expert episode on `spec`: (the dataset rows, `envs.metrics.episode_metrics` of the episode).
+
+    Rows: for every active agent at every step, its features, the expert's action, the target
+    distribution (one-hot, or the normalised root visits where an MCTS expert's tree decided) and its
+    discounted arrival value; shared by train.imitate and train.search_loop.
+    """
     import envs
+    from envs.metrics import episode_metrics
     from policies.distances import goal_distances
     from policies.features import agent_features
 
     scenario = envs.pogema_scenario(size=spec.size, density=spec.density, num_agents=spec.num_agents, seed=spec.seed)
-    env = envs.MAPFEnv(scenario, collision=args.collision, max_episode_steps=args.max_steps, obs_radius=args.radius)
+    env = envs.MAPFEnv(scenario, collision=collision, max_episode_steps=max_steps, obs_radius=radius)
     env.reset(seed=spec.seed)
     expert.reset()
     dist = goal_distances(env.world.free, env.world.goals)
@@ -122,7 +137,7 @@ def play_episode(spec: ScenarioSpec, expert, args) -> dict[str, np.ndarray]:
     t, done = 0, False
     while not done:
         state = env.get_state()
-        obs, extra, legal = agent_features(env.world, state, args.radius, dist)
+        obs, extra, legal = agent_features(env.world, state, radius, dist)
         action = np.asarray(expert.act(env), dtype=np.int64)
         target = np.zeros((len(action), 5), dtype=np.float32)
         target[np.arange(len(action)), action] = 1.0
@@ -141,9 +156,10 @@ def play_episode(spec: ScenarioSpec, expert, args) -> dict[str, np.ndarray]:
         t, done = t + 1, terminated or truncated
     out = {k: np.concatenate(v) for k, v in rows.items()}
     out["obs"] = out["obs"].astype(np.uint8)  # 0/1 planes: a quarter of the bytes, compresses well
-    out["value"] = arrival_values(arrival, np.concatenate(agent_of_row), np.concatenate(step_of_row), args.gamma)
+    out["value"] = arrival_values(arrival, np.concatenate(agent_of_row), np.concatenate(step_of_row), gamma)
     out["scenario_seed"] = np.full(len(out["action"]), spec.seed, dtype=np.int64)
-    return out
+    final = env.get_state()
+    return out, episode_metrics(final.arrival, final.step, max_steps)
 
 
 def arrival_values(arrival: np.ndarray, agent: np.ndarray, step: np.ndarray, gamma: float) -> np.ndarray:
@@ -186,6 +202,64 @@ def load_dataset(path: Path, radius: int) -> tuple[dict[str, np.ndarray], dict]:
 
 
 # --- training --------------------------------------------------------------------------------------
+TENSOR_KEYS = ("obs", "extra", "legal", "target", "action", "value")
+
+
+def to_tensors(data: dict[str, np.ndarray]) -> dict:
+    """The dataset arrays the training reads, as torch tensors of the dtypes the net and losses need."""
+    import torch
+
+    dtypes = {"obs": np.float32, "extra": np.float32, "legal": bool, "target": np.float32, "action": np.int64,
+              "value": np.float32}
+    return {k: torch.from_numpy(data[k].astype(dtypes[k])) for k in TENSOR_KEYS}
+
+
+def batch_losses(net, tensors: dict, idx, value_weight: float):
+    """(loss, policy loss, value loss, correct count) of the rows `idx`: cross-entropy of the masked logits
+    against the target distribution + value_weight * MSE of the value."""
+    import torch
+
+    logits, predicted = net(tensors["obs"][idx], tensors["extra"][idx], tensors["legal"][idx])
+    policy_loss = -(tensors["target"][idx] * torch.log_softmax(logits, dim=1)).sum(dim=1).mean()
+    value_loss = torch.mean((predicted - tensors["value"][idx]) ** 2)
+    correct = (logits.argmax(dim=1) == tensors["action"][idx]).float().sum()
+    return policy_loss + value_weight * value_loss, policy_loss, value_loss, correct
+
+
+def train_epoch(net, optimizer, tensors: dict, *, batch_size: int, value_weight: float, generator) -> np.ndarray:
+    """One pass over the dataset in minibatches shuffled by `generator`, one Adam step each; returns the
+    sample-weighted means (loss, policy loss, value loss, accuracy) over the epoch's minibatches."""
+    import torch
+
+    size = len(tensors["action"])
+    order = torch.randperm(size, generator=generator)
+    sums = np.zeros(4)
+    for lo in range(0, size, batch_size):
+        idx = order[lo:lo + batch_size]
+        loss, policy_loss, value_loss, correct = batch_losses(net, tensors, idx, value_weight)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        n = len(idx)
+        sums += [loss.item() * n, policy_loss.item() * n, value_loss.item() * n, correct.item()]
+    return sums / size
+
+
+def evaluate_losses(net, tensors: dict, *, value_weight: float, batch_size: int = 4096) -> np.ndarray:
+    """(loss, policy loss, value loss, accuracy) of `net` on the whole dataset, without training."""
+    import torch
+
+    size = len(tensors["action"])
+    sums = np.zeros(4)
+    with torch.no_grad():
+        for lo in range(0, size, batch_size):
+            idx = torch.arange(lo, min(lo + batch_size, size))
+            loss, policy_loss, value_loss, correct = batch_losses(net, tensors, idx, value_weight)
+            n = len(idx)
+            sums += [loss.item() * n, policy_loss.item() * n, value_loss.item() * n, correct.item()]
+    return sums / max(size, 1)
+
+
 def latest_checkpoint(out: Path) -> tuple[Path, int] | None:
     found = [(int(m.group(1)), p) for p in out.glob("epoch_*") if (m := CHECKPOINT_PATTERN.match(p.name)) and p.is_dir()]
     if not found:
@@ -214,13 +288,8 @@ def train(args) -> int:
         data = build_dataset(args, dataset_path)
         meta = {"expert": args.expert, "seed_start": args.seed_start, "scenarios": args.scenarios}
     torch.set_num_threads(max(1, args.threads))
-    obs = torch.from_numpy(data["obs"].astype(np.float32))
-    extra = torch.from_numpy(data["extra"].astype(np.float32))
-    legal = torch.from_numpy(data["legal"].astype(bool))
-    target = torch.from_numpy(data["target"].astype(np.float32))
-    action = torch.from_numpy(data["action"].astype(np.int64))
-    value = torch.from_numpy(data["value"].astype(np.float32))
-    size = len(action)
+    tensors = to_tensors(data)
+    size = len(tensors["action"])
     if size == 0:
         raise UsageError(f"{dataset_path} holds no samples")
 
@@ -263,21 +332,8 @@ def train(args) -> int:
             for epoch in bar:
                 began = time.perf_counter()
                 generator = torch.Generator().manual_seed(args.seed * 1_000_003 + epoch)
-                order = torch.randperm(size, generator=generator)
-                sums = np.zeros(4)
-                for lo in range(0, size, args.batch_size):
-                    idx = order[lo:lo + args.batch_size]
-                    logits, predicted = net(obs[idx], extra[idx], legal[idx])
-                    policy_loss = -(target[idx] * torch.log_softmax(logits, dim=1)).sum(dim=1).mean()
-                    value_loss = torch.mean((predicted - value[idx]) ** 2)
-                    loss = policy_loss + args.value_weight * value_loss
-                    optimizer.zero_grad()
-                    loss.backward()
-                    optimizer.step()
-                    correct = (logits.argmax(dim=1) == action[idx]).float().sum()
-                    n = len(idx)
-                    sums += [loss.item() * n, policy_loss.item() * n, value_loss.item() * n, correct.item()]
-                means = sums / size
+                means = train_epoch(net, optimizer, tensors, batch_size=args.batch_size,
+                                    value_weight=args.value_weight, generator=generator)
                 seconds = time.perf_counter() - began
                 row = dict(zip(CSV_COLUMNS, [epoch + 1, *means, seconds]))
                 log.writerow([epoch + 1] + [f"{x:.6f}" for x in means] + [f"{seconds:.3f}"])

@@ -1,0 +1,407 @@
+"""PPO (Stable-Baselines3) for `policies.PolicyValueNet`: one agent learns in `envs.single_agent.SingleAgentMAPFEnv`
+while the others follow PIBT (or random moves); the result exports to a checkpoint the planners load.
+
+    python -m train.ppo --out runs/ppo --timesteps 50000
+    python -m train.ppo --out runs/ppo --resume --timesteps 20000        # 20000 more
+    python -m train.ppo --out runs/ppo2 --init runs/imitate/epoch_0010   # fine-tune an imitation net
+
+Model. SB3's PPO with `MaskedPolicy` (a `MultiInputActorCriticPolicy`): the features extractor
+`PolicyValueExtractor` is the net's own conv, extra and joint modules, the policy and value MLPs are
+empty (net_arch pi=[], vf=[]), so SB3's action_net and value_net are exactly the net's policy_head and
+value_head and the export (`export_net`) is a weight copy. Illegal moves are masked inside the SB3
+policy too (logit ILLEGAL_LOGIT), so the exported net acts as the trained policy did.
+
+Scenarios. Training scenario seeds are drawn from --seed-start .. --seed-start + --seed-count - 1
+(default 1,000,000 .. 1,999,999; below 2000 is refused: the suites use POGEMA seeds 0..1999, labmaze
+0..99); the evaluation episodes (--eval-episodes, greedy actions, before and after training) use the
+next block, --seed-start + --seed-count upward, so they are held out. Everything is seeded by --seed.
+
+Outputs under --out: log.csv (one row per PPO iteration, the CSV_COLUMNS of SB3's logger), tb/
+(TensorBoard), eval.csv, and every --checkpoint-every timesteps and at the end step_NNNNNNNN/ holding the
+exported PolicyValueNet (`policies.save_checkpoint`, extra_meta: command, timesteps, seed, ...) and
+ppo.zip (the SB3 model, for --resume). Ctrl-C saves a checkpoint and exits with status 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import re
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+if __package__ in (None, ""):  # run as `python train/ppo.py`: make the repository root importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat, filter_excluded_keys
+from stable_baselines3.common.policies import MultiInputActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+from policies.network import ILLEGAL_LOGIT, NetConfig, PolicyValueNet
+from train.imitate import (EXIT_INTERRUPTED, SEED_START, OneLineParser, UsageError, _positive,
+                           check_seeds_clear_of_suites)
+
+OTHERS = ("pibt", "random")
+SB3_FILE = "ppo.zip"
+CHECKPOINT_PATTERN = re.compile(r"^step_(\d{8,})$")
+CSV_COLUMNS = ("time/total_timesteps", "time/iterations", "time/fps", "time/time_elapsed",
+               "rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/success_rate",
+               "train/loss", "train/policy_gradient_loss", "train/value_loss", "train/entropy_loss",
+               "train/approx_kl", "train/clip_fraction", "train/explained_variance", "train/learning_rate")
+EVAL_COLUMNS = ("timesteps", "episodes", "mean_reward", "success_rate", "mean_length")
+EVAL_SEED = 777  # the evaluation env's reset seed: the same episodes before and after training
+
+
+# --- the model -------------------------------------------------------------------------------------
+class PolicyValueExtractor(BaseFeaturesExtractor):
+    """The PolicyValueNet trunk (conv, extra, joint) as SB3 features: Dict obs -> (B, hidden).
+
+    It also keeps the last batch's legal-move mask (`self.legal`) for `MaskedPolicy`, which reads it
+    right after this forward pass in every SB3 code path.
+    """
+
+    def __init__(self, observation_space: spaces.Dict, config: dict[str, Any] | None = None):
+        self.config = NetConfig(**(config or {}))
+        super().__init__(observation_space, features_dim=self.config.hidden)
+        net = PolicyValueNet(self.config, seed=None)
+        self.conv, self.extra, self.joint = net.conv, net.extra, net.joint
+        self.size = 2 * self.config.obs_radius + 1
+        self.legal: torch.Tensor | None = None
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        obs = observations["obs"].reshape(-1, self.config.obs_channels, self.size, self.size)
+        self.legal = observations["legal"] > 0.5
+        return self.joint(torch.cat([self.conv(obs), self.extra(observations["extra"])], dim=1))
+
+
+class MaskedPolicy(MultiInputActorCriticPolicy):
+    """SB3's Dict-observation actor-critic with illegal moves' logits set to ILLEGAL_LOGIT, as the net does."""
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor):
+        logits = self.action_net(latent_pi).masked_fill(~self.features_extractor.legal, ILLEGAL_LOGIT)
+        return self.action_dist.proba_distribution(action_logits=logits)
+
+
+def policy_kwargs(config: NetConfig) -> dict[str, Any]:
+    return dict(features_extractor_class=PolicyValueExtractor, features_extractor_kwargs={"config": config.to_dict()},
+                net_arch=dict(pi=[], vf=[]), share_features_extractor=True)
+
+
+def export_net(model) -> PolicyValueNet:
+    """A PolicyValueNet holding a copy of the SB3 policy's weights (trunk, action_net, value_net)."""
+    policy = model.policy
+    extractor = policy.features_extractor
+    net = PolicyValueNet(extractor.config, seed=None)
+    for mine, theirs in ((net.conv, extractor.conv), (net.extra, extractor.extra), (net.joint, extractor.joint),
+                         (net.policy_head, policy.action_net), (net.value_head, policy.value_net)):
+        mine.load_state_dict(theirs.state_dict())
+    return net.eval()
+
+
+def import_net(model, net: PolicyValueNet) -> None:
+    """Load `net`'s weights into the SB3 policy (the inverse of `export_net`), for --init."""
+    policy = model.policy
+    extractor = policy.features_extractor
+    for mine, theirs in ((extractor.conv, net.conv), (extractor.extra, net.extra), (extractor.joint, net.joint),
+                         (policy.action_net, net.policy_head), (policy.value_net, net.value_head)):
+        mine.load_state_dict(theirs.state_dict())
+
+
+# --- env, logs, checkpoints ------------------------------------------------------------------------
+def make_env(args, seed_start: int):
+    """The single-agent view with the flags' scenario distribution, seeds from `seed_start`."""
+    from envs.single_agent import SingleAgentMAPFEnv
+    from policies import PIBTPolicy, RandomPolicy
+
+    others = PIBTPolicy(seed=args.seed) if args.others == "pibt" else RandomPolicy(seed=args.seed)
+    return SingleAgentMAPFEnv(others=others, size=(args.min_size, args.max_size),
+                              density=(args.min_density, args.max_density),
+                              num_agents=(args.min_agents, args.max_agents), seed_start=seed_start,
+                              seed_count=args.seed_count, obs_radius=args.radius, collision=args.collision,
+                              max_episode_steps=args.max_steps, shaping=args.shaping)
+
+
+class AppendingCSV(KVWriter):
+    """SB3 logger output: one row per dump with fixed columns, appended (SB3's own CSV writer truncates)."""
+
+    def __init__(self, path: Path, append: bool):
+        new = not (append and path.is_file())
+        self.file = open(path, "w" if new else "a", newline="")
+        self.writer = csv.DictWriter(self.file, CSV_COLUMNS, extrasaction="ignore")
+        if new:
+            self.writer.writeheader()
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
+        values = filter_excluded_keys(key_values, key_excluded, "csv")
+        self.writer.writerow({k: values.get(k, "") for k in CSV_COLUMNS})
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def latest_checkpoint(out: Path) -> tuple[Path, int] | None:
+    found = [(int(m.group(1)), p) for p in out.glob("step_*")
+             if (m := CHECKPOINT_PATTERN.match(p.name)) and (p / SB3_FILE).is_file()]
+    if not found:
+        return None
+    steps, path = max(found)
+    return path, steps
+
+
+def evaluate(model, env, episodes: int) -> dict[str, float]:
+    """Greedy (argmax) episodes of the SB3 policy on `env`, reset with EVAL_SEED first."""
+    rewards, lengths, successes = [], [], []
+    obs, _ = env.reset(seed=EVAL_SEED)
+    for _ in range(episodes):
+        total, length, done, info = 0.0, 0, False, {}
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, info = env.step(int(action))
+            total, length, done = total + reward, length + 1, terminated or truncated
+        rewards.append(total)
+        lengths.append(length)
+        successes.append(bool(info.get("is_success")))
+        obs, _ = env.reset()
+    return {"episodes": episodes, "mean_reward": float(np.mean(rewards)), "success_rate": float(np.mean(successes)),
+            "mean_length": float(np.mean(lengths))}
+
+
+class ProgressAndCheckpoints(BaseCallback):
+    """A tqdm bar over this run's timesteps, and a checkpoint every `every` timesteps."""
+
+    def __init__(self, every: int, save, quiet: bool):
+        super().__init__()
+        self.every, self.save, self.quiet = every, save, quiet
+        self.bar = None
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+        rollout = self.model.n_steps * self.training_env.num_envs  # learn() stops after a whole rollout
+        total = -(-(self.locals["total_timesteps"] - self.model.num_timesteps) // rollout) * rollout
+        self.bar = tqdm(total=total, desc="ppo", unit="step", disable=self.quiet)
+        self.next = (self.model.num_timesteps // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        if self.num_timesteps >= self.next:
+            self.save(self.num_timesteps)
+            self.next += self.every
+        return True
+
+    def _on_rollout_end(self) -> None:
+        episodes = self.model.ep_info_buffer
+        if episodes:
+            self.bar.set_postfix(ep_rew=f"{np.mean([e['r'] for e in episodes]):.3f}",
+                                 success=f"{np.mean(self.model.ep_success_buffer or [0]):.2f}")
+
+    def _on_training_end(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def train(args) -> int:
+    from stable_baselines3 import PPO
+
+    from policies.network import CheckpointError, load_checkpoint, read_checkpoint_meta, save_checkpoint
+
+    torch.set_num_threads(max(1, args.threads))
+    out = Path(args.out)
+    last = latest_checkpoint(out) if args.resume else None
+    if args.resume and last is None:
+        raise UsageError(f"--resume: no step_NNNNNNNN/{SB3_FILE} checkpoint in {out}")
+    init_net = None
+    if args.init:
+        try:
+            init_net = load_checkpoint(args.init)
+        except CheckpointError as exc:
+            raise UsageError(f"--init: {exc}") from None
+        if args.radius is not None and args.radius != init_net.config.obs_radius:
+            raise UsageError(f"--radius {args.radius} differs from the --init checkpoint's obs_radius "
+                             f"{init_net.config.obs_radius}")
+        args.radius = init_net.config.obs_radius
+    if last is not None:  # the exported net beside ppo.zip records the radius the env must match
+        saved_radius = int(read_checkpoint_meta(last[0])["config"]["obs_radius"])
+        if args.radius is not None and args.radius != saved_radius:
+            raise UsageError(f"--radius {args.radius} differs from the checkpoint's obs_radius {saved_radius}")
+        args.radius = saved_radius
+    if args.radius is None:
+        args.radius = NetConfig().obs_radius
+    if args.radius < 0:
+        raise UsageError(f"--radius must be >= 0, got {args.radius}")
+
+    out.mkdir(parents=True, exist_ok=True)
+    env = make_env(args, args.seed_start)
+    if last is not None:
+        model = PPO.load(last[0] / SB3_FILE, env=env, device="cpu")
+        model.set_random_seed(args.seed + model.num_timesteps)  # fresh scenarios after the resume point
+    else:
+        model = PPO(MaskedPolicy, env, learning_rate=args.lr, n_steps=args.n_steps, batch_size=args.batch_size,
+                    n_epochs=args.n_epochs, gamma=args.gamma, gae_lambda=args.gae_lambda, ent_coef=args.ent_coef,
+                    clip_range=args.clip_range, policy_kwargs=policy_kwargs(NetConfig(obs_radius=args.radius)),
+                    seed=args.seed, device="cpu", verbose=0)
+        if init_net is not None:
+            import_net(model, init_net)
+    start = model.num_timesteps
+
+    logdir = Path(args.logdir) if args.logdir else out / "tb"
+    tensorboard = TensorBoardOutputFormat(str(logdir))
+    model.set_logger(Logger(folder=None, output_formats=[AppendingCSV(out / "log.csv", append=args.resume),
+                                                         tensorboard]))
+    base_meta = {"command": shlex.join(["python", "-m", "train.ppo", *args.argv]), "seed": args.seed,
+                 "others": args.others, "init": args.init,
+                 "scenario_seeds": [args.seed_start, args.seed_start + args.seed_count - 1],
+                 "gamma": model.gamma, "shaping": args.shaping, "trainer": "train.ppo"}
+
+    def checkpoint(timesteps: int) -> Path:
+        path = save_checkpoint(out / f"step_{timesteps:08d}", export_net(model),
+                               extra_meta={**base_meta, "timesteps": timesteps})
+        model.save(path / SB3_FILE)
+        return path
+
+    eval_env = make_env(args, args.seed_start + args.seed_count) if args.eval_episodes else None
+    eval_path = out / "eval.csv"
+
+    def run_eval() -> None:
+        if eval_env is None:
+            return
+        result = {"timesteps": model.num_timesteps, **evaluate(model, eval_env, args.eval_episodes)}
+        new = not eval_path.is_file()
+        with open(eval_path, "a", newline="") as handle:
+            writer = csv.DictWriter(handle, EVAL_COLUMNS)
+            if new:
+                writer.writeheader()
+            writer.writerow(result)
+        for key in ("mean_reward", "success_rate", "mean_length"):
+            tensorboard.writer.add_scalar(f"eval/{key}", result[key], model.num_timesteps)
+        tensorboard.writer.flush()
+        if not args.quiet:
+            print(f"eval at {result['timesteps']} timesteps: mean reward {result['mean_reward']:.3f}, "
+                  f"success {result['success_rate']:.3f}, length {result['mean_length']:.1f} "
+                  f"({args.eval_episodes} episodes)", file=sys.stderr)
+
+    callback = ProgressAndCheckpoints(args.checkpoint_every, checkpoint, args.quiet)
+    began = time.perf_counter()
+    try:
+        if start == 0:
+            run_eval()
+        model.learn(total_timesteps=args.timesteps, callback=callback, log_interval=1,
+                    reset_num_timesteps=False)
+    except KeyboardInterrupt:
+        callback.close()
+        path = checkpoint(model.num_timesteps)
+        model.logger.close()
+        print(f"interrupted: saved {path}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    seconds = time.perf_counter() - began
+    final = out / f"step_{model.num_timesteps:08d}"
+    if not (final / SB3_FILE).is_file():
+        checkpoint(model.num_timesteps)
+    try:
+        run_eval()
+    finally:
+        model.logger.close()
+    if not args.quiet:
+        done = model.num_timesteps - start
+        print(f"timesteps {start}..{model.num_timesteps} ({done / seconds:.0f}/s), last checkpoint {final}")
+    return 0
+
+
+# --- command line ----------------------------------------------------------------------------------
+def build_parser() -> OneLineParser:
+    p = OneLineParser(prog="python -m train.ppo", description=__doc__.split("\n\n")[0],
+                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    g = p.add_argument_group("output and resuming")
+    g.add_argument("--out", required=True, help="directory for log.csv, eval.csv, tb/ and step_NNNNNNNN/ checkpoints")
+    g.add_argument("--logdir", help="TensorBoard directory (default OUT/tb)")
+    g.add_argument("--timesteps", type=_positive(int), default=50_000,
+                   help="env steps to train (more with --resume); rounded up to whole rollouts of --n-steps")
+    g.add_argument("--resume", action="store_true", help=f"continue from the highest OUT/step_NNNNNNNN/{SB3_FILE}, "
+                                                         "appending to log.csv")
+    g.add_argument("--init", help="start from this PolicyValueNet checkpoint (e.g. from train.imitate)")
+    g.add_argument("--checkpoint-every", type=_positive(int), default=10_000, help="timesteps between checkpoints")
+    g.add_argument("--eval-episodes", type=int, default=50,
+                   help="greedy evaluation episodes on held-out scenarios before and after training (0: none)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar or summary lines")
+    e = p.add_argument_group("environment")
+    e.add_argument("--others", choices=OTHERS, default="pibt", help="policy of the agents that do not learn")
+    e.add_argument("--seed-start", type=int, default=SEED_START,
+                   help="training scenario seeds are SEED_START .. SEED_START + SEED_COUNT - 1, evaluation ones the "
+                        "next SEED_COUNT; must be >= 2000 (the suites use POGEMA seeds 0..1999, labmaze 0..99)")
+    e.add_argument("--seed-count", type=_positive(int), default=1_000_000, help="size of the training seed block")
+    e.add_argument("--seed", type=int, default=0, help="seeds PPO, the env's draws and the other agents' policy")
+    e.add_argument("--min-size", type=int, default=8)
+    e.add_argument("--max-size", type=int, default=20)
+    e.add_argument("--min-density", type=float, default=0.1)
+    e.add_argument("--max-density", type=float, default=0.35)
+    e.add_argument("--min-agents", type=int, default=2)
+    e.add_argument("--max-agents", type=int, default=16, help="also capped at size*size/8")
+    e.add_argument("--max-steps", type=_positive(int), default=64, help="episode length limit")
+    e.add_argument("--collision", default="random_priority", choices=("random_priority", "priority", "soft"),
+                   help="the env's collision rule")
+    e.add_argument("--shaping", type=float, default=0.0,
+                   help="reward shaping * (BFS distance before - after) per step, added to the arrival reward")
+    e.add_argument("--radius", type=int, help="observation radius (default 5, or the --init / resumed net's)")
+    t = p.add_argument_group("PPO (ignored with --resume: the saved model's are used)")
+    t.add_argument("--n-steps", type=_positive(int), default=512, help="env steps per rollout")
+    t.add_argument("--batch-size", type=_positive(int), default=64)
+    t.add_argument("--n-epochs", type=_positive(int), default=4, help="passes over each rollout")
+    t.add_argument("--lr", type=_positive(float), default=3e-4, help="Adam learning rate")
+    t.add_argument("--gamma", type=float, default=0.9, help="discount (0.9 as train.imitate's value target)")
+    t.add_argument("--gae-lambda", type=float, default=0.95)
+    t.add_argument("--ent-coef", type=float, default=0.01, help="entropy bonus")
+    t.add_argument("--clip-range", type=_positive(float), default=0.2)
+    t.add_argument("--threads", type=_positive(int), default=1, help="torch CPU threads")
+    return p
+
+
+def check_args(args) -> None:
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    if args.resume and args.init:
+        raise UsageError("--resume and --init exclude each other (a resumed run keeps its own weights)")
+    if not 2 <= args.min_size <= args.max_size:
+        raise UsageError(f"need 2 <= --min-size <= --max-size, got {args.min_size}, {args.max_size}")
+    if not 0.0 <= args.min_density <= args.max_density < 1.0:
+        raise UsageError(f"need 0 <= --min-density <= --max-density < 1, got {args.min_density}, {args.max_density}")
+    if not 1 <= args.min_agents <= args.max_agents:
+        raise UsageError(f"need 1 <= --min-agents <= --max-agents, got {args.min_agents}, {args.max_agents}")
+    if not 0.0 <= args.gamma <= 1.0 or not 0.0 <= args.gae_lambda <= 1.0:
+        raise UsageError(f"--gamma and --gae-lambda must be in [0, 1], got {args.gamma}, {args.gae_lambda}")
+    if args.eval_episodes < 0:
+        raise UsageError(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
+    if args.n_steps < 2 or not 2 <= args.batch_size <= args.n_steps:
+        raise UsageError(f"need 2 <= --batch-size <= --n-steps, got {args.n_steps}, {args.batch_size}")
+    check_seeds_clear_of_suites([args.seed_start])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded in the checkpoints' metadata
+    try:
+        check_args(args)
+        return train(args)
+    except UsageError as exc:
+        parser.error(str(exc))
+    except KeyboardInterrupt:  # before training started: nothing worth saving
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 2
+
+
+if __name__ == "__main__":
+    from train.ppo import main as _main  # the classes must live in `train.ppo`, not `__main__`, for ppo.zip to load
+
+    sys.exit(_main())
