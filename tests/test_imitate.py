@@ -113,3 +113,20 @@ def test_seeds_never_overlap_suites():
 def test_help_both_ways(command):
     done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "--resume" in done.stdout
+
+
+def test_mazes_held_out_scenarios_and_a_smaller_net(tmp_path):
+    out = tmp_path / "mazes"
+    argv = ["--out", str(out), "--epochs", "2", *TINY, "--labmaze-fraction", "1", "--val-scenarios", "2",
+            "--conv-channels", "8", "16", "--hidden", "32"]
+    assert imitate.main(argv) == 0
+    rows = read_log(out)
+    assert all(0.0 <= float(r["val_accuracy"]) <= 1.0 and float(r["val_loss"]) > 0 for r in rows)
+    with np.load(out / "dataset.npz") as train_data, np.load(out / "dataset-val.npz") as val_data:
+        meta = json.loads(str(train_data["meta"]))
+        assert {spec["kind"] for spec in meta["specs"]} == {"labmaze"}
+        assert not set(train_data["scenario_seed"]) & set(val_data["scenario_seed"])
+        assert val_data["scenario_seed"].min() == imitate.SEED_START + 3
+    net = load_checkpoint(out / "epoch_0002")
+    assert net.config.conv_channels == (8, 16) and net.config.hidden == 32
+    assert read_log(tmp_path / "mazes")[0]["val_loss"] != ""

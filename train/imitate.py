@@ -45,7 +45,9 @@ import numpy as np
 SEED_START = 1_000_000  # first scenario seed; well clear of every suite's
 SUITE_SEEDS = {"cooperative-16x16 (POGEMA)": range(0, 2000), "labmaze-15x15": range(0, 100)}
 EXPERTS = ("pibt", "mcts")
-CSV_COLUMNS = ("epoch", "loss", "policy_loss", "value_loss", "accuracy", "seconds")
+LABMAZE_SIZE, LABMAZE_MAX_AGENTS = 15, 16  # the paper's mazes (envs.generators.labmaze_maps) and its most agents
+CSV_COLUMNS = ("epoch", "loss", "policy_loss", "value_loss", "accuracy", "seconds",
+               "val_loss", "val_policy_loss", "val_value_loss", "val_accuracy")  # val_*: blank without --val-scenarios
 CHECKPOINT_PATTERN = re.compile(r"^epoch_(\d{4,})$")
 OPTIMIZER_FILE = "optimizer.pt"
 EXIT_INTERRUPTED = 130
@@ -73,24 +75,42 @@ def check_seeds_clear_of_suites(seeds) -> None:
 
 
 # --- dataset ---------------------------------------------------------------------------------------
+MAP_KINDS = ("pogema", "labmaze")
+
+
 @dataclass(frozen=True)
 class ScenarioSpec:
     seed: int
     size: int
     density: float
     num_agents: int
+    kind: str = "pogema"  # "pogema": random obstacles of `density`; "labmaze": a 15x15 maze of the paper's kind
+
+    def scenario(self):
+        """The scenario this spec names (the labmaze maze and placement both seeded with `seed`)."""
+        import envs
+
+        if self.kind == "labmaze":
+            from envs.generators.labmaze_maps import labmaze_scenario
+            return labmaze_scenario(self.seed, num_agents=self.num_agents)
+        return envs.pogema_scenario(size=self.size, density=self.density, num_agents=self.num_agents, seed=self.seed)
 
 
-def scenario_specs(args, seed_start: int | None = None, rng_seed=None) -> list[ScenarioSpec]:
-    """The --scenarios scenario parameters, drawn from `rng_seed` (default --seed); seeds `seed_start`
-    (default --seed-start) upward. train.search_loop passes its own per round."""
+def scenario_specs(args, seed_start: int | None = None, rng_seed=None, count: int | None = None) -> list[ScenarioSpec]:
+    """`count` (default --scenarios) scenario parameters, drawn from `rng_seed` (default --seed); seeds
+    `seed_start` (default --seed-start) upward; a --labmaze-fraction of them mazes. train.search_loop passes
+    its own per round."""
     rng = np.random.default_rng(args.seed if rng_seed is None else rng_seed)
     first = args.seed_start if seed_start is None else seed_start
+    mazes = float(getattr(args, "labmaze_fraction", 0.0))
     specs = []
-    for i in range(args.scenarios):
+    for i in range(count if count is not None else args.scenarios):
         size = int(rng.integers(args.min_size, args.max_size + 1))
         density = float(rng.uniform(args.min_density, args.max_density))
         agents = int(rng.integers(args.min_agents, args.max_agents + 1))
+        if mazes > 0 and rng.uniform() < mazes:  # no extra draw without mazes: old datasets stay reproducible
+            specs.append(ScenarioSpec(first + i, LABMAZE_SIZE, 0.0, max(1, min(agents, LABMAZE_MAX_AGENTS)), "labmaze"))
+            continue
         specs.append(ScenarioSpec(first + i, size, round(density, 4), max(1, min(agents, size * size // 8))))
     check_seeds_clear_of_suites(s.seed for s in specs)
     return specs
@@ -126,7 +146,7 @@ def expert_episode(spec: ScenarioSpec, expert, *, radius: int, gamma: float, max
     from policies.distances import goal_distances
     from policies.features import agent_features
 
-    scenario = envs.pogema_scenario(size=spec.size, density=spec.density, num_agents=spec.num_agents, seed=spec.seed)
+    scenario = spec.scenario()
     env = envs.MAPFEnv(scenario, collision=collision, max_episode_steps=max_steps, obs_radius=radius)
     env.reset(seed=spec.seed)
     expert.reset()
@@ -168,15 +188,23 @@ def arrival_values(arrival: np.ndarray, agent: np.ndarray, step: np.ndarray, gam
     return np.where(when >= 0, float(gamma) ** np.maximum(when - step, 0), 0.0).astype(np.float32)
 
 
-def build_dataset(args, path: Path) -> dict[str, np.ndarray]:
+def validation_specs(args) -> list[ScenarioSpec]:
+    """The --val-scenarios held-out scenarios: seeds right after the training ones, sizes from --seed + 1."""
+    return scenario_specs(args, seed_start=args.seed_start + args.scenarios, rng_seed=args.seed + 1,
+                          count=args.val_scenarios)
+
+
+def build_dataset(args, path: Path, specs: list[ScenarioSpec] | None = None,
+                  label: str = "dataset") -> dict[str, np.ndarray]:
+    """Play `specs` (default: the --scenarios training ones) with the expert and save the rows to `path`."""
     from tqdm import tqdm
 
-    specs = scenario_specs(args)
+    specs = scenario_specs(args) if specs is None else specs
     expert = make_expert(args)
-    parts = [play_episode(spec, expert, args) for spec in tqdm(specs, desc=f"dataset ({args.expert})",
+    parts = [play_episode(spec, expert, args) for spec in tqdm(specs, desc=f"{label} ({args.expert})",
                                                                   unit="scenario", disable=args.quiet)]
     data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    meta = {"expert": args.expert, "seed": args.seed, "seed_start": args.seed_start, "scenarios": args.scenarios,
+    meta = {"expert": args.expert, "seed": args.seed, "seed_start": specs[0].seed, "scenarios": len(specs),
             "gamma": args.gamma, "radius": args.radius, "max_steps": args.max_steps, "collision": args.collision,
             "specs": [vars_of(s) for s in specs]}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -185,7 +213,8 @@ def build_dataset(args, path: Path) -> dict[str, np.ndarray]:
 
 
 def vars_of(spec: ScenarioSpec) -> dict:
-    return {"seed": spec.seed, "size": spec.size, "density": spec.density, "num_agents": spec.num_agents}
+    return {"seed": spec.seed, "size": spec.size, "density": spec.density, "num_agents": spec.num_agents,
+            "kind": spec.kind}
 
 
 def load_dataset(path: Path, radius: int) -> tuple[dict[str, np.ndarray], dict]:
@@ -287,6 +316,17 @@ def train(args) -> int:
             raise UsageError(f"--dataset {dataset_path} does not exist")
         data = build_dataset(args, dataset_path)
         meta = {"expert": args.expert, "seed_start": args.seed_start, "scenarios": args.scenarios}
+    val_tensors = None
+    if args.val_scenarios:
+        val_path = dataset_path.with_name(dataset_path.stem + "-val.npz")
+        if val_path.is_file():
+            val_data, _ = load_dataset(val_path, args.radius)
+        else:
+            val_data = build_dataset(args, val_path, validation_specs(args), label="held-out")
+        overlap = np.intersect1d(val_data["scenario_seed"], data.get("scenario_seed", np.empty(0, np.int64)))
+        if overlap.size:
+            raise UsageError(f"held-out scenario seed {int(overlap[0])} is also in the training data")
+        val_tensors = to_tensors(val_data)
     torch.set_num_threads(max(1, args.threads))
     tensors = to_tensors(data)
     size = len(tensors["action"])
@@ -294,7 +334,8 @@ def train(args) -> int:
         raise UsageError(f"{dataset_path} holds no samples")
 
     start_epoch = 0
-    net = PolicyValueNet(NetConfig(obs_radius=args.radius), seed=args.seed)
+    net = PolicyValueNet(NetConfig(obs_radius=args.radius, conv_channels=tuple(args.conv_channels), hidden=args.hidden),
+                         seed=args.seed)
     optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)
     if args.resume:
         last = latest_checkpoint(out)
@@ -311,7 +352,8 @@ def train(args) -> int:
     base_meta = {"command": shlex.join([sys.executable] + sys.argv), "dataset": str(dataset_path),
                  "dataset_size": size, "expert": meta.get("expert"), "seed": args.seed,
                  "scenario_seeds": [int(scenario_seeds.min()), int(scenario_seeds.max())] if scenario_seeds.size else [],
-                 "lr": args.lr, "batch_size": args.batch_size, "value_weight": args.value_weight}
+                 "lr": args.lr, "batch_size": args.batch_size, "value_weight": args.value_weight,
+                 "labmaze_fraction": args.labmaze_fraction, "val_scenarios": args.val_scenarios}
 
     def checkpoint(epoch: int) -> Path:
         path = save_checkpoint(out / f"epoch_{epoch:04d}", net, extra_meta={**base_meta, "epoch": epoch})
@@ -335,12 +377,19 @@ def train(args) -> int:
                 means = train_epoch(net, optimizer, tensors, batch_size=args.batch_size,
                                     value_weight=args.value_weight, generator=generator)
                 seconds = time.perf_counter() - began
-                row = dict(zip(CSV_COLUMNS, [epoch + 1, *means, seconds]))
-                log.writerow([epoch + 1] + [f"{x:.6f}" for x in means] + [f"{seconds:.3f}"])
+                held_out = [""] * 4
+                if val_tensors is not None:
+                    net.eval()
+                    held_out = list(evaluate_losses(net, val_tensors, value_weight=args.value_weight))
+                    net.train()
+                row = dict(zip(CSV_COLUMNS, [epoch + 1, *means, seconds, *held_out]))
+                log.writerow([epoch + 1] + [f"{x:.6f}" for x in means] + [f"{seconds:.3f}"]
+                             + [x if x == "" else f"{x:.6f}" for x in held_out])
                 handle.flush()
-                for key in CSV_COLUMNS[1:5]:
+                for key in CSV_COLUMNS[1:5] + (CSV_COLUMNS[6:] if val_tensors is not None else ()):
                     writer.add_scalar(f"imitate/{key}", row[key], epoch + 1)
-                bar.set_postfix(loss=f"{means[0]:.4f}", acc=f"{means[3]:.3f}")
+                bar.set_postfix(loss=f"{means[0]:.4f}", acc=f"{means[3]:.3f}",
+                                **({"val_acc": f"{held_out[3]:.3f}"} if val_tensors is not None else {}))
                 done = epoch + 1
                 if done % args.checkpoint_every == 0 or done == end:
                     checkpoint(done)
@@ -395,11 +444,18 @@ def build_parser() -> OneLineParser:
     d.add_argument("--max-density", type=float, default=0.35)
     d.add_argument("--min-agents", type=int, default=2)
     d.add_argument("--max-agents", type=int, default=16, help="also capped at size*size/8")
+    d.add_argument("--labmaze-fraction", type=float, default=0.0,
+                   help="share of the scenarios that are 15x15 labmaze mazes (the labmaze suite's kind, other seeds)")
+    d.add_argument("--val-scenarios", type=int, default=0,
+                   help="held-out scenarios (seeds after the training ones) scored after every epoch (val_* columns)")
     d.add_argument("--max-steps", type=_positive(int), default=64, help="episode length limit")
     d.add_argument("--collision", default="random_priority", help="the env's collision rule")
     d.add_argument("--gamma", type=float, default=0.9, help="discount of the value target")
     t = p.add_argument_group("training")
     t.add_argument("--radius", type=int, default=5, help="observation radius (NetConfig.obs_radius)")
+    t.add_argument("--conv-channels", type=_positive(int), nargs=2, default=[16, 32], metavar=("C1", "C2"),
+                   help="channels of the two conv layers (NetConfig.conv_channels)")
+    t.add_argument("--hidden", type=_positive(int), default=64, help="units of the joint layer (NetConfig.hidden)")
     t.add_argument("--epochs", type=_positive(int), default=10, help="epochs to run (more epochs with --resume)")
     t.add_argument("--batch-size", type=_positive(int), default=256)
     t.add_argument("--lr", type=_positive(float), default=1e-3, help="Adam learning rate")
@@ -421,7 +477,11 @@ def check_args(args) -> None:
         raise UsageError(f"--gamma must be in [0, 1], got {args.gamma}")
     if args.radius < 0:
         raise UsageError(f"--radius must be >= 0, got {args.radius}")
-    check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.scenarios))
+    if not 0.0 <= args.labmaze_fraction <= 1.0:
+        raise UsageError(f"--labmaze-fraction must be in [0, 1], got {args.labmaze_fraction}")
+    if args.val_scenarios < 0:
+        raise UsageError(f"--val-scenarios must be >= 0, got {args.val_scenarios}")
+    check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.scenarios + args.val_scenarios))
 
 
 def main(argv: list[str] | None = None) -> int:
