@@ -11,7 +11,7 @@ Spaces, with w = 2r + 1 (r = `obs_radius`), the features `policies.PolicyValueNe
 
 - observation `Dict`: "obs" Box(0, 1, (3*w*w,), float32), the (3, w, w) local view flattened in C order
   (flat because the checkers of Stable-Baselines3 treat every 3-D Box as an image and warn about it);
-  "extra" Box(-1, 1, (10,), float32); "legal" MultiBinary(5), 1 where the move's target is on the
+  "extra" Box(-1, 1, (NUM_EXTRA,), float32) (policies.features, 15 columns); "legal" MultiBinary(5), 1 where the move's target is on the
   grid and free (wait always).
 - action `Discrete(5)`: 0 wait, 1 up, 2 down, 3 left, 4 right. An illegal move (into an obstacle or off
   the grid) is not an error: the env's core leaves the agent where it is, as a wait.
@@ -93,10 +93,12 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         if not (callable(getattr(others, "act", None)) and callable(getattr(others, "reset", None))):
             raise TypeError(f"others must be a policy with act(env) and reset(), got {type(others).__name__}")
         self.others = others
+        from policies.features import NUM_EXTRA
+
         w = 2 * self.obs_radius + 1
         self.observation_space = spaces.Dict({
             "obs": spaces.Box(0.0, 1.0, shape=(3 * w * w,), dtype=np.float32),
-            "extra": spaces.Box(-1.0, 1.0, shape=(10,), dtype=np.float32),
+            "extra": spaces.Box(-1.0, 1.0, shape=(NUM_EXTRA,), dtype=np.float32),
             "legal": spaces.MultiBinary(NUM_ACTIONS),
         })
         self.action_space = spaces.Discrete(NUM_ACTIONS)

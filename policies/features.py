@@ -16,6 +16,9 @@
                         distance to the goal (wait never does)
   8    on_goal          1 if the agent stands on its goal
   9    active           1 if the agent is still on the grid (0 after finishing with on_target=finish)
+  10-  pibt_<action>    1 for the action one PIBT step proposes for the agent in this joint state
+  14                    (`policies.pibt.pibt_proposals`: farthest agents first, fixed tie seed), so the
+                        net sees a conflict-free plan of all agents and learns where to depart from it
   ===  ===============  =====================================================================
 
 - `legal` (n, 5) bool: the action's target cell is on the grid and free (wait is always legal).
@@ -33,11 +36,13 @@ from envs.observation import local_observations
 from envs.rules import MOVES, NUM_ACTIONS
 from envs.state import EnvState, World
 from policies.distances import UNREACHABLE, goal_distances
+from policies.pibt import pibt_proposals
 
-FEATURES_VERSION = 1
+FEATURES_VERSION = 2  # 2: the pibt_<action> columns
 OBS_CHANNELS = 3
 EXTRA_NAMES = ("goal_distance", "goal_drow", "goal_dcol", "closer_wait", "closer_up", "closer_down",
-               "closer_left", "closer_right", "on_goal", "active")
+               "closer_left", "closer_right", "on_goal", "active", "pibt_wait", "pibt_up", "pibt_down",
+               "pibt_left", "pibt_right")
 NUM_EXTRA = len(EXTRA_NAMES)
 
 
@@ -102,4 +107,7 @@ def batch_features(world: World, positions: np.ndarray, active: np.ndarray, radi
     extra[:, 3:8] = closer
     extra[:, 8] = np.all(flat == goal, axis=1)
     extra[:, 9] = active.reshape(-1)
+    extra[:, 10:15] = 0.0
+    proposal = pibt_proposals(free, dist, positions, active).reshape(-1)
+    extra[np.arange(states * n), 10 + proposal] = 1.0
     return obs.reshape(states * n, OBS_CHANNELS, size, size), extra, legal

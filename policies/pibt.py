@@ -257,6 +257,38 @@ def reference_pibt_step(free: np.ndarray, dist: np.ndarray, positions: np.ndarra
     return actions
 
 
+@njit(cache=True)
+def _proposals(free, dist, moves, num_moves, positions, active, scratch, out):
+    """`pibt_proposals` over the B states: each state's PIBT step, farthest agents first, tie draws from
+    one fixed seed (so the proposal is a function of the state)."""
+    states, n = positions.shape[0], positions.shape[1]
+    unfixed = np.zeros(n, dtype=np.bool_)
+    key = np.zeros(n, dtype=np.int64)
+    for b in range(states):
+        for i in range(n):
+            key[i] = -dist[i, positions[b, i, 0], positions[b, i, 1]] if active[b, i] else 1
+        order_all = np.argsort(key, kind="mergesort")
+        m = 0
+        for i in range(n):
+            m += active[b, i]
+        rng = np.zeros(1, dtype=np.uint64)
+        pibt_step(free, dist, moves, num_moves, positions[b], active[b], order_all[:m], unfixed, rng, scratch, out[b])
+
+
+def pibt_proposals(free: np.ndarray, dist: np.ndarray, positions: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """(B, n) int64: the joint action one PIBT step proposes in each of B states (positions (B, n, 2),
+    active (B, n)), with the agents farthest from their goals first (ties by index) and a fixed seed for
+    the tie draws: a deterministic function of the state, used as a network input (policies.features)."""
+    positions = np.ascontiguousarray(positions, dtype=np.int64)
+    active = np.ascontiguousarray(active, dtype=np.bool_)
+    rows, cols = free.shape
+    moves, num_moves = move_table(free)
+    out = np.zeros(active.shape, dtype=np.int64)
+    _proposals(np.ascontiguousarray(free), dist, moves, num_moves, positions, active,
+               make_pibt_scratch(rows, cols, active.shape[1]), out)
+    return out
+
+
 def priority_order(priorities: np.ndarray, active: np.ndarray) -> np.ndarray:
     """Active agents from the highest priority down (ties, which the tie-breaks make unlikely, by index)."""
     agents = np.flatnonzero(active)

@@ -19,6 +19,7 @@ from envs.state import EnvState, World  # noqa: E402
 from envs.validate import validate_episode  # noqa: E402
 from policies.distances import UNREACHABLE, reference_distance_tables  # noqa: E402
 from policies.features import EXTRA_NAMES, FEATURES_VERSION, NUM_EXTRA, agent_features  # noqa: E402
+from policies.pibt import reference_pibt_step  # noqa: E402
 from policies.network import (CheckpointError, NetConfig, PolicyValueNet, load_checkpoint,  # noqa: E402
                               save_checkpoint)
 from tests.conftest import random_scenario  # noqa: E402
@@ -57,6 +58,12 @@ def reference_extra(free, goals, positions, active, radius):
         extra.append([d, clip(goals[i][0] - r), clip(goals[i][1] - c), *closer,
                       float(r == goals[i][0] and c == goals[i][1]), float(active[i])])
         legal.append(row_legal)
+    # PIBT's proposal: active agents farthest from their goals first (ties by index), tie draws from seed 0
+    order = sorted((i for i in range(len(positions)) if active[i]), key=lambda i: (-dist[i, positions[i, 0],
+                                                                                          positions[i, 1]], i))
+    proposal = reference_pibt_step(free, dist, positions, np.asarray(active), np.array(order, dtype=np.int64), [0])
+    for i, row in enumerate(extra):
+        row.extend(float(a == proposal[i]) for a in range(5))
     return np.array(extra, dtype=np.float32), np.array(legal)
 
 
@@ -77,6 +84,8 @@ def test_features_on_a_hand_made_corridor():
     assert extra[1, 3:8].tolist() == [0, 1, 0, 0, 0]  # only "up"
     assert extra[2, 3:8].tolist() == [0, 0, 0, 0, 0] and extra[2, 8] == 1 and extra[2, 9] == 0
     assert extra[0, 0] == pytest.approx(1 / 4)  # d = 1, window 3
+    assert extra[0, 10:].tolist() == [0, 0, 0, 0, 1] and extra[1, 10:].tolist() == [0, 1, 0, 0, 0]  # PIBT: go
+    assert extra[2, 10:].tolist() == [1, 0, 0, 0, 0]  # finished: wait
     ref_extra, ref_legal = reference_extra(free, goals, positions, state.active, 1)
     np.testing.assert_allclose(extra, ref_extra, rtol=1e-6)
     assert np.array_equal(legal, ref_legal)
