@@ -1,7 +1,7 @@
 """The algorithm registry: every name `mapf-hybrid eval --algos` accepts, and how to build each one.
 
 An *agent* is anything with `act(env) -> (n,) int64` and `reset()`: the tree-free policies of
-`policies` ("random", "astar", "pibt") and every MCTS preset of `hybrid` (built with
+`policies` ("random", "astar", "pibt", and "learned", the network alone) and every MCTS preset of `hybrid` (built with
 `hybrid.make_planner(name, seed=seed, **overrides)`). Both packages are imported only when an agent
 is built, so the command line starts fast and this module works before the planners exist.
 
@@ -30,7 +30,7 @@ from hybrid.errors import HybridError
 DEFAULT_PRESETS: tuple[str, ...] = ("joint_mcts", "mamcts", "subgoal_mamcts", "subgoal_mamcts_plus")
 # Tree-free policies: registry name -> class name in the `policies` package.
 POLICY_CLASSES: Mapping[str, str] = MappingProxyType(
-    {"random": "RandomPolicy", "astar": "AStarPolicy", "pibt": "PIBTPolicy"})
+    {"random": "RandomPolicy", "astar": "AStarPolicy", "pibt": "PIBTPolicy", "learned": "LearnedPolicy"})
 
 
 class AlgorithmError(HybridError, ValueError):
@@ -70,9 +70,18 @@ def _policy_factory(name: str) -> AgentFactory:
         cls = getattr(importlib.import_module("policies"), class_name, None)
         if cls is None:
             raise AlgorithmError(f"algorithm {name!r} needs policies.{class_name}, which this install does not have")
+        if name == "learned" and "checkpoint" not in overrides and "net" not in overrides:
+            from policies.shipped import shipped_checkpoint
+
+            overrides["checkpoint"] = shipped_checkpoint()
+            if overrides["checkpoint"] is None:
+                raise AlgorithmError("algorithm 'learned' needs learned:checkpoint=PATH (this install lacks the "
+                                     "shipped checkpoint)")
         return cls(seed=seed, **overrides)
 
-    build.__doc__ = f"policies.{class_name}(seed=seed, **overrides)"
+    build.__doc__ = f"policies.{class_name}(seed=seed, **overrides)" + (
+        "; the shipped checkpoint unless checkpoint=PATH (the network alone, docs/guidance.md)"
+        if name == "learned" else "")
     return build
 
 
@@ -86,7 +95,8 @@ def _planner_factory(name: str) -> AgentFactory:
 
     network = name in getattr(sys.modules.get("hybrid"), "NETWORK_PRESETS", ())
     build.__doc__ = (f"hybrid.make_planner({name!r}, seed=seed, **overrides)" +
-                     (f"; needs a network: {name}:checkpoint=PATH (docs/guidance.md)" if network else ""))
+                     (f"; network: the shipped checkpoint unless {name}:checkpoint=PATH (docs/guidance.md)"
+                      if network else ""))
     return build
 
 

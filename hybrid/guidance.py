@@ -176,10 +176,15 @@ class NetworkRollout:
 
 
 def attach_network(config: SearchConfig, name: str, checkpoint: Any = None, net: Any = None) -> SearchConfig:
-    """`config` with its NetworkSlots filled by one `NetworkEvaluator` (ConfigError if neither source is given)."""
+    """`config` with its NetworkSlots filled by one `NetworkEvaluator` of `checkpoint` or `net`, or else of the
+    shipped checkpoint (policies.shipped; a ConfigError if this install lacks it)."""
     if checkpoint is None and net is None:
-        raise ConfigError(f"planner {name!r} needs a network: pass checkpoint=PATH (a policies.save_checkpoint "
-                          f"directory) or net=PolicyValueNet; no trained checkpoint ships yet")
+        from policies.shipped import shipped_checkpoint
+
+        checkpoint = shipped_checkpoint()
+        if checkpoint is None:
+            raise ConfigError(f"planner {name!r} needs a network: pass checkpoint=PATH (a policies.save_checkpoint "
+                              f"directory) or net=PolicyValueNet (this install lacks the shipped checkpoint)")
     if checkpoint is not None and net is not None:
         raise ConfigError(f"planner {name!r}: give checkpoint= or net=, not both")
     value_slot = config.value_fn if isinstance(config.value_fn, NetworkSlot) else None

@@ -21,7 +21,8 @@ from hybrid.errors import ConfigError  # noqa: E402
 from hybrid.guidance import NetworkEvaluator, NetworkRollout  # noqa: E402
 from hybrid.parts import LeafBatch  # noqa: E402
 from policies.distances import goal_distances  # noqa: E402
-from policies.network import CheckpointError, NetConfig, PolicyValueNet, save_checkpoint  # noqa: E402
+from policies import shipped  # noqa: E402
+from policies.network import CheckpointError, NetConfig, PolicyValueNet, load_checkpoint, save_checkpoint  # noqa: E402
 
 GUIDED = ["guided_mamcts", "nn_prior_mamcts", "nn_rollout_mamcts"]
 
@@ -144,10 +145,11 @@ def test_a_net_object_works_like_its_checkpoint(checkpoint):
     assert np.array_equal(by_path.last_result.tree.visits, by_net.last_result.tree.visits)
 
 
-def test_network_presets_need_a_network_and_others_take_none(checkpoint, tmp_path):
+def test_network_presets_need_a_network_and_others_take_none(checkpoint, tmp_path, monkeypatch):
     assert set(GUIDED) <= set(hybrid.PRESETS) and set(hybrid.NETWORK_PRESETS) == set(GUIDED)
+    monkeypatch.setattr(shipped, "SHIPPED_CHECKPOINT", tmp_path / "absent")
     for name in GUIDED:
-        with pytest.raises(ConfigError, match="needs a network: pass checkpoint=PATH"):
+        with pytest.raises(ConfigError, match="needs a network: pass checkpoint=PATH.*lacks the shipped checkpoint"):
             hybrid.make_planner(name)
     with pytest.raises(ConfigError, match="not both"):
         hybrid.make_planner("guided_mamcts", checkpoint=checkpoint, net=PolicyValueNet(seed=0))
@@ -249,3 +251,29 @@ def test_network_rollout_scores_a_state_the_net_solves(checkpoint):
                       active=np.array([[True], [False]]), subgoals=np.array([[[0, 1]], [[0, 1]]]),
                       step=np.zeros(2, np.int64), rng=np.zeros(1, np.uint64), budget=np.array([5, 5]))
     assert np.allclose(rollout(batch), [1.0, 0.0])
+
+
+def test_without_a_checkpoint_the_shipped_one_is_used(checkpoint, monkeypatch):
+    monkeypatch.setattr(shipped, "SHIPPED_CHECKPOINT", checkpoint)
+    env = envs.MAPFEnv(_scenario(4))
+    env.reset(seed=0)
+    default = hybrid.make_planner("nn_prior_mamcts", iterations=30, seed=1)
+    explicit = hybrid.make_planner("nn_prior_mamcts", checkpoint=checkpoint, iterations=30, seed=1)
+    assert np.array_equal(default.act(env), explicit.act(env))
+    assert np.array_equal(default.last_result.tree.prior, explicit.last_result.tree.prior)
+    learned = make_agent("learned", seed=0)
+    reference = load_checkpoint(checkpoint)
+    assert all(torch.equal(a, b) for a, b in zip(learned.net.state_dict().values(), reference.state_dict().values()))
+
+
+def test_the_shipped_checkpoint_loads_and_plans():
+    path = shipped.shipped_checkpoint()
+    if path is None:
+        pytest.skip("this source tree has no shipped checkpoint")
+    assert sum(f.stat().st_size for f in path.iterdir()) < 5_000_000
+    meta = json.loads((path / "model.json").read_text())
+    assert "command" in meta["extra"]
+    env = envs.MAPFEnv(envs.load_suite("cooperative-16x16")[0].first(8))
+    env.reset(seed=0)
+    actions = hybrid.make_planner("guided_mamcts", iterations=50).act(env)
+    assert actions.shape == (8,)
