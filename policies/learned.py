@@ -48,8 +48,13 @@ class LearnedPolicy:
 
     def _forward(self, world: World, state: EnvState) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
         obs, extra, legal = agent_features(world, state, self.obs_radius, goal_distances(world.free, world.goals))
-        with torch.inference_mode():
-            logits, value = self.net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
+        saved = torch.get_num_threads()
+        torch.set_num_threads(1)  # a batch of n rows: more threads only contend (docs/guidance.md)
+        try:
+            with torch.inference_mode():
+                logits, value = self.net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
+        finally:
+            torch.set_num_threads(saved)
         return logits, value, legal
 
     def act(self, env: Any) -> np.ndarray:
