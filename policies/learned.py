@@ -12,7 +12,7 @@ from envs.state import EnvState, World
 from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed, read_env
 from policies.distances import goal_distances
 from policies.features import agent_features
-from policies.network import PolicyValueNet, load_checkpoint
+from policies.network import PolicyValueNet, load_checkpoint, one_thread
 
 
 class LearnedPolicy:
@@ -48,13 +48,8 @@ class LearnedPolicy:
 
     def _forward(self, world: World, state: EnvState) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
         obs, extra, legal = agent_features(world, state, self.obs_radius, goal_distances(world.free, world.goals))
-        saved = torch.get_num_threads()
-        torch.set_num_threads(1)  # a batch of n rows: more threads only contend (docs/guidance.md)
-        try:
-            with torch.inference_mode():
-                logits, value = self.net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
-        finally:
-            torch.set_num_threads(saved)
+        with one_thread(), torch.inference_mode():  # n rows: more threads only contend (policies.network)
+            logits, value = self.net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
         return logits, value, legal
 
     def act(self, env: Any) -> np.ndarray:

@@ -15,11 +15,12 @@ checkpoint that does not fit the code with a `CheckpointError` saying what diffe
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import torch
 from torch import nn
@@ -78,6 +79,22 @@ class NetConfig:
             raise CheckpointError(f"not a valid NetConfig: {exc}") from None
 
 
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """Run the block's torch ops on one thread, restoring torch's setting after.
+
+    The net's batches are small, and a process whose torch has started its thread pool deadlocks the
+    workers it forks (`mapf-hybrid eval --workers`): building, loading and running the net on one
+    thread keeps the pool from starting (docs/guidance.md).
+    """
+    saved = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(saved)
+
+
 class PolicyValueNet(nn.Module):
     """Per-agent policy logits (illegal moves masked) and value; weights shared by all agents.
 
@@ -89,7 +106,7 @@ class PolicyValueNet(nn.Module):
         self.config = config = config or NetConfig()
         size = 2 * config.obs_radius + 1
         c1, c2 = config.conv_channels
-        with torch.random.fork_rng(devices=[]):
+        with torch.random.fork_rng(devices=[]), one_thread():
             if seed is not None:
                 torch.manual_seed(int(seed))
             self.conv = nn.Sequential(
@@ -166,7 +183,8 @@ def load_checkpoint(path: str | Path) -> PolicyValueNet:
                               f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise CheckpointError(f"{path / WEIGHTS_FILE} does not hold a state_dict of tensors")
-    net = PolicyValueNet(config, seed=None)
+    with one_thread():
+        net = PolicyValueNet(config, seed=None)
     expected = net.state_dict()
     missing = [k for k in expected if k not in state]
     unexpected = [k for k in state if k not in expected]
@@ -177,6 +195,7 @@ def load_checkpoint(path: str | Path) -> PolicyValueNet:
         if tuple(state[key].shape) != tuple(tensor.shape):
             raise CheckpointError(f"{path / WEIGHTS_FILE}: tensor {key!r} has shape {tuple(state[key].shape)}, "
                                   f"but the architecture in {CONFIG_FILE} needs {tuple(tensor.shape)}")
-    net.load_state_dict(state)
+    with one_thread():
+        net.load_state_dict(state)
     net.eval()
     return net

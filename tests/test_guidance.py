@@ -277,3 +277,24 @@ def test_the_shipped_checkpoint_loads_and_plans():
     env.reset(seed=0)
     actions = hybrid.make_planner("guided_mamcts", iterations=50).act(env)
     assert actions.shape == (8,)
+
+
+FORKED_EVAL = """
+import sys
+from hybrid.agents import make_agent
+from hybrid.evaluate import EnvSettings, EvalPlan, run_evaluation
+spec = "nn_prior_mamcts:checkpoint=" + sys.argv[1] + ",iterations=10"
+make_agent(spec, seed=0)  # what `mapf-hybrid eval` does before the workers fork
+plan = EvalPlan(suite="cooperative-16x16", maps=2, agents=(3,), algos=(spec,), seed=0, env=EnvSettings())
+print(len(run_evaluation(plan, sys.argv[2], workers=2, progress=False).records))
+"""
+
+
+def test_forked_eval_workers_run_after_the_parent_built_a_network(checkpoint, tmp_path):
+    """A parent whose torch started its thread pool deadlocked forked workers; nets are built on one thread."""
+    import subprocess
+
+    done = subprocess.run([sys.executable, "-c", FORKED_EVAL, str(checkpoint), str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split()[-1] == "2"
