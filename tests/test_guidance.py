@@ -181,13 +181,15 @@ def test_without_torch_the_error_names_the_extra(monkeypatch, checkpoint):
         hybrid.make_planner("guided_mamcts", checkpoint=checkpoint)
 
 
-def test_command_line_specs_pass_the_checkpoint_through(checkpoint, capsys):
+def test_command_line_specs_pass_the_checkpoint_through(checkpoint, capsys, monkeypatch, tmp_path):
     from hybrid.cli import main
 
     agent = make_agent(f"guided_mamcts:checkpoint={checkpoint},iterations=20", seed=0)
     assert agent.config.iterations == 20 and isinstance(agent.config.prior_fn.__self__, NetworkEvaluator)
-    with pytest.raises(ValueError, match="needs a network"):
-        make_agent("guided_mamcts:iterations=20", seed=0)
+    with monkeypatch.context() as patch:
+        patch.setattr(shipped, "SHIPPED_CHECKPOINT", tmp_path / "absent")
+        with pytest.raises(ValueError, match="needs a network"):
+            make_agent("guided_mamcts:iterations=20", seed=0)
     assert main(["algos"]) == 0
     out = capsys.readouterr().out
     assert "guided_mamcts:" in out and "nn_prior_mamcts:" in out
@@ -266,17 +268,18 @@ def test_without_a_checkpoint_the_shipped_one_is_used(checkpoint, monkeypatch):
     assert all(torch.equal(a, b) for a, b in zip(learned.net.state_dict().values(), reference.state_dict().values()))
 
 
-def test_the_shipped_checkpoint_loads_and_plans():
+def test_the_shipped_checkpoint_works_right_after_install(tmp_path, capsys):
+    from hybrid.cli import main
+
     path = shipped.shipped_checkpoint()
-    if path is None:
-        pytest.skip("this source tree has no shipped checkpoint")
+    assert path is not None, f"the shipped checkpoint is missing from {shipped.SHIPPED_CHECKPOINT}"
     assert sum(f.stat().st_size for f in path.iterdir()) < 5_000_000
     meta = json.loads((path / "model.json").read_text())
-    assert "command" in meta["extra"]
-    env = envs.MAPFEnv(envs.load_suite("cooperative-16x16")[0].first(8))
-    env.reset(seed=0)
-    actions = hybrid.make_planner("guided_mamcts", iterations=50).act(env)
-    assert actions.shape == (8,)
+    assert "train/imitate.py" in meta["extra"]["command"] and meta["extra"]["expert"] == "mcts"
+    load_checkpoint(path)
+    assert main(["eval", "--suite", "cooperative-16x16", "--agents", "3", "--maps", "1", "--no-progress",
+                 "--algos", "guided_mamcts:iterations=10", "learned", "--out", str(tmp_path)]) == 0
+    assert "guided_mamcts:iterations=10" in capsys.readouterr().out
 
 
 FORKED_EVAL = """
