@@ -42,36 +42,15 @@ if __package__ in (None, ""):  # run as `python train/imitate.py`: make the repo
 
 import numpy as np
 
-SEED_START = 1_000_000  # first scenario seed; well clear of every suite's
-SUITE_SEEDS = {"cooperative-16x16 (POGEMA)": range(0, 2000), "labmaze-15x15": range(0, 100)}
+from train.common import (EXIT_INTERRUPTED, SEED_START, OneLineParser, UsageError, add_scenario_flags,  # noqa: F401
+                          check_scenario_flags, check_seeds_clear_of_suites, positive, run_main)
+
 EXPERTS = ("pibt", "mcts")
 LABMAZE_SIZE, LABMAZE_MAX_AGENTS = 15, 16  # the paper's mazes (envs.generators.labmaze_maps) and its most agents
 CSV_COLUMNS = ("epoch", "loss", "policy_loss", "value_loss", "accuracy", "seconds",
                "val_loss", "val_policy_loss", "val_value_loss", "val_accuracy")  # val_*: blank without --val-scenarios
 CHECKPOINT_PATTERN = re.compile(r"^epoch_(\d{4,})$")
 OPTIMIZER_FILE = "optimizer.pt"
-EXIT_INTERRUPTED = 130
-
-
-class UsageError(Exception):
-    """A flag combination that argparse itself cannot reject."""
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """argparse with a one-line error (no usage block) and exit status 2."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def check_seeds_clear_of_suites(seeds) -> None:
-    """Raise UsageError if any scenario seed lies in a seed range the evaluation suites looked at."""
-    seeds = np.asarray(list(seeds), dtype=np.int64)
-    for name, used in SUITE_SEEDS.items():
-        clash = seeds[(seeds >= used.start) & (seeds < used.stop)]
-        if clash.size:
-            raise UsageError(f"scenario seed {int(clash[0])} overlaps the {name} suite's seeds "
-                             f"{used.start}..{used.stop - 1}; use --seed-start >= 2000")
 
 
 # --- dataset ---------------------------------------------------------------------------------------
@@ -406,16 +385,6 @@ def train(args) -> int:
 
 
 # --- command line ----------------------------------------------------------------------------------
-def _positive(kind):
-    def parse(text: str):
-        value = kind(text)
-        if value <= 0:
-            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-        return value
-    parse.__name__ = kind.__name__
-    return parse
-
-
 def build_parser() -> OneLineParser:
     p = OneLineParser(prog="python -m train.imitate", description=__doc__.split("\n\n")[0],
                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -426,53 +395,41 @@ def build_parser() -> OneLineParser:
     g.add_argument("--logdir", help="TensorBoard directory (default OUT/tb)")
     g.add_argument("--resume", action="store_true", help="continue from the highest OUT/epoch_NNNN checkpoint, "
                                                          "weights and Adam state, appending to log.csv")
-    g.add_argument("--checkpoint-every", type=_positive(int), default=5, help="epochs between checkpoints")
+    g.add_argument("--checkpoint-every", type=positive(int), default=5, help="epochs between checkpoints")
     g.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
     d = p.add_argument_group("dataset")
     d.add_argument("--expert", choices=EXPERTS, default="pibt",
                    help="pibt: policies.PIBTPolicy (fast, one-hot targets); mcts: hybrid's subgoal_mamcts_plus "
                         "planner (slow, root visit distributions as soft targets)")
-    d.add_argument("--mcts-iterations", type=_positive(int), help="override the planner's iterations per step")
-    d.add_argument("--scenarios", type=_positive(int), default=200, help="fresh scenarios, one episode each")
+    d.add_argument("--mcts-iterations", type=positive(int), help="override the planner's iterations per step")
+    d.add_argument("--scenarios", type=positive(int), default=200, help="fresh scenarios, one episode each")
     d.add_argument("--seed-start", type=int, default=SEED_START,
                    help="scenario seeds are SEED_START .. SEED_START + SCENARIOS - 1; must be >= 2000 "
                         "(the suites use POGEMA seeds 0..1999 and labmaze seeds 0..99)")
     d.add_argument("--seed", type=int, default=0, help="draws scenario sizes, the expert's and net's seeds, batches")
-    d.add_argument("--min-size", type=int, default=8)
-    d.add_argument("--max-size", type=int, default=20)
-    d.add_argument("--min-density", type=float, default=0.1)
-    d.add_argument("--max-density", type=float, default=0.35)
-    d.add_argument("--min-agents", type=int, default=2)
-    d.add_argument("--max-agents", type=int, default=16, help="also capped at size*size/8")
+    add_scenario_flags(d)
     d.add_argument("--labmaze-fraction", type=float, default=0.0,
                    help="share of the scenarios that are 15x15 labmaze mazes (the labmaze suite's kind, other seeds)")
     d.add_argument("--val-scenarios", type=int, default=0,
                    help="held-out scenarios (seeds after the training ones) scored after every epoch (val_* columns)")
-    d.add_argument("--max-steps", type=_positive(int), default=64, help="episode length limit")
+    d.add_argument("--max-steps", type=positive(int), default=64, help="episode length limit")
     d.add_argument("--collision", default="random_priority", help="the env's collision rule")
     d.add_argument("--gamma", type=float, default=0.9, help="discount of the value target")
     t = p.add_argument_group("training")
     t.add_argument("--radius", type=int, default=5, help="observation radius (NetConfig.obs_radius)")
-    t.add_argument("--conv-channels", type=_positive(int), nargs=2, default=[16, 32], metavar=("C1", "C2"),
+    t.add_argument("--conv-channels", type=positive(int), nargs=2, default=[16, 32], metavar=("C1", "C2"),
                    help="channels of the two conv layers (NetConfig.conv_channels)")
-    t.add_argument("--hidden", type=_positive(int), default=64, help="units of the joint layer (NetConfig.hidden)")
-    t.add_argument("--epochs", type=_positive(int), default=10, help="epochs to run (more epochs with --resume)")
-    t.add_argument("--batch-size", type=_positive(int), default=256)
-    t.add_argument("--lr", type=_positive(float), default=1e-3, help="Adam learning rate")
+    t.add_argument("--hidden", type=positive(int), default=64, help="units of the joint layer (NetConfig.hidden)")
+    t.add_argument("--epochs", type=positive(int), default=10, help="epochs to run (more epochs with --resume)")
+    t.add_argument("--batch-size", type=positive(int), default=256)
+    t.add_argument("--lr", type=positive(float), default=1e-3, help="Adam learning rate")
     t.add_argument("--value-weight", type=float, default=1.0, help="weight of the value MSE in the loss")
     t.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     return p
 
 
 def check_args(args) -> None:
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    if not 1 <= args.min_size <= args.max_size:
-        raise UsageError(f"need 1 <= --min-size <= --max-size, got {args.min_size}, {args.max_size}")
-    if not 0.0 <= args.min_density <= args.max_density < 1.0:
-        raise UsageError(f"need 0 <= --min-density <= --max-density < 1, got {args.min_density}, {args.max_density}")
-    if not 1 <= args.min_agents <= args.max_agents:
-        raise UsageError(f"need 1 <= --min-agents <= --max-agents, got {args.min_agents}, {args.max_agents}")
+    check_scenario_flags(args)
     if not 0.0 <= args.gamma <= 1.0:
         raise UsageError(f"--gamma must be in [0, 1], got {args.gamma}")
     if args.radius < 0:
@@ -485,17 +442,7 @@ def check_args(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        check_args(args)
-        return train(args)
-    except UsageError as exc:
-        parser.error(str(exc))
-    except KeyboardInterrupt:  # before training started: nothing worth saving
-        print("interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    return 2
+    return run_main(build_parser(), argv, check_args, train)
 
 
 if __name__ == "__main__":

@@ -45,8 +45,8 @@ from stable_baselines3.common.policies import MultiInputActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from policies.network import ILLEGAL_LOGIT, NetConfig, PolicyValueNet
-from train.imitate import (EXIT_INTERRUPTED, SEED_START, OneLineParser, UsageError, _positive,
-                           check_seeds_clear_of_suites)
+from train.common import (EXIT_INTERRUPTED, SEED_START, OneLineParser, UsageError, add_scenario_flags,
+                          check_scenario_flags, check_seeds_clear_of_suites, positive, run_main)
 
 OTHERS = ("pibt", "random")
 SB3_FILE = "ppo.zip"
@@ -325,12 +325,12 @@ def build_parser() -> OneLineParser:
     g = p.add_argument_group("output and resuming")
     g.add_argument("--out", required=True, help="directory for log.csv, eval.csv, tb/ and step_NNNNNNNN/ checkpoints")
     g.add_argument("--logdir", help="TensorBoard directory (default OUT/tb)")
-    g.add_argument("--timesteps", type=_positive(int), default=50_000,
+    g.add_argument("--timesteps", type=positive(int), default=50_000,
                    help="env steps to train (more with --resume); rounded up to whole rollouts of --n-steps")
     g.add_argument("--resume", action="store_true", help=f"continue from the highest OUT/step_NNNNNNNN/{SB3_FILE}, "
                                                          "appending to log.csv")
     g.add_argument("--init", help="start from this PolicyValueNet checkpoint (e.g. from train.imitate)")
-    g.add_argument("--checkpoint-every", type=_positive(int), default=10_000, help="timesteps between checkpoints")
+    g.add_argument("--checkpoint-every", type=positive(int), default=10_000, help="timesteps between checkpoints")
     g.add_argument("--eval-episodes", type=int, default=50,
                    help="greedy evaluation episodes on held-out scenarios before and after training (0: none)")
     g.add_argument("--quiet", action="store_true", help="no progress bar or summary lines")
@@ -339,44 +339,32 @@ def build_parser() -> OneLineParser:
     e.add_argument("--seed-start", type=int, default=SEED_START,
                    help="training scenario seeds are SEED_START .. SEED_START + SEED_COUNT - 1, evaluation ones the "
                         "next SEED_COUNT; must be >= 2000 (the suites use POGEMA seeds 0..1999, labmaze 0..99)")
-    e.add_argument("--seed-count", type=_positive(int), default=1_000_000, help="size of the training seed block")
+    e.add_argument("--seed-count", type=positive(int), default=1_000_000, help="size of the training seed block")
     e.add_argument("--seed", type=int, default=0, help="seeds PPO, the env's draws and the other agents' policy")
-    e.add_argument("--min-size", type=int, default=8)
-    e.add_argument("--max-size", type=int, default=20)
-    e.add_argument("--min-density", type=float, default=0.1)
-    e.add_argument("--max-density", type=float, default=0.35)
-    e.add_argument("--min-agents", type=int, default=2)
-    e.add_argument("--max-agents", type=int, default=16, help="also capped at size*size/8")
-    e.add_argument("--max-steps", type=_positive(int), default=64, help="episode length limit")
+    add_scenario_flags(e)
+    e.add_argument("--max-steps", type=positive(int), default=64, help="episode length limit")
     e.add_argument("--collision", default="random_priority", choices=("random_priority", "priority", "soft"),
                    help="the env's collision rule")
     e.add_argument("--shaping", type=float, default=0.0,
                    help="reward shaping * (BFS distance before - after) per step, added to the arrival reward")
     e.add_argument("--radius", type=int, help="observation radius (default 5, or the --init / resumed net's)")
     t = p.add_argument_group("PPO (ignored with --resume: the saved model's are used)")
-    t.add_argument("--n-steps", type=_positive(int), default=512, help="env steps per rollout")
-    t.add_argument("--batch-size", type=_positive(int), default=64)
-    t.add_argument("--n-epochs", type=_positive(int), default=4, help="passes over each rollout")
-    t.add_argument("--lr", type=_positive(float), default=3e-4, help="Adam learning rate")
+    t.add_argument("--n-steps", type=positive(int), default=512, help="env steps per rollout")
+    t.add_argument("--batch-size", type=positive(int), default=64)
+    t.add_argument("--n-epochs", type=positive(int), default=4, help="passes over each rollout")
+    t.add_argument("--lr", type=positive(float), default=3e-4, help="Adam learning rate")
     t.add_argument("--gamma", type=float, default=0.9, help="discount (0.9 as train.imitate's value target)")
     t.add_argument("--gae-lambda", type=float, default=0.95)
     t.add_argument("--ent-coef", type=float, default=0.01, help="entropy bonus")
-    t.add_argument("--clip-range", type=_positive(float), default=0.2)
-    t.add_argument("--threads", type=_positive(int), default=1, help="torch CPU threads")
+    t.add_argument("--clip-range", type=positive(float), default=0.2)
+    t.add_argument("--threads", type=positive(int), default=1, help="torch CPU threads")
     return p
 
 
 def check_args(args) -> None:
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    check_scenario_flags(args, min_size=2)
     if args.resume and args.init:
         raise UsageError("--resume and --init exclude each other (a resumed run keeps its own weights)")
-    if not 2 <= args.min_size <= args.max_size:
-        raise UsageError(f"need 2 <= --min-size <= --max-size, got {args.min_size}, {args.max_size}")
-    if not 0.0 <= args.min_density <= args.max_density < 1.0:
-        raise UsageError(f"need 0 <= --min-density <= --max-density < 1, got {args.min_density}, {args.max_density}")
-    if not 1 <= args.min_agents <= args.max_agents:
-        raise UsageError(f"need 1 <= --min-agents <= --max-agents, got {args.min_agents}, {args.max_agents}")
     if not 0.0 <= args.gamma <= 1.0 or not 0.0 <= args.gae_lambda <= 1.0:
         raise UsageError(f"--gamma and --gae-lambda must be in [0, 1], got {args.gamma}, {args.gae_lambda}")
     if args.eval_episodes < 0:
@@ -387,18 +375,7 @@ def check_args(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded in the checkpoints' metadata
-    try:
-        check_args(args)
-        return train(args)
-    except UsageError as exc:
-        parser.error(str(exc))
-    except KeyboardInterrupt:  # before training started: nothing worth saving
-        print("interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    return 2
+    return run_main(build_parser(), argv, check_args, train)  # args.argv: recorded in the checkpoints' metadata
 
 
 if __name__ == "__main__":

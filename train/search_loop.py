@@ -43,8 +43,9 @@ if __package__ in (None, ""):  # run as `python train/search_loop.py`: make the 
 
 import numpy as np
 
-from train.imitate import (EXIT_INTERRUPTED, OPTIMIZER_FILE, OneLineParser, ScenarioSpec, UsageError, _positive,
-                           check_seeds_clear_of_suites, evaluate_losses, expert_episode, load_dataset,
+from train.common import (EXIT_INTERRUPTED, OneLineParser, UsageError, add_scenario_flags, check_scenario_flags,
+                          check_seeds_clear_of_suites, positive, run_main)
+from train.imitate import (OPTIMIZER_FILE, ScenarioSpec, evaluate_losses, expert_episode, load_dataset,
                            scenario_specs, to_tensors, train_epoch, vars_of)
 
 SEED_START = 2_000_000  # clear of the suites' seeds and of train.imitate's default 1,000,000 upward
@@ -303,30 +304,25 @@ def build_parser() -> OneLineParser:
     e.add_argument("--preset", choices=PRESETS, default="guided_mamcts",
                    help="guided_mamcts: network prior (PUCT) and network leaf value; nn_prior_mamcts: network "
                         "prior, PIBT rollouts")
-    e.add_argument("--iterations", type=_positive(int), default=100, help="search iterations per decision")
-    e.add_argument("--rounds", type=_positive(int), default=3, help="rounds in all (with --resume too)")
-    e.add_argument("--scenarios", type=_positive(int), default=20, help="fresh scenarios per round, one episode each")
+    e.add_argument("--iterations", type=positive(int), default=100, help="search iterations per decision")
+    e.add_argument("--rounds", type=positive(int), default=3, help="rounds in all (with --resume too)")
+    e.add_argument("--scenarios", type=positive(int), default=20, help="fresh scenarios per round, one episode each")
     e.add_argument("--seed-start", type=int, default=SEED_START,
                    help="round r uses seeds SEED_START + (r-1)*SCENARIOS ..; must be >= 2000 (the suites use "
                         "POGEMA seeds 0..1999 and labmaze seeds 0..99)")
     e.add_argument("--seed", type=int, default=0, help="draws scenario sizes; seeds the planner, the batches and "
                                                       "an untrained net")
-    e.add_argument("--min-size", type=int, default=8)
-    e.add_argument("--max-size", type=int, default=20)
-    e.add_argument("--min-density", type=float, default=0.1)
-    e.add_argument("--max-density", type=float, default=0.35)
-    e.add_argument("--min-agents", type=int, default=2)
-    e.add_argument("--max-agents", type=int, default=16, help="also capped at size*size/8")
-    e.add_argument("--max-steps", type=_positive(int), default=64, help="episode length limit")
+    add_scenario_flags(e)
+    e.add_argument("--max-steps", type=positive(int), default=64, help="episode length limit")
     e.add_argument("--collision", default="random_priority", help="the env's collision rule")
     e.add_argument("--gamma", type=float, default=0.9, help="discount of the value target and of the search")
     t = p.add_argument_group("training")
-    t.add_argument("--epochs", type=_positive(int), default=5, help="epochs per round")
-    t.add_argument("--window", type=_positive(int), default=2, help="train on the datasets of the last WINDOW rounds")
+    t.add_argument("--epochs", type=positive(int), default=5, help="epochs per round")
+    t.add_argument("--window", type=positive(int), default=2, help="train on the datasets of the last WINDOW rounds")
     t.add_argument("--radius", type=int, default=5, help="observation radius of an untrained net (with --init, "
                                                           "the checkpoint's)")
-    t.add_argument("--batch-size", type=_positive(int), default=256)
-    t.add_argument("--lr", type=_positive(float), default=1e-3, help="Adam learning rate")
+    t.add_argument("--batch-size", type=positive(int), default=256)
+    t.add_argument("--lr", type=positive(float), default=1e-3, help="Adam learning rate")
     t.add_argument("--value-weight", type=float, default=1.0, help="weight of the value MSE in the loss")
     t.add_argument("--threads", type=int, default=2, help="torch CPU threads for training (the search's forward "
                                                           "passes use one)")
@@ -334,14 +330,7 @@ def build_parser() -> OneLineParser:
 
 
 def check_args(args) -> None:
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    if not 1 <= args.min_size <= args.max_size:
-        raise UsageError(f"need 1 <= --min-size <= --max-size, got {args.min_size}, {args.max_size}")
-    if not 0.0 <= args.min_density <= args.max_density < 1.0:
-        raise UsageError(f"need 0 <= --min-density <= --max-density < 1, got {args.min_density}, {args.max_density}")
-    if not 1 <= args.min_agents <= args.max_agents:
-        raise UsageError(f"need 1 <= --min-agents <= --max-agents, got {args.min_agents}, {args.max_agents}")
+    check_scenario_flags(args)
     if not 0.0 <= args.gamma <= 1.0:
         raise UsageError(f"--gamma must be in [0, 1], got {args.gamma}")
     if args.radius < 0:
@@ -352,17 +341,7 @@ def check_args(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        check_args(args)
-        return run(args)
-    except UsageError as exc:
-        parser.error(str(exc))
-    except KeyboardInterrupt:  # before the loop started: nothing worth saving
-        print("interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    return 2
+    return run_main(build_parser(), argv, check_args, run)
 
 
 if __name__ == "__main__":
