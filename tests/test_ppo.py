@@ -238,5 +238,5 @@ def test_bad_flags_one_line_exit_2(flags, tmp_path, capsys):
 @pytest.mark.parametrize("command", [[sys.executable, "-m", "train.ppo", "--help"],
                                      [sys.executable, "train/ppo.py", "--help"]])
 def test_help_both_ways(command):
-    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=180)  # a cold import of torch and SB3 on a loaded machine
+    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=180)  # cold torch + SB3 import
     assert done.returncode == 0 and "--resume" in done.stdout and "--others" in done.stdout
