@@ -2,8 +2,8 @@
 
     python benchmarks/guided_iterations.py --agents 16 --iterations 200 --decisions 10 --leaf-batch 1 8 16 32
 
-An untrained PolicyValueNet (seed 0; the cost does not depend on the weights) on cooperative-16x16
-scenario 0; every preset plays the same `--decisions` steps of one episode after one warm-up decision
+The shipped checkpoint (an untrained PolicyValueNet without it; the weights change the tree, not the
+cost of a forward pass) on cooperative-16x16 scenario 0; every preset plays the same `--decisions` steps of one episode after one warm-up decision
 (numba compilation, torch start-up). Prints a Markdown table for docs/guidance.md.
 """
 
@@ -19,7 +19,8 @@ import torch
 
 import envs
 import hybrid
-from policies.network import PolicyValueNet
+from policies.network import PolicyValueNet, load_checkpoint
+from policies.shipped import shipped_checkpoint
 
 
 def time_preset(name: str, scenario, iterations: int, decisions: int, net,
@@ -56,7 +57,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="leaf_batch values to time for the network presets")
     args = parser.parse_args(argv)
     scenario = envs.load_suite("cooperative-16x16")[0].first(args.agents)
-    net = PolicyValueNet(seed=0)
+    path = shipped_checkpoint()
+    net = PolicyValueNet(seed=0) if path is None else load_checkpoint(path)
     print(f"# {args.agents} agents, cooperative-16x16 scenario 0, {args.iterations} iterations/decision, "
           f"{args.decisions} decisions; {time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} CPUs, "
           f"torch {torch.__version__}, forward passes on 1 thread (NetworkEvaluator default)\n")
@@ -64,7 +66,7 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---|---|---|---|")
     rate, ms, calls = time_preset("subgoal_mamcts_plus", scenario, args.iterations, args.decisions, net)
     print(f"| subgoal_mamcts_plus | - | {rate:,.0f} | {1e3 / rate:.3f} | {ms:.1f} | {calls:.2f} |")
-    for name in ("nn_prior_mamcts", "guided_mamcts"):
+    for name in ("nn_prior_mamcts", "guided_mamcts", "nn_rollout_mamcts"):
         for batch in args.leaf_batch:
             rate, ms, calls = time_preset(name, scenario, args.iterations, args.decisions, net, batch)
             print(f"| {name} | {batch} | {rate:,.0f} | {1e3 / rate:.3f} | {ms:.1f} | {calls:.3f} |")

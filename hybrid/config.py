@@ -144,8 +144,8 @@ class NetworkSlot:
 
     def __call__(self, batch: object) -> None:
         raise ConfigError(f"planner preset {self.preset!r} needs a network for its {self.role}: build it with "
-                          f"hybrid.make_planner({self.preset!r}, checkpoint=PATH) or net=PolicyValueNet "
-                          f"(no trained checkpoint ships yet)")
+                          f"hybrid.make_planner({self.preset!r}) (the shipped checkpoint), checkpoint=PATH "
+                          f"or net=PolicyValueNet")
 
     def __repr__(self) -> str:
         return f"NetworkSlot({self.preset!r}, {self.role!r})"

@@ -1,4 +1,5 @@
-"""`NetworkEvaluator`: a `policies.PolicyValueNet` as the search's prior (`PriorFn`) and leaf value (`ValueFn`).
+"""A `policies.PolicyValueNet` in the search: `NetworkEvaluator` as the prior (`PriorFn`) and leaf value
+(`ValueFn`), `NetworkRollout` as a leaf value that rolls out with the net's policy.
 
 Both take a `hybrid.LeafBatch` of B joint states of n agents. The features of all B * n agents are
 stacked into one batch and the net runs once (`torch.inference_mode`):
@@ -10,9 +11,9 @@ stacked into one batch and the net runs once (`torch.inference_mode`):
   search's scale; `train/imitate.py` trains the per-agent value on exactly that target.
 
 Torch is imported when an evaluator is built, so `import hybrid` works without it; without torch the
-constructor raises an ImportError naming `pip install mapf-hybrid[learn]`. The presets that use it
-("guided_mamcts", "nn_prior_mamcts") are built by `hybrid.make_planner(name, checkpoint=PATH)` or
-`net=...`; see docs/guidance.md.
+constructor raises an ImportError naming `pip install mapf-hybrid[learn]`. The presets that use them
+("nn_prior_mamcts", "guided_mamcts", "nn_rollout_mamcts") are built by `hybrid.make_planner(name)`
+with `checkpoint=PATH`, `net=...` or else the shipped checkpoint; see docs/guidance.md.
 """
 
 from __future__ import annotations

@@ -86,9 +86,10 @@ def make_planner(name: str, *, checkpoint=None, net=None, **overrides) -> Planne
     """The preset `name` (a key of `hybrid.PRESETS`) with `overrides` (any `SearchConfig` field); unknown
     names raise a ConfigError listing the valid ones.
 
-    The network-guided presets (`hybrid.config.NETWORK_PRESETS`: "guided_mamcts", "nn_prior_mamcts") need
-    `checkpoint` (a policies.save_checkpoint directory) or `net` (a policies.PolicyValueNet); see
-    docs/guidance.md. The other presets take neither.
+    The network-guided presets (`hybrid.config.NETWORK_PRESETS`: "nn_prior_mamcts", "guided_mamcts",
+    "nn_rollout_mamcts") take `checkpoint` (a policies.save_checkpoint directory) or `net` (a
+    policies.PolicyValueNet), else the shipped checkpoint (policies.shipped); see docs/guidance.md. The
+    other presets take neither.
     """
     config = preset(name).replace(**overrides)
     if needs_network(config):
