@@ -2,7 +2,7 @@
 # The comparison of docs/guidance.md (run 2026-12-12 on the 2-core CPU machine, both cores busy with it):
 # pure against guided MCTS at equal iterations and at equal wall-clock time per decision, the network
 # alone (`learned`) and PIBT, with the shipped checkpoint (policies/data/guided-v1). 16 agents on all
-# 100 maps of both suites; 4 and 8 agents on the first 30 maps (CPU time). Needs the install of the README.
+# 100 maps of both suites; 4 and 8 agents on the first 30 maps (10 for equal time; CPU time). Needs the install of the README.
 #   bash docs/guidance/compare.sh && python docs/guidance/tables.py results/guidance/*
 set -e
 ITER="pibt learned subgoal_mamcts_plus:iterations=100 subgoal_mamcts_plus:iterations=300 subgoal_mamcts_plus
@@ -14,4 +14,4 @@ run() { mapf-hybrid eval --suite $1 --agents $2 --maps $3 --workers 2 --no-progr
 for suite in cooperative-16x16 labmaze-15x15; do run $suite "16" 100 $suite-16 "$ITER"; done
 for suite in cooperative-16x16 labmaze-15x15; do run $suite "16" 100 $suite-16-clock "$CLOCK"; done
 for suite in cooperative-16x16 labmaze-15x15; do run $suite "4 8" 30 $suite-4-8 "$ITER"; done
-for suite in cooperative-16x16 labmaze-15x15; do run $suite "4 8" 30 $suite-4-8-clock "$CLOCK"; done
+for suite in cooperative-16x16 labmaze-15x15; do run $suite "4 8" 10 $suite-4-8-clock "$CLOCK"; done
