@@ -255,7 +255,7 @@ def test_ctrl_c_saves_lines_exits_130_and_resumes(tmp_path, workers):
     argv = [PYTHON, str(script), "eval", "--suite", "tiny", "--agents", "2", "4", "--algos", "slow",
             "--maps", "3", "--out", str(out), "--workers", str(workers), "--no-progress"]
     log = out / "episodes.jsonl"
-    proc = subprocess.Popen(argv, env={**os.environ, "SLOW": "0.1"}, stdout=subprocess.PIPE,
+    proc = subprocess.Popen(argv, env={**os.environ, "SLOW": "0.5"}, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (log.exists() and log.read_text().count("\n") >= 1):
