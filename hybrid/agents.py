@@ -70,18 +70,27 @@ def _policy_factory(name: str) -> AgentFactory:
         cls = getattr(importlib.import_module("policies"), class_name, None)
         if cls is None:
             raise AlgorithmError(f"algorithm {name!r} needs policies.{class_name}, which this install does not have")
-        if name == "learned" and "checkpoint" not in overrides and "net" not in overrides:
+        return cls(seed=seed, **overrides)
+
+    build.__doc__ = f"policies.{class_name}(seed=seed, **overrides)"
+    return build
+
+
+def _learned_factory() -> AgentFactory:
+    """"learned": the network alone, with the shipped checkpoint unless checkpoint= or net= is given."""
+    plain = _policy_factory("learned")
+
+    def build(seed: int, **overrides: Any) -> Agent:
+        if "checkpoint" not in overrides and "net" not in overrides:
             from policies.shipped import shipped_checkpoint
 
             overrides["checkpoint"] = shipped_checkpoint()
             if overrides["checkpoint"] is None:
                 raise AlgorithmError("algorithm 'learned' needs learned:checkpoint=PATH (this install lacks the "
                                      "shipped checkpoint)")
-        return cls(seed=seed, **overrides)
+        return plain(seed=seed, **overrides)
 
-    build.__doc__ = f"policies.{class_name}(seed=seed, **overrides)" + (
-        "; the shipped checkpoint unless checkpoint=PATH (the network alone, docs/guidance.md)"
-        if name == "learned" else "")
+    build.__doc__ = f"{plain.__doc__}; the shipped checkpoint unless checkpoint=PATH (docs/guidance.md)"
     return build
 
 
@@ -112,6 +121,7 @@ class _Algorithms(Mapping[str, AgentFactory]):
 
     def _table(self) -> dict[str, AgentFactory]:
         table: dict[str, AgentFactory] = {name: _policy_factory(name) for name in POLICY_CLASSES}
+        table["learned"] = _learned_factory()
         table.update({name: _planner_factory(name) for name in preset_names()})
         table.update(_REGISTERED)
         return table

@@ -63,7 +63,7 @@ class NetworkEvaluator:
             net = network.load_checkpoint(checkpoint)
         if not isinstance(net, network.PolicyValueNet):
             raise ConfigError(f"net must be a policies.PolicyValueNet, got {type(net).__name__}")
-        self._torch = torch
+        self._torch, self._network = torch, network
         self.net = net.eval()
         self.r_target = float(r_target)
         self.radius = int(net.config.obs_radius)
@@ -89,16 +89,10 @@ class NetworkEvaluator:
             rows = (np.arange(size)[:, None] * n + np.asarray(batch.prior_agents)[None, :]).reshape(-1)
             obs, extra, legal = obs[rows], extra[rows], legal[rows]
         torch = self._torch
-        saved = torch.get_num_threads()
-        if self.threads is not None:
-            torch.set_num_threads(self.threads)
-        try:
-            with torch.inference_mode():
-                logits, value = self.net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
-                probs = torch.softmax(logits.double(), dim=1).numpy()
-                values = value.double().numpy()
-        finally:
-            torch.set_num_threads(saved)
+        with self._network.torch_threads(self.threads), torch.inference_mode():
+            logits, value = self.net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
+            probs = torch.softmax(logits.double(), dim=1).numpy()
+            values = value.double().numpy()
         if rows is None:
             priors, per_agent = probs.reshape(size, n, 5), values.reshape(size, n)
         else:  # the other agents' priors are never read: uniform; no value is asked for: 0

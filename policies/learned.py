@@ -12,7 +12,7 @@ from envs.state import EnvState, World
 from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed, read_env
 from policies.distances import goal_distances
 from policies.features import agent_features
-from policies.network import PolicyValueNet, load_checkpoint, one_thread
+from policies.network import PolicyValueNet, load_checkpoint, torch_threads
 
 
 class LearnedPolicy:
@@ -48,7 +48,7 @@ class LearnedPolicy:
 
     def _forward(self, world: World, state: EnvState) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
         obs, extra, legal = agent_features(world, state, self.obs_radius, goal_distances(world.free, world.goals))
-        with one_thread(), torch.inference_mode():  # n rows: more threads only contend (policies.network)
+        with torch_threads(), torch.inference_mode():  # n rows: more threads only contend (policies.network)
             logits, value = self.net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
         return logits, value, legal
 

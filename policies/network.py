@@ -80,15 +80,16 @@ class NetConfig:
 
 
 @contextlib.contextmanager
-def one_thread() -> Iterator[None]:
-    """Run the block's torch ops on one thread, restoring torch's setting after.
+def torch_threads(count: int | None = 1) -> Iterator[None]:
+    """Run the block's torch ops on `count` threads (None: torch's setting as it is), restoring it after.
 
     The net's batches are small, and a process whose torch has started its thread pool deadlocks the
     workers it forks (`mapf-hybrid eval --workers`): building, loading and running the net on one
     thread keeps the pool from starting (docs/guidance.md).
     """
     saved = torch.get_num_threads()
-    torch.set_num_threads(1)
+    if count is not None:
+        torch.set_num_threads(count)
     try:
         yield
     finally:
@@ -106,7 +107,7 @@ class PolicyValueNet(nn.Module):
         self.config = config = config or NetConfig()
         size = 2 * config.obs_radius + 1
         c1, c2 = config.conv_channels
-        with torch.random.fork_rng(devices=[]), one_thread():
+        with torch.random.fork_rng(devices=[]), torch_threads():
             if seed is not None:
                 torch.manual_seed(int(seed))
             self.conv = nn.Sequential(
@@ -183,7 +184,7 @@ def load_checkpoint(path: str | Path) -> PolicyValueNet:
                               f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise CheckpointError(f"{path / WEIGHTS_FILE} does not hold a state_dict of tensors")
-    with one_thread():
+    with torch_threads():
         net = PolicyValueNet(config, seed=None)
     expected = net.state_dict()
     missing = [k for k in expected if k not in state]
@@ -195,7 +196,7 @@ def load_checkpoint(path: str | Path) -> PolicyValueNet:
         if tuple(state[key].shape) != tuple(tensor.shape):
             raise CheckpointError(f"{path / WEIGHTS_FILE}: tensor {key!r} has shape {tuple(state[key].shape)}, "
                                   f"but the architecture in {CONFIG_FILE} needs {tuple(tensor.shape)}")
-    with one_thread():
+    with torch_threads():
         net.load_state_dict(state)
     net.eval()
     return net
