@@ -22,6 +22,8 @@ from hybrid.sim import Params
 from hybrid.tree import TREE_KINDS
 
 EXPAND_ORDERS = ("random", "heuristic")
+FIRST_PLAY = ("zero", "parent")
+ROLLOUT_TAILS = (None, "distance")
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,8 @@ class SearchConfig:
     r_subgoal: float = 0.0  # reward for an agent reaching its subgoal (divided by n); 0 turns subgoals off
     rollout_depth: int | None = None  # joint steps simulated by the default policies; None: to the episode's end
     rollout_policy: str = "random"  # default policy of the simulation: "random" | "astar_subgoal" | "pibt"
+    rollout_tail: str | None = None  # what a rollout adds at its end: None (nothing) | "distance" (each active
+    #                                  agent's goal reward discounted by its shortest-path distance, as if unhindered)
     fill_policy: str = "random"  # the same choice, for the actions the tree did not decide (MAMCTS: levels below
     #                              the leaf or the final chain, and followers; Joint MCTS: new joint actions)
     epsilon: float = 0.2  # A*-subgoal policy: probability of a random valid action instead of a shortest move
@@ -53,6 +57,9 @@ class SearchConfig:
     #                      (virtual visits spread them out); 1: strictly sequential. Joint tree: must be 1
     value_fn: Callable | None = None  # Python leaf value (hybrid.parts.ValueFn); None: compiled rollout return
     prior_fn: Callable | None = None  # Python prior (hybrid.parts.PriorFn); None: uniform (UCT)
+    prior_mix: float = 0.0  # with a prior: stored as (1 - prior_mix) * prior + prior_mix * uniform over valid moves
+    first_play: str = "zero"  # agents tree with a prior (PUCT): an unvisited edge's value, "zero" (AlphaZero's;
+    #                           0 is the lowest normalised value) | "parent" (its node's mean: first-play urgency)
 
     def __post_init__(self) -> None:
         _choice("tree", self.tree, tuple(TREE_KINDS))
@@ -60,6 +67,8 @@ class SearchConfig:
         _choice("fill_policy", self.fill_policy, tuple(POLICIES))
         _choice("agent_order", self.agent_order, ORDERS)
         _choice("expand_order", self.expand_order, EXPAND_ORDERS)
+        _choice("first_play", self.first_play, FIRST_PLAY)
+        _choice("rollout_tail", self.rollout_tail, ROLLOUT_TAILS)
         _integer("iterations", self.iterations, 1)
         _integer("leaf_batch", self.leaf_batch, 1)
         if self.tree == "joint" and self.leaf_batch != 1:
@@ -77,6 +86,7 @@ class SearchConfig:
         _number("r_target", self.r_target, -math.inf, math.inf)
         _number("r_subgoal", self.r_subgoal, -math.inf, math.inf)
         _number("epsilon", self.epsilon, 0.0, 1.0)
+        _number("prior_mix", self.prior_mix, 0.0, 1.0)
         _number("widening_alpha", self.widening_alpha, 0.0, 1.0)
         _number("widening_k", self.widening_k, 0.0, math.inf, low_open=True)
         for name in ("normalize_values", "reuse_tree"):
@@ -103,6 +113,7 @@ class SearchConfig:
                       epsilon=float(self.epsilon), normalize=bool(self.normalize_values),
                       widen_k=float(self.widening_k), widen_alpha=float(self.widening_alpha),
                       expand_heuristic=self.expand_order == "heuristic", use_prior=self.prior_fn is not None,
+                      first_play_parent=self.first_play == "parent", distance_tail=self.rollout_tail == "distance",
                       collision=int(world.collision), on_target=int(world.on_target),
                       max_steps=int(world.max_episode_steps), num_agents=int(world.num_agents))
 

@@ -121,8 +121,8 @@ class NetworkRollout:
 
     From each state of the batch, up to `batch.budget` joint steps (the search's rollout_depth, less the
     fill step) of the env's rules with each active agent's action drawn from the net's softmax, scored
-    with the search's reward (target and subgoal rewards, discount gamma), as the compiled rollout
-    does with its default policy. All states of the batch step together: one forward pass per step.
+    with the search's reward (target and subgoal rewards, discount gamma, the `rollout_tail`), as the
+    compiled rollout does with its default policy. All states of the batch step together: one forward pass per step.
     The draws come from a generator seeded by `batch.rng`, so the search stays reproducible.
     """
 
@@ -140,6 +140,7 @@ class NetworkRollout:
     def __call__(self, batch: LeafBatch) -> np.ndarray:
         from envs.core import make_workspace
         from envs.random import random_u64
+        from hybrid.rollouts import distance_tail
         from hybrid.sim import sim_state, simulate_step
 
         world, size = batch.world, batch.size
@@ -167,6 +168,10 @@ class NetworkRollout:
                 reward = simulate_step(sim_world, params, states[b], step_actions, batch.rng, ws, arrived, hit, counters)
                 returns[b] += discount[b] * reward
                 discount[b] *= params.gamma
+        if params.distance_tail:
+            for b, state in enumerate(states):
+                returns[b] += discount[b] * distance_tail(sim_world.dist, state.positions, state.active,
+                                                          state.step[0], params)
         return returns
 
 

@@ -107,8 +107,9 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
     """Phases first..last of `count` MAMCTS iterations (see the module docstring).
 
     SELECT at a node: the agent of its level picks among the actions that stay on free cells (from its
-    cell in this walk's state): with a prior, by PUCT over all of them (an unvisited edge has value 0; the
-    prior is the agent's row at the joint step's level-0 node, `prior[anchor * n + agent]`);
+    cell in this walk's state): with a prior, by PUCT over all of them (an unvisited edge has value 0, or
+    the node's mean with `first_play_parent`; the prior is the agent's row at the joint step's level-0
+    node, `prior[anchor * n + agent]`);
     without, an untried one first (while progressive widening allows; the nearest to its goal first with
     `expand_heuristic`, else uniformly), else by UCT V_j/k_j + C_p sqrt(2 ln k / k_j). An agent that has
     finished in this walk only waits. Ties go to the first action in action order.
@@ -151,11 +152,14 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
                     nvalid = num_moves[r, c]
                     if p.use_prior:
                         root_k = math.sqrt(max(visits[node], 1))
+                        unvisited = 0.0  # first-play value: 0, or the node's own mean with first_play_parent
+                        if p.first_play_parent and visits[node] > 0:
+                            unvisited = (value_sum[node] / visits[node] - shift) * scale
                         best = -np.inf
                         for j in range(nvalid):
                             b = moves[r, c, j]
                             ch = children[node, b]
-                            q, n_b = 0.0, 0
+                            q, n_b = unvisited, 0
                             if ch != UNEXPANDED:
                                 q, n_b = (value_sum[ch] / visits[ch] - shift) * scale, visits[ch]
                             score = q + p.c_p * prior[anchor * n + agent, b] * root_k / (1 + n_b)

@@ -85,12 +85,14 @@ def checked_priors(priors: object, size: int, num_agents: int) -> np.ndarray:
     return arr
 
 
-def masked_prior(prior: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """`prior` (..., 5) with invalid actions zeroed and rows renormalised (uniform over valid if all zero)."""
+def masked_prior(prior: np.ndarray, valid: np.ndarray, mix: float = 0.0) -> np.ndarray:
+    """`prior` (..., 5) with invalid actions zeroed and rows renormalised (uniform over valid if all zero),
+    then (1 - mix) * that + mix * uniform over the valid actions (`SearchConfig.prior_mix`)."""
     out = np.where(valid, prior, 0.0)
     total = out.sum(axis=-1, keepdims=True)
     uniform = valid / valid.sum(axis=-1, keepdims=True)
-    return np.where(total > 0, out / np.where(total > 0, total, 1.0), uniform)
+    out = np.where(total > 0, out / np.where(total > 0, total, 1.0), uniform)
+    return out if mix == 0.0 else (1.0 - mix) * out + mix * uniform
 
 
 class RolloutValue:

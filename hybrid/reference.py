@@ -151,6 +151,11 @@ class ReferenceSearch:
             self.fill(self.config.rollout_policy, sim, list(range(self.n)), actions)
             value += discount * self.step(sim, actions)
             discount *= self.config.gamma
+        if self.config.rollout_tail == "distance":
+            for i in range(self.n):
+                d = int(self.dist[i][sim.positions[i]]) if sim.active[i] else 0
+                if 0 < d and sim.step + d <= self.world.max_episode_steps:
+                    value += discount * self.config.gamma ** (d - 1) * float(self.config.r_target) / self.n
         return value
 
     # --- the tree ---------------------------------------------------------------------------------

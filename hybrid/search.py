@@ -162,7 +162,7 @@ def _run_agents_batch(tree, sim_world, params, root, scratch, rng, ws, count, sl
                               step=slots.step[:size].copy(), rng=rng, budget=budget, prior_agents=tree.agents)
             if config.prior_fn is not None:
                 priors = masked_prior(checked_priors(config.prior_fn(batch), size, n),
-                                      _valid_mask(sim_world, batch.positions))
+                                      _valid_mask(sim_world, batch.positions), config.prior_mix)
             if defer:
                 values = checked_values(config.value_fn(batch), size)
         agents_settle(tree, scratch, slots, defer, values, priors, params.gamma)
@@ -206,6 +206,6 @@ def _set_prior(tree: Tree, node: int, state: SimState, config: SearchConfig, wor
     """Ask `config.prior_fn` for the node's decision state and store the masked priors of its edges."""
     n = world.num_agents
     prior = checked_priors(config.prior_fn(_batch(world, sim_world.dist, state, rng)), 1, n)[0]
-    prior = masked_prior(prior, _valid_mask(sim_world, state.positions))
+    prior = masked_prior(prior, _valid_mask(sim_world, state.positions), config.prior_mix)
     tree.prior[node * n:(node + 1) * n] = prior
 

@@ -108,6 +108,8 @@ class Params(NamedTuple):
     widen_alpha: float  # children; widen_alpha <= 0 turns widening off (every untried action first)
     expand_heuristic: bool  # agents tree: expand the untried action nearest the goal first (else random)
     use_prior: bool  # select by PUCT with the stored priors instead of UCT
+    first_play_parent: bool  # PUCT: an unvisited edge's value is its node's mean value (else 0)
+    distance_tail: bool  # rollouts end with each active agent's discounted shortest-path arrival reward
     collision: int  # envs.rules collision code
     on_target: int  # envs.rules on-target code
     max_steps: int  # the episode's K_max

@@ -235,20 +235,24 @@ def test_prior_only_evaluator_runs_just_the_tree_agents(checkpoint):
     assert np.allclose(np.delete(priors, levels, axis=1), 0.2)
 
 
-def test_network_rollout_scores_a_state_the_net_solves(checkpoint):
-    """One agent one step from its goal, a net that always moves there: the rollout returns r_target / n at
-    once; a finished state is worth 0."""
-    sc = envs.Scenario(envs.Grid.from_string("...\n..."), [(0, 0)], [(0, 1)])
-    env = envs.MAPFEnv(sc)
+def _one_agent_world_and_constant_net(rows: str, goal: tuple[int, int], action: int):
+    """A one-agent world starting at (0, 0) and a net whose policy always picks `action`."""
+    env = envs.MAPFEnv(envs.Scenario(envs.Grid.from_string(rows), [(0, 0)], [goal]))
     env.reset(seed=0)
     net = PolicyValueNet(seed=0)
     with torch.no_grad():
         for param in net.parameters():
             param.zero_()
-        net.policy_head.bias[4] = 50.0  # "right"
+        net.policy_head.bias[action] = 50.0
+    return env.world, net
+
+
+def test_network_rollout_scores_a_state_the_net_solves(checkpoint):
+    """One agent one step from its goal, a net that always moves there: the rollout returns r_target / n at
+    once; a finished state is worth 0."""
+    world, net = _one_agent_world_and_constant_net("...\n...", (0, 1), 4)  # "right"
     config = hybrid.PRESETS["nn_rollout_mamcts"].replace(value_fn=None, r_subgoal=0.0)
     rollout = NetworkRollout(NetworkEvaluator(net), config)
-    world = env.world
     batch = LeafBatch(world=world, dist=goal_distances(world.free, world.goals), positions=np.array([[[0, 0]], [[0, 1]]]),
                       active=np.array([[True], [False]]), subgoals=np.array([[[0, 1]], [[0, 1]]]),
                       step=np.zeros(2, np.int64), rng=np.zeros(1, np.uint64), budget=np.array([5, 5]))
@@ -301,3 +305,16 @@ def test_forked_eval_workers_run_after_the_parent_built_a_network(checkpoint, tm
                           capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.split()[-1] == "2"
+
+
+def test_network_rollout_ends_with_the_distance_tail(checkpoint):
+    """A net that only waits: no goal reward within the budget; the distance tail adds gamma^(d-1) / n for
+    the agent d steps from its goal, as the compiled rollout's tail does."""
+    world, net = _one_agent_world_and_constant_net(".....\n.....", (0, 4), 0)  # "wait"
+    batch = LeafBatch(world=world, dist=goal_distances(world.free, world.goals), positions=np.array([[[0, 0]]]),
+                      active=np.array([[True]]), subgoals=np.array([[[0, 4]]]), step=np.zeros(1, np.int64),
+                      rng=np.zeros(1, np.uint64), budget=np.array([3]))
+    config = hybrid.PRESETS["nn_rollout_mamcts"].replace(value_fn=None, r_subgoal=0.0)
+    assert NetworkRollout(NetworkEvaluator(net), config)(batch)[0] == 0.0
+    tailed = NetworkRollout(NetworkEvaluator(net), config.replace(rollout_tail="distance"))(batch)[0]
+    assert np.isclose(tailed, config.gamma ** 3 * config.gamma ** (4 - 1))

@@ -11,12 +11,13 @@ import pytest
 
 import envs
 import hybrid
+import policies.distances
 from envs.random import new_rng
 from envs.rules import MOVES
 from envs.validate import validate_episode
 from hybrid.config import FIELD_NAMES
 from hybrid.errors import ConfigError, EvaluatorError, SearchInputError
-from hybrid.parts import RolloutValue
+from hybrid.parts import LeafBatch, RolloutValue, masked_prior
 from hybrid.search import CHUNK, search
 from hybrid.tree import check_invariants
 
@@ -309,6 +310,68 @@ def test_python_prior_steers_the_search(name):
     assert calls and set(calls) == {1}
     decided = np.flatnonzero(result.decided)
     assert len(decided) and np.all(actions[decided] == 0)  # with zero values, the prior's favourite wins
+
+
+def test_distance_tail_completes_a_lone_shortest_path_walk():
+    """One agent on its shortest path (A* policy, no randomness): a 3-step rollout plus the distance tail
+    scores exactly what the full rollout does, gamma^(d-1); without the tail it scores 0 (d > 3)."""
+    env = envs.MAPFEnv(_scenario(1, index=2))
+    env.reset(seed=0)
+    state = env.get_state()
+    dist = policies.distances.goal_distances(env.world.free, env.world.goals)
+    d = int(dist[0][tuple(state.positions[0])])
+    assert 3 < d < env.world.max_episode_steps
+    base = hybrid.SearchConfig(rollout_policy="astar_subgoal", epsilon=0.0)
+
+    def value(config, budget):
+        batch = LeafBatch(world=env.world, dist=dist, positions=state.positions[None].copy(),
+                          active=state.active[None].copy(), subgoals=state.positions[None].copy(),
+                          step=np.array([state.step]), rng=new_rng(0), budget=np.array([budget]))
+        return float(RolloutValue(config)(batch)[0])
+
+    full = value(base, env.world.max_episode_steps)
+    assert np.isclose(full, base.gamma ** (d - 1))
+    assert value(base, 3) == 0.0
+    assert np.isclose(value(base.replace(rollout_tail="distance"), 3), full)
+    with pytest.raises(ConfigError, match="rollout_tail must be one of"):
+        base.replace(rollout_tail="astar")
+
+
+def test_prior_mix_blends_in_the_uniform_over_valid_moves():
+    prior = np.array([[0.0, 0.0, 1.0, 0.0, 0.0], [0.5, 0.5, 0.0, 0.0, 0.0]])
+    valid = np.array([[True, True, True, False, False], [True, False, True, True, True]])
+    assert np.allclose(masked_prior(prior, valid), [[0, 0, 1, 0, 0], [1, 0, 0, 0, 0]])
+    mixed = masked_prior(prior, valid, 0.25)
+    assert np.allclose(mixed, [[0.25 / 3, 0.25 / 3, 0.75 + 0.25 / 3, 0, 0], [0.75 + 0.25 / 4, 0, 0.25 / 4, 0.25 / 4, 0.25 / 4]])
+    assert np.allclose(masked_prior(prior, valid, 1.0), valid / valid.sum(axis=1, keepdims=True))
+    with pytest.raises(ConfigError, match="prior_mix must be >= 0.0 and <= 1.0"):
+        hybrid.make_planner("mamcts", prior_mix=1.5)
+    with pytest.raises(ConfigError, match="first_play must be one of"):
+        hybrid.make_planner("mamcts", first_play="optimistic")
+
+
+def _peaked_wait_prior(batch):
+    out = np.full((batch.size, batch.positions.shape[1], 5), 0.01)
+    out[:, :, 0] = 0.96  # nearly all the mass on waiting
+    return out
+
+
+@pytest.mark.parametrize("overrides", [{"first_play": "parent"}, {"prior_mix": 0.5}])
+def test_first_play_and_prior_mix_open_moves_a_peaked_prior_hides(overrides):
+    """With a peaked prior and first-play value 0 (the lowest normalised value), PUCT hardly leaves the
+    favourite; first-play urgency or a mixed-in uniform prior let the root agent's other moves be tried."""
+    env = envs.MAPFEnv(_scenario(6))
+    env.reset(seed=0)
+    config = hybrid.PRESETS["subgoal_mamcts_plus"].replace(iterations=300, leaf_batch=8, prior_fn=_peaked_wait_prior)
+    root_children = []
+    for cfg in (config, config.replace(**overrides)):
+        runs = [search(env.world, env.get_state(), cfg, new_rng(3)) for _ in range(2)]
+        for a, b in zip(runs[0].tree, runs[1].tree):
+            assert np.array_equal(a, b)  # deterministic under a seed
+        check_invariants(runs[0].tree)
+        root_children.append(int(np.sum(runs[0].tree.children[0] >= 0)))
+    plain, opened = root_children
+    assert opened > plain
 
 
 @pytest.mark.parametrize("leaf_batch", [4, 16])

@@ -25,6 +25,8 @@ CONFIGS = {
     "joint-astar-widened": ("joint_mcts", dict(widening_alpha=0.5, fill_policy="astar_subgoal", r_subgoal=0.1,
                                                rollout_depth=5, normalize_values=True)),
     "joint-pibt": ("joint_mcts", dict(fill_policy="pibt", rollout_policy="pibt", rollout_depth=4, c_p=0.5)),
+    "plus-distance-tail": ("subgoal_mamcts_plus", dict(rollout_tail="distance")),
+    "joint-distance-tail": ("joint_mcts", dict(rollout_tail="distance", rollout_depth=3)),
 }
 
 
