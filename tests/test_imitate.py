@@ -130,3 +130,27 @@ def test_mazes_held_out_scenarios_and_a_smaller_net(tmp_path):
     net = load_checkpoint(out / "epoch_0002")
     assert net.config.conv_channels == (8, 16) and net.config.hidden == 32
     assert read_log(tmp_path / "mazes")[0]["val_loss"] != ""
+
+
+def test_workers_give_the_same_dataset_and_a_network_expert_plays(tmp_path):
+    """--workers 2 writes the rows --workers 1 writes; nn_prior_mamcts (the shipped net) can be the expert."""
+    mcts = ["--expert", "mcts", "--mcts-preset", "nn_prior_mamcts", "--mcts-iterations", "20", "--epochs", "1"]
+    datasets = []
+    for workers in ("1", "2"):
+        out = tmp_path / f"w{workers}"
+        assert imitate.main(["--out", str(out), *TINY, *mcts, "--workers", workers]) == 0
+        with np.load(out / "dataset.npz") as data:
+            datasets.append({key: data[key] for key in data.files})
+    one, two = datasets
+    assert one.keys() == two.keys() and all(np.array_equal(one[key], two[key]) for key in one)
+    meta = json.loads(str(one["meta"]))
+    assert meta["mcts_preset"] == "nn_prior_mamcts" and meta["mcts_iterations"] == 20
+    assert not np.all(one["target"].max(axis=1) == 1.0)  # soft targets: the tree's root visits
+
+
+@pytest.mark.parametrize("flags,message", [(["--mcts-preset", "fastest"], "--mcts-preset must be one of"),
+                                           (["--mcts-checkpoint", "x"], "--mcts-checkpoint needs a network")])
+def test_bad_expert_flags_are_refused_before_any_play(flags, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        imitate.main(["--out", str(tmp_path / "none"), "--expert", "mcts", *flags])
+    assert info.value.code == 2 and message in capsys.readouterr().err

@@ -8,12 +8,13 @@ Dataset. Scenario i (i = 0 .. --scenarios - 1) is `envs.pogema_scenario(size=, d
 seed=--seed-start + i)`; its size (8..20), density (0.1..0.35) and agent count (2..16, at most one agent
 per 8 cells) are drawn from a generator seeded with --seed. The seeds start at 1,000,000 and must stay
 clear of the evaluation suites' (POGEMA seeds 0..1999, labmaze seeds 0..99; `docs/suites.md`): a
---seed-start below 2000 is refused. The expert ("pibt": `policies.PIBTPolicy`; "mcts": the
-"subgoal_mamcts_plus" planner of `hybrid`, whose root visit counts give a soft target) plays one episode
-per scenario; for every active agent at every step we record `policies.features.agent_features`, the
-expert's action, its target distribution (one-hot for pibt, normalised visits for mcts) and the agent's
-own discounted arrival reward gamma^k (k: steps until the step in which it reaches its goal; 0 if it
-never does; gamma 0.9), so that (1/n) * the sum over the active agents is the team's discounted return. The dataset is saved as a
+--seed-start below 2000 is refused. The expert ("pibt": `policies.PIBTPolicy`; "mcts": the planner
+--mcts-preset of `hybrid`, default "subgoal_mamcts_plus", whose root visit counts give a soft target)
+plays one episode per scenario (in --workers processes; the rows do not depend on how many); for every
+active agent at every step we record `policies.features.agent_features`, the expert's action, its
+target distribution (one-hot for pibt, normalised visits for mcts) and the agent's own discounted arrival
+reward gamma^k (k: steps until the step in which it reaches its goal; 0 if it never does; gamma 0.9), so
+that (1/n) * the sum over the active agents is the team's discounted return. The dataset is saved as a
 compressed .npz (OUT/dataset.npz, or --dataset PATH) and reused when that file exists.
 
 Training. Cross-entropy of the masked logits against the target distribution plus --value-weight times
@@ -103,7 +104,39 @@ def make_expert(args):
     overrides = {"seed": args.seed}
     if args.mcts_iterations is not None:
         overrides["iterations"] = args.mcts_iterations
-    return hybrid.make_planner("subgoal_mamcts_plus", **overrides)
+    if args.mcts_checkpoint is not None:
+        overrides["checkpoint"] = args.mcts_checkpoint
+    return hybrid.make_planner(args.mcts_preset, **overrides)
+
+
+_WORKER: tuple = ()  # (expert, args) of a --workers process, set by _start_worker
+
+
+def _start_worker(args) -> None:
+    global _WORKER
+    _WORKER = (make_expert(args), args)
+
+
+def _play_in_worker(spec: ScenarioSpec) -> dict[str, np.ndarray]:
+    expert, args = _WORKER
+    return play_episode(spec, expert, args)
+
+
+def play_all(specs: list[ScenarioSpec], args, label: str) -> list[dict[str, np.ndarray]]:
+    """Every spec's episode rows, in order, from --workers processes (each with its own expert). The expert is
+    reset before every episode (its generator back to its seed), so the rows do not depend on --workers."""
+    from tqdm import tqdm
+
+    bar = dict(desc=f"{label} ({args.expert})", unit="scenario", total=len(specs), disable=args.quiet)
+    if args.workers <= 1:
+        expert = make_expert(args)
+        return [play_episode(spec, expert, args) for spec in tqdm(specs, **bar)]
+    import multiprocessing
+
+    # fork: the workers need no pickling of the expert; the parent has run no torch op yet (it builds no
+    # net before the datasets), so no torch thread pool is forked
+    with multiprocessing.get_context("fork").Pool(args.workers, _start_worker, (args,)) as pool:
+        return list(tqdm(pool.imap(_play_in_worker, specs), **bar))
 
 
 def play_episode(spec: ScenarioSpec, expert, args) -> dict[str, np.ndarray]:
@@ -176,14 +209,12 @@ def validation_specs(args) -> list[ScenarioSpec]:
 def build_dataset(args, path: Path, specs: list[ScenarioSpec] | None = None,
                   label: str = "dataset") -> dict[str, np.ndarray]:
     """Play `specs` (default: the --scenarios training ones) with the expert and save the rows to `path`."""
-    from tqdm import tqdm
-
     specs = scenario_specs(args) if specs is None else specs
-    expert = make_expert(args)
-    parts = [play_episode(spec, expert, args) for spec in tqdm(specs, desc=f"{label} ({args.expert})",
-                                                                  unit="scenario", disable=args.quiet)]
+    parts = play_all(specs, args, label)
     data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     meta = {"expert": args.expert, "seed": args.seed, "seed_start": specs[0].seed, "scenarios": len(specs),
+            "mcts_preset": args.mcts_preset, "mcts_iterations": args.mcts_iterations,
+            "mcts_checkpoint": args.mcts_checkpoint,
             "gamma": args.gamma, "radius": args.radius, "max_steps": args.max_steps, "collision": args.collision,
             "specs": [vars_of(s) for s in specs]}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -399,9 +430,15 @@ def build_parser() -> OneLineParser:
     g.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
     d = p.add_argument_group("dataset")
     d.add_argument("--expert", choices=EXPERTS, default="pibt",
-                   help="pibt: policies.PIBTPolicy (fast, one-hot targets); mcts: hybrid's subgoal_mamcts_plus "
-                        "planner (slow, root visit distributions as soft targets)")
+                   help="pibt: policies.PIBTPolicy (fast, one-hot targets); mcts: a hybrid planner (--mcts-preset; "
+                        "slow, root visit distributions as soft targets)")
+    d.add_argument("--mcts-preset", default="subgoal_mamcts_plus",
+                   help="the mcts expert's hybrid preset, e.g. nn_prior_mamcts (a network preset: the shipped "
+                        "checkpoint unless --mcts-checkpoint)")
     d.add_argument("--mcts-iterations", type=positive(int), help="override the planner's iterations per step")
+    d.add_argument("--mcts-checkpoint", help="checkpoint directory of a network --mcts-preset")
+    d.add_argument("--workers", type=positive(int), default=1,
+                   help="processes playing the expert's episodes (the dataset does not depend on it)")
     d.add_argument("--scenarios", type=positive(int), default=200, help="fresh scenarios, one episode each")
     d.add_argument("--seed-start", type=int, default=SEED_START,
                    help="scenario seeds are SEED_START .. SEED_START + SCENARIOS - 1; must be >= 2000 "
@@ -438,7 +475,21 @@ def check_args(args) -> None:
         raise UsageError(f"--labmaze-fraction must be in [0, 1], got {args.labmaze_fraction}")
     if args.val_scenarios < 0:
         raise UsageError(f"--val-scenarios must be >= 0, got {args.val_scenarios}")
+    check_expert_flags(args)
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.scenarios + args.val_scenarios))
+
+
+def check_expert_flags(args) -> None:
+    """--mcts-preset names a hybrid preset; --mcts-checkpoint only with a network one (checked before any play)."""
+    if args.expert != "mcts":
+        return
+    import hybrid
+
+    if args.mcts_preset not in hybrid.PRESETS:
+        raise UsageError(f"--mcts-preset must be one of {list(hybrid.PRESETS)}, got {args.mcts_preset!r}")
+    if args.mcts_checkpoint is not None and args.mcts_preset not in hybrid.NETWORK_PRESETS:
+        raise UsageError(f"--mcts-checkpoint needs a network --mcts-preset ({list(hybrid.NETWORK_PRESETS)}), "
+                         f"got {args.mcts_preset!r}")
 
 
 def main(argv: list[str] | None = None) -> int:
