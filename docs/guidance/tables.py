@@ -50,7 +50,7 @@ def main(folders: list[str]) -> None:
             cells = []
             for k in report.agents:
                 cell = report.cell(algo, k)
-                cells.append("" if cell is None else f"{cell.ISR.mean:.3f} / {cell.CSR.mean:.2f} "
+                cells.append("-" if cell is None else f"{cell.ISR.mean:.3f} / {cell.CSR.mean:.2f} "
                              f"({cell.decision_mean * 1e3:.1f}) [{cell.episodes}]")
             print(f"| {algo} | " + " | ".join(cells) + " |")
 
