@@ -43,6 +43,8 @@ class LeafBatch:
     budget: np.ndarray  # (B,) int64, joint steps the compiled rollout-return value would simulate from here
     prior_agents: np.ndarray | None = None  # (m,) int64: the only agents whose priors the search reads (the
     #                                         agents tree's levels); None: all of them
+    ranking: np.ndarray | None = None  # (n,) int64, the "pibt" policy's priority order in this search (what
+    #                                    its compiled rollouts use; a planner draws one per episode)
 
     @property
     def size(self) -> int:
@@ -101,7 +103,8 @@ class RolloutValue:
     What the search computes itself when `value_fn` is None, as a Python evaluator: an example of the
     protocol, and the check (tests/test_mcts.py) that the split loop builds the same tree as the
     all-compiled one. It draws from `batch.rng`, so the search's draws stay in order. The "pibt"
-    policy uses `pibt_ranking` (agent index order if None) as its priority order.
+    policy uses `pibt_ranking` as its priority order, or else the search's (`batch.ranking`), or else
+    agent index order.
     """
 
     def __init__(self, config: "SearchConfig", pibt_ranking: np.ndarray | None = None):
@@ -117,7 +120,8 @@ class RolloutValue:
         n, (rows, cols) = world.num_agents, world.free.shape
         sim_world = make_sim_world(world.free, world.goals, batch.dist)
         params = self.config.params(world)
-        ws, ps = make_workspace(rows, cols, n), make_policy_scratch(rows, cols, n, self.pibt_ranking)
+        ranking = self.pibt_ranking if self.pibt_ranking is not None else batch.ranking
+        ws, ps = make_workspace(rows, cols, n), make_policy_scratch(rows, cols, n, ranking)
         scratch = sim_state(np.zeros((n, 2)), np.zeros(n), np.zeros((n, 2)), 0)
         actions, arrived, hit, counters = np.zeros(n, np.int64), np.zeros(n, np.bool_), np.zeros(n, np.bool_), np.zeros(2, np.int64)
         out = np.zeros(batch.size)

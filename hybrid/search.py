@@ -159,7 +159,8 @@ def _run_agents_batch(tree, sim_world, params, root, scratch, rng, ws, count, sl
             budget = params.rollout_depth - slots.info[:size, FILLED]
             batch = LeafBatch(world=world, dist=sim_world.dist, positions=slots.positions[:size].copy(),
                               active=slots.active[:size].copy(), subgoals=slots.subgoals[:size].copy(),
-                              step=slots.step[:size].copy(), rng=rng, budget=budget, prior_agents=tree.agents)
+                              step=slots.step[:size].copy(), rng=rng, budget=budget, prior_agents=tree.agents,
+                              ranking=scratch.policy.ranking)
             if config.prior_fn is not None:
                 priors = masked_prior(checked_priors(config.prior_fn(batch), size, n),
                                       _valid_mask(sim_world, batch.positions), config.prior_mix)
@@ -184,15 +185,17 @@ def _run_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count,
         iterations(tree, sim_world, params, root, scratch, rng, ws, 1, COMPLETE, COMPLETE, 0.0)
         value = 0.0
         if expanded:
-            batch = _batch(world, sim_world.dist, scratch.state, rng, params.rollout_depth - int(scratch.info[FILLED]))
+            batch = _batch(world, sim_world.dist, scratch.state, rng, params.rollout_depth - int(scratch.info[FILLED]),
+                           scratch.policy.ranking)
             value = float(checked_values(config.value_fn(batch), 1)[0])
         iterations(tree, sim_world, params, root, scratch, rng, ws, 1, BACKUP, BACKUP, value)
 
 
-def _batch(world: World, dist: np.ndarray, state: SimState, rng: np.ndarray, budget: int = 0) -> LeafBatch:
+def _batch(world: World, dist: np.ndarray, state: SimState, rng: np.ndarray, budget: int = 0,
+           ranking: np.ndarray | None = None) -> LeafBatch:
     return LeafBatch(world=world, dist=dist, positions=state.positions[None].copy(), active=state.active[None].copy(),
                      subgoals=state.subgoals[None].copy(), step=state.step.copy(), rng=rng,
-                     budget=np.array([budget], dtype=np.int64))
+                     budget=np.array([budget], dtype=np.int64), ranking=ranking)
 
 
 def _valid_mask(sim_world: SimWorld, positions: np.ndarray) -> np.ndarray:

@@ -284,11 +284,23 @@ def test_python_value_fn_gives_the_compiled_tree(name):
     config = hybrid.PRESETS[name].replace(iterations=120)
     ranking = np.arange(6)[::-1].copy()
     fused = search(env.world, env.get_state(), config, new_rng(4), pibt_ranking=ranking)
-    split = search(env.world, env.get_state(), config.replace(value_fn=RolloutValue(config, ranking)), new_rng(4),
-                   pibt_ranking=ranking)
-    for a, b in zip(fused.tree, split.tree):
-        assert np.array_equal(a, b)
-    assert np.array_equal(fused.action, split.action)
+    # the ranking given to RolloutValue, or else the search's own (LeafBatch.ranking)
+    for value_fn in (RolloutValue(config, ranking), RolloutValue(config)):
+        split = search(env.world, env.get_state(), config.replace(value_fn=value_fn), new_rng(4), pibt_ranking=ranking)
+        for a, b in zip(fused.tree, split.tree):
+            assert np.array_equal(a, b)
+        assert np.array_equal(fused.action, split.action)
+
+
+def test_a_planner_with_the_python_rollout_value_plays_the_compiled_episode():
+    """The planner's per-episode PIBT order reaches a Python rollout through LeafBatch.ranking."""
+    episodes = []
+    for value_fn in (None, RolloutValue(hybrid.PRESETS["subgoal_mamcts_plus"])):
+        env = envs.MAPFEnv(_scenario(8))
+        env.reset(seed=3)
+        planner = hybrid.make_planner("subgoal_mamcts_plus", iterations=60, seed=3, value_fn=value_fn)
+        episodes.append(np.array(_play(planner, env, steps=6)[0]))
+    assert np.array_equal(*episodes)
 
 
 @pytest.mark.parametrize("name", ["joint_mcts", "subgoal_mamcts"])
