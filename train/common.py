@@ -68,6 +68,14 @@ def check_scenario_flags(args, min_size: int = 1) -> None:
         raise UsageError(f"need 1 <= --min-agents <= --max-agents, got {args.min_agents}, {args.max_agents}")
 
 
+def check_gamma_and_radius(args) -> None:
+    """UsageError for a discount outside [0, 1] or a negative observation radius (imitate, search_loop)."""
+    if not 0.0 <= args.gamma <= 1.0:
+        raise UsageError(f"--gamma must be in [0, 1], got {args.gamma}")
+    if args.radius < 0:
+        raise UsageError(f"--radius must be >= 0, got {args.radius}")
+
+
 def run_main(parser: OneLineParser, argv: list[str] | None, check: Callable, body: Callable) -> int:
     """Parse `argv`, `check` the flags, run `body(args)`; a UsageError exits 2 in one line, Ctrl-C before
     `body` catches it exits 130 (nothing worth saving yet)."""

@@ -44,7 +44,7 @@ if __package__ in (None, ""):  # run as `python train/imitate.py`: make the repo
 import numpy as np
 
 from train.common import (EXIT_INTERRUPTED, SEED_START, OneLineParser, UsageError, add_scenario_flags,  # noqa: F401
-                          check_scenario_flags, check_seeds_clear_of_suites, positive, run_main)
+                          check_gamma_and_radius, check_scenario_flags, check_seeds_clear_of_suites, positive, run_main)
 
 EXPERTS = ("pibt", "mcts")
 LABMAZE_SIZE, LABMAZE_MAX_AGENTS = 15, 16  # the paper's mazes (envs.generators.labmaze_maps) and its most agents
@@ -467,10 +467,7 @@ def build_parser() -> OneLineParser:
 
 def check_args(args) -> None:
     check_scenario_flags(args)
-    if not 0.0 <= args.gamma <= 1.0:
-        raise UsageError(f"--gamma must be in [0, 1], got {args.gamma}")
-    if args.radius < 0:
-        raise UsageError(f"--radius must be >= 0, got {args.radius}")
+    check_gamma_and_radius(args)
     if not 0.0 <= args.labmaze_fraction <= 1.0:
         raise UsageError(f"--labmaze-fraction must be in [0, 1], got {args.labmaze_fraction}")
     if args.val_scenarios < 0:

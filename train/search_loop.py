@@ -43,8 +43,8 @@ if __package__ in (None, ""):  # run as `python train/search_loop.py`: make the 
 
 import numpy as np
 
-from train.common import (EXIT_INTERRUPTED, OneLineParser, UsageError, add_scenario_flags, check_scenario_flags,
-                          check_seeds_clear_of_suites, positive, run_main)
+from train.common import (EXIT_INTERRUPTED, OneLineParser, UsageError, add_scenario_flags, check_gamma_and_radius,
+                          check_scenario_flags, check_seeds_clear_of_suites, positive, run_main)
 from train.imitate import (OPTIMIZER_FILE, ScenarioSpec, evaluate_losses, expert_episode, load_dataset,
                            scenario_specs, to_tensors, train_epoch, vars_of)
 
@@ -331,10 +331,7 @@ def build_parser() -> OneLineParser:
 
 def check_args(args) -> None:
     check_scenario_flags(args)
-    if not 0.0 <= args.gamma <= 1.0:
-        raise UsageError(f"--gamma must be in [0, 1], got {args.gamma}")
-    if args.radius < 0:
-        raise UsageError(f"--radius must be >= 0, got {args.radius}")
+    check_gamma_and_radius(args)
     if args.init is not None and not Path(args.init).is_dir():
         raise UsageError(f"--init {args.init} is not a checkpoint directory")
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.rounds * args.scenarios))
