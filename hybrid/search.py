@@ -160,7 +160,7 @@ def _run_agents_batch(tree, sim_world, params, root, scratch, rng, ws, count, sl
             batch = LeafBatch(world=world, dist=sim_world.dist, positions=slots.positions[:size].copy(),
                               active=slots.active[:size].copy(), subgoals=slots.subgoals[:size].copy(),
                               step=slots.step[:size].copy(), rng=rng, budget=budget, prior_agents=tree.agents,
-                              ranking=scratch.policy.ranking)
+                              ranking=scratch.policy.ranking.copy())
             if config.prior_fn is not None:
                 priors = masked_prior(checked_priors(config.prior_fn(batch), size, n),
                                       _valid_mask(sim_world, batch.positions), config.prior_mix)
@@ -186,7 +186,7 @@ def _run_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count,
         value = 0.0
         if expanded:
             batch = _batch(world, sim_world.dist, scratch.state, rng, params.rollout_depth - int(scratch.info[FILLED]),
-                           scratch.policy.ranking)
+                           scratch.policy.ranking.copy())
             value = float(checked_values(config.value_fn(batch), 1)[0])
         iterations(tree, sim_world, params, root, scratch, rng, ws, 1, BACKUP, BACKUP, value)
 
