@@ -154,3 +154,24 @@ def test_bad_expert_flags_are_refused_before_any_play(flags, message, tmp_path, 
     with pytest.raises(SystemExit) as info:
         imitate.main(["--out", str(tmp_path / "none"), "--expert", "mcts", *flags])
     assert info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_a_roll_in_policy_moves_while_the_expert_labels(tmp_path):
+    """--roll-in: the states come from the roll-in's episode (here the shipped net alone, which plays worse
+    than PIBT), the action labels from the expert (PIBT), so the labels differ from the roll-in's moves."""
+    runs = {}
+    for flags in ([], ["--roll-in", "learned"]):
+        out = tmp_path / ("dagger" if flags else "plain")
+        assert imitate.main(["--out", str(out), *TINY, "--epochs", "1", *flags]) == 0
+        with np.load(out / "dataset.npz") as data:
+            runs[bool(flags)] = {key: data[key] for key in data.files}
+    plain, dagger = runs[False], runs[True]
+    assert json.loads(str(dagger["meta"]))["roll_in"] == "learned"
+    assert len(plain["action"]) != len(dagger["action"]) or not np.array_equal(plain["obs"], dagger["obs"])
+    assert np.all(dagger["legal"][np.arange(len(dagger["action"])), dagger["action"]])
+
+
+def test_an_unknown_roll_in_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        imitate.main(["--out", str(tmp_path / "none"), "--roll-in", "teleport"])
+    assert info.value.code == 2 and "--roll-in: unknown algorithm 'teleport'" in capsys.readouterr().err

@@ -10,7 +10,8 @@ per 8 cells) are drawn from a generator seeded with --seed. The seeds start at 1
 clear of the evaluation suites' (POGEMA seeds 0..1999, labmaze seeds 0..99; `docs/suites.md`): a
 --seed-start below 2000 is refused. The expert ("pibt": `policies.PIBTPolicy`; "mcts": the planner
 --mcts-preset of `hybrid`, default "subgoal_mamcts_plus", whose root visit counts give a soft target)
-plays one episode per scenario (in --workers processes; the rows do not depend on how many); for every
+plays one episode per scenario (in --workers processes; the rows do not depend on how many; with
+--roll-in ALGO that algorithm moves the agents and the expert only labels the states, DAgger); for every
 active agent at every step we record `policies.features.agent_features`, the expert's action, its
 target distribution (one-hot for pibt, normalised visits for mcts) and the agent's own discounted arrival
 reward gamma^k (k: steps until the step in which it reaches its goal; 0 if it never does; gamma 0.9), so
@@ -109,17 +110,26 @@ def make_expert(args):
     return hybrid.make_planner(args.mcts_preset, **overrides)
 
 
-_WORKER: tuple = ()  # (expert, args) of a --workers process, set by _start_worker
+def make_roll_in(args):
+    """The --roll-in agent that moves the agents while the expert labels the states, or None (the expert moves)."""
+    if args.roll_in is None:
+        return None
+    from hybrid.agents import make_agent  # the registry of `mapf-hybrid eval`'s algorithm specs
+
+    return make_agent(args.roll_in, seed=args.seed)
+
+
+_WORKER: tuple = ()  # (expert, roll-in, args) of a --workers process, set by _start_worker
 
 
 def _start_worker(args) -> None:
     global _WORKER
-    _WORKER = (make_expert(args), args)
+    _WORKER = (make_expert(args), make_roll_in(args), args)
 
 
 def _play_in_worker(spec: ScenarioSpec) -> dict[str, np.ndarray]:
-    expert, args = _WORKER
-    return play_episode(spec, expert, args)
+    expert, roll_in, args = _WORKER
+    return play_episode(spec, expert, args, roll_in)
 
 
 def play_all(specs: list[ScenarioSpec], args, label: str) -> list[dict[str, np.ndarray]]:
@@ -129,8 +139,8 @@ def play_all(specs: list[ScenarioSpec], args, label: str) -> list[dict[str, np.n
 
     bar = dict(desc=f"{label} ({args.expert})", unit="scenario", total=len(specs), disable=args.quiet)
     if args.workers <= 1:
-        expert = make_expert(args)
-        return [play_episode(spec, expert, args) for spec in tqdm(specs, **bar)]
+        expert, roll_in = make_expert(args), make_roll_in(args)
+        return [play_episode(spec, expert, args, roll_in) for spec in tqdm(specs, **bar)]
     import multiprocessing
 
     # fork: the workers need no pickling of the expert; the parent has run no torch op yet (it builds no
@@ -139,19 +149,21 @@ def play_all(specs: list[ScenarioSpec], args, label: str) -> list[dict[str, np.n
         return list(tqdm(pool.imap(_play_in_worker, specs), **bar))
 
 
-def play_episode(spec: ScenarioSpec, expert, args) -> dict[str, np.ndarray]:
+def play_episode(spec: ScenarioSpec, expert, args, roll_in=None) -> dict[str, np.ndarray]:
     """One expert episode on `spec`: the per-(step, active agent) rows of the dataset."""
     return expert_episode(spec, expert, radius=args.radius, gamma=args.gamma, max_steps=args.max_steps,
-                          collision=args.collision)[0]
+                          collision=args.collision, roll_in=roll_in)[0]
 
 
 def expert_episode(spec: ScenarioSpec, expert, *, radius: int, gamma: float, max_steps: int,
-                   collision: str) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+                   collision: str, roll_in=None) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """One expert episode on `spec`: (the dataset rows, `envs.metrics.episode_metrics` of the episode).
 
     Rows: for every active agent at every step, its features, the expert's action, the target
     distribution (one-hot, or the normalised root visits where an MCTS expert's tree decided) and its
-    discounted arrival value; shared by train.imitate and train.search_loop.
+    discounted arrival value; shared by train.imitate and train.search_loop. With `roll_in` (an agent
+    with reset/act), it moves the agents instead of the expert (DAgger: the expert labels the states
+    the roll-in policy reaches; the arrivals, hence the values, are the roll-in's).
     """
     import envs
     from envs.metrics import episode_metrics
@@ -162,6 +174,8 @@ def expert_episode(spec: ScenarioSpec, expert, *, radius: int, gamma: float, max
     env = envs.MAPFEnv(scenario, collision=collision, max_episode_steps=max_steps, obs_radius=radius)
     env.reset(seed=spec.seed)
     expert.reset()
+    if roll_in is not None:
+        roll_in.reset()
     dist = goal_distances(env.world.free, env.world.goals)
     rows = {k: [] for k in ("obs", "extra", "legal", "action", "target")}
     step_of_row, agent_of_row = [], []
@@ -178,12 +192,13 @@ def expert_episode(spec: ScenarioSpec, expert, *, radius: int, gamma: float, max
             visits = result.visit_counts.astype(np.float32)
             use = result.decided & (visits.sum(axis=1) > 0)
             target[use] = visits[use] / visits[use].sum(axis=1, keepdims=True)
+        moved = action if roll_in is None else np.asarray(roll_in.act(env), dtype=np.int64)
         active = np.asarray(state.active, dtype=bool)
         for key, value in (("obs", obs), ("extra", extra), ("legal", legal), ("action", action), ("target", target)):
             rows[key].append(value[active])
         step_of_row.append(np.full(int(active.sum()), t, dtype=np.int64))
         agent_of_row.append(np.flatnonzero(active))
-        _, _, terminated, truncated, _ = env.step(action)
+        _, _, terminated, truncated, _ = env.step(moved)
         arrival[active & ~np.asarray(env.get_state().active, dtype=bool)] = t
         t, done = t + 1, terminated or truncated
     out = {k: np.concatenate(v) for k, v in rows.items()}
@@ -214,7 +229,7 @@ def build_dataset(args, path: Path, specs: list[ScenarioSpec] | None = None,
     data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     meta = {"expert": args.expert, "seed": args.seed, "seed_start": specs[0].seed, "scenarios": len(specs),
             "mcts_preset": args.mcts_preset, "mcts_iterations": args.mcts_iterations,
-            "mcts_checkpoint": args.mcts_checkpoint,
+            "mcts_checkpoint": args.mcts_checkpoint, "roll_in": args.roll_in,
             "gamma": args.gamma, "radius": args.radius, "max_steps": args.max_steps, "collision": args.collision,
             "specs": [vars_of(s) for s in specs]}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -437,6 +452,9 @@ def build_parser() -> OneLineParser:
                         "checkpoint unless --mcts-checkpoint)")
     d.add_argument("--mcts-iterations", type=positive(int), help="override the planner's iterations per step")
     d.add_argument("--mcts-checkpoint", help="checkpoint directory of a network --mcts-preset")
+    d.add_argument("--roll-in", metavar="ALGO",
+                   help="DAgger: this algorithm (a `mapf-hybrid eval --algos` spec, e.g. "
+                        "nn_prior_mamcts:iterations=200) moves the agents and the expert only labels the states")
     d.add_argument("--workers", type=positive(int), default=1,
                    help="processes playing the expert's episodes (the dataset does not depend on it)")
     d.add_argument("--scenarios", type=positive(int), default=200, help="fresh scenarios, one episode each")
@@ -477,10 +495,18 @@ def check_args(args) -> None:
 
 
 def check_expert_flags(args) -> None:
-    """--mcts-preset names a hybrid preset; --mcts-checkpoint only with a network one (checked before any play)."""
+    """--roll-in is an algorithm spec; --mcts-preset names a hybrid preset; --mcts-checkpoint only with a network
+    one (all checked before any play)."""
+    import hybrid
+    from hybrid.agents import AlgorithmError, parse_spec
+
+    if args.roll_in is not None:
+        try:
+            parse_spec(args.roll_in)
+        except AlgorithmError as exc:
+            raise UsageError(f"--roll-in: {exc}") from None
     if args.expert != "mcts":
         return
-    import hybrid
 
     if args.mcts_preset not in hybrid.PRESETS:
         raise UsageError(f"--mcts-preset must be one of {list(hybrid.PRESETS)}, got {args.mcts_preset!r}")
