@@ -9,6 +9,9 @@ from __future__ import annotations
 from pathlib import Path
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "data" / "guided-v1"
+# The DAgger net (docs/training.md): the pure search labels the states the guided search reaches. Better
+# at 200 iterations (docs/guidance.md); not yet the default, since the comparison's rows use guided-v1.
+DAGGER_CHECKPOINT = Path(__file__).resolve().parent / "data" / "dagger-v1"
 
 
 def shipped_checkpoint() -> Path | None:

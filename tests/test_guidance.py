@@ -286,6 +286,19 @@ def test_the_shipped_checkpoint_works_right_after_install(tmp_path, capsys):
     assert "guided_mamcts:iterations=10" in capsys.readouterr().out
 
 
+def test_the_dagger_checkpoint_ships_and_guides_the_search():
+    path = shipped.DAGGER_CHECKPOINT
+    assert (path / "model.pt").is_file() and sum(f.stat().st_size for f in path.iterdir()) < 5_000_000
+    extra = json.loads((path / "model.json").read_text())["extra"]
+    assert "--roll-in" in extra["command"] and extra["expert"] == "mcts"
+    env = envs.MAPFEnv(envs.load_suite("labmaze-15x15")[0].first(6))
+    env.reset(seed=0)
+    planner = hybrid.make_planner("nn_prior_mamcts", checkpoint=path, iterations=50, seed=0)
+    actions = planner.act(env)
+    assert actions.shape == (6,) and np.array_equal(actions, hybrid.make_planner(
+        "nn_prior_mamcts", checkpoint=path, iterations=50, seed=0).act(env))
+
+
 FORKED_EVAL = """
 import sys
 from hybrid.agents import make_agent
