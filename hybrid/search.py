@@ -99,7 +99,7 @@ def search(world: World, state: EnvState, config: SearchConfig, rng: np.ndarray,
     if np.any(root.active):
         evaluators = config.value_fn is not None or config.prior_fn is not None
         if config.prior_fn is not None and tree.visits[ROOT] == 0:
-            _set_prior(tree, ROOT, root, config, world, sim_world, rng)
+            _set_prior(tree, ROOT, root, config, world, sim_world, rng, scratch.policy.ranking)
         deadline = None if config.time_budget is None else start + config.time_budget
         chunk = (1 if joint else config.leaf_batch) if evaluators else CHUNK
         slots = make_slots(config.leaf_batch, tree.capacity, n) if evaluators and not joint else None
@@ -178,24 +178,26 @@ def _run_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count,
         iterations(tree, sim_world, params, root, scratch, rng, ws, 1, SELECT, SELECT, 0.0)
         expanded = scratch.info[STATUS] == EXPANDED
         if expanded and config.prior_fn is not None:
-            _set_prior(tree, int(scratch.info[LEAF]), scratch.state, config, world, sim_world, rng)
+            _set_prior(tree, int(scratch.info[LEAF]), scratch.state, config, world, sim_world, rng,
+                       scratch.policy.ranking)
         if config.value_fn is None:
             iterations(tree, sim_world, params, root, scratch, rng, ws, 1, COMPLETE, BACKUP, 0.0)
             continue
         iterations(tree, sim_world, params, root, scratch, rng, ws, 1, COMPLETE, COMPLETE, 0.0)
         value = 0.0
         if expanded:
-            batch = _batch(world, sim_world.dist, scratch.state, rng, params.rollout_depth - int(scratch.info[FILLED]),
-                           scratch.policy.ranking.copy())
+            batch = _batch(world, sim_world.dist, scratch.state, rng, scratch.policy.ranking,
+                           params.rollout_depth - int(scratch.info[FILLED]))
             value = float(checked_values(config.value_fn(batch), 1)[0])
         iterations(tree, sim_world, params, root, scratch, rng, ws, 1, BACKUP, BACKUP, value)
 
 
-def _batch(world: World, dist: np.ndarray, state: SimState, rng: np.ndarray, budget: int = 0,
-           ranking: np.ndarray | None = None) -> LeafBatch:
+def _batch(world: World, dist: np.ndarray, state: SimState, rng: np.ndarray, ranking: np.ndarray,
+           budget: int = 0) -> LeafBatch:
+    """A one-state LeafBatch; `ranking` (the search's PIBT order) is copied, so no evaluator can change it."""
     return LeafBatch(world=world, dist=dist, positions=state.positions[None].copy(), active=state.active[None].copy(),
                      subgoals=state.subgoals[None].copy(), step=state.step.copy(), rng=rng,
-                     budget=np.array([budget], dtype=np.int64), ranking=ranking)
+                     budget=np.array([budget], dtype=np.int64), ranking=ranking.copy())
 
 
 def _valid_mask(sim_world: SimWorld, positions: np.ndarray) -> np.ndarray:
@@ -205,10 +207,10 @@ def _valid_mask(sim_world: SimWorld, positions: np.ndarray) -> np.ndarray:
 
 
 def _set_prior(tree: Tree, node: int, state: SimState, config: SearchConfig, world: World, sim_world: SimWorld,
-               rng: np.ndarray) -> None:
+               rng: np.ndarray, ranking: np.ndarray) -> None:
     """Ask `config.prior_fn` for the node's decision state and store the masked priors of its edges."""
     n = world.num_agents
-    prior = checked_priors(config.prior_fn(_batch(world, sim_world.dist, state, rng)), 1, n)[0]
+    prior = checked_priors(config.prior_fn(_batch(world, sim_world.dist, state, rng, ranking)), 1, n)[0]
     prior = masked_prior(prior, _valid_mask(sim_world, state.positions), config.prior_mix)
     tree.prior[node * n:(node + 1) * n] = prior
 

@@ -311,6 +311,7 @@ def test_python_prior_steers_the_search(name):
 
     def prior(batch):
         calls.append(batch.size)
+        assert sorted(batch.ranking) == [0, 1, 2, 3]  # every batch carries the search's PIBT order
         out = np.full((batch.size, 4, 5), 1e-3)
         out[:, :, 0] = 1.0  # strongly prefer waiting
         return out
