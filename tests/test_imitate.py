@@ -149,7 +149,11 @@ def test_workers_give_the_same_dataset_and_a_network_expert_plays(tmp_path):
 
 
 @pytest.mark.parametrize("flags,message", [(["--mcts-preset", "fastest"], "--mcts-preset must be one of"),
-                                           (["--mcts-checkpoint", "x"], "--mcts-checkpoint needs a network")])
+                                           (["--mcts-checkpoint", "x"], "--mcts-checkpoint needs a network"),
+                                           (["--mcts-preset", "nn_prior_mamcts", "--mcts-checkpoint", "/absent",
+                                             "--workers", "2"], "checkpoint /absent is not a directory"),
+                                           (["--roll-in", "learned:foo=1", "--workers", "2"],
+                                            "cannot build 'learned:foo=1'")])
 def test_bad_expert_flags_are_refused_before_any_play(flags, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         imitate.main(["--out", str(tmp_path / "none"), "--expert", "mcts", *flags])

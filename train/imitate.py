@@ -119,17 +119,18 @@ def make_roll_in(args):
     return make_agent(args.roll_in, seed=args.seed)
 
 
-_WORKER: tuple = ()  # (expert, roll-in, args) of a --workers process, set by _start_worker
+_WORKER: dict = {}  # a --workers process's args and, from its first episode on, its expert and roll-in
 
 
 def _start_worker(args) -> None:
-    global _WORKER
-    _WORKER = (make_expert(args), make_roll_in(args), args)
+    _WORKER.update(args=args)
 
 
 def _play_in_worker(spec: ScenarioSpec) -> dict[str, np.ndarray]:
-    expert, roll_in, args = _WORKER
-    return play_episode(spec, expert, args, roll_in)
+    args = _WORKER["args"]
+    if "expert" not in _WORKER:  # built in the first task, not the initializer: an error there reaches the parent
+        _WORKER.update(expert=make_expert(args), roll_in=make_roll_in(args))
+    return play_episode(spec, _WORKER["expert"], args, _WORKER["roll_in"])
 
 
 def play_all(specs: list[ScenarioSpec], args, label: str) -> list[dict[str, np.ndarray]]:
@@ -143,8 +144,8 @@ def play_all(specs: list[ScenarioSpec], args, label: str) -> list[dict[str, np.n
         return [play_episode(spec, expert, args, roll_in) for spec in tqdm(specs, **bar)]
     import multiprocessing
 
-    # fork: the workers need no pickling of the expert; the parent has run no torch op yet (it builds no
-    # net before the datasets), so no torch thread pool is forked
+    # fork: the workers need no pickling of the expert; nets are built and run on one torch thread
+    # (policies.network.torch_threads), so no torch thread pool is forked
     with multiprocessing.get_context("fork").Pool(args.workers, _start_worker, (args,)) as pool:
         return list(tqdm(pool.imap(_play_in_worker, specs), **bar))
 
@@ -492,27 +493,38 @@ def check_args(args) -> None:
         raise UsageError(f"--val-scenarios must be >= 0, got {args.val_scenarios}")
     check_expert_flags(args)
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.scenarios + args.val_scenarios))
+    check_players_build(args)
 
 
 def check_expert_flags(args) -> None:
     """--roll-in is an algorithm spec; --mcts-preset names a hybrid preset; --mcts-checkpoint only with a network
     one (all checked before any play)."""
-    import hybrid
-    from hybrid.agents import AlgorithmError, parse_spec
-
     if args.roll_in is not None:
+        from hybrid.agents import AlgorithmError, parse_spec
+
         try:
             parse_spec(args.roll_in)
         except AlgorithmError as exc:
             raise UsageError(f"--roll-in: {exc}") from None
     if args.expert != "mcts":
         return
+    import hybrid
 
     if args.mcts_preset not in hybrid.PRESETS:
         raise UsageError(f"--mcts-preset must be one of {list(hybrid.PRESETS)}, got {args.mcts_preset!r}")
     if args.mcts_checkpoint is not None and args.mcts_preset not in hybrid.NETWORK_PRESETS:
         raise UsageError(f"--mcts-checkpoint needs a network --mcts-preset ({list(hybrid.NETWORK_PRESETS)}), "
                          f"got {args.mcts_preset!r}")
+
+
+def check_players_build(args) -> None:
+    """Build the expert and the roll-in once, so that a bad override or checkpoint is a one-line usage error
+    before any play (building a net in the parent is safe for the forked workers; tests/test_guidance.py)."""
+    try:
+        make_expert(args)
+        make_roll_in(args)
+    except ValueError as exc:  # hybrid's ConfigError / AlgorithmError, policies' CheckpointError
+        raise UsageError(str(exc)) from None
 
 
 def main(argv: list[str] | None = None) -> int:
