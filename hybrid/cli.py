@@ -1,4 +1,4 @@
-"""The `mapf-hybrid` command line (also `python -m hybrid`): eval, render, suites, algos.
+"""The `mapf-hybrid` command line (also `python -m hybrid`): eval, compare, render, suites, algos.
 
 Each sub-command is a `Command` in `COMMANDS` (a help line, a function adding its flags, a function
 running it), so `train` and `bench` are one entry each when they come. Usage errors (a bad flag, an
@@ -147,6 +147,23 @@ def _run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- compare ------------------------------------------------------------------------------------
+
+def _configure_compare(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("folders", nargs="+", metavar="DIR",
+                        help="`eval --out` folders (episodes.jsonl or episodes.jsonl.gz), read together")
+    parser.add_argument("--a", required=True, metavar="ALGO", help="the baseline's label as in `eval --algos`")
+    parser.add_argument("--b", required=True, metavar="ALGO", help="the challenger's label")
+
+
+def _run_compare(args: argparse.Namespace) -> int:
+    from hybrid.paired import format_paired, paired_cells, read_folders
+
+    algo_a, algo_b = args.a.strip(), args.b.strip()
+    print(format_paired(paired_cells(read_folders(args.folders), algo_a, algo_b), algo_a, algo_b))
+    return 0
+
+
 # --- render -------------------------------------------------------------------------------------
 
 def _configure_render(parser: argparse.ArgumentParser) -> None:
@@ -247,6 +264,14 @@ COMMANDS: dict[str, Command] = {
                      "mapf-hybrid eval --suite cooperative-16x16 --agents 4 8 16 --algos subgoal_mamcts astar "
                      "--maps 100 --workers 2 --out results/coop"),
         configure=_configure_eval, run=_run_eval),
+    "compare": Command(
+        help="paired comparison of two algorithms on the episodes both played: B - A with 95%% CIs",
+        description=("Match the episodes two algorithms played in `eval` folders (same suite, map, agents, seed and "
+                     "env settings) and print, per suite and agent count, each metric's mean for A and B and the "
+                     "mean of B - A with Student's t 95% interval over the pairs. Runs with other --seed values "
+                     "add pairs. Example: mapf-hybrid compare results/a results/b --a subgoal_mamcts_plus "
+                     "--b nn_prior_mamcts:iterations=200"),
+        configure=_configure_compare, run=_run_compare),
     "render": Command(
         help="play one episode and write it as an animated GIF or a PNG of its last frame",
         description=("Play one episode of a suite (the same seed as `eval` gives it) and draw it with "

@@ -179,6 +179,25 @@ def test_eval_override_label_is_the_row(capsys, tiny, tmp_path):
     assert [r["algo"] for r in rows] == ["random", "random:avoid_obstacles=false"]
 
 
+def test_compare_pairs_the_episodes_of_two_runs(capsys, tiny, tmp_path):
+    """Two eval runs (other folders, other algorithms) of the same suite and seeds pair up episode by episode;
+    an algorithm no run played, or an empty folder, is a one-line usage error."""
+    assert run_cli(capsys, *eval_args(tmp_path / "a"))[0] == 0
+    code, _, err = run_cli(capsys, "eval", "--suite", "tiny", "--agents", 2, 4, "--algos", "random:avoid_obstacles=false",
+                           "--maps", 3, "--out", tmp_path / "b", "--no-progress")
+    assert code == 0, err
+    code, out, err = run_cli(capsys, "compare", tmp_path / "a", tmp_path / "b", "--a", "greedy",
+                             "--b", "random:avoid_obstacles=false")
+    assert code == 0, err
+    rows = [line for line in out.splitlines() if line.startswith("| tiny")]
+    assert [row.split("|")[2:4] for row in rows] == [[" 2 ", " 3 "], [" 4 ", " 3 "]]
+    for argv, message in ([(tmp_path / "a", "--a", "greedy", "--b", "astar"), "no episode of 'astar'"],
+                          [(tmp_path / "none", "--a", "greedy", "--b", "random"), "holds no episodes.jsonl"]):
+        folder, *flags = argv
+        code, _, err = run_cli(capsys, "compare", folder, *flags)
+        assert code == 2 and message in err and len(err.strip().splitlines()) == 1
+
+
 def test_compare_paper_default_and_flags(capsys, tmp_path):
     base = ["eval", "--suite", "cooperative-16x16", "--agents", 4, "--algos", "astar", "--maps", 2, "--no-progress"]
     code, out, _ = run_cli(capsys, *base, "--out", tmp_path / "a")
