@@ -179,3 +179,36 @@ def test_an_unknown_roll_in_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         imitate.main(["--out", str(tmp_path / "none"), "--roll-in", "teleport"])
     assert info.value.code == 2 and "--roll-in: unknown algorithm 'teleport'" in capsys.readouterr().err
+
+
+def copy_dataset(src: Path, dst: Path, **meta_changes) -> Path:
+    """`src` saved again at `dst` with its metadata changed (a stand-in for a dataset built another way)."""
+    with np.load(src) as npz:
+        arrays = {k: npz[k] for k in npz.files if k != "meta"}
+        meta = {**json.loads(str(npz["meta"])), **meta_changes}
+    np.savez_compressed(dst, meta=np.array(json.dumps(meta)), **arrays)
+    return dst
+
+
+def test_add_dataset_trains_on_all_rows(run, tmp_path):
+    other = copy_dataset(run / "dataset.npz", tmp_path / "other.npz", roll_in="pibt")
+    out = tmp_path / "aggregated"
+    assert imitate.main(["--out", str(out), "--dataset", str(run / "dataset.npz"), "--add-dataset", str(other),
+                         "--epochs", "1", *TINY]) == 0
+    extra = json.loads((out / "epoch_0001" / "model.json").read_text())["extra"]
+    single = json.loads((run / "epoch_0002" / "model.json").read_text())["extra"]["dataset_size"]
+    assert extra["dataset_size"] == 2 * single and extra["added_datasets"] == [str(other)]
+
+
+@pytest.mark.parametrize("case", ["missing", "twice", "gamma"])
+def test_add_dataset_refuses_bad_files(case, run, tmp_path, capsys):
+    base = run / "dataset.npz"
+    added = {"missing": [str(tmp_path / "none.npz")],
+             "twice": [str(base)],
+             "gamma": [str(copy_dataset(base, tmp_path / "g.npz", gamma=0.8))]}[case]
+    flags = [f for path in added for f in ("--add-dataset", path)]
+    with pytest.raises(SystemExit) as info:
+        imitate.main(["--out", str(tmp_path / "out"), "--dataset", str(base), *flags, *TINY])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and {"missing": "does not exist", "twice": "named twice", "gamma": "gamma"}[case] in err

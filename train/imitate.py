@@ -16,7 +16,8 @@ active agent at every step we record `policies.features.agent_features`, the exp
 target distribution (one-hot for pibt, normalised visits for mcts) and the agent's own discounted arrival
 reward gamma^k (k: steps until the step in which it reaches its goal; 0 if it never does; gamma 0.9), so
 that (1/n) * the sum over the active agents is the team's discounted return. The dataset is saved as a
-compressed .npz (OUT/dataset.npz, or --dataset PATH) and reused when that file exists.
+compressed .npz (OUT/dataset.npz, or --dataset PATH) and reused when that file exists. --add-dataset PATH
+(repeatable) trains on the rows of earlier datasets as well: DAgger proper aggregates every round's data.
 
 Training. Cross-entropy of the masked logits against the target distribution plus --value-weight times
 the MSE of the value, Adam, shuffled minibatches from a torch.Generator seeded with (--seed, epoch), so a
@@ -256,6 +257,30 @@ def load_dataset(path: Path, radius: int) -> tuple[dict[str, np.ndarray], dict]:
     return data, meta
 
 
+def aggregate_datasets(data: dict[str, np.ndarray], meta: dict, path: Path, added: list[Path],
+                       radius: int) -> dict[str, np.ndarray]:
+    """`data` (read from or built at `path`, described by `meta`) with the rows of the `added` datasets appended.
+
+    Every file must exist, appear once, hold the same arrays and share `meta`'s discount (the value targets of
+    two discounts do not mix); their scenarios may overlap (another roll-in visits other states)."""
+    parts = [data]
+    seen = {path.resolve()}
+    for extra in added:
+        if not extra.is_file():
+            raise UsageError(f"--add-dataset {extra} does not exist")
+        if extra.resolve() in seen:
+            raise UsageError(f"--add-dataset {extra} is named twice (or is --dataset itself)")
+        seen.add(extra.resolve())
+        rows, extra_meta = load_dataset(extra, radius)
+        if set(rows) != set(data):
+            raise UsageError(f"--add-dataset {extra} holds arrays {sorted(rows)}, {path} holds {sorted(data)}")
+        gammas = (meta.get("gamma"), extra_meta.get("gamma"))
+        if None not in gammas and gammas[0] != gammas[1]:
+            raise UsageError(f"--add-dataset {extra} has value targets for gamma {gammas[1]}, {path} for {gammas[0]}")
+        parts.append(rows)
+    return {key: np.concatenate([part[key] for part in parts]) for key in data}
+
+
 # --- training --------------------------------------------------------------------------------------
 TENSOR_KEYS = ("obs", "extra", "legal", "target", "action", "value")
 
@@ -341,7 +366,11 @@ def train(args) -> int:
         if args.dataset and args.resume:
             raise UsageError(f"--dataset {dataset_path} does not exist")
         data = build_dataset(args, dataset_path)
-        meta = {"expert": args.expert, "seed_start": args.seed_start, "scenarios": args.scenarios}
+        meta = {"expert": args.expert, "seed_start": args.seed_start, "scenarios": args.scenarios,
+                "gamma": args.gamma}
+    added = [Path(p) for p in args.add_dataset or []]
+    if added:
+        data = aggregate_datasets(data, meta, dataset_path, added, args.radius)
     val_tensors = None
     if args.val_scenarios:
         val_path = dataset_path.with_name(dataset_path.stem + "-val.npz")
@@ -376,6 +405,7 @@ def train(args) -> int:
 
     scenario_seeds = np.unique(data.get("scenario_seed", np.empty(0, np.int64)))
     base_meta = {"command": shlex.join([sys.executable] + sys.argv), "dataset": str(dataset_path),
+                 **({"added_datasets": [str(p) for p in added]} if added else {}),
                  "dataset_size": size, "expert": meta.get("expert"), "seed": args.seed,
                  "scenario_seeds": [int(scenario_seeds.min()), int(scenario_seeds.max())] if scenario_seeds.size else [],
                  "lr": args.lr, "batch_size": args.batch_size, "value_weight": args.value_weight,
@@ -439,6 +469,8 @@ def build_parser() -> OneLineParser:
     g.add_argument("--out", required=True, help="directory for dataset.npz, log.csv, tb/ and epoch_NNNN/ checkpoints")
     g.add_argument("--dataset", help="dataset .npz: reused when it exists, built and saved there otherwise "
                                      "(default OUT/dataset.npz)")
+    g.add_argument("--add-dataset", action="append", metavar="PATH",
+                   help="an existing dataset .npz whose rows join the training data (repeatable; DAgger aggregation)")
     g.add_argument("--logdir", help="TensorBoard directory (default OUT/tb)")
     g.add_argument("--resume", action="store_true", help="continue from the highest OUT/epoch_NNNN checkpoint, "
                                                          "weights and Adam state, appending to log.csv")
