@@ -58,6 +58,7 @@ class SearchConfig:
     value_fn: Callable | None = None  # Python leaf value (hybrid.parts.ValueFn); None: compiled rollout return
     prior_fn: Callable | None = None  # Python prior (hybrid.parts.PriorFn); None: uniform (UCT)
     prior_mix: float = 0.0  # with a prior: stored as (1 - prior_mix) * prior + prior_mix * uniform over valid moves
+    prior_temperature: float = 1.0  # with a prior: each row raised to 1 / T and renormalised first (T < 1 sharpens)
     first_play: str = "zero"  # agents tree with a prior (PUCT): an unvisited edge's value, "zero" (AlphaZero's;
     #                           0 is the lowest normalised value) | "parent" (its node's mean: first-play urgency)
 
@@ -87,6 +88,7 @@ class SearchConfig:
         _number("r_subgoal", self.r_subgoal, -math.inf, math.inf)
         _number("epsilon", self.epsilon, 0.0, 1.0)
         _number("prior_mix", self.prior_mix, 0.0, 1.0)
+        _number("prior_temperature", self.prior_temperature, 0.0, math.inf, low_open=True)
         _number("widening_alpha", self.widening_alpha, 0.0, 1.0)
         _number("widening_k", self.widening_k, 0.0, math.inf, low_open=True)
         for name in ("normalize_values", "reuse_tree"):

@@ -87,10 +87,11 @@ def checked_priors(priors: object, size: int, num_agents: int) -> np.ndarray:
     return arr
 
 
-def masked_prior(prior: np.ndarray, valid: np.ndarray, mix: float = 0.0) -> np.ndarray:
-    """`prior` (..., 5) with invalid actions zeroed and rows renormalised (uniform over valid if all zero),
-    then (1 - mix) * that + mix * uniform over the valid actions (`SearchConfig.prior_mix`)."""
-    out = np.where(valid, prior, 0.0)
+def masked_prior(prior: np.ndarray, valid: np.ndarray, mix: float = 0.0, temperature: float = 1.0) -> np.ndarray:
+    """`prior` (..., 5) raised to 1 / temperature (`SearchConfig.prior_temperature`; below 1 sharpens), invalid
+    actions zeroed and rows renormalised (uniform over valid if all zero), then (1 - mix) * that + mix * uniform
+    over the valid actions (`SearchConfig.prior_mix`)."""
+    out = np.where(valid, prior if temperature == 1.0 else prior ** (1.0 / temperature), 0.0)
     total = out.sum(axis=-1, keepdims=True)
     uniform = valid / valid.sum(axis=-1, keepdims=True)
     out = np.where(total > 0, out / np.where(total > 0, total, 1.0), uniform)

@@ -163,7 +163,8 @@ def _run_agents_batch(tree, sim_world, params, root, scratch, rng, ws, count, sl
                               ranking=scratch.policy.ranking.copy())
             if config.prior_fn is not None:
                 priors = masked_prior(checked_priors(config.prior_fn(batch), size, n),
-                                      _valid_mask(sim_world, batch.positions), config.prior_mix)
+                                      _valid_mask(sim_world, batch.positions), config.prior_mix,
+                                      config.prior_temperature)
             if defer:
                 values = checked_values(config.value_fn(batch), size)
         agents_settle(tree, scratch, slots, defer, values, priors, params.gamma)
@@ -211,6 +212,6 @@ def _set_prior(tree: Tree, node: int, state: SimState, config: SearchConfig, wor
     """Ask `config.prior_fn` for the node's decision state and store the masked priors of its edges."""
     n = world.num_agents
     prior = checked_priors(config.prior_fn(_batch(world, sim_world.dist, state, rng, ranking)), 1, n)[0]
-    prior = masked_prior(prior, _valid_mask(sim_world, state.positions), config.prior_mix)
+    prior = masked_prior(prior, _valid_mask(sim_world, state.positions), config.prior_mix, config.prior_temperature)
     tree.prior[node * n:(node + 1) * n] = prior
 

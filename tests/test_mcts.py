@@ -363,16 +363,31 @@ def test_prior_mix_blends_in_the_uniform_over_valid_moves():
         hybrid.make_planner("mamcts", first_play="optimistic")
 
 
+def test_prior_temperature_sharpens_or_flattens_over_valid_moves():
+    prior = np.array([[0.2, 0.6, 0.2, 0.0, 0.0], [0.5, 0.25, 0.25, 0.0, 0.0]])
+    valid = np.array([[True, True, True, False, False], [True, True, False, True, True]])
+    sharp = masked_prior(prior, valid, temperature=0.5)  # squares, renormalised over the valid moves
+    assert np.allclose(sharp, [[0.04 / 0.44, 0.36 / 0.44, 0.04 / 0.44, 0, 0],
+                               [0.25 / 0.3125, 0.0625 / 0.3125, 0, 0, 0]])
+    allowed = valid & (prior > 0)  # a very high temperature: uniform over the valid moves the prior allows
+    assert np.allclose(masked_prior(prior, valid, temperature=1e6), allowed / allowed.sum(1, keepdims=True), atol=1e-5)
+    assert np.allclose(masked_prior(prior, valid, temperature=1.0), masked_prior(prior, valid))
+    for bad in (0.0, -1.0):
+        with pytest.raises(ConfigError, match="prior_temperature must be > 0.0"):
+            hybrid.make_planner("mamcts", prior_temperature=bad)
+
+
 def _peaked_wait_prior(batch):
     out = np.full((batch.size, batch.positions.shape[1], 5), 0.01)
     out[:, :, 0] = 0.96  # nearly all the mass on waiting
     return out
 
 
-@pytest.mark.parametrize("overrides", [{"first_play": "parent"}, {"prior_mix": 0.5}])
+@pytest.mark.parametrize("overrides", [{"first_play": "parent"}, {"prior_mix": 0.5}, {"prior_temperature": 3.0}])
 def test_first_play_and_prior_mix_open_moves_a_peaked_prior_hides(overrides):
     """With a peaked prior and first-play value 0 (the lowest normalised value), PUCT hardly leaves the
-    favourite; first-play urgency or a mixed-in uniform prior let the root agent's other moves be tried."""
+    favourite; first-play urgency, a mixed-in uniform prior or a flattening temperature let the root agent's
+    other moves be tried."""
     env = envs.MAPFEnv(_scenario(6))
     env.reset(seed=0)
     config = hybrid.PRESETS["subgoal_mamcts_plus"].replace(iterations=300, leaf_batch=8, prior_fn=_peaked_wait_prior)
