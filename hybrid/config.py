@@ -152,8 +152,9 @@ class NetworkSlot:
     from `PRESETS` by hand) raises a ConfigError saying what to pass.
     """
 
-    def __init__(self, preset: str, role: str):
+    def __init__(self, preset: str, role: str, checkpoint: str | None = None):
         self.preset, self.role = preset, role
+        self.checkpoint = checkpoint  # the shipped net the preset uses by default (policies.shipped); None: guided-v1
 
     def __call__(self, batch: object) -> None:
         raise ConfigError(f"planner preset {self.preset!r} needs a network for its {self.role}: build it with "
@@ -180,6 +181,11 @@ PRESETS: Mapping[str, SearchConfig] = MappingProxyType({
                                   value_fn=NetworkSlot("guided_mamcts", LEAF_VALUE), leaf_batch=16),
     "nn_prior_mamcts": PLUS.replace(prior_fn=NetworkSlot("nn_prior_mamcts", PRIOR), leaf_batch=16),
     "nn_rollout_mamcts": PLUS.replace(value_fn=NetworkSlot("nn_rollout_mamcts", ROLLOUT), leaf_batch=16),
+    # nn_prior_mamcts made for 200 iterations: the DAgger net, a flatter prior and the distance tail
+    # (docs/guidance.md, "The issue's targets": level with subgoal_mamcts_plus at 1000 on labmaze, ahead on
+    # cooperative, over 15 seeds)
+    "dagger_mamcts": PLUS.replace(prior_fn=NetworkSlot("dagger_mamcts", PRIOR, checkpoint="dagger-v1"),
+                                  leaf_batch=16, iterations=200, prior_temperature=1.5, rollout_tail="distance"),
 })
 
 

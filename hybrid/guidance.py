@@ -12,8 +12,8 @@ stacked into one batch and the net runs once (`torch.inference_mode`):
 
 Torch is imported when an evaluator is built, so `import hybrid` works without it; without torch the
 constructor raises an ImportError naming `pip install mapf-hybrid[learn]`. The presets that use them
-("nn_prior_mamcts", "guided_mamcts", "nn_rollout_mamcts") are built by `hybrid.make_planner(name)`
-with `checkpoint=PATH`, `net=...` or else the shipped checkpoint; see docs/guidance.md.
+("nn_prior_mamcts", "guided_mamcts", "nn_rollout_mamcts", "dagger_mamcts") are built by
+`hybrid.make_planner(name)` with `checkpoint=PATH`, `net=...` or else a shipped checkpoint; see docs/guidance.md.
 """
 
 from __future__ import annotations
@@ -177,11 +177,13 @@ class NetworkRollout:
 
 def attach_network(config: SearchConfig, name: str, checkpoint: Any = None, net: Any = None) -> SearchConfig:
     """`config` with its NetworkSlots filled by one `NetworkEvaluator` of `checkpoint` or `net`, or else of the
-    shipped checkpoint (policies.shipped; a ConfigError if this install lacks it)."""
+    shipped checkpoint the preset names (`NetworkSlot.checkpoint`, guided-v1 unless set; policies.shipped; a
+    ConfigError if this install lacks it)."""
     if checkpoint is None and net is None:
         from policies.shipped import shipped_checkpoint
 
-        checkpoint = shipped_checkpoint()
+        slots = [slot for slot in (config.prior_fn, config.value_fn) if isinstance(slot, NetworkSlot)]
+        checkpoint = shipped_checkpoint(slots[0].checkpoint)
         if checkpoint is None:
             raise ConfigError(f"planner {name!r} needs a network: pass checkpoint=PATH (a policies.save_checkpoint "
                               f"directory) or net=PolicyValueNet (this install lacks the shipped checkpoint)")

@@ -87,9 +87,9 @@ def make_planner(name: str, *, checkpoint=None, net=None, **overrides) -> Planne
     names raise a ConfigError listing the valid ones.
 
     The network-guided presets (`hybrid.config.NETWORK_PRESETS`: "nn_prior_mamcts", "guided_mamcts",
-    "nn_rollout_mamcts") take `checkpoint` (a policies.save_checkpoint directory) or `net` (a
-    policies.PolicyValueNet), else the shipped checkpoint (policies.shipped); see docs/guidance.md. The
-    other presets take neither.
+    "nn_rollout_mamcts", "dagger_mamcts") take `checkpoint` (a policies.save_checkpoint directory) or `net`
+    (a policies.PolicyValueNet), else a shipped checkpoint (policies.shipped: guided-v1, or dagger-v1 for
+    dagger_mamcts); see docs/guidance.md. The other presets take neither.
     """
     config = preset(name).replace(**overrides)
     if needs_network(config):

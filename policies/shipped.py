@@ -1,20 +1,23 @@
-"""The trained network that ships with the package (docs/guidance.md says how it was trained), without torch.
+"""The trained networks that ship with the package (docs/training.md says how each was trained), without torch.
 
-`hybrid.make_planner` uses it for the network-guided presets when neither `checkpoint=` nor `net=` is
-given, and the `learned` algorithm of `mapf-hybrid eval` acts with it.
+`hybrid.make_planner` uses guided-v1 for the network-guided presets when neither `checkpoint=` nor `net=`
+is given (dagger_mamcts names dagger-v1 instead), and the `learned` algorithm of `mapf-hybrid eval` acts
+with guided-v1.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "data" / "guided-v1"
+DATA = Path(__file__).resolve().parent / "data"
+SHIPPED_CHECKPOINT = DATA / "guided-v1"
 # The DAgger net (docs/training.md): the pure search labels the states the guided search reaches. Better
-# at 200 iterations (docs/guidance.md); not yet the default, since the comparison's rows use guided-v1.
-DAGGER_CHECKPOINT = Path(__file__).resolve().parent / "data" / "dagger-v1"
+# at 200 iterations, worse at 1000 (docs/guidance.md), so the default stays guided-v1.
+DAGGER_CHECKPOINT = DATA / "dagger-v1"
 
 
-def shipped_checkpoint() -> Path | None:
-    """The shipped checkpoint's directory, or None if this install lacks it (a source tree without the files)."""
-    files = ("model.pt", "model.json")
-    return SHIPPED_CHECKPOINT if all((SHIPPED_CHECKPOINT / f).is_file() for f in files) else None
+def shipped_checkpoint(name: str | None = None) -> Path | None:
+    """The directory of the shipped checkpoint `name` (a folder of DATA; None: the default, guided-v1), or
+    None if this install lacks its files (a source tree without them)."""
+    path = SHIPPED_CHECKPOINT if name is None else DATA / name
+    return path if all((path / f).is_file() for f in ("model.pt", "model.json")) else None

@@ -24,7 +24,7 @@ from policies.distances import goal_distances  # noqa: E402
 from policies import shipped  # noqa: E402
 from policies.network import CheckpointError, NetConfig, PolicyValueNet, load_checkpoint, save_checkpoint  # noqa: E402
 
-GUIDED = ["guided_mamcts", "nn_prior_mamcts", "nn_rollout_mamcts"]
+GUIDED = ["guided_mamcts", "nn_prior_mamcts", "nn_rollout_mamcts", "dagger_mamcts"]
 
 
 def _scenario(agents: int = 6) -> envs.Scenario:
@@ -148,6 +148,7 @@ def test_a_net_object_works_like_its_checkpoint(checkpoint):
 def test_network_presets_need_a_network_and_others_take_none(checkpoint, tmp_path, monkeypatch):
     assert set(GUIDED) <= set(hybrid.PRESETS) and set(hybrid.NETWORK_PRESETS) == set(GUIDED)
     monkeypatch.setattr(shipped, "SHIPPED_CHECKPOINT", tmp_path / "absent")
+    monkeypatch.setattr(shipped, "DATA", tmp_path / "absent")
     for name in GUIDED:
         with pytest.raises(ConfigError, match="needs a network: pass checkpoint=PATH.*lacks the shipped checkpoint"):
             hybrid.make_planner(name)
@@ -284,6 +285,26 @@ def test_the_shipped_checkpoint_works_right_after_install(tmp_path, capsys):
     assert main(["eval", "--suite", "cooperative-16x16", "--agents", "3", "--maps", "1", "--no-progress",
                  "--algos", "guided_mamcts:iterations=10", "learned", "--out", str(tmp_path)]) == 0
     assert "guided_mamcts:iterations=10" in capsys.readouterr().out
+
+
+def test_dagger_mamcts_is_nn_prior_mamcts_with_the_dagger_net_made_for_200_iterations():
+    env = envs.MAPFEnv(envs.load_suite("labmaze-15x15")[0].first(6))
+    env.reset(seed=0)
+    preset = hybrid.make_planner("dagger_mamcts", iterations=40, seed=0)
+    config = preset.config
+    assert hybrid.PRESETS["dagger_mamcts"].iterations == 200
+    assert (config.prior_temperature, config.rollout_tail, config.leaf_batch) == (1.5, "distance", 16)
+    assert config.prior_fn.__self__.net.config == load_checkpoint(shipped.DAGGER_CHECKPOINT).config
+    same = hybrid.make_planner("nn_prior_mamcts", checkpoint=shipped.DAGGER_CHECKPOINT, iterations=40, seed=0,
+                               prior_temperature=1.5, rollout_tail="distance")
+    assert np.array_equal(preset.act(env), same.act(env))
+    assert np.array_equal(preset.last_result.tree.prior, same.last_result.tree.prior)
+    default_net = hybrid.make_planner("nn_prior_mamcts", iterations=40, seed=0, prior_temperature=1.5,
+                                      rollout_tail="distance")
+    default_net.act(env)
+    assert not np.array_equal(preset.last_result.tree.prior, default_net.last_result.tree.prior)  # guided-v1
+    assert shipped.shipped_checkpoint("dagger-v1") == shipped.DAGGER_CHECKPOINT
+    assert shipped.shipped_checkpoint("absent-v9") is None
 
 
 def test_the_dagger_checkpoint_ships_and_guides_the_search():
