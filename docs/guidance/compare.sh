@@ -14,8 +14,12 @@ TAIL="subgoal_mamcts_plus:rollout_tail=distance nn_prior_mamcts:iterations=100,r
       nn_prior_mamcts:rollout_tail=distance"
 CLOCK="subgoal_mamcts_plus:iterations=5000,time_budget=0.05 nn_prior_mamcts:iterations=5000,time_budget=0.05
        guided_mamcts:iterations=5000,time_budget=0.05"
+# the small-budget preset (third session; its own folders, 200 iterations)
+DAGGER="dagger_mamcts"
 run() { mapf-hybrid eval --suite $1 --agents $2 --maps $3 --workers 2 --no-progress --out results/guidance/$4 --algos $5; }
 for suite in cooperative-16x16 labmaze-15x15; do run $suite "16" 100 $suite-16 "$ITER $TAIL"; done
 for suite in cooperative-16x16 labmaze-15x15; do run $suite "16" 100 $suite-16-clock "$CLOCK"; done
 for suite in cooperative-16x16 labmaze-15x15; do run $suite "4 8" 30 $suite-4-8 "$ITER"; done
 for suite in cooperative-16x16 labmaze-15x15; do run $suite "4 8" 10 $suite-4-8-clock "$CLOCK"; done
+for suite in cooperative-16x16 labmaze-15x15; do run $suite "16" 100 $suite-16-dagger "$DAGGER"; done
+for suite in cooperative-16x16 labmaze-15x15; do run $suite "4 8" 30 $suite-4-8-dagger "$DAGGER"; done

@@ -26,7 +26,7 @@ def read_records(folder: Path) -> list[dict]:
         return [json.loads(line) for line in handle if line.strip()]
 
 
-ORDER = ("pibt", "learned", "subgoal_mamcts_plus", "nn_prior_mamcts", "guided_mamcts", "nn_rollout_mamcts")
+ORDER = ("pibt", "learned", "subgoal_mamcts_plus", "nn_prior_mamcts", "dagger_mamcts", "guided_mamcts", "nn_rollout_mamcts")
 
 
 def row_key(label: str) -> tuple:
