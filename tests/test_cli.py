@@ -274,6 +274,11 @@ def test_ctrl_c_saves_lines_exits_130_and_resumes(tmp_path, workers):
     argv = [PYTHON, str(script), "eval", "--suite", "tiny", "--agents", "2", "4", "--algos", "slow",
             "--maps", "3", "--out", str(out), "--workers", str(workers), "--no-progress"]
     log = out / "episodes.jsonl"
+    # the same run without sleeps, elsewhere, first: the compiled kernels' disk caches are then warm, so no
+    # process of the interrupted run spends its first episode compiling (on a fresh checkout one slow
+    # first episode let the others finish before the Ctrl-C)
+    warm = [a if a != str(out) else str(tmp_path / "warm") for a in argv]
+    subprocess.run(warm, env={**os.environ, "SLOW": "0"}, capture_output=True, text=True, timeout=300, check=True)
     proc = subprocess.Popen(argv, env={**os.environ, "SLOW": "0.5"}, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 60
