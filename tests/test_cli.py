@@ -274,13 +274,12 @@ def test_ctrl_c_saves_lines_exits_130_and_resumes(tmp_path, workers):
     argv = [PYTHON, str(script), "eval", "--suite", "tiny", "--agents", "2", "4", "--algos", "slow",
             "--maps", "3", "--out", str(out), "--workers", str(workers), "--no-progress"]
     log = out / "episodes.jsonl"
-    # the same run without sleeps, elsewhere, first: the compiled kernels' disk caches are then warm, so no
-    # process of the interrupted run spends its first episode compiling (on a fresh checkout one slow
-    # first episode let the others finish before the Ctrl-C)
-    warm = [a if a != str(out) else str(tmp_path / "warm") for a in argv]
-    subprocess.run(warm, env={**os.environ, "SLOW": "0"}, capture_output=True, text=True, timeout=300, check=True)
+    # SIGINT at its default in the child even when pytest itself runs with it ignored (a background job of a
+    # non-interactive shell: `python -m pytest &`), since Python keeps an inherited SIG_IGN and never raises
+    # KeyboardInterrupt then
     proc = subprocess.Popen(argv, env={**os.environ, "SLOW": "0.5"}, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (log.exists() and log.read_text().count("\n") >= 1):
         time.sleep(0.02)
