@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import gzip
 import importlib.metadata
 import json
 import multiprocessing
@@ -303,11 +304,12 @@ def _run_task(task: _Task) -> dict[str, Any]:
 # --- the log ------------------------------------------------------------------------------------
 
 def read_episodes(path: str | Path) -> list[dict[str, Any]]:
-    """The records of an episodes.jsonl file; a truncated (unparsable, unterminated) last line is skipped."""
+    """The records of an episodes.jsonl file (or of its gzip, episodes.jsonl.gz, as committed under docs/); a
+    truncated (unparsable, unterminated) last line is skipped."""
     path = Path(path)
     if not path.exists():
         return []
-    data = path.read_bytes()
+    data = gzip.decompress(path.read_bytes()) if path.suffix == ".gz" else path.read_bytes()
     lines = data.split(b"\n")
     records = []
     for lineno, line in enumerate(lines, start=1):

@@ -10,8 +10,6 @@ wholly above 0 says B is better on that metric; one that holds 0 says the runs c
 
 from __future__ import annotations
 
-import gzip
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -41,14 +39,10 @@ def read_folders(folders: Sequence[str | Path]) -> list[dict[str, Any]]:
     committed under docs/), all folders together."""
     records: list[dict[str, Any]] = []
     for folder in map(Path, folders):
-        plain, packed = folder / "episodes.jsonl", folder / "episodes.jsonl.gz"
-        if plain.is_file():
-            records.extend(read_episodes(plain))
-        elif packed.is_file():
-            with gzip.open(packed, "rt") as handle:
-                records.extend(json.loads(line) for line in handle if line.strip())
-        else:
+        logs = [path for path in (folder / "episodes.jsonl", folder / "episodes.jsonl.gz") if path.is_file()]
+        if not logs:
             raise EvaluationError(f"{folder} holds no episodes.jsonl or episodes.jsonl.gz")
+        records.extend(read_episodes(logs[0]))
     return records
 
 

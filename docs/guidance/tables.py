@@ -10,23 +10,14 @@ mean decision time, with the number of maps played.
 
 from __future__ import annotations
 
-import gzip
-import json
 import sys
-from pathlib import Path
 
+from hybrid.paired import read_folders
 from hybrid.report import build_report
 
 
-def read_records(folder: Path) -> list[dict]:
-    path = folder / "episodes.jsonl"
-    opener = open if path.is_file() else gzip.open
-    path = path if path.is_file() else folder / "episodes.jsonl.gz"
-    with opener(path, "rt") as handle:
-        return [json.loads(line) for line in handle if line.strip()]
-
-
-ORDER = ("pibt", "learned", "subgoal_mamcts_plus", "nn_prior_mamcts", "dagger_mamcts", "guided_mamcts", "nn_rollout_mamcts")
+ORDER = ("pibt", "learned", "subgoal_mamcts_plus", "nn_prior_mamcts", "dagger_mamcts", "guided_mamcts",
+         "nn_rollout_mamcts")
 
 
 def row_key(label: str) -> tuple:
@@ -39,9 +30,8 @@ def row_key(label: str) -> tuple:
 
 def main(folders: list[str]) -> None:
     by_suite: dict[str, list[dict]] = {}
-    for folder in folders:
-        for record in read_records(Path(folder)):
-            by_suite.setdefault(record["suite"], []).append(record)
+    for record in read_folders(folders):
+        by_suite.setdefault(record["suite"], []).append(record)
     for suite, records in by_suite.items():
         report = build_report(records)
         header = ["algorithm"] + [f"{k} agents: ISR / CSR (ms)" for k in report.agents]
