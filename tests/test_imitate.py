@@ -200,15 +200,17 @@ def test_add_dataset_trains_on_all_rows(run, tmp_path):
     assert extra["dataset_size"] == 2 * single and extra["added_datasets"] == [str(other)]
 
 
-@pytest.mark.parametrize("case", ["missing", "twice", "gamma"])
+@pytest.mark.parametrize("case", ["missing", "twice", "gamma", "not-npz"])
 def test_add_dataset_refuses_bad_files(case, run, tmp_path, capsys):
     base = run / "dataset.npz"
     added = {"missing": [str(tmp_path / "none.npz")],
              "twice": [str(base)],
-             "gamma": [str(copy_dataset(base, tmp_path / "g.npz", gamma=0.8))]}[case]
+             "gamma": [str(copy_dataset(base, tmp_path / "g.npz", gamma=0.8))],
+             "not-npz": [str(ROOT / "README.md")]}[case]
     flags = [f for path in added for f in ("--add-dataset", path)]
     with pytest.raises(SystemExit) as info:
         imitate.main(["--out", str(tmp_path / "out"), "--dataset", str(base), *flags, *TINY])
     assert info.value.code == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and {"missing": "does not exist", "twice": "named twice", "gamma": "gamma"}[case] in err
+    assert err.count("\n") == 1 and {"missing": "does not exist", "twice": "named twice", "gamma": "gamma",
+                                             "not-npz": "is not an imitation dataset (.npz)"}[case] in err

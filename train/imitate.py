@@ -37,6 +37,7 @@ import re
 import shlex
 import sys
 import time
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -245,9 +246,12 @@ def vars_of(spec: ScenarioSpec) -> dict:
 
 
 def load_dataset(path: Path, radius: int) -> tuple[dict[str, np.ndarray], dict]:
-    with np.load(path) as npz:
-        data = {k: npz[k] for k in npz.files if k != "meta"}
-        meta = json.loads(str(npz["meta"])) if "meta" in npz.files else {}
+    try:
+        with np.load(path) as npz:
+            data = {k: npz[k] for k in npz.files if k != "meta"}
+            meta = json.loads(str(npz["meta"])) if "meta" in npz.files else {}
+    except (OSError, ValueError, TypeError, AttributeError, zipfile.BadZipFile) as exc:  # not an .npz archive
+        raise UsageError(f"{path} is not an imitation dataset (.npz): cannot read it ({type(exc).__name__})") from None
     missing = {"obs", "extra", "legal", "action", "target", "value"} - set(data)
     if missing:
         raise UsageError(f"{path} is not an imitation dataset: missing arrays {sorted(missing)}")
