@@ -20,6 +20,7 @@ from hybrid.ordering import ORDERS
 from hybrid.rollouts import POLICIES
 from hybrid.sim import Params
 from hybrid.tree import TREE_KINDS
+from policies.shipped import DAGGER_NAME
 
 EXPAND_ORDERS = ("random", "heuristic")
 FIRST_PLAY = ("zero", "parent")
@@ -184,7 +185,7 @@ PRESETS: Mapping[str, SearchConfig] = MappingProxyType({
     # nn_prior_mamcts made for 200 iterations: the DAgger net, a flatter prior and the distance tail
     # (docs/guidance.md, "The targets": level with subgoal_mamcts_plus at 1000 on labmaze, ahead on
     # cooperative, over 15 seeds)
-    "dagger_mamcts": PLUS.replace(prior_fn=NetworkSlot("dagger_mamcts", PRIOR, checkpoint="dagger-v1"),
+    "dagger_mamcts": PLUS.replace(prior_fn=NetworkSlot("dagger_mamcts", PRIOR, checkpoint=DAGGER_NAME),
                                   leaf_batch=16, iterations=200, prior_temperature=1.5, rollout_tail="distance"),
 })
 

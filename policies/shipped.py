@@ -13,7 +13,8 @@ DATA = Path(__file__).resolve().parent / "data"
 SHIPPED_CHECKPOINT = DATA / "guided-v1"
 # The DAgger net (docs/training.md): the pure search labels the states the guided search reaches. Better
 # at 200 iterations, worse at 1000 (docs/guidance.md), so the default stays guided-v1.
-DAGGER_CHECKPOINT = DATA / "dagger-v1"
+DAGGER_NAME = "dagger-v1"
+DAGGER_CHECKPOINT = DATA / DAGGER_NAME
 
 
 def shipped_checkpoint(name: str | None = None) -> Path | None:

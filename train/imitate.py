@@ -225,8 +225,9 @@ def validation_specs(args) -> list[ScenarioSpec]:
 
 
 def build_dataset(args, path: Path, specs: list[ScenarioSpec] | None = None,
-                  label: str = "dataset") -> dict[str, np.ndarray]:
-    """Play `specs` (default: the --scenarios training ones) with the expert and save the rows to `path`."""
+                  label: str = "dataset") -> tuple[dict[str, np.ndarray], dict]:
+    """Play `specs` (default: the --scenarios training ones) with the expert, save the rows to `path` and
+    return them with the metadata saved beside them (what `load_dataset` reads back)."""
     specs = scenario_specs(args) if specs is None else specs
     parts = play_all(specs, args, label)
     data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -237,7 +238,7 @@ def build_dataset(args, path: Path, specs: list[ScenarioSpec] | None = None,
             "specs": [vars_of(s) for s in specs]}
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, meta=np.array(json.dumps(meta)), **data)
-    return data
+    return data, meta
 
 
 def vars_of(spec: ScenarioSpec) -> dict:
@@ -369,9 +370,7 @@ def train(args) -> int:
     else:
         if args.dataset and args.resume:
             raise UsageError(f"--dataset {dataset_path} does not exist")
-        data = build_dataset(args, dataset_path)
-        meta = {"expert": args.expert, "seed_start": args.seed_start, "scenarios": args.scenarios,
-                "gamma": args.gamma}
+        data, meta = build_dataset(args, dataset_path)
     added = [Path(p) for p in args.add_dataset or []]
     if added:
         data = aggregate_datasets(data, meta, dataset_path, added, args.radius)
@@ -381,7 +380,7 @@ def train(args) -> int:
         if val_path.is_file():
             val_data, _ = load_dataset(val_path, args.radius)
         else:
-            val_data = build_dataset(args, val_path, validation_specs(args), label="held-out")
+            val_data, _ = build_dataset(args, val_path, validation_specs(args), label="held-out")
         overlap = np.intersect1d(val_data["scenario_seed"], data.get("scenario_seed", np.empty(0, np.int64)))
         if overlap.size:
             raise UsageError(f"held-out scenario seed {int(overlap[0])} is also in the training data")
