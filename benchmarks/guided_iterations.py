@@ -1,4 +1,4 @@
-"""Search iterations per second with the network in the loop (hybrid.guidance), next to subgoal_mamcts_plus.
+"""Search iterations per second with the network in the loop (hybrid.mcts.guidance), next to subgoal_mamcts_plus.
 
     python benchmarks/guided_iterations.py --agents 16 --iterations 200 --decisions 10 --leaf-batch 1 8 16 32
 

@@ -3,10 +3,11 @@
 from envs.errors import ActionError, EnvsError, GridError, ScenarioError
 from envs.grid import Grid
 from envs.scenario import Scenario
+from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
 from envs.generators import pogema_scenario
 from envs.suites import SUITE_NAMES, Suite, load_suite
 
-__all__ = ["ActionError", "EnvsError", "Grid", "GridError", "SUITE_NAMES", "Scenario", "ScenarioError", "Suite",
+__all__ = ["ActionError", "EnvSettings", "EnvsError", "GAMMA", "PAPER_SETTINGS", "Grid", "GridError", "SUITE_NAMES", "Scenario", "ScenarioError", "Suite",
            "load_suite", "pogema_scenario"]
 
 from envs.env import MAPFEnv

@@ -16,6 +16,7 @@ from envs.render import render_ansi, render_rgb
 from envs.core import first_invalid_action
 from envs.rules import NUM_ACTIONS, collision_code, on_target_code
 from envs.scenario import Scenario
+from envs.settings import PAPER_SETTINGS, EnvSettings
 from envs.state import EnvState, World, advance, initial_state, is_solved
 
 
@@ -28,8 +29,9 @@ class MAPFEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
-    def __init__(self, scenario: Scenario, collision: str = "random_priority", on_target: str = "finish",
-                 max_episode_steps: int = 64, obs_radius: int = 5, render_mode: str | None = None,
+    def __init__(self, scenario: Scenario, collision: str = PAPER_SETTINGS.collision,
+                 on_target: str = PAPER_SETTINGS.on_target, max_episode_steps: int = PAPER_SETTINGS.max_episode_steps,
+                 obs_radius: int = PAPER_SETTINGS.obs_radius, render_mode: str | None = None,
                  r_target: float = 1.0):
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be an envs.Scenario, got {type(scenario).__name__}")
@@ -105,6 +107,11 @@ class MAPFEnv(gymnasium.Env):
     def state(self) -> EnvState:
         """The live state (read it, do not mutate it; use get_state() for a copy)."""
         return self._require_state()
+
+    @property
+    def settings(self) -> EnvSettings:
+        """The rules this env plays under (what an agent planning for it must be built for)."""
+        return EnvSettings(self.collision, self.on_target, self.max_episode_steps, self.obs_radius)
 
     # --- helpers ------------------------------------------------------------------------------
     def _require_state(self) -> EnvState:

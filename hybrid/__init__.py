@@ -1,13 +1,18 @@
-"""The MCTS planners: one compiled search over array trees, with the rollout, the leaf value and the prior
-injected, and the paper's presets (`make_planner`). See docs/planners.md."""
+"""The MCTS planners and their evaluation.
 
-from hybrid.config import NETWORK_PRESETS, PRESETS, SearchConfig
+- `hybrid.mcts`: one compiled search over array trees, with the rollout, the leaf value and the prior
+  injected, and the paper's presets (`make_planner`). See docs/planners.md.
+- `hybrid.eval`: the algorithm registry, episode runs, tables and the `mapf-hybrid` CLI. See
+  docs/evaluation.md.
+"""
+
+from hybrid.mcts.config import NETWORK_PRESETS, PRESETS, SearchConfig
 from hybrid.errors import ConfigError, EvaluatorError, HybridError, SearchInputError
-from hybrid.guidance import NetworkEvaluator, NetworkRollout
-from hybrid.parts import LeafBatch, PriorFn, RolloutValue, ValueFn
-from hybrid.planner import Planner, make_planner
-from hybrid.search import SearchResult, search
-from hybrid.tree import Tree
+from hybrid.mcts.guidance import NetworkEvaluator, NetworkRollout
+from hybrid.mcts.parts import LeafBatch, PriorFn, RolloutValue, ValueFn
+from hybrid.mcts.planner import Planner, make_planner
+from hybrid.mcts.search import SearchResult, search
+from hybrid.mcts.tree import Tree
 
 __all__ = ["ConfigError", "EvaluatorError", "HybridError", "LeafBatch", "NETWORK_PRESETS", "NetworkEvaluator", "NetworkRollout", "PRESETS",
            "Planner", "PriorFn", "RolloutValue", "SearchConfig", "SearchInputError", "SearchResult", "Tree", "ValueFn", "make_planner", "search"]

@@ -1,5 +1,5 @@
 """`python -m hybrid ...`: the same command line as `mapf-hybrid ...`."""
 
-from hybrid.cli import main
+from hybrid.eval.cli import main
 
 raise SystemExit(main())

@@ -19,7 +19,7 @@ from PIL import Image
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_evaluate import GreedyPolicy, tiny_suite  # noqa: E402
 
-from hybrid import agents, cli, evaluate, report  # noqa: E402
+from hybrid.eval import agents, cli, evaluate, report  # noqa: E402
 
 PYTHON = sys.executable
 ROOT = Path(__file__).resolve().parents[1]
@@ -252,7 +252,7 @@ INTERRUPT_SCRIPT = """
 import os, sys, time
 sys.path.insert(0, {tests!r})
 from test_evaluate import GreedyPolicy, tiny_suite
-from hybrid import agents, cli, evaluate
+from hybrid.eval import agents, cli, evaluate
 
 class Slow(GreedyPolicy):
     def act(self, env):

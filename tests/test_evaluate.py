@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 import envs
-from hybrid import agents, evaluate
-from hybrid.evaluate import (EnvSettings, EpisodeFailed, EpisodeLog, EvalPlan, EvaluationError, episode_seed,
+from hybrid.eval import agents, evaluate
+from envs.settings import EnvSettings
+from hybrid.eval.evaluate import (EpisodeFailed, EpisodeLog, EvalPlan, EvaluationError, episode_seed,
                              read_episodes, run_episode, run_evaluation)
 
 TINY_MAPS = [
@@ -133,12 +134,21 @@ def test_plan_order_and_shared_seeds(tiny):
     (dict(maps=0), "maps must be in 1..3"),
     (dict(algos=("nope",)), "unknown algorithm 'nope'; valid: random, astar"),
     (dict(algos=()), "no algorithms"),
-    (dict(env=EnvSettings(collision="bumper")), "unknown collision rule"),
-    (dict(env=EnvSettings(max_steps=0)), "max steps"),
 ])
 def test_plan_check_errors(tiny, kw, match):
     with pytest.raises(ValueError, match=match):
         plan(**kw).check(tiny)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(collision="bumper"), "unknown collision rule 'bumper'"),
+    (dict(on_target="vanish"), "unknown on_target mode 'vanish'"),
+    (dict(max_episode_steps=0), "max_episode_steps must be >= 1"),
+    (dict(obs_radius=-1), "obs_radius must be >= 0"),
+])
+def test_env_settings_refuse_bad_values(kw, match):
+    with pytest.raises(ValueError, match=match):
+        EnvSettings(**kw)
 
 
 def test_unknown_suite_lists_known():
@@ -251,7 +261,7 @@ def test_foreign_json_line_is_an_error(tiny, tmp_path):
 def test_mixed_env_settings_refused(tiny, tmp_path):
     run_evaluation(plan(maps=1), tmp_path, progress=False)
     with pytest.raises(EvaluationError, match="use another --out"):
-        run_evaluation(plan(maps=1, env=EnvSettings(max_steps=32)), tmp_path, progress=False)
+        run_evaluation(plan(maps=1, env=EnvSettings(max_episode_steps=32)), tmp_path, progress=False)
 
 
 def test_log_is_exclusive(tmp_path):

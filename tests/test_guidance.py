@@ -1,4 +1,4 @@
-"""The network as the search's injected parts (hybrid.guidance): the evaluator's shapes, the network-guided
+"""The network as the search's injected parts (hybrid.mcts.guidance): the evaluator's shapes, the network-guided
 presets (legal, validator-clean, reproducible episodes), the network rollout, checkpoint errors, and the
 command-line spec path."""
 
@@ -16,10 +16,10 @@ import envs  # noqa: E402
 import hybrid  # noqa: E402
 from envs.rules import MOVES  # noqa: E402
 from envs.validate import validate_episode  # noqa: E402
-from hybrid.agents import make_agent  # noqa: E402
+from hybrid.eval.agents import make_agent  # noqa: E402
 from hybrid.errors import ConfigError  # noqa: E402
-from hybrid.guidance import NetworkEvaluator, NetworkRollout  # noqa: E402
-from hybrid.parts import LeafBatch  # noqa: E402
+from hybrid.mcts.guidance import NetworkEvaluator, NetworkRollout  # noqa: E402
+from hybrid.mcts.parts import LeafBatch  # noqa: E402
 from policies.distances import goal_distances  # noqa: E402
 from policies import shipped  # noqa: E402
 from policies.network import CheckpointError, NetConfig, PolicyValueNet, load_checkpoint, save_checkpoint  # noqa: E402
@@ -183,7 +183,7 @@ def test_without_torch_the_error_names_the_extra(monkeypatch, checkpoint):
 
 
 def test_command_line_specs_pass_the_checkpoint_through(checkpoint, capsys, monkeypatch, tmp_path):
-    from hybrid.cli import main
+    from hybrid.eval.cli import main
 
     agent = make_agent(f"guided_mamcts:checkpoint={checkpoint},iterations=20", seed=0)
     assert agent.config.iterations == 20 and isinstance(agent.config.prior_fn.__self__, NetworkEvaluator)
@@ -274,7 +274,7 @@ def test_without_a_checkpoint_the_shipped_one_is_used(checkpoint, monkeypatch):
 
 
 def test_the_shipped_checkpoint_works_right_after_install(tmp_path, capsys):
-    from hybrid.cli import main
+    from hybrid.eval.cli import main
 
     path = shipped.shipped_checkpoint()
     assert path is not None, f"the shipped checkpoint is missing from {shipped.SHIPPED_CHECKPOINT}"
@@ -322,8 +322,9 @@ def test_the_dagger_checkpoint_ships_and_guides_the_search():
 
 FORKED_EVAL = """
 import sys
-from hybrid.agents import make_agent
-from hybrid.evaluate import EnvSettings, EvalPlan, run_evaluation
+from hybrid.eval.agents import make_agent
+from envs.settings import EnvSettings
+from hybrid.eval.evaluate import EvalPlan, run_evaluation
 spec = "nn_prior_mamcts:checkpoint=" + sys.argv[1] + ",iterations=10"
 make_agent(spec, seed=0)  # what `mapf-hybrid eval` does before the workers fork
 plan = EvalPlan(suite="cooperative-16x16", maps=2, agents=(3,), algos=(spec,), seed=0, env=EnvSettings())

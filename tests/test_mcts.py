@@ -15,11 +15,11 @@ import policies.distances
 from envs.random import new_rng
 from envs.rules import MOVES
 from envs.validate import validate_episode
-from hybrid.config import FIELD_NAMES
+from hybrid.mcts.config import FIELD_NAMES
 from hybrid.errors import ConfigError, EvaluatorError, SearchInputError
-from hybrid.parts import LeafBatch, RolloutValue, masked_prior
-from hybrid.search import CHUNK, search
-from hybrid.tree import check_invariants
+from hybrid.mcts.parts import LeafBatch, RolloutValue, masked_prior
+from hybrid.mcts.search import CHUNK, search
+from hybrid.mcts.tree import check_invariants
 
 PRESET_NAMES = ["joint_mcts", "mamcts", "subgoal_mamcts", "subgoal_mamcts_plus"]
 

@@ -13,11 +13,11 @@ from hypothesis import strategies as st
 import envs
 from envs.random import new_rng
 from envs.rules import MOVES
-from hybrid.ordering import agent_order, conflict_counts, reference_conflict_counts
-from hybrid.reference import ReferenceSearch
-from hybrid.rollouts import (ASTAR_SUBGOAL, PIBT, RANDOM, astar_action, make_policy_scratch, policy_actions,
+from hybrid.mcts.ordering import agent_order, conflict_counts, reference_conflict_counts
+from hybrid.mcts.reference import ReferenceSearch
+from hybrid.mcts.rollouts import (ASTAR_SUBGOAL, PIBT, RANDOM, astar_action, make_policy_scratch, policy_actions,
                              random_action)
-from hybrid.sim import make_sim_world
+from hybrid.mcts.sim import make_sim_world
 from policies.distances import goal_distances
 
 

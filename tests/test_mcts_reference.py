@@ -1,4 +1,4 @@
-"""The compiled search against its plain-Python twin (hybrid.reference): the same tree, node for node."""
+"""The compiled search against its plain-Python twin (hybrid.mcts.reference): the same tree, node for node."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 import envs
 import hybrid
 from envs.random import new_rng
-from hybrid.reference import ReferenceSearch
-from hybrid.search import search
+from hybrid.mcts.reference import ReferenceSearch
+from hybrid.mcts.search import search
 
 CONFIGS = {
     "joint_mcts": ("joint_mcts", {}),

@@ -1,4 +1,4 @@
-"""hybrid.paired: episodes matched across algorithms, the per-pair differences and their intervals."""
+"""hybrid.eval.paired: episodes matched across algorithms, the per-pair differences and their intervals."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from hybrid.evaluate import EvaluationError
-from hybrid.paired import format_paired, paired_cells, read_folders
-from hybrid.report import t_interval
+from hybrid.eval.evaluate import EvaluationError
+from hybrid.eval.paired import format_paired, paired_cells, read_folders
+from hybrid.eval.report import t_interval
 
 
 def record(algo: str, map_index: int, isr: float, csr: float = 0.0, el: float = 10.0, agents: int = 4,

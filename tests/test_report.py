@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hybrid import paper_tables, report
-from hybrid.report import Interval, build_report, t_interval, wilson_interval
+from hybrid.eval import paper_tables, report
+from hybrid.eval.report import Interval, build_report, t_interval, wilson_interval
 
 PAPER_TEX = Path(__file__).resolve().parents[2] / "shared" / "paper" / "mcts-mapf-preliminary-results.tex"
 

@@ -116,7 +116,7 @@ def make_roll_in(args):
     """The --roll-in agent that moves the agents while the expert labels the states, or None (the expert moves)."""
     if args.roll_in is None:
         return None
-    from hybrid.agents import make_agent  # the registry of `mapf-hybrid eval`'s algorithm specs
+    from hybrid.eval.agents import make_agent  # the registry of `mapf-hybrid eval`'s algorithm specs
 
     return make_agent(args.roll_in, seed=args.seed)
 
@@ -535,7 +535,7 @@ def check_expert_flags(args) -> None:
     """--roll-in is an algorithm spec; --mcts-preset names a hybrid preset; --mcts-checkpoint only with a network
     one (all checked before any play)."""
     if args.roll_in is not None:
-        from hybrid.agents import AlgorithmError, parse_spec
+        from hybrid.eval.agents import AlgorithmError, parse_spec
 
         try:
             parse_spec(args.roll_in)

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import sys
 
-from hybrid.paired import read_folders
-from hybrid.report import build_report
+from hybrid.eval.paired import read_folders
+from hybrid.eval.report import build_report
 
 
 ORDER = ("pibt", "learned", "subgoal_mamcts_plus", "nn_prior_mamcts", "dagger_mamcts", "guided_mamcts",

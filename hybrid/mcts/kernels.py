@@ -33,9 +33,9 @@ from numba import njit
 
 from envs.random import random_below, random_unit
 from envs.rules import MOVES
-from hybrid.rollouts import PolicyScratch, make_policy_scratch, policy_actions, rollout_return
-from hybrid.sim import SimState, copy_state, simulate_step
-from hybrid.tree import NO_NODE, ROOT, UNEXPANDED
+from hybrid.mcts.rollouts import PolicyScratch, make_policy_scratch, policy_actions, rollout_return
+from hybrid.mcts.sim import SimState, copy_state, simulate_step
+from hybrid.mcts.tree import NO_NODE, ROOT, UNEXPANDED
 
 SELECT, COMPLETE, EVALUATE, BACKUP = 0, 1, 2, 3  # the phases of an iteration
 EXPANDED, TERMINAL = 0, 1  # how an iteration's walk ended

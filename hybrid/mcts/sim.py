@@ -100,8 +100,8 @@ class Params(NamedTuple):
     r_target: float  # reward for an agent reaching its goal
     r_subgoal: float  # reward for an agent reaching its subgoal (0: the tracker is not run)
     rollout_depth: int  # most joint steps simulated by the default policies after the tree (>= 1)
-    rollout_policy: int  # hybrid.rollouts code of the simulation policy
-    fill_policy: int  # hybrid.rollouts code of the policy for actions the tree did not decide
+    rollout_policy: int  # hybrid.mcts.rollouts code of the simulation policy
+    fill_policy: int  # hybrid.mcts.rollouts code of the policy for actions the tree did not decide
     epsilon: float  # randomness of the A*-subgoal policy
     normalize: bool  # min-max normalise node values in the selection score (MuZero)
     widen_k: float  # progressive widening: a node visited k times may have ceil(widen_k * k**widen_alpha)

@@ -14,12 +14,13 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Callable, Mapping
 
+from envs.settings import GAMMA
 from envs.state import World
 from hybrid.errors import ConfigError
-from hybrid.ordering import ORDERS
-from hybrid.rollouts import POLICIES
-from hybrid.sim import Params
-from hybrid.tree import TREE_KINDS
+from hybrid.mcts.ordering import ORDERS
+from hybrid.mcts.rollouts import POLICIES
+from hybrid.mcts.sim import Params
+from hybrid.mcts.tree import TREE_KINDS
 from policies.shipped import DAGGER_NAME
 
 EXPAND_ORDERS = ("random", "heuristic")
@@ -36,7 +37,7 @@ class SearchConfig:
     time_budget: float | None = None  # seconds per decision (anytime: stop early once spent); None: no limit
     seed: int = 0  # the search's generator (collision outcomes and policy draws in simulation)
     c_p: float = 1.0  # exploration coefficient C_p of UCT (of PUCT with a prior)
-    gamma: float = 0.9  # discount per joint step
+    gamma: float = GAMMA  # discount per joint step (the paper's 0.9)
     r_target: float = 1.0  # reward for an agent reaching its goal (divided by n, eq. 2)
     r_subgoal: float = 0.0  # reward for an agent reaching its subgoal (divided by n); 0 turns subgoals off
     rollout_depth: int | None = None  # joint steps simulated by the default policies; None: to the episode's end
@@ -56,8 +57,8 @@ class SearchConfig:
     expand_order: str = "random"  # MAMCTS: which untried action a node expands first: "random" | "heuristic"
     leaf_batch: int = 1  # agents tree with a Python value_fn / prior_fn: walks gathered per evaluator call
     #                      (virtual visits spread them out); 1: strictly sequential. Joint tree: must be 1
-    value_fn: Callable | None = None  # Python leaf value (hybrid.parts.ValueFn); None: compiled rollout return
-    prior_fn: Callable | None = None  # Python prior (hybrid.parts.PriorFn); None: uniform (UCT)
+    value_fn: Callable | None = None  # Python leaf value (hybrid.mcts.parts.ValueFn); None: compiled rollout return
+    prior_fn: Callable | None = None  # Python prior (hybrid.mcts.parts.PriorFn); None: uniform (UCT)
     prior_mix: float = 0.0  # with a prior: stored as (1 - prior_mix) * prior + prior_mix * uniform over valid moves
     prior_temperature: float = 1.0  # with a prior: each row raised to 1 / T and renormalised first (T < 1 sharpens)
     first_play: str = "zero"  # agents tree with a prior (PUCT): an unvisited edge's value, "zero" (AlphaZero's;
@@ -149,7 +150,7 @@ class NetworkSlot:
     """Stands for a network evaluator in a preset that needs one (`prior_fn` or `value_fn`).
 
     `hybrid.make_planner(name, checkpoint=PATH)` or `net=PolicyValueNet` replaces every slot with the
-    network's evaluator (hybrid.guidance); a search that meets a slot still unfilled (a config taken
+    network's evaluator (hybrid.mcts.guidance); a search that meets a slot still unfilled (a config taken
     from `PRESETS` by hand) raises a ConfigError saying what to pass.
     """
 

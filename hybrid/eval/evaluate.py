@@ -1,7 +1,7 @@
 """Running evaluation episodes: one episode (`run_episode`), a whole plan with resume and workers (`run_evaluation`).
 
 An evaluation is a plan: a suite, its first `maps` maps, agent counts, algorithm labels (see
-`hybrid.agents`), a base seed and the env settings. Episode (map m, k agents, algorithm a) plays
+`hybrid.eval.agents`), a base seed and the env settings. Episode (map m, k agents, algorithm a) plays
 `suite[m].first(k)` with env and agent both seeded by `episode_seed(base, m, k)`, so every
 algorithm meets the same collision draws' seed on the same (m, k), and the same plan gives the
 same results whatever the number of workers.
@@ -30,7 +30,8 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from hybrid.agents import Agent, AlgorithmError, make_agent, parse_spec
+from envs.settings import EnvSettings
+from hybrid.eval.agents import Agent, AlgorithmError, make_agent, parse_spec
 from hybrid.errors import HybridError
 
 EPISODES_FILE = "episodes.jsonl"
@@ -100,20 +101,9 @@ def episode_seed(base: int, map_index: int, agents: int) -> int:
     return base * SEED_BASE_STRIDE + map_index * SEED_MAP_STRIDE + agents
 
 
-@dataclass(frozen=True)
-class EnvSettings:
-    """The env options every episode of a plan shares (recorded in each JSON line)."""
-
-    collision: str = "random_priority"
-    on_target: str = "finish"
-    max_steps: int = 64
-
-    def env_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments for `envs.MAPFEnv`."""
-        return {"collision": self.collision, "on_target": self.on_target, "max_episode_steps": self.max_steps}
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"collision": self.collision, "on_target": self.on_target, "max_steps": self.max_steps}
+def settings_record(env: EnvSettings) -> dict[str, Any]:
+    """The env settings as each JSON line records them (`max_steps`: the key the logs have always used)."""
+    return {"collision": env.collision, "on_target": env.on_target, "max_steps": env.max_episode_steps}
 
 
 @dataclass(frozen=True, order=True)
@@ -149,8 +139,6 @@ class EvalPlan:
 
     def check(self, scenarios: Sequence[Any]) -> None:
         """Raise `EvaluationError` (or `AlgorithmError`) naming the first thing wrong with this plan on `scenarios`."""
-        from envs.rules import COLLISION_RULES, ON_TARGET_MODES
-
         if not self.agents:
             raise EvaluationError("no agent counts given")
         if not self.algos:
@@ -166,12 +154,6 @@ class EvalPlan:
                 raise EvaluationError(f"agent count {k} is out of range: suite {self.suite!r} has {most} agents per map")
         if self.seed < 0:
             raise EvaluationError(f"seed must be >= 0, got {self.seed}")
-        if self.env.collision not in COLLISION_RULES:
-            raise EvaluationError(f"unknown collision rule {self.env.collision!r}; valid: {', '.join(COLLISION_RULES)}")
-        if self.env.on_target not in ON_TARGET_MODES:
-            raise EvaluationError(f"unknown on-target mode {self.env.on_target!r}; valid: {', '.join(ON_TARGET_MODES)}")
-        if self.env.max_steps < 1:
-            raise EvaluationError(f"max steps must be >= 1, got {self.env.max_steps}")
         for label in self.algos:
             parse_spec(label)
 
@@ -241,7 +223,7 @@ def episode_record(episode: Episode, scenario: Any, env: EnvSettings, outcome: E
     return {
         "suite": episode.suite, "map": episode.map, "agents": episode.agents, "algo": episode.algo,
         "seed": episode.seed, "algo_name": spec.name, "overrides": dict(spec.overrides),
-        "scenario": getattr(scenario, "name", ""), **env.as_dict(),
+        "scenario": getattr(scenario, "name", ""), **settings_record(env),
         "CSR": float(m["CSR"]), "ISR": float(m["ISR"]), "EL": float(m["EL"]),
         "makespan": int(m["makespan"]), "SoC": int(m["SoC"]), "steps": int(m["steps"]),
         "decision_time": {"mean": float(times.mean()) if times.size else 0.0,
@@ -378,7 +360,7 @@ def record_key(record: Mapping[str, Any]) -> tuple[str, int, int, str, int]:
 
 
 def _check_settings(records: Iterable[Mapping[str, Any]], env: EnvSettings, path: Path) -> None:
-    want = env.as_dict()
+    want = settings_record(env)
     for record in records:
         have = {k: record.get(k) for k in want}
         if have != want:

@@ -26,7 +26,7 @@ from envs.state import World
 from hybrid.errors import EvaluatorError
 
 if TYPE_CHECKING:
-    from hybrid.config import SearchConfig
+    from hybrid.mcts.config import SearchConfig
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,8 +114,8 @@ class RolloutValue:
 
     def __call__(self, batch: LeafBatch) -> np.ndarray:
         from envs.core import make_workspace
-        from hybrid.rollouts import POLICIES, make_policy_scratch, rollout_value
-        from hybrid.sim import make_sim_world, sim_state
+        from hybrid.mcts.rollouts import POLICIES, make_policy_scratch, rollout_value
+        from hybrid.mcts.sim import make_sim_world, sim_state
 
         world = batch.world
         n, (rows, cols) = world.num_agents, world.free.shape

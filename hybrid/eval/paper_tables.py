@@ -17,8 +17,6 @@ from typing import Mapping
 PAPER_ALGORITHMS: Mapping[str, str] = MappingProxyType(
     {"joint_mcts": "Joint MCTS", "mamcts": "MAMCTS", "subgoal_mamcts": "Subgoal MAMCTS", "astar": "A*"})
 PAPER_AGENTS: tuple[int, ...] = (4, 8, 16)
-# The settings every number below was measured under (Experimental Setup).
-PAPER_ENV = MappingProxyType({"collision": "random_priority", "on_target": "finish", "max_steps": 64})
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ A policy is picked by an integer code (`POLICIES`), not passed as a numba functi
 search loop then serves every policy (`cache=True` keeps working, and there is no specialisation
 per function object), and a new compiled policy is one more branch in `policy_actions` and
 `rollout_return`. Policies that
-are not compiled (a torch network) plug in as the leaf value or the prior instead (`hybrid.parts`).
+are not compiled (a torch network) plug in as the leaf value or the prior instead (`hybrid.mcts.parts`).
 
 - "random": a uniform choice among the actions that do not run into an obstacle or off the grid
   (waiting included), as the tree offers them.
@@ -33,7 +33,7 @@ from numba import njit
 
 from envs.core import step_agents
 from envs.random import random_below, random_unit
-from hybrid.sim import copy_state
+from hybrid.mcts.sim import copy_state
 from policies.pibt import PIBTScratch, make_pibt_scratch, pibt_step
 from policies.subgoals import update_subgoals
 
@@ -141,7 +141,7 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
     (advanced in place), stopping early when every agent has finished or the episode's last step is done;
     with `p.distance_tail`, plus the discounted goal reward of every agent still active at the end, as if
     it walked its shortest path alone (if it would arrive within the episode).
-    The step is `hybrid.sim.simulate_step` spelled out (see the note above)."""
+    The step is `hybrid.mcts.sim.simulate_step` spelled out (see the note above)."""
     value = 0.0
     discount = 1.0
     positions, active, subgoals = state.positions, state.active, state.subgoals

@@ -1,7 +1,7 @@
 """`search`: the one public MCTS routine. The tree kind, the leaf value and the prior come in as arguments.
 
 With the compiled parts (rollout-return value, uniform prior) the whole loop runs compiled, in
-chunks when a time budget is set. With a Python `value_fn` or `prior_fn` (hybrid.parts) the loop is
+chunks when a time budget is set. With a Python `value_fn` or `prior_fn` (hybrid.mcts.parts) the loop is
 split: select + expand (compiled), the evaluator (Python), backup (compiled). The agents tree
 gathers up to `config.leaf_batch` walks per evaluator call (`kernels.agents_collect`, virtual visits
 while a walk waits for its value); the joint tree asks for one state at a time.
@@ -16,15 +16,15 @@ import numpy as np
 
 from envs.core import make_workspace
 from envs.state import EnvState, World
-from hybrid.config import SearchConfig
+from hybrid.mcts.config import SearchConfig
 from hybrid.errors import ConfigError, SearchInputError
-from hybrid.kernels import (BACKUP, COMPLETE, EXPANDED, FILLED, ITERATIONS, LEAF, SELECT, SIM_STEPS, STATUS, Slots,
+from hybrid.mcts.kernels import (BACKUP, COMPLETE, EXPANDED, FILLED, ITERATIONS, LEAF, SELECT, SIM_STEPS, STATUS, Slots,
                             agents_collect, agents_decide, agents_iterations, agents_settle, joint_decide,
                             joint_iterations, make_scratch, make_slots)
-from hybrid.ordering import agent_order
-from hybrid.parts import LeafBatch, checked_priors, checked_values, masked_prior
-from hybrid.sim import SimState, SimWorld, make_sim_world, sim_state
-from hybrid.tree import AGENTS_TREE, JOINT_TREE, ROOT, TREE_KINDS, Tree, make_tree
+from hybrid.mcts.ordering import agent_order
+from hybrid.mcts.parts import LeafBatch, checked_priors, checked_values, masked_prior
+from hybrid.mcts.sim import SimState, SimWorld, make_sim_world, sim_state
+from hybrid.mcts.tree import AGENTS_TREE, JOINT_TREE, ROOT, TREE_KINDS, Tree, make_tree
 from policies.distances import goal_distances
 from policies.features import legal_actions
 from policies.subgoals import init_subgoals
@@ -61,7 +61,7 @@ def search(world: World, state: EnvState, config: SearchConfig, rng: np.ndarray,
     rng: (1,) uint64 SplitMix64 state (envs.random.new_rng), advanced in place; the env's own
     generator is never used. subgoals: (n, 2) the subgoal tracker's state (computed from the
     positions if None). agents: the level order of a new agents tree (from `config.agent_order` if
-    None). tree: a tree to continue (e.g. `hybrid.tree.reroot` of the last one) instead of a new one;
+    None). tree: a tree to continue (e.g. `hybrid.mcts.tree.reroot` of the last one) instead of a new one;
     it needs room for `config.iterations` more nodes. pibt_ranking: the "pibt" policy's priority order
     of all n agents (agent index order if None). With `config.tree_agents` set, only the first that
     many agents of the order get tree levels; the others follow the fill policy at every step.

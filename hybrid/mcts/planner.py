@@ -14,10 +14,10 @@ from __future__ import annotations
 import numpy as np
 
 from envs.random import new_rng, shuffle
-from hybrid.config import NETWORK_PRESETS, SearchConfig, needs_network, preset
+from hybrid.mcts.config import NETWORK_PRESETS, SearchConfig, needs_network, preset
 from hybrid.errors import ConfigError
-from hybrid.search import SearchResult, search
-from hybrid.tree import AGENTS_TREE, NO_NODE, reroot
+from hybrid.mcts.search import SearchResult, search
+from hybrid.mcts.tree import AGENTS_TREE, NO_NODE, reroot
 from policies.base import Continuity, EpisodeTracker, read_env
 from policies.subgoals import SubgoalTracker
 
@@ -86,14 +86,14 @@ def make_planner(name: str, *, checkpoint=None, net=None, **overrides) -> Planne
     """The preset `name` (a key of `hybrid.PRESETS`) with `overrides` (any `SearchConfig` field); unknown
     names raise a ConfigError listing the valid ones.
 
-    The network-guided presets (`hybrid.config.NETWORK_PRESETS`: "nn_prior_mamcts", "guided_mamcts",
+    The network-guided presets (`hybrid.mcts.config.NETWORK_PRESETS`: "nn_prior_mamcts", "guided_mamcts",
     "nn_rollout_mamcts", "dagger_mamcts") take `checkpoint` (a policies.save_checkpoint directory) or `net`
     (a policies.PolicyValueNet), else a shipped checkpoint (policies.shipped: guided-v1, or dagger-v1 for
     dagger_mamcts); see docs/guidance.md. The other presets take neither.
     """
     config = preset(name).replace(**overrides)
     if needs_network(config):
-        from hybrid.guidance import attach_network
+        from hybrid.mcts.guidance import attach_network
 
         config = attach_network(config, name, checkpoint=checkpoint, net=net)
     elif checkpoint is not None or net is not None:

@@ -7,7 +7,7 @@ Per algorithm and agent count over the episodes (one per map):
   (`scipy.stats.binomtest(...).proportion_ci(method="wilson")`); it is asymmetric and stays inside
   [0, 1], so it is shown as `mean [low, high]` rather than a `±` that would cross 0 or 1.
 - Decision time: the mean and 95th percentile of the per-step `act` times pooled over the episodes.
-With the paper's numbers (`hybrid.paper_tables`), a paper row follows each agent count; a `*` marks a
+With the paper's numbers (`hybrid.eval.paper_tables`), a paper row follows each agent count; a `*` marks a
 paper value outside our interval.
 """
 
@@ -23,7 +23,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from hybrid.paper_tables import PAPER_DECISION_SECONDS_16, PaperCell, PaperTable
+from hybrid.eval.paper_tables import PAPER_DECISION_SECONDS_16, PaperCell, PaperTable
 
 CONFIDENCE = 0.95
 METRICS = ("ISR", "CSR", "EL")

@@ -1,4 +1,4 @@
-"""The slow, obviously correct search: plain Python over node objects, the oracle of `hybrid.kernels`.
+"""The slow, obviously correct search: plain Python over node objects, the oracle of `hybrid.mcts.kernels`.
 
 It implements the same algorithm as the compiled loop for the all-compiled parts (rollout-return
 leaf value, uniform prior), with every option of the tree (both kinds, normalisation, progressive
@@ -18,8 +18,8 @@ import numpy as np
 from envs.random import py_random_below, py_random_u64
 from envs.reference import reference_step
 from envs.state import EnvState, World
-from hybrid.config import SearchConfig
-from hybrid.ordering import agent_order
+from hybrid.mcts.config import SearchConfig
+from hybrid.mcts.ordering import agent_order
 from policies.distances import goal_distances
 from policies.pibt import reference_pibt_step
 from policies.subgoals import reference_subgoal_of, reference_update_subgoals
@@ -261,7 +261,7 @@ class ReferenceSearch:
 
     # --- the decision -------------------------------------------------------------------------------
     def decide(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(action (n,), decided (n,), visit counts (n, 5)) as `hybrid.kernels.*_decide` define them."""
+        """(action (n,), decided (n,), visit counts (n, 5)) as `hybrid.mcts.kernels.*_decide` define them."""
         action = np.zeros(self.n, dtype=np.int64)
         decided = np.zeros(self.n, dtype=bool)
         counts = np.zeros((self.n, 5), dtype=np.int64)

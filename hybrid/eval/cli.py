@@ -13,7 +13,10 @@ import shlex
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
+
+if TYPE_CHECKING:
+    from envs.settings import EnvSettings
 
 PROG = "mapf-hybrid"
 EXIT_USAGE = 2
@@ -64,14 +67,15 @@ def _integer(text: str) -> int:
 
 def _add_env_flags(parser: argparse.ArgumentParser) -> None:
     from envs.rules import COLLISION_RULES, ON_TARGET_MODES
+    from envs.settings import PAPER_SETTINGS
 
-    parser.add_argument("--collision", default="random_priority", choices=list(COLLISION_RULES),
+    parser.add_argument("--collision", default=PAPER_SETTINGS.collision, choices=list(COLLISION_RULES),
                         help="conflict rule: random_priority (the paper's: a random contender wins), priority "
                              "(agent index order, POGEMA's default), soft (classic MAPF). Default: %(default)s")
-    parser.add_argument("--on-target", default="finish", choices=list(ON_TARGET_MODES),
+    parser.add_argument("--on-target", default=PAPER_SETTINGS.on_target, choices=list(ON_TARGET_MODES),
                         help="finish: an agent leaves the grid at its goal (the paper's); nothing: it stays. "
                              "Default: %(default)s")
-    parser.add_argument("--max-steps", type=_positive, default=64, metavar="K",
+    parser.add_argument("--max-steps", type=_positive, default=PAPER_SETTINGS.max_episode_steps, metavar="K",
                         help="episode length limit K_max in joint steps (default: %(default)s, the paper's)")
     parser.add_argument("--seed", type=_non_negative, default=0,
                         help="base seed; episode (map m, k agents) uses seed*1000000 + m*1000 + k for the env and "
@@ -107,11 +111,19 @@ def _configure_eval(parser: argparse.ArgumentParser) -> None:
                         help="no progress bar (it is off anyway when stderr is not a terminal)")
 
 
+def _settings(args: argparse.Namespace) -> EnvSettings:
+    """The env settings of the --collision, --on-target and --max-steps flags."""
+    from envs.settings import EnvSettings
+
+    return EnvSettings(collision=args.collision, on_target=args.on_target, max_episode_steps=args.max_steps)
+
+
 def _run_eval(args: argparse.Namespace) -> int:
-    from hybrid import report as rep
-    from hybrid.agents import make_agent
-    from hybrid.evaluate import EnvSettings, EvalPlan, EvaluationInterrupted, load_named_suite, run_evaluation
-    from hybrid.paper_tables import PAPER_ENV, paper_table
+    from hybrid.eval import report as rep
+    from hybrid.eval.agents import make_agent
+    from envs.settings import PAPER_SETTINGS, EnvSettings
+    from hybrid.eval.evaluate import EvalPlan, EvaluationInterrupted, load_named_suite, run_evaluation
+    from hybrid.eval.paper_tables import paper_table
 
     if args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
@@ -119,13 +131,13 @@ def _run_eval(args: argparse.Namespace) -> int:
     algos = tuple(dict.fromkeys(a.strip() for a in args.algos))
     plan = EvalPlan(suite=args.suite, maps=args.maps if args.maps is not None else len(scenarios),
                     agents=tuple(dict.fromkeys(args.agents)), algos=algos, seed=args.seed,
-                    env=EnvSettings(collision=args.collision, on_target=args.on_target, max_steps=args.max_steps))
+                    env=_settings(args))
     plan.check(scenarios)
     for label in algos:  # bad overrides fail here, in one line, before any episode runs
         make_agent(label, seed=0)
     compare = args.compare_paper
     if compare is None:
-        compare = paper_table(args.suite) is not None and plan.env.as_dict() == dict(PAPER_ENV)
+        compare = paper_table(args.suite) is not None and plan.env == PAPER_SETTINGS
     paper = paper_table(args.suite) if compare else None
     if compare and paper is None:
         print(f"{PROG} eval: note: the paper has no table for suite {args.suite!r}", file=sys.stderr)
@@ -157,7 +169,7 @@ def _configure_compare(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_compare(args: argparse.Namespace) -> int:
-    from hybrid.paired import format_paired, paired_cells, read_folders
+    from hybrid.eval.paired import format_paired, paired_cells, read_folders
 
     algo_a, algo_b = args.a.strip(), args.b.strip()
     print(format_paired(paired_cells(read_folders(args.folders), algo_a, algo_b), algo_a, algo_b))
@@ -185,8 +197,8 @@ def _run_render(args: argparse.Namespace) -> int:
     import numpy as np
     from PIL import Image
 
-    from hybrid.agents import make_agent
-    from hybrid.evaluate import EnvSettings, EvaluationError, episode_seed, load_named_suite, run_episode
+    from hybrid.eval.agents import make_agent
+    from hybrid.eval.evaluate import EvaluationError, episode_seed, load_named_suite, run_episode
 
     suffix = args.out.suffix.lower()
     if suffix not in (".gif", ".png"):
@@ -199,7 +211,7 @@ def _run_render(args: argparse.Namespace) -> int:
     if k > scenario.num_agents:
         raise EvaluationError(f"--agents {k} is out of range: map {args.map} has {scenario.num_agents} agents")
     scenario = scenario.first(k)
-    env = EnvSettings(collision=args.collision, on_target=args.on_target, max_steps=args.max_steps)
+    env = _settings(args)
     seed = episode_seed(args.seed, args.map, k)
     agent = make_agent(args.algo, seed=seed)
     frames: list[np.ndarray] = []
@@ -232,8 +244,8 @@ def _configure_nothing(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_suites(args: argparse.Namespace) -> int:
-    from hybrid.evaluate import load_named_suite, suite_names
-    from hybrid.paper_tables import paper_table
+    from hybrid.eval.evaluate import load_named_suite, suite_names
+    from hybrid.eval.paper_tables import paper_table
 
     for name in suite_names():
         scenarios = load_named_suite(name)
@@ -246,7 +258,7 @@ def _run_suites(args: argparse.Namespace) -> int:
 
 
 def _run_algos(args: argparse.Namespace) -> int:
-    from hybrid.agents import ALGORITHMS
+    from hybrid.eval.agents import ALGORITHMS
 
     for name, factory in ALGORITHMS.items():
         doc = (factory.__doc__ or "").strip().splitlines()
@@ -287,7 +299,7 @@ COMMANDS: dict[str, Command] = {
 
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with one sub-parser per entry of `COMMANDS`."""
-    from hybrid.evaluate import package_version
+    from hybrid.eval.evaluate import package_version
 
     parser = _Parser(prog=PROG, description=("Monte-Carlo Tree Search for multi-agent pathfinding: evaluate "
                                              "planners on the paper's suites, render episodes."),
@@ -303,8 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (0 ok, 1 failed episode, 2 usage error, 130 Ctrl-C)."""
     from envs.errors import EnvsError
-    from hybrid.agents import AlgorithmError
-    from hybrid.evaluate import EpisodeFailed, EvaluationError
+    from hybrid.eval.agents import AlgorithmError
+    from hybrid.eval.evaluate import EpisodeFailed, EvaluationError
 
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()

@@ -4,7 +4,7 @@ Two `mapf-hybrid eval` runs of different algorithms on the same suite, maps, age
 the same scenarios with the same start draws, so most of the spread between maps cancels in the
 per-episode difference B - A. Per (suite, agent count): the episodes both algorithms played (matched
 on suite, map, agents, episode seed and env settings), each metric's mean for A and B, and the mean
-difference with Student's t 95% interval over the pairs (`hybrid.report.t_interval`). An interval
+difference with Student's t 95% interval over the pairs (`hybrid.eval.report.t_interval`). An interval
 wholly above 0 says B is better on that metric; one that holds 0 says the runs cannot tell them apart.
 """
 
@@ -16,8 +16,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from hybrid.evaluate import EvaluationError, read_episodes
-from hybrid.report import METRICS, Interval, t_interval
+from hybrid.eval.evaluate import EvaluationError, read_episodes
+from hybrid.eval.report import METRICS, Interval, t_interval
 
 PAIR_KEY = ("suite", "map", "agents", "seed", "collision", "on_target", "max_steps")
 

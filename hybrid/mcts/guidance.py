@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from hybrid.config import ROLLOUT, NetworkSlot, SearchConfig
+from hybrid.mcts.config import ROLLOUT, NetworkSlot, SearchConfig
 from hybrid.errors import ConfigError
-from hybrid.parts import LeafBatch
+from hybrid.mcts.parts import LeafBatch
 
 
 def _learn_modules() -> tuple[Any, Any]:
@@ -131,7 +131,7 @@ class NetworkRollout:
         self._world: tuple[Any, Any, Any] | None = None  # (world, dist, SimWorld) of the last call
 
     def _sim_world(self, batch: LeafBatch):
-        from hybrid.sim import make_sim_world
+        from hybrid.mcts.sim import make_sim_world
 
         if self._world is None or self._world[0] is not batch.world or self._world[1] is not batch.dist:
             self._world = (batch.world, batch.dist, make_sim_world(batch.world.free, batch.world.goals, batch.dist))
@@ -140,8 +140,8 @@ class NetworkRollout:
     def __call__(self, batch: LeafBatch) -> np.ndarray:
         from envs.core import make_workspace
         from envs.random import random_u64
-        from hybrid.rollouts import distance_tail
-        from hybrid.sim import sim_state, simulate_step
+        from hybrid.mcts.rollouts import distance_tail
+        from hybrid.mcts.sim import sim_state, simulate_step
 
         world, size = batch.world, batch.size
         n, (rows, cols) = world.num_agents, world.free.shape
