@@ -37,9 +37,8 @@ from envs.env import MAPFEnv
 from envs.generators import pogema_scenario
 from envs.rules import NUM_ACTIONS
 from envs.scenario import Scenario
+from envs.suites import TRAINING_SEED_START, check_training_seeds
 
-SUITE_SEED_END = 2000  # the evaluation suites use POGEMA seeds 0..1999 and labmaze 0..99: never train there
-DEFAULT_SEED_START = 1_000_000  # as train.imitate.SEED_START
 
 
 def _range(value: tuple[float, float] | float, name: str) -> tuple[float, float]:
@@ -56,21 +55,20 @@ class SingleAgentMAPFEnv(gymnasium.Env):
 
     def __init__(self, scenarios: Sequence[Scenario] | None = None, *, others: Any = None,
                  size: tuple[int, int] = (8, 20), density: tuple[float, float] = (0.1, 0.35),
-                 num_agents: tuple[int, int] = (2, 16), seed_start: int = DEFAULT_SEED_START,
+                 num_agents: tuple[int, int] = (2, 16), seed_start: int = TRAINING_SEED_START,
                  seed_count: int = 1_000_000, obs_radius: int = 5, collision: str = "random_priority",
                  max_episode_steps: int = 64, shaping: float = 0.0, render_mode: str | None = None):
         """`scenarios`: a fixed list to draw from (uniformly); without it, scenario seeds are drawn from
-        seed_start .. seed_start + seed_count - 1 (seed_start must be >= 2000, clear of the suites) and
+        seed_start .. seed_start + seed_count - 1 (clear of the suites' seeds: envs.suites.check_training_seeds) and
         the size, density and agent count (capped at size*size/8) uniformly from the given ranges."""
         if scenarios is not None:
             scenarios = list(scenarios)
             if not scenarios or not all(isinstance(s, Scenario) for s in scenarios):
                 raise TypeError("scenarios must be a non-empty sequence of envs.Scenario")
-        elif int(seed_start) < SUITE_SEED_END:
-            raise ValueError(f"seed_start {seed_start} overlaps the evaluation suites' seeds 0..{SUITE_SEED_END - 1}; "
-                             f"use seed_start >= {SUITE_SEED_END}")
         if int(seed_count) < 1:
             raise ValueError(f"seed_count must be >= 1, got {seed_count}")
+        if scenarios is None:
+            check_training_seeds(range(int(seed_start), int(seed_start) + int(seed_count)))
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.scenarios = scenarios

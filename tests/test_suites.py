@@ -178,3 +178,15 @@ def test_docs_report_the_files_statistics_and_seeds() -> None:
         assert cells[:3] == [f"{stats[k]:.2f}" for k in ("4", "8", "16")], name
     assert "python -m envs.suites regenerate" in text and "2026-12-12" in text
     assert "0..1999" in text and "0..99" in text
+
+
+@pytest.mark.parametrize("seeds", [range(1990, 2010), [5000, 1], range(50, 60), (99,)])
+def test_training_seeds_must_clear_every_suite(seeds):
+    with pytest.raises(suites.SeedOverlapError, match="overlaps the .* suite's seeds"):
+        suites.check_training_seeds(seeds)
+
+
+@pytest.mark.parametrize("seeds", [range(2000, 10**9), [2000, 10**6], range(suites.TRAINING_SEED_START, 2 * 10**6), ()])
+def test_training_seeds_clear_of_the_suites_pass(seeds):
+    suites.check_training_seeds(seeds)
+    assert suites.FIRST_TRAINING_SEED == 2000

@@ -7,10 +7,9 @@ import argparse
 import sys
 from typing import Callable
 
-import numpy as np
+from envs.suites import TRAINING_SEED_START, SeedOverlapError, check_training_seeds
 
-SEED_START = 1_000_000  # first scenario seed of train.imitate; well clear of every suite's
-SUITE_SEEDS = {"cooperative-16x16 (POGEMA)": range(0, 2000), "labmaze-15x15": range(0, 100)}
+SEED_START = TRAINING_SEED_START
 EXIT_INTERRUPTED = 130
 
 
@@ -38,12 +37,10 @@ def positive(kind):
 
 def check_seeds_clear_of_suites(seeds) -> None:
     """Raise UsageError if any scenario seed lies in a seed range the evaluation suites looked at."""
-    seeds = np.asarray(list(seeds), dtype=np.int64)
-    for name, used in SUITE_SEEDS.items():
-        clash = seeds[(seeds >= used.start) & (seeds < used.stop)]
-        if clash.size:
-            raise UsageError(f"scenario seed {int(clash[0])} overlaps the {name} suite's seeds "
-                             f"{used.start}..{used.stop - 1}; use --seed-start >= 2000")
+    try:
+        check_training_seeds(seeds)
+    except SeedOverlapError as exc:
+        raise UsageError(f"{exc} (--seed-start)") from None
 
 
 def add_scenario_flags(group) -> None:

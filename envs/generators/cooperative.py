@@ -30,7 +30,7 @@ UNREACHED = -1  # distance of a cell that BFS did not reach
 COOPERATIVE_SIZE = 16
 COOPERATIVE_DENSITY = 0.3
 COOPERATIVE_AGENTS = 16
-COOPERATIVE_SEEDS = range(0, 2000)  # POGEMA seeds looked at; training should avoid all of them
+COOPERATIVE_SEEDS = range(0, 2000)  # POGEMA seeds looked at (kept clear of training: envs.suites.SUITE_SEEDS)
 COOPERATIVE_KEEP = 100
 COOPERATIVE_MIN_COMPONENT = 5  # free components smaller than this, holding no agent, are filled
 

@@ -18,7 +18,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Callable, Iterator, Mapping, Sequence, overload
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence, overload
 
 import numpy as np
 
@@ -36,12 +36,35 @@ GENERATED_ON = "2026-12-12"
 FORMAT_VERSION = 1
 SUITE_SIZE = 100
 SUITE_AGENTS = 16
-LABMAZE_SEEDS = range(0, 100)  # maze seeds, also the placement seeds; training should avoid them
+LABMAZE_SEEDS = range(0, 100)  # maze seeds, also the placement seeds
 STATS_AGENTS = (4, 8, 16)  # the paper's agent counts: suite statistics are over the first k agents
+# The generator seeds each suite's maps were chosen from: training must never draw a scenario from them.
+SUITE_SEEDS: Mapping[str, range] = MappingProxyType({COOPERATIVE: coop.COOPERATIVE_SEEDS, LABMAZE: LABMAZE_SEEDS})
+FIRST_TRAINING_SEED = max(r.stop for r in SUITE_SEEDS.values())  # the smallest seed clear of every suite
+TRAINING_SEED_START = 1_000_000  # the training scripts' default first scenario seed, well clear of the suites
 
 
 class SuiteError(EnvsError, ValueError):
     """An unknown suite name, or a suite file that is malformed or does not match its suite."""
+
+
+class SeedOverlapError(EnvsError, ValueError):
+    """A training scenario seed is one an evaluation suite was made from."""
+
+
+def check_training_seeds(seeds: Iterable[int]) -> None:
+    """Raise `SeedOverlapError` if any scenario seed lies in a range an evaluation suite was made from."""
+    whole = isinstance(seeds, range) and seeds.step == 1  # a long seed range is checked as an interval
+    wanted = None if whole else np.fromiter((int(s) for s in seeds), dtype=np.int64)
+    for name, used in SUITE_SEEDS.items():
+        if whole:
+            first = max(seeds.start, used.start)
+            clash = [first] if first < min(seeds.stop, used.stop) else []
+        else:
+            clash = wanted[(wanted >= used.start) & (wanted < used.stop)].tolist()
+        if clash:
+            raise SeedOverlapError(f"scenario seed {int(clash[0])} overlaps the {name} suite's seeds "
+                                   f"{used.start}..{used.stop - 1}; training seeds must be >= {FIRST_TRAINING_SEED}")
 
 
 @dataclass(frozen=True)
