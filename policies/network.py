@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from envs.rules import NUM_ACTIONS
+from envs.settings import PAPER_SETTINGS
 from policies.features import FEATURES_VERSION, NUM_EXTRA, OBS_CHANNELS
 
 ILLEGAL_LOGIT = -1e9  # what a masked (illegal) action's logit is set to; softmax gives it probability 0
@@ -40,7 +41,7 @@ class CheckpointError(ValueError):
 class NetConfig:
     """Everything that fixes the network's shapes and the features it expects."""
 
-    obs_radius: int = 5  # the env's obs_radius; the view is (2r+1) x (2r+1)
+    obs_radius: int = PAPER_SETTINGS.obs_radius  # the env's obs_radius; the view is (2r+1) x (2r+1)
     obs_channels: int = OBS_CHANNELS
     conv_channels: tuple[int, int] = (16, 32)
     extra_features: int = NUM_EXTRA

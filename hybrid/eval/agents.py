@@ -2,8 +2,8 @@
 
 An *agent* is anything with `act(env) -> (n,) int64` and `reset()`: the tree-free policies of
 `policies` ("random", "astar", "pibt", and "learned", the network alone) and every MCTS preset of `hybrid` (built with
-`hybrid.make_planner(name, seed=seed, **overrides)`). Both packages are imported only when an agent
-is built, so the command line starts fast and this module works before the planners exist.
+`hybrid.make_planner(name, seed=seed, **overrides)`). The compiled planners are imported only when the
+registry is first read, so `mapf-hybrid --help` starts fast.
 
 A spec string `name:key=value,key=value` builds `name` with overrides, so an ablation is one
 command: `subgoal_mamcts_plus:iterations=200,reuse_tree=false`. Values are read as bool
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import importlib
-import sys
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Callable, Iterator, Mapping, Protocol, runtime_checkable
@@ -26,8 +25,6 @@ import numpy as np
 
 from hybrid.errors import HybridError
 
-# The MCTS presets the planners' module promises (DESIGN.md); `hybrid.PRESETS`, once it exists, wins.
-DEFAULT_PRESETS: tuple[str, ...] = ("joint_mcts", "mamcts", "subgoal_mamcts", "subgoal_mamcts_plus")
 # Tree-free policies: registry name -> class name in the `policies` package.
 POLICY_CLASSES: Mapping[str, str] = MappingProxyType(
     {"random": "RandomPolicy", "astar": "AStarPolicy", "pibt": "PIBTPolicy", "learned": "LearnedPolicy"})
@@ -95,14 +92,14 @@ def _learned_factory() -> AgentFactory:
 
 
 def _planner_factory(name: str) -> AgentFactory:
+    from hybrid.mcts.config import NETWORK_PRESETS
+
     def build(seed: int, **overrides: Any) -> Agent:
-        package = importlib.import_module("hybrid")
-        make_planner = getattr(package, "make_planner", None)
-        if make_planner is None:
-            raise AlgorithmError(f"algorithm {name!r} needs hybrid.make_planner, which this install does not have")
+        from hybrid.mcts.planner import make_planner
+
         return make_planner(name, seed=seed, **overrides)
 
-    network = name in getattr(sys.modules.get("hybrid"), "NETWORK_PRESETS", ())
+    network = name in NETWORK_PRESETS
     build.__doc__ = (f"hybrid.make_planner({name!r}, seed=seed, **overrides)" +
                      (f"; network: the shipped checkpoint unless {name}:checkpoint=PATH (docs/guidance.md)"
                       if network else ""))
@@ -110,10 +107,10 @@ def _planner_factory(name: str) -> AgentFactory:
 
 
 def preset_names() -> tuple[str, ...]:
-    """The MCTS presets: the keys of `hybrid.PRESETS` when the planners define it, else `DEFAULT_PRESETS`."""
-    package = sys.modules.get("hybrid") or importlib.import_module("hybrid")
-    presets = getattr(package, "PRESETS", None)
-    return tuple(presets) if presets is not None else DEFAULT_PRESETS
+    """The MCTS presets, in `hybrid.PRESETS` order."""
+    from hybrid.mcts.config import PRESETS
+
+    return tuple(PRESETS)
 
 
 class _Algorithms(Mapping[str, AgentFactory]):

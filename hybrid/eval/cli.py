@@ -1,7 +1,7 @@
 """The `mapf-hybrid` command line (also `python -m hybrid`): eval, compare, render, suites, algos.
 
 Each sub-command is a `Command` in `COMMANDS` (a help line, a function adding its flags, a function
-running it), so `train` and `bench` are one entry each when they come. Usage errors (a bad flag, an
+running it), so a new sub-command is one entry. Usage errors (a bad flag, an
 unknown suite or algorithm, an out-of-range count) print one line and exit 2; a Ctrl-C during
 `eval` exits 130 after saying how to resume.
 """

@@ -1,7 +1,7 @@
 """The injected parts that may live outside compiled code: a leaf value and a prior over actions.
 
 The compiled defaults (rollout-return value with a compiled default policy, uniform prior = UCT)
-need nothing from here. A Python evaluator (a torch network, later) is any callable taking a
+need nothing from here. A Python evaluator (e.g. `hybrid.NetworkEvaluator`, a torch network) is any callable taking a
 `LeafBatch` of B joint states (all agents of a state in one call) and returning
 
 - a `ValueFn`: (B,) finite floats, the value of each state (what the discounted return from it
