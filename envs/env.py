@@ -137,11 +137,11 @@ class MAPFEnv(gymnasium.Env):
         return acts
 
     def _observe(self) -> np.ndarray:
-        state = self._state
+        state = self._require_state()
         local_observations(self.world.free, self.world.goals, state.positions, state.active,
                            self.obs_radius, self._obs)
         return self._obs.copy()
 
     def _info(self) -> dict[str, Any]:
-        state = self._state
+        state = self._require_state()
         return {"positions": state.positions.copy(), "active": state.active.copy(), "step": state.step}

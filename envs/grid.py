@@ -100,7 +100,8 @@ class Grid:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.free.shape  # type: ignore[return-value]
+        rows, cols = self.free.shape
+        return rows, cols
 
     @property
     def rows(self) -> int:

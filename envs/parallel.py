@@ -28,7 +28,8 @@ class MAPFParallelEnv(ParallelEnv):
         self.possible_agents = [f"agent_{i}" for i in range(scenario.num_agents)]
         self._index = {name: i for i, name in enumerate(self.possible_agents)}
         self.agents: list[str] = []
-        self._obs_space = spaces.Box(0.0, 1.0, shape=self._env.observation_space.shape[1:], dtype=np.float32)
+        self._obs_space = spaces.Box(0.0, 1.0, shape=(3, 2 * self._env.obs_radius + 1, 2 * self._env.obs_radius + 1),
+                                     dtype=np.float32)
         self._act_space = spaces.Discrete(NUM_ACTIONS)
 
     @property

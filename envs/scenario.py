@@ -103,7 +103,7 @@ class Scenario:
                 break
         if num_agents is not None and len(starts) < num_agents:
             raise ScenarioError(f"{scen_path}: asked for {num_agents} agents, the file has {len(starts)}")
-        return cls(grid, starts, goals, name=scen_path.stem)
+        return cls(grid, np.asarray(starts, dtype=np.int64), np.asarray(goals, dtype=np.int64), name=scen_path.stem)
 
     def to_dict(self) -> dict:
         """JSON-ready form: the map text and the cells as lists."""

@@ -42,6 +42,7 @@ MAX_SEED = sys.maxsize - 1  # POGEMA's bound on seed
 def _check_int(value: object, what: str, minimum: int, maximum: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ScenarioError(f"{what} must be an integer, got {value!r}")
+    value = int(value)
     if value < minimum:
         raise ScenarioError(f"{what} must be >= {minimum}, got {value}")
     if maximum is not None and value > maximum:
@@ -134,11 +135,11 @@ def pogema_scenario(*, size: int | None = None, density: float | None = None, nu
             raise ScenarioError(f"grid must be an envs.Grid, got {type(grid).__name__}")
         starts, goals = pogema_placement(grid.free, num_agents, seed)
         label = name if name is not None else f"{grid.name or 'map'} (pogema placement, seed {seed})"
-        return Scenario(grid, starts, goals, name=label)
+        return Scenario(grid, np.asarray(starts, dtype=np.int64), np.asarray(goals, dtype=np.int64), name=label)
     size = DEFAULT_SIZE if size is None else size
     density = DEFAULT_DENSITY if density is None else density
     obstacles = pogema_obstacles(size, density, seed)
     map_grid = Grid.from_obstacles(obstacles, name=f"pogema-{size}x{size}-d{density:g}-s{seed}")
     starts, goals = pogema_placement(map_grid.free, num_agents, seed)
     label = name if name is not None else f"pogema(size={size}, density={density:g}, num_agents={num_agents}, seed={seed})"
-    return Scenario(map_grid, starts, goals, name=label)
+    return Scenario(map_grid, np.asarray(starts, dtype=np.int64), np.asarray(goals, dtype=np.int64), name=label)

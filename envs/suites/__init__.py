@@ -54,17 +54,21 @@ class SeedOverlapError(EnvsError, ValueError):
 
 def check_training_seeds(seeds: Iterable[int]) -> None:
     """Raise `SeedOverlapError` if any scenario seed lies in a range an evaluation suite was made from."""
-    whole = isinstance(seeds, range) and seeds.step == 1  # a long seed range is checked as an interval
-    wanted = None if whole else np.fromiter((int(s) for s in seeds), dtype=np.int64)
     for name, used in SUITE_SEEDS.items():
-        if whole:
-            first = max(seeds.start, used.start)
-            clash = [first] if first < min(seeds.stop, used.stop) else []
-        else:
-            clash = wanted[(wanted >= used.start) & (wanted < used.stop)].tolist()
-        if clash:
-            raise SeedOverlapError(f"scenario seed {int(clash[0])} overlaps the {name} suite's seeds "
+        clash = _first_seed_in(seeds, used)
+        if clash is not None:
+            raise SeedOverlapError(f"scenario seed {clash} overlaps the {name} suite's seeds "
                                    f"{used.start}..{used.stop - 1}; training seeds must be >= {FIRST_TRAINING_SEED}")
+
+
+def _first_seed_in(seeds: Iterable[int], used: range) -> int | None:
+    """The first of `seeds` inside `used` (a long contiguous range is checked as an interval), or None."""
+    if isinstance(seeds, range) and seeds.step == 1:
+        first = max(seeds.start, used.start)
+        return first if first < min(seeds.stop, used.stop) else None
+    wanted = np.fromiter((int(s) for s in seeds), dtype=np.int64)
+    clash = wanted[(wanted >= used.start) & (wanted < used.stop)]
+    return int(clash[0]) if clash.size else None
 
 
 @dataclass(frozen=True)

@@ -349,9 +349,10 @@ def plot(report: Report, path: str | Path) -> Path:
     colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, algo in enumerate(report.algos):
         colour = colours[i % len(colours)]
-        ks = [k for k in report.agents if report.cell(algo, k)]
+        cells = [c for c in (report.cell(algo, k) for k in report.agents) if c is not None]
+        ks = [c.agents for c in cells]
         for ax, metric in zip(axes, METRICS):
-            ivs = [report.cell(algo, k).metric(metric) for k in ks]
+            ivs = [c.metric(metric) for c in cells]
             mean = np.array([iv.mean for iv in ivs])
             err = np.nan_to_num(np.array([[iv.mean - iv.low for iv in ivs], [iv.high - iv.mean for iv in ivs]]))
             ax.errorbar(ks, mean, yerr=err, marker="o", capsize=3, color=colour, label=algo)
