@@ -17,10 +17,6 @@ from envs.state import EnvState, World
 
 __all__ += ["MAPFEnv", "MAPFParallelEnv", "MOVES", "NUM_ACTIONS", "EnvState", "World"]
 
-from envs.single_agent import SingleAgentMAPFEnv  # also registers gymnasium id "MAPFSingleAgent-v0"
-__all__ += ["SingleAgentMAPFEnv"]
-
-
 
 def _register() -> None:
     import gymnasium

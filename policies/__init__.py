@@ -1,12 +1,12 @@
-"""Per-step action choosers with no search tree: random, the paper's A* baseline, PIBT, BFS distance tables.
+"""Per-step action choosers with no search tree: random, the paper's A* baseline, PIBT; re-exports envs.grid_tables' BFS distance tables.
 
 Every policy follows `Policy`: `act(env)` gives the (n,) int64 joint action for the env's current
 state (reading only `env.world` and `env.get_state()`), `reset()` clears per-episode memory.
 """
 
+from envs.grid_tables import UNREACHABLE, distance_tables, goal_distances  # grid facts, defined in envs
 from policies.astar import AStarPolicy
 from policies.base import Policy, PolicyError
-from policies.distances import UNREACHABLE, distance_tables, goal_distances
 from policies.pibt import PIBTPolicy
 from policies.random_policy import RandomPolicy
 

@@ -29,10 +29,10 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit
 
+from envs.grid_tables import UNREACHABLE, goal_distances
 from envs.random import new_rng, py_random_below, random_below
 from envs.rules import MOVES, NUM_ACTIONS
 from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed, read_env
-from policies.distances import UNREACHABLE, goal_distances
 
 NO_PATH = -1  # path length returned when A* finds no path
 NO_PARENT = -1  # parent of the start cell

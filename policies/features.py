@@ -32,10 +32,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.grid_tables import UNREACHABLE, goal_distances, legal_actions
 from envs.observation import local_observations
 from envs.rules import MOVES, NUM_ACTIONS
 from envs.state import EnvState, World
-from policies.distances import UNREACHABLE, goal_distances
 from policies.pibt import pibt_proposals
 
 FEATURES_VERSION = 2  # 2: the pibt_<action> columns
@@ -46,23 +46,11 @@ EXTRA_NAMES = ("goal_distance", "goal_drow", "goal_dcol", "closer_wait", "closer
 NUM_EXTRA = len(EXTRA_NAMES)
 
 
-def legal_actions(free: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """(n, 5) bool: each action's target cell is on the grid and free; wait is always legal."""
-    rows, cols = free.shape
-    targets = positions[:, None, :] + MOVES[None, :, :]  # (n, 5, 2)
-    inside = (targets[..., 0] >= 0) & (targets[..., 0] < rows) & (targets[..., 1] >= 0) & (targets[..., 1] < cols)
-    r = np.clip(targets[..., 0], 0, rows - 1)
-    c = np.clip(targets[..., 1], 0, cols - 1)
-    legal = inside & free[r, c]
-    legal[:, 0] = True
-    return legal
-
-
 def agent_features(world: World, state: EnvState, radius: int,
                    dist: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(obs (n, 3, 2r+1, 2r+1) float32, extra (n, NUM_EXTRA) float32, legal (n, 5) bool) for every agent.
 
-    `dist` is the (n, rows, cols) BFS table of `policies.distances.goal_distances`; computed (and cached
+    `dist` is the (n, rows, cols) BFS table of `envs.grid_tables.goal_distances`; computed (and cached
     there) when not given.
     """
     positions = np.asarray(state.positions, dtype=np.int64)[None]

@@ -8,9 +8,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from envs.grid_tables import goal_distances
 from envs.state import EnvState, World
 from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed, read_env
-from policies.distances import goal_distances
 from policies.features import agent_features
 from policies.network import PolicyValueNet, load_checkpoint, torch_threads
 

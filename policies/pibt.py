@@ -9,7 +9,7 @@ not picked yet does so when asked by a higher-priority one.
   long, so the order is a fixed random one; with `"nothing"` an agent on its goal drops to the
   bottom and is pushed aside by everyone still travelling.
 - Candidates: its own cell and the free neighbours, sorted by BFS distance to its goal ignoring
-  agents (`policies.distances.goal_distances`); equal distances are ordered by one fresh 64-bit draw
+  agents (`envs.grid_tables.goal_distances`); equal distances are ordered by one fresh 64-bit draw
   per candidate from the policy's seeded generator (a random tie-break, redrawn every step).
 - Vertex assignment: the agent takes the first candidate nobody has claimed for the next step and
   whose current occupant does not plan to move into the agent's own cell (no swaps). If that occupant
@@ -36,10 +36,10 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit
 
+from envs.grid_tables import goal_distances, move_table
 from envs.random import new_rng, py_random_u64, random_u64, random_unit
 from envs.rules import MOVES, NUM_ACTIONS
 from policies.base import Continuity, EpisodeTracker, check_seed, read_env
-from policies.distances import goal_distances
 
 NOBODY = -1  # no agent in a cell / no next cell picked yet
 
@@ -69,35 +69,11 @@ def make_pibt_scratch(rows: int, cols: int, num_agents: int) -> PIBTScratch:
 
 
 @njit(cache=True)
-def fill_move_table(free, moves, num_moves):
-    """moves[r, c, :num_moves[r, c]]: the actions from (r, c) that stay on free cells, wait first, in action order."""
-    rows, cols = free.shape
-    for r in range(rows):
-        for c in range(cols):
-            moves[r, c, 0] = 0
-            k = 1
-            for a in range(1, NUM_ACTIONS):
-                nr, nc = r + MOVES[a, 0], c + MOVES[a, 1]
-                if 0 <= nr < rows and 0 <= nc < cols and free[nr, nc]:
-                    moves[r, c, k] = a
-                    k += 1
-            num_moves[r, c] = k
-
-
-def move_table(free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`pibt_step`'s move table of a grid: moves (rows, cols, 5) int64 and num_moves (rows, cols) int64."""
-    rows, cols = free.shape
-    moves, num_moves = np.zeros((rows, cols, NUM_ACTIONS), np.int64), np.zeros((rows, cols), np.int64)
-    fill_move_table(np.ascontiguousarray(free, dtype=np.bool_), moves, num_moves)
-    return moves, num_moves
-
-
-@njit(cache=True)
 def pibt_step(free, dist, moves, num_moves, positions, active, order, fixed, rng, scratch, actions):
     """One PIBT step for the active agents in priority `order` ((m,) agent indices, highest first): writes
     the joint action to `actions` (n,) int64, 0 for inactive agents.
 
-    `dist` is (n, rows, cols) BFS distances to each goal, `moves` / `num_moves` the grid's `move_table`,
+    `dist` is (n, rows, cols) BFS distances to each goal, `moves` / `num_moves` the grid's `envs.grid_tables.move_table`,
     `scratch` a `PIBTScratch`. Agents with `fixed[i]` (active, not in `order`) keep the action already in
     `actions[i]`: the cell it aims at (their own if that is off the grid or an obstacle) is claimed for
     them before anyone picks, so PIBT plans the others around them. With no agent fixed this is the
@@ -306,7 +282,7 @@ class PIBTPolicy:
         self._tracker = EpisodeTracker()
         self._scratch: PIBTScratch | None = None
         self._dist: np.ndarray | None = None  # (n, rows, cols) BFS distances of the current scenario
-        self._moves: np.ndarray | None = None  # (rows, cols, 5) and (rows, cols): the map's `move_table`
+        self._moves: np.ndarray | None = None  # (rows, cols, 5) and (rows, cols): the map's `envs.grid_tables.move_table`
         self._num_moves: np.ndarray | None = None
         self._unfixed: np.ndarray | None = None  # (n,) bool, all False: no agent's action is given
         self.reset()

@@ -6,7 +6,7 @@ by other agents as traversable). The subgoal is recalculated each time the agent
 2 steps away from it"):
 
 - The subgoal of an agent at cell p is found by walking `SUBGOAL_STEPS` (2) moves down the BFS
-  distance table of its goal (`policies.distances.goal_distances`, other agents ignored), or fewer if
+  distance table of its goal (`envs.grid_tables.goal_distances`, other agents ignored), or fewer if
   the goal is closer (an agent 1 step from its goal, or on it, has its goal as subgoal).
 - Tie-breaking is deterministic: at each of the two moves, the first neighbour in action order
   (up, down, left, right, i.e. `envs.rules.MOVES[1:]`) whose distance is one less.
@@ -30,8 +30,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from envs.grid_tables import UNREACHABLE, goal_distances
 from envs.rules import MOVES
-from policies.distances import UNREACHABLE, goal_distances
 
 SUBGOAL_STEPS = 2  # how far ahead on the shortest path the subgoal lies (the paper's choice)
 RECOMPUTE_DISTANCE = 2  # a subgoal this far (Manhattan = BFS here) from its agent is recomputed

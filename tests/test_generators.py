@@ -17,7 +17,6 @@ from hypothesis.extra.numpy import arrays
 import envs
 from envs.errors import GridError, ScenarioError
 from envs.generators import (
-    bfs_distances,
     bottleneck_pairs,
     fill_empty_small_components,
     fill_small_components,
@@ -29,6 +28,7 @@ from envs.generators import (
     shortest_path_lengths,
 )
 from envs.grid import Grid, connected_components
+from envs.grid_tables import UNREACHABLE
 from envs.scenario import Scenario
 
 CASES_PATH = Path(__file__).parent / "data" / "pogema_cases.json"
@@ -45,7 +45,7 @@ CASES = _distinct_cases()
 
 
 def _bfs(free: np.ndarray, source: tuple[int, int]) -> dict[tuple[int, int], int]:
-    """Plain BFS, the oracle of the vectorised one."""
+    """Plain BFS as a dict of reached cells, an oracle independent of envs.grid_tables."""
     dist = {source: 0}
     queue = deque([source])
     while queue:
@@ -143,7 +143,8 @@ def test_overfull_random_map_raises_like_pogema() -> None:
 def test_goal_reachable_on_every_suite_like_map() -> None:
     for seed in range(50):
         sc = pogema_scenario(size=16, density=0.3, num_agents=16, seed=seed)
-        assert (shortest_path_lengths(sc) > 0).all()
+        lengths = shortest_path_lengths(sc)
+        assert ((0 < lengths) & (lengths < UNREACHABLE)).all()
 
 
 @pytest.mark.parametrize("kwargs, message", [
@@ -173,21 +174,6 @@ def test_grid_and_size_together_are_refused() -> None:
 
 
 # --- shortest paths and the cooperative measure -------------------------------------------------
-
-@settings(max_examples=100, deadline=None)
-@given(free=small_maps, data=st.data())
-def test_bfs_distances_match_plain_bfs(free: np.ndarray, data: st.DataObject) -> None:
-    cells = list(zip(*np.nonzero(free)))
-    if not cells:
-        return
-    sources = data.draw(st.lists(st.sampled_from(cells), min_size=1, max_size=4))
-    dist = bfs_distances(free, np.array(sources))
-    for k, source in enumerate(sources):
-        expected = np.full(free.shape, -1)
-        for cell, d in _bfs(free, tuple(int(v) for v in source)).items():
-            expected[cell] = d
-        assert np.array_equal(dist[k], expected)
-
 
 @settings(max_examples=60, deadline=None)
 @given(free=small_maps, seed=st.integers(0, 1000))

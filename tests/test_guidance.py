@@ -14,13 +14,13 @@ torch = pytest.importorskip("torch")
 
 import envs  # noqa: E402
 import hybrid  # noqa: E402
+from envs.grid_tables import goal_distances  # noqa: E402
 from envs.rules import MOVES  # noqa: E402
 from envs.validate import validate_episode  # noqa: E402
 from hybrid.eval.agents import make_agent  # noqa: E402
 from hybrid.errors import ConfigError  # noqa: E402
 from hybrid.mcts.guidance import NetworkEvaluator, NetworkRollout  # noqa: E402
 from hybrid.mcts.parts import LeafBatch  # noqa: E402
-from policies.distances import goal_distances  # noqa: E402
 from policies import shipped  # noqa: E402
 from policies.network import CheckpointError, NetConfig, PolicyValueNet, load_checkpoint, save_checkpoint  # noqa: E402
 

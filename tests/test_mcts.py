@@ -11,7 +11,7 @@ import pytest
 
 import envs
 import hybrid
-import policies.distances
+from envs.grid_tables import goal_distances
 from envs.random import new_rng
 from envs.rules import MOVES
 from envs.validate import validate_episode
@@ -331,7 +331,7 @@ def test_distance_tail_completes_a_lone_shortest_path_walk():
     env = envs.MAPFEnv(_scenario(1, index=2))
     env.reset(seed=0)
     state = env.get_state()
-    dist = policies.distances.goal_distances(env.world.free, env.world.goals)
+    dist = goal_distances(env.world.free, env.world.goals)
     d = int(dist[0][tuple(state.positions[0])])
     assert 3 < d < env.world.max_episode_steps
     base = hybrid.SearchConfig(rollout_policy="astar_subgoal", epsilon=0.0)

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import envs
+from envs.grid_tables import goal_distances
 from envs.random import new_rng
 from envs.rules import MOVES
 from hybrid.mcts.ordering import agent_order, conflict_counts, reference_conflict_counts
@@ -18,7 +19,6 @@ from hybrid.mcts.reference import ReferenceSearch
 from hybrid.mcts.rollouts import (ASTAR_SUBGOAL, PIBT, RANDOM, astar_action, make_policy_scratch, policy_actions,
                              random_action)
 from hybrid.mcts.sim import make_sim_world
-from policies.distances import goal_distances
 
 
 @st.composite

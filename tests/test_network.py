@@ -14,10 +14,10 @@ torch = pytest.importorskip("torch")
 
 import envs  # noqa: E402
 import policies  # noqa: E402
+from envs.grid_tables import UNREACHABLE, reference_distance_tables  # noqa: E402
 from envs.rules import MOVES, on_target_code  # noqa: E402
 from envs.state import EnvState, World  # noqa: E402
 from envs.validate import validate_episode  # noqa: E402
-from policies.distances import UNREACHABLE, reference_distance_tables  # noqa: E402
 from policies.features import EXTRA_NAMES, FEATURES_VERSION, NUM_EXTRA, agent_features  # noqa: E402
 from policies.pibt import reference_pibt_step  # noqa: E402
 from policies.network import (CheckpointError, NetConfig, PolicyValueNet, load_checkpoint,  # noqa: E402

@@ -13,13 +13,13 @@ from hypothesis import strategies as st
 
 import envs
 import policies
+from envs.grid_tables import move_table, reference_distance_tables
 from envs.random import new_rng
 from envs.rules import MOVES, on_target_code
 from envs.validate import validate_episode
 from policies.astar import (NO_PATH, astar_actions, astar_search, make_astar_scratch, reference_astar,
                             reference_astar_actions, stuck_agents)
-from policies.distances import reference_distance_tables
-from policies.pibt import make_pibt_scratch, move_table, pibt_step, priority_order, reference_pibt_step
+from policies.pibt import make_pibt_scratch, pibt_step, priority_order, reference_pibt_step
 from policies.random_policy import random_actions, reference_random_actions
 from tests.conftest import random_scenario
 

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import envs
-from policies.distances import UNREACHABLE, goal_distances
+from envs.grid_tables import UNREACHABLE, goal_distances
 from policies.subgoals import (SubgoalTracker, init_subgoals, reference_subgoal_of, reference_update_subgoals,
                                subgoal_of, subgoal_table, update_subgoals)
 

@@ -16,6 +16,7 @@ from envs import suites
 from envs.generators import bottleneck_pairs, cooperative_scenario, shortest_path_lengths
 from envs.generators.cooperative import COOPERATIVE_SEEDS, cooperative_candidate
 from envs.grid import connected_components
+from envs.grid_tables import UNREACHABLE
 from envs.suites import COOPERATIVE, LABMAZE, SUITE_NAMES, SuiteError, load_suite
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "suites.md"
@@ -41,7 +42,8 @@ def test_suite_is_100_valid_scenarios_of_16_agents(name: str) -> None:
         assert isinstance(sc, envs.Scenario) and sc.num_agents == 16
         assert sc.grid.shape == SHAPES[name]
         assert sc.name == f"{name}/{index:03d} (seed {seed})"
-        assert (shortest_path_lengths(sc) > 0).all()
+        lengths = shortest_path_lengths(sc)
+        assert ((0 < lengths) & (lengths < UNREACHABLE)).all()
         for k in (4, 8, 16):
             assert sc.first(k).num_agents == k
 

@@ -169,8 +169,8 @@ def expert_episode(spec: ScenarioSpec, expert, *, radius: int, gamma: float, max
     the roll-in policy reaches; the arrivals, hence the values, are the roll-in's).
     """
     import envs
+    from envs.grid_tables import goal_distances
     from envs.metrics import episode_metrics
-    from policies.distances import goal_distances
     from policies.features import agent_features
 
     scenario = spec.scenario()

@@ -1,4 +1,4 @@
-"""PPO (Stable-Baselines3) for `policies.PolicyValueNet`: one agent learns in `envs.single_agent.SingleAgentMAPFEnv`
+"""PPO (Stable-Baselines3) for `policies.PolicyValueNet`: one agent learns in `train.single_agent.SingleAgentMAPFEnv`
 while the others follow PIBT (or random moves); the result exports to a checkpoint the planners load.
 
     python -m train.ppo --out runs/ppo --timesteps 50000
@@ -117,7 +117,7 @@ def import_net(model, net: PolicyValueNet) -> None:
 # --- env, logs, checkpoints ------------------------------------------------------------------------
 def make_env(args, seed_start: int):
     """The single-agent view with the flags' scenario distribution, seeds from `seed_start`."""
-    from envs.single_agent import SingleAgentMAPFEnv
+    from train.single_agent import SingleAgentMAPFEnv
     from policies import PIBTPolicy, RandomPolicy
 
     others = PIBTPolicy(seed=args.seed) if args.others == "pibt" else RandomPolicy(seed=args.seed)

@@ -1,7 +1,6 @@
 """Scenario generators: POGEMA's random maps and placement, labmaze mazes, and the paper's cooperative selection."""
 
 from envs.generators.cooperative import (
-    bfs_distances,
     bottleneck_pairs,
     cooperative_scenario,
     fill_empty_small_components,
@@ -15,7 +14,6 @@ from envs.generators.pogema import max_placeable_agents, pogema_obstacles, pogem
 
 __all__ = [
     "PAPER_MAZE_PARAMS",
-    "bfs_distances",
     "bottleneck_pairs",
     "cooperative_scenario",
     "fill_empty_small_components",

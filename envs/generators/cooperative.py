@@ -3,7 +3,7 @@
 The measure (`bottleneck_pairs`) does not depend on which of several shortest paths an agent would take:
 
 - agent i's shortest-path cells are those c with `dist(s_i, c) + dist(c, g_i) == dist(s_i, g_i)`
-  (4-connected BFS on the map, other agents ignored);
+  (4-connected BFS on the map, other agents ignored: `envs.grid_tables.distance_tables`);
 - grouped by `dist(s_i, c)` into layers 0..d_i, every shortest path visits exactly one cell of each
   layer, so a cell alone in its layer lies on *every* shortest path: a *forced* cell of agent i
   (its start and goal always are; so is every cell of a one-cell-wide passage it must take);
@@ -23,9 +23,8 @@ import numpy as np
 from envs.errors import ScenarioError
 from envs.generators.pogema import pogema_scenario
 from envs.grid import Grid, connected_components
+from envs.grid_tables import UNREACHABLE, cell_distances
 from envs.scenario import Scenario
-
-UNREACHED = -1  # distance of a cell that BFS did not reach
 
 COOPERATIVE_SIZE = 16
 COOPERATIVE_DENSITY = 0.3
@@ -35,49 +34,19 @@ COOPERATIVE_KEEP = 100
 COOPERATIVE_MIN_COMPONENT = 5  # free components smaller than this, holding no agent, are filled
 
 
-def bfs_distances(free: np.ndarray, sources: np.ndarray | Sequence[Sequence[int]]) -> np.ndarray:
-    """4-connected BFS distances from each source cell: a (k, rows, cols) int array, `UNREACHED` elsewhere.
-
-    All k searches advance together, one layer per numpy step.
-    """
-    free = np.asarray(free, dtype=bool)
-    sources = np.asarray(sources, dtype=np.int64).reshape(-1, 2)
-    k = len(sources)
-    dist = np.full((k, *free.shape), UNREACHED, dtype=np.int64)
-    frontier = np.zeros((k, *free.shape), dtype=bool)
-    frontier[np.arange(k), sources[:, 0], sources[:, 1]] = True
-    frontier &= free
-    dist[frontier] = 0
-    reached = frontier.copy()
-    step = 0
-    while frontier.any():
-        step += 1
-        grown = np.zeros_like(frontier)
-        grown[:, 1:, :] |= frontier[:, :-1, :]
-        grown[:, :-1, :] |= frontier[:, 1:, :]
-        grown[:, :, 1:] |= frontier[:, :, :-1]
-        grown[:, :, :-1] |= frontier[:, :, 1:]
-        grown &= free
-        grown &= ~reached
-        dist[grown] = step
-        reached |= grown
-        frontier = grown
-    return dist
-
-
 def shortest_path_lengths(scenario: Scenario) -> np.ndarray:
-    """Each agent's BFS distance from start to goal on the map, agents ignored: an (n,) int array."""
-    dist = bfs_distances(scenario.grid.free, scenario.starts)
+    """Each agent's BFS distance from start to goal on the map, agents ignored: an (n,) int64 array."""
+    dist = cell_distances(scenario.grid.free, scenario.starts)
     return dist[np.arange(scenario.num_agents), scenario.goals[:, 0], scenario.goals[:, 1]]
 
 
 def forced_cells(scenario: Scenario) -> np.ndarray:
     """(n, rows, cols) bool: True where a cell lies on every shortest path of that agent."""
     n = scenario.num_agents
-    both = bfs_distances(scenario.grid.free, np.concatenate([scenario.starts, scenario.goals]))
+    both = cell_distances(scenario.grid.free, np.concatenate([scenario.starts, scenario.goals]))
     from_start, from_goal = both[:n], both[n:]
-    length = from_start[np.arange(n), scenario.goals[:, 0], scenario.goals[:, 1]]
-    on_path = (from_start != UNREACHED) & (from_start + from_goal == length[:, None, None])
+    length = from_start[np.arange(n), scenario.goals[:, 0], scenario.goals[:, 1]]  # finite: Scenario checks it
+    on_path = (from_start < UNREACHABLE) & (from_start + from_goal == length[:, None, None])
     agent, row, col = np.nonzero(on_path)
     layer = from_start[agent, row, col]
     width = int(length.max()) + 1

@@ -15,12 +15,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from envs.grid_tables import goal_distances
 from envs.random import py_random_below, py_random_u64
 from envs.reference import reference_step
 from envs.state import EnvState, World
 from hybrid.mcts.config import SearchConfig
 from hybrid.mcts.ordering import agent_order
-from policies.distances import goal_distances
 from policies.pibt import reference_pibt_step
 from policies.subgoals import reference_subgoal_of, reference_update_subgoals
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.core import make_workspace
+from envs.grid_tables import goal_distances, legal_actions
 from envs.state import EnvState, World
 from hybrid.mcts.config import SearchConfig
 from hybrid.errors import ConfigError, SearchInputError
@@ -25,8 +26,6 @@ from hybrid.mcts.ordering import agent_order
 from hybrid.mcts.parts import LeafBatch, checked_priors, checked_values, masked_prior
 from hybrid.mcts.sim import SimState, SimWorld, make_sim_world, sim_state
 from hybrid.mcts.tree import AGENTS_TREE, JOINT_TREE, ROOT, TREE_KINDS, Tree, make_tree
-from policies.distances import goal_distances
-from policies.features import legal_actions
 from policies.subgoals import init_subgoals
 
 CHUNK = 64  # iterations between two looks at the clock when a time budget is set

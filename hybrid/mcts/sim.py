@@ -16,8 +16,8 @@ import numpy as np
 from numba import njit
 
 from envs.core import step_agents
+from envs.grid_tables import fill_move_table
 from envs.rules import MOVES
-from policies.pibt import fill_move_table
 from policies.subgoals import cached_subgoal_table, update_subgoals
 
 
@@ -28,7 +28,7 @@ class SimWorld(NamedTuple):
     goals: np.ndarray  # (n, 2) int64
     dist: np.ndarray  # (n, rows, cols) int64 BFS distance of every cell to each agent's goal
     moves: np.ndarray  # (rows, cols, 5) int64, the actions that stay on free cells, wait first, in action order
-    num_moves: np.ndarray  # (rows, cols) int64, how many of `moves` are filled (policies.pibt.fill_move_table)
+    num_moves: np.ndarray  # (rows, cols) int64, how many of `moves` are filled (envs.grid_tables.fill_move_table)
     closer: np.ndarray  # (n, rows, cols, 4) int64, agent's moves that decrease its goal distance, in action order
     num_closer: np.ndarray  # (n, rows, cols) int64, how many of `closer` are filled
     index: np.ndarray  # (n,) int64, 0..n-1 (the agent list of "every agent")
@@ -60,7 +60,7 @@ _CACHE_LIMIT = 64
 def make_sim_world(free: np.ndarray, goals: np.ndarray, dist: np.ndarray) -> SimWorld:
     """A `SimWorld` for `free`, `goals` and their distance tables, with the move and subgoal tables filled in.
 
-    Cached by the identity of `dist` (policies.distances.goal_distances returns one read-only table per
+    Cached by the identity of `dist` (envs.grid_tables.goal_distances returns one read-only table per
     map and goals), so a planner pays for the tables once per scenario.
     """
     hit = _CACHE.get(id(dist))

@@ -1,5 +1,9 @@
 """`SingleAgentMAPFEnv`: a single-agent Gymnasium view of `MAPFEnv` for single-agent RL (train/ppo.py).
 
+A training view, so it lives in `train` (it needs the policies' features; `envs` builds on nothing above it).
+Importing this module registers the Gymnasium id "MAPFSingleAgent-v0"
+(`gymnasium.make("train.single_agent:MAPFSingleAgent-v0")` imports it first).
+
 One agent of a multi-agent scenario learns; every other agent is driven by a given policy (default
 `policies.PIBTPolicy`). Each `reset` draws a fresh POGEMA training scenario (or one of a fixed list),
 picks the learning agent at random, and from then on a step is one joint step of the wrapped
@@ -35,10 +39,12 @@ from gymnasium import spaces
 
 from envs.env import MAPFEnv
 from envs.generators import pogema_scenario
+from envs.grid_tables import UNREACHABLE, goal_distances
 from envs.rules import NUM_ACTIONS
 from envs.scenario import Scenario
 from envs.suites import TRAINING_SEED_START, check_training_seeds
-
+from policies import PIBTPolicy
+from policies.features import NUM_EXTRA, agent_features
 
 
 def _range(value: tuple[float, float] | float, name: str) -> tuple[float, float]:
@@ -86,13 +92,10 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         self.shaping = float(shaping)
         self.render_mode = render_mode
         if others is None:
-            from policies import PIBTPolicy
             others = PIBTPolicy(seed=0)
         if not (callable(getattr(others, "act", None)) and callable(getattr(others, "reset", None))):
             raise TypeError(f"others must be a policy with act(env) and reset(), got {type(others).__name__}")
         self.others = others
-        from policies.features import NUM_EXTRA
-
         w = 2 * self.obs_radius + 1
         self.observation_space = spaces.Dict({
             "obs": spaces.Box(0.0, 1.0, shape=(3 * w * w,), dtype=np.float32),
@@ -120,9 +123,7 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         else:
             raise ValueError("100 scenarios in a row had every agent starting on its goal: nobody to learn")
         self.env, self.agent = env, int(movable[self.np_random.integers(movable.size)])
-        from policies.distances import UNREACHABLE, goal_distances  # policies build on envs: imported on use
         self._dist = goal_distances(env.world.free, env.world.goals)
-        self._unreachable = UNREACHABLE
         self.others.reset()
         self._done = False
         return self._observe(), self._info()
@@ -140,7 +141,7 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         arrived = not bool(env.state.active[self.agent])
         reward = 1.0 if arrived else 0.0
         after = 0 if arrived else self._distance()
-        if self.shaping and max(before, after) < self._unreachable:
+        if self.shaping and max(before, after) < UNREACHABLE:
             reward += self.shaping * (before - after)
         truncated = not arrived and bool(env_truncated)
         self._done = arrived or truncated
@@ -176,7 +177,6 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         return int(self._dist[self.agent, r, c])
 
     def _observe(self) -> dict[str, np.ndarray]:
-        from policies.features import agent_features
         obs, extra, legal = agent_features(self.env.world, self.env.state, self.obs_radius, self._dist)
         i = self.agent
         return {"obs": obs[i].reshape(-1), "extra": extra[i].copy(), "legal": legal[i].astype(np.int8)}
@@ -188,4 +188,4 @@ class SingleAgentMAPFEnv(gymnasium.Env):
 
 ENV_ID = "MAPFSingleAgent-v0"
 if ENV_ID not in gymnasium.registry:  # gymnasium.make(ENV_ID, **kwargs) builds a SingleAgentMAPFEnv(**kwargs)
-    gymnasium.register(id=ENV_ID, entry_point="envs.single_agent:SingleAgentMAPFEnv")
+    gymnasium.register(id=ENV_ID, entry_point="train.single_agent:SingleAgentMAPFEnv")
