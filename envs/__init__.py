@@ -1,28 +1,24 @@
-"""The world: grids, scenarios, generators, benchmark suites, the compiled transition core and the envs."""
+"""The world: grids, scenarios, generators, benchmark suites, the compiled transition core and the envs.
 
-from envs.errors import ActionError, EnvsError, GridError, ScenarioError
-from envs.grid import Grid
-from envs.scenario import Scenario
-from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
-from envs.generators import pogema_scenario
-from envs.suites import SUITE_NAMES, Suite, load_suite
+`import envs` registers the Gymnasium id "MAPF-v0" (`gymnasium.make("MAPF-v0", scenario=sc)`).
+"""
 
-__all__ = ["ActionError", "EnvSettings", "EnvsError", "GAMMA", "PAPER_SETTINGS", "Grid", "GridError", "SUITE_NAMES", "Scenario", "ScenarioError", "Suite",
-           "load_suite", "pogema_scenario"]
+import gymnasium
 
 from envs.env import MAPFEnv
+from envs.errors import ActionError, EnvsError, GridError, ScenarioError
+from envs.generators import pogema_scenario
+from envs.grid import Grid
 from envs.parallel import MAPFParallelEnv
 from envs.rules import MOVES, NUM_ACTIONS
+from envs.scenario import Scenario
+from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
 from envs.state import EnvState, World
+from envs.suites import SUITE_NAMES, Suite, load_suite
 
-__all__ += ["MAPFEnv", "MAPFParallelEnv", "MOVES", "NUM_ACTIONS", "EnvState", "World"]
+__all__ = ["GAMMA", "MOVES", "NUM_ACTIONS", "PAPER_SETTINGS", "SUITE_NAMES", "ActionError", "EnvSettings", "EnvState",
+           "EnvsError", "Grid", "GridError", "MAPFEnv", "MAPFParallelEnv", "Scenario", "ScenarioError", "Suite", "World",
+           "load_suite", "pogema_scenario"]
 
-
-def _register() -> None:
-    import gymnasium
-
-    if "MAPF-v0" not in gymnasium.registry:
-        gymnasium.register(id="MAPF-v0", entry_point="envs.env:MAPFEnv")
-
-
-_register()
+if "MAPF-v0" not in gymnasium.registry:
+    gymnasium.register(id="MAPF-v0", entry_point="envs.env:MAPFEnv")

@@ -42,6 +42,7 @@ from envs.generators import pogema_scenario
 from envs.grid_tables import UNREACHABLE, goal_distances
 from envs.rules import NUM_ACTIONS
 from envs.scenario import Scenario
+from envs.settings import PAPER_SETTINGS
 from envs.suites import TRAINING_SEED_START, check_training_seeds
 from policies import PIBTPolicy
 from policies.features import NUM_EXTRA, agent_features
@@ -62,8 +63,9 @@ class SingleAgentMAPFEnv(gymnasium.Env):
     def __init__(self, scenarios: Sequence[Scenario] | None = None, *, others: Any = None,
                  size: tuple[int, int] = (8, 20), density: tuple[float, float] = (0.1, 0.35),
                  num_agents: tuple[int, int] = (2, 16), seed_start: int = TRAINING_SEED_START,
-                 seed_count: int = 1_000_000, obs_radius: int = 5, collision: str = "random_priority",
-                 max_episode_steps: int = 64, shaping: float = 0.0, render_mode: str | None = None):
+                 seed_count: int = 1_000_000, obs_radius: int = PAPER_SETTINGS.obs_radius,
+                 collision: str = PAPER_SETTINGS.collision, max_episode_steps: int = PAPER_SETTINGS.max_episode_steps,
+                 shaping: float = 0.0, render_mode: str | None = None):
         """`scenarios`: a fixed list to draw from (uniformly); without it, scenario seeds are drawn from
         seed_start .. seed_start + seed_count - 1 (clear of the suites' seeds: envs.suites.check_training_seeds) and
         the size, density and agent count (capped at size*size/8) uniformly from the given ranges."""
