@@ -254,7 +254,7 @@ class AStarPolicy:
         self.seed = check_seed(seed)
         self._tracker = EpisodeTracker()
         self._scratch: AStarScratch | None = None
-        self._dist: np.ndarray | None = None  # (n, rows, cols) BFS distances of the current scenario
+        self._dist = np.zeros((0, 0, 0), dtype=np.int64)  # (n, rows, cols) BFS distances of the current scenario
         self.reset()
 
     def reset(self) -> None:

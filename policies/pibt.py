@@ -290,8 +290,8 @@ class PIBTPolicy:
     def reset(self) -> None:
         self._tracker.clear()  # the next act() starts a new episode
         self._rng = new_rng(self.seed)
-        self._last_on_goal: np.ndarray | None = None  # (n,) int64, last step each agent stood on its goal
-        self._tie: np.ndarray | None = None  # (n,) float64 in [0, 1), drawn per episode
+        self._last_on_goal = np.zeros(0, dtype=np.int64)  # (n,) last step each agent stood on its goal (per episode)
+        self._tie = np.zeros(0)  # (n,) float64 in [0, 1), drawn per episode
 
     def act(self, env: Any) -> np.ndarray:
         world, state = read_env(env)

@@ -48,7 +48,8 @@ from policies import PIBTPolicy
 from policies.features import NUM_EXTRA, agent_features
 
 
-def _range(value: tuple[float, float] | float, name: str) -> tuple[float, float]:
+def _range(value: Any, name: str) -> tuple[Any, Any]:
+    """(low, high) of a scalar (both the same) or a pair, refused unless low <= high."""
     low, high = (value, value) if np.isscalar(value) else tuple(value)
     if not low <= high:
         raise ValueError(f"{name} must be (low, high) with low <= high, got {value!r}")
@@ -108,7 +109,7 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         self.env: MAPFEnv | None = None  # the wrapped multi-agent env of the current episode
         self.agent = 0  # index of the learning agent in it
         self._scenario_seed: int | None = None
-        self._dist: np.ndarray | None = None
+        self._dist = np.zeros((0, 0, 0), dtype=np.int64)  # (n, rows, cols) goal distances of the current scenario
         self._done = True
 
     # --- Gymnasium API -----------------------------------------------------------------------------
@@ -175,17 +176,19 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         return self.env
 
     def _distance(self) -> int:
-        r, c = self.env.state.positions[self.agent]
+        r, c = self._require_env().state.positions[self.agent]
         return int(self._dist[self.agent, r, c])
 
     def _observe(self) -> dict[str, np.ndarray]:
-        obs, extra, legal = agent_features(self.env.world, self.env.state, self.obs_radius, self._dist)
+        env = self._require_env()
+        obs, extra, legal = agent_features(env.world, env.state, self.obs_radius, self._dist)
         i = self.agent
         return {"obs": obs[i].reshape(-1), "extra": extra[i].copy(), "legal": legal[i].astype(np.int8)}
 
     def _info(self) -> dict[str, Any]:
-        return {"agent": self.agent, "scenario": self.env.scenario.name, "scenario_seed": self._scenario_seed,
-                "step": self.env.state.step}
+        env = self._require_env()
+        return {"agent": self.agent, "scenario": env.scenario.name, "scenario_seed": self._scenario_seed,
+                "step": env.state.step}
 
 
 ENV_ID = "MAPFSingleAgent-v0"

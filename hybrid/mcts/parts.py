@@ -68,7 +68,7 @@ def checked_values(values: object, size: int) -> np.ndarray:
     except (TypeError, ValueError):
         raise EvaluatorError(f"value_fn must return {size} numbers, got {type(values).__name__}") from None
     if arr.shape != (size,):
-        raise EvaluatorError(f"value_fn must return {size} values (one per state), got shape {np.shape(values)}")
+        raise EvaluatorError(f"value_fn must return {size} values (one per state), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise EvaluatorError(f"value_fn returned non-finite values: {arr}")
     return arr
