@@ -286,7 +286,7 @@ def _run_task(task: _Task) -> dict[str, Any]:
 # --- the log ------------------------------------------------------------------------------------
 
 def read_episodes(path: str | Path) -> list[dict[str, Any]]:
-    """The records of an episodes.jsonl file (or of its gzip, episodes.jsonl.gz, as committed under docs/); a
+    """The records of an episodes.jsonl file (or of its gzip, episodes.jsonl.gz, as kept under archive/); a
     truncated (unparsable, unterminated) last line is skipped."""
     path = Path(path)
     if not path.exists():
