@@ -36,7 +36,7 @@ class PairedCell:
 
 def read_folders(folders: Sequence[str | Path]) -> list[dict[str, Any]]:
     """The episode records of `mapf-hybrid eval --out` folders (episodes.jsonl, or episodes.jsonl.gz as
-    committed under docs/), all folders together."""
+    kept under archive/), all folders together."""
     records: list[dict[str, Any]] = []
     for folder in map(Path, folders):
         logs = [path for path in (folder / "episodes.jsonl", folder / "episodes.jsonl.gz") if path.is_file()]
