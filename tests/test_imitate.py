@@ -15,6 +15,8 @@ pytest.importorskip("torch")
 
 from policies.network import load_checkpoint  # noqa: E402
 from train import imitate  # noqa: E402
+from train.data import arrival_values  # noqa: E402
+from train.run import OPTIMIZER_FILE  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["--scenarios", "3", "--max-size", "10", "--max-agents", "6", "--batch-size", "32", "--quiet"]
@@ -48,7 +50,7 @@ def test_checkpoint_loads_with_metadata(run):
     extra = json.loads((run / "epoch_0002" / "model.json").read_text())["extra"]
     assert extra["epoch"] == 2 and extra["expert"] == "pibt" and extra["dataset_size"] > 0
     assert extra["scenario_seeds"][0] >= imitate.SEED_START
-    assert (run / "epoch_0002" / imitate.OPTIMIZER_FILE).is_file()
+    assert (run / "epoch_0002" / OPTIMIZER_FILE).is_file()
 
 
 def test_dataset_targets_and_seeds(run):
@@ -68,7 +70,7 @@ def test_arrival_values_are_each_agents_own_discounted_arrival():
     arrival = np.array([3, -1, 0])  # agent 0 arrives in step 3, agent 1 never, agent 2 in step 0
     agent = np.array([0, 0, 1, 2, 0])
     step = np.array([0, 3, 0, 0, 2])
-    got = imitate.arrival_values(arrival, agent, step, 0.9)
+    got = arrival_values(arrival, agent, step, 0.9)
     assert np.allclose(got, [0.9 ** 3, 1.0, 0.0, 1.0, 0.9])
 
 
@@ -102,7 +104,7 @@ def test_seeds_never_overlap_suites():
         with pytest.raises(imitate.UsageError):
             imitate.check_seeds_clear_of_suites([seed])
     args = imitate.build_parser().parse_args(["--out", "x", "--scenarios", "50"])
-    specs = imitate.scenario_specs(args)
+    specs = imitate.training_scenarios(args).specs()
     assert min(s.seed for s in specs) == imitate.SEED_START
     assert all(8 <= s.size <= 20 and 0.1 <= s.density <= 0.35 and 1 <= s.num_agents <= 16 for s in specs)
     imitate.check_seeds_clear_of_suites(s.seed for s in specs)

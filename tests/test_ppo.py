@@ -25,6 +25,7 @@ import envs  # noqa: E402
 from envs.single_agent import ENV_ID, SingleAgentMAPFEnv  # noqa: E402
 from policies.network import PolicyValueNet, load_checkpoint, save_checkpoint  # noqa: E402
 from train import ppo  # noqa: E402
+from train.run import EXIT_INTERRUPTED  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SMALL = dict(size=(8, 10), num_agents=(2, 4))
@@ -216,7 +217,7 @@ def test_ctrl_c_saves_and_exits_130(tmp_path, monkeypatch):
         return original(self)
 
     monkeypatch.setattr(ppo.ProgressAndCheckpoints, "_on_step", interrupt_at_40)
-    assert ppo.main(["--out", str(tmp_path), "--timesteps", "128", *TINY]) == ppo.EXIT_INTERRUPTED
+    assert ppo.main(["--out", str(tmp_path), "--timesteps", "128", *TINY]) == EXIT_INTERRUPTED
     saved = sorted(p.name for p in tmp_path.glob("step_*"))
     assert saved == ["step_00000040"] and (tmp_path / "step_00000040" / ppo.SB3_FILE).is_file()
 

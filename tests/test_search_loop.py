@@ -16,7 +16,9 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from policies.network import PolicyValueNet, load_checkpoint  # noqa: E402
-from train import imitate, search_loop  # noqa: E402
+from train import common, search_loop, supervised  # noqa: E402
+from train.data import load_dataset  # noqa: E402
+from train.run import EXIT_INTERRUPTED, OPTIMIZER_FILE  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["--rounds", "2", "--scenarios", "2", "--iterations", "10", "--min-size", "8", "--max-size", "8",
@@ -71,7 +73,7 @@ def test_round_checkpoints_load_with_metadata(run):
         assert extra["expert"]["preset"] == "guided_mamcts" and 0.0 <= extra["expert"]["isr"] <= 1.0
         first = search_loop.SEED_START + (r - 1) * 2
         assert extra["scenario_seeds"] == [first, first + 1]
-        assert (path / imitate.OPTIMIZER_FILE).is_file()
+        assert (path / OPTIMIZER_FILE).is_file()
 
 
 def test_datasets_hold_valid_targets_and_fresh_seeds(run):
@@ -85,21 +87,21 @@ def test_datasets_hold_valid_targets_and_fresh_seeds(run):
             assert not np.any(data["target"][~data["legal"]] > 0)  # no visit mass on illegal moves
             assert np.all((data["value"] >= 0) & (data["value"] <= 1.0))
             seeds = set(np.unique(data["scenario_seed"]).tolist())
-        imitate.check_seeds_clear_of_suites(seeds)
+        common.check_seeds_clear_of_suites(seeds)
         assert not seeds & seen  # fresh every round
         seen |= seeds
 
 
 def test_training_lowers_the_loss_on_a_fixed_dataset(run):
-    data, _ = imitate.load_dataset(search_loop.round_dir(run, 1) / search_loop.DATASET_FILE, radius=3)
-    tensors = imitate.to_tensors(data)
+    data, _ = load_dataset(search_loop.round_dir(run, 1) / search_loop.DATASET_FILE, radius=3)
+    tensors = supervised.to_tensors(data)
     net = load_checkpoint(search_loop.round_dir(run, 1))
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
-    before = imitate.evaluate_losses(net, tensors, value_weight=1.0)[0]
+    before = supervised.evaluate_losses(net, tensors, value_weight=1.0)[0]
     for epoch in range(5):
-        imitate.train_epoch(net, optimizer, tensors, batch_size=64, value_weight=1.0,
+        supervised.train_epoch(net, optimizer, tensors, batch_size=64, value_weight=1.0,
                             generator=torch.Generator().manual_seed(epoch))
-    assert imitate.evaluate_losses(net, tensors, value_weight=1.0)[0] < before
+    assert supervised.evaluate_losses(net, tensors, value_weight=1.0)[0] < before
 
 
 def test_resume_after_round_1_gives_the_same_round_2(run, tmp_path):
@@ -125,7 +127,7 @@ def test_ctrl_c_in_training_exits_130_and_resume_redoes_it(run, tmp_path, monkey
         raise KeyboardInterrupt
 
     monkeypatch.setattr(search_loop, "train_epoch", interrupt)
-    assert search_loop.main(["--out", str(out), "--resume", *TINY]) == imitate.EXIT_INTERRUPTED
+    assert search_loop.main(["--out", str(out), "--resume", *TINY]) == EXIT_INTERRUPTED
     assert (search_loop.round_dir(out, 2) / "interrupted" / "model.pt").is_file()
     assert search_loop.completed_rounds(out) == [1]
     monkeypatch.setattr(search_loop, "train_epoch", real)
@@ -169,9 +171,9 @@ def test_resume_refuses_changed_seed_flags(run, tmp_path, capsys):
 
 def test_round_seeds_never_repeat_and_stay_clear():
     args = search_loop.build_parser().parse_args(["--out", "x", "--scenarios", "5", "--rounds", "4"])
-    seeds = [s.seed for r in range(1, 5) for s in search_loop.round_specs(args, r)]
+    seeds = [s.seed for r in range(1, 5) for s in search_loop.round_plan(args, radius=5).specs(r)]
     assert len(set(seeds)) == 20 and min(seeds) == search_loop.SEED_START
-    with pytest.raises(imitate.UsageError):
+    with pytest.raises(common.UsageError):
         search_loop.check_args(search_loop.build_parser().parse_args(["--out", "x", "--seed-start", "0"]))
 
 
@@ -190,7 +192,7 @@ def test_ctrl_c_in_round_1_resumes_from_round_0(run, tmp_path, monkeypatch):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(search_loop, "train_epoch", interrupt)
-    assert search_loop.main(["--out", str(out), *TINY]) == imitate.EXIT_INTERRUPTED
+    assert search_loop.main(["--out", str(out), *TINY]) == EXIT_INTERRUPTED
     assert search_loop.completed_rounds(out) == [] and (out / "round_01" / "dataset.npz").is_file()
     monkeypatch.setattr(search_loop, "train_epoch", real)
     flags = list(TINY)

@@ -1,16 +1,21 @@
-"""What the training scripts share: one-line usage errors, the scenario flags and their checks, the rule
-that training seeds stay clear of the evaluation suites', and `main`'s error handling."""
+"""The training scripts' command line: one-line usage errors, the scenario and episode flags with their checks
+and the typed settings built once from them, the rule that training seeds stay clear of the evaluation
+suites', and `main`'s error handling."""
 
 from __future__ import annotations
 
 import argparse
 import sys
-from typing import Callable
+from collections.abc import Callable, Iterable
+from typing import NoReturn, TypeVar
 
+from envs.settings import EnvSettings
 from envs.suites import TRAINING_SEED_START, SeedOverlapError, check_training_seeds
+from train.run import EXIT_INTERRUPTED
+from train.scenarios import ScenarioRanges
 
 SEED_START = TRAINING_SEED_START
-EXIT_INTERRUPTED = 130
+T = TypeVar("T", int, float)
 
 
 class UsageError(Exception):
@@ -20,13 +25,13 @@ class UsageError(Exception):
 class OneLineParser(argparse.ArgumentParser):
     """argparse with a one-line error (no usage block) and exit status 2."""
 
-    def error(self, message: str):
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def positive(kind):
+def positive(kind: Callable[[str], T]) -> Callable[[str], T]:
     """An argparse type: `kind(text)`, refused unless > 0."""
-    def parse(text: str):
+    def parse(text: str) -> T:
         value = kind(text)
         if value <= 0:
             raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
@@ -35,7 +40,7 @@ def positive(kind):
     return parse
 
 
-def check_seeds_clear_of_suites(seeds) -> None:
+def check_seeds_clear_of_suites(seeds: Iterable[int]) -> None:
     """Raise UsageError if any scenario seed lies in a seed range the evaluation suites looked at."""
     try:
         check_training_seeds(seeds)
@@ -43,17 +48,18 @@ def check_seeds_clear_of_suites(seeds) -> None:
         raise UsageError(f"{exc} (--seed-start)") from None
 
 
-def add_scenario_flags(group) -> None:
+def add_scenario_flags(group: argparse._ArgumentGroup) -> None:
     """The random training scenarios' ranges: map size, obstacle density, agent count."""
-    group.add_argument("--min-size", type=int, default=8)
-    group.add_argument("--max-size", type=int, default=20)
-    group.add_argument("--min-density", type=float, default=0.1)
-    group.add_argument("--max-density", type=float, default=0.35)
-    group.add_argument("--min-agents", type=int, default=2)
-    group.add_argument("--max-agents", type=int, default=16, help="also capped at size*size/8")
+    defaults = ScenarioRanges()
+    group.add_argument("--min-size", type=int, default=defaults.min_size)
+    group.add_argument("--max-size", type=int, default=defaults.max_size)
+    group.add_argument("--min-density", type=float, default=defaults.min_density)
+    group.add_argument("--max-density", type=float, default=defaults.max_density)
+    group.add_argument("--min-agents", type=int, default=defaults.min_agents)
+    group.add_argument("--max-agents", type=int, default=defaults.max_agents, help="also capped at size*size/8")
 
 
-def check_scenario_flags(args, min_size: int = 1) -> None:
+def check_scenario_flags(args: argparse.Namespace, min_size: int = 1) -> None:
     """UsageError for a negative --seed or an empty size, density or agent range."""
     if args.seed < 0:
         raise UsageError(f"--seed must be >= 0, got {args.seed}")
@@ -65,7 +71,7 @@ def check_scenario_flags(args, min_size: int = 1) -> None:
         raise UsageError(f"need 1 <= --min-agents <= --max-agents, got {args.min_agents}, {args.max_agents}")
 
 
-def check_gamma_and_radius(args) -> None:
+def check_gamma_and_radius(args: argparse.Namespace) -> None:
     """UsageError for a discount outside [0, 1] or a negative observation radius (imitate, search_loop)."""
     if not 0.0 <= args.gamma <= 1.0:
         raise UsageError(f"--gamma must be in [0, 1], got {args.gamma}")
@@ -73,17 +79,38 @@ def check_gamma_and_radius(args) -> None:
         raise UsageError(f"--radius must be >= 0, got {args.radius}")
 
 
-def run_main(parser: OneLineParser, argv: list[str] | None, check: Callable, body: Callable) -> int:
-    """Parse `argv`, `check` the flags, run `body(args)`; a UsageError exits 2 in one line, Ctrl-C before
-    `body` catches it exits 130 (nothing worth saving yet)."""
+def scenario_ranges(args: argparse.Namespace) -> ScenarioRanges:
+    """The scenario flags (`add_scenario_flags`) as ScenarioRanges."""
+    return ScenarioRanges(min_size=args.min_size, max_size=args.max_size, min_density=args.min_density,
+                          max_density=args.max_density, min_agents=args.min_agents, max_agents=args.max_agents)
+
+
+def env_settings(args: argparse.Namespace, obs_radius: int) -> EnvSettings:
+    """--collision and --max-steps with observation radius `obs_radius` as EnvSettings (UsageError if invalid)."""
+    try:
+        return EnvSettings(collision=args.collision, max_episode_steps=args.max_steps, obs_radius=obs_radius)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def run_main(parser: OneLineParser, argv: list[str] | None, check: Callable[[argparse.Namespace], None],
+             body: Callable[[argparse.Namespace], int]) -> int:
+    """Parse `argv`, `check` the flags, run `body(args)`; a UsageError (or a seed in the suites' ranges) exits 2
+    in one line, Ctrl-C before `body` catches it exits 130 (nothing worth saving yet)."""
     args = parser.parse_args(argv)
-    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         check(args)
         return body(args)
     except UsageError as exc:
         parser.error(str(exc))
+    except SeedOverlapError as exc:
+        parser.error(f"{exc} (--seed-start)")
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    return 2
+
+
+def argv_of(argv: list[str] | None) -> list[str]:
+    """The command-line arguments `main(argv)` runs with: `argv`, or this process's."""
+    return list(sys.argv[1:] if argv is None else argv)
+

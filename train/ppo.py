@@ -25,13 +25,14 @@ ppo.zip (the SB3 model, for --resume). Ctrl-C saves a checkpoint and exits with 
 from __future__ import annotations
 
 import argparse
-import csv
 import re
 import shlex
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 if __package__ in (None, ""):  # run as `python train/ppo.py`: make the repository root importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -39,14 +40,21 @@ if __package__ in (None, ""):  # run as `python train/ppo.py`: make the reposito
 import numpy as np
 import torch
 from gymnasium import spaces
+from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.distributions import Distribution
 from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat, filter_excluded_keys
 from stable_baselines3.common.policies import MultiInputActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
+from envs.rules import COLLISION_RULES
+from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
+from envs.single_agent import SingleAgentMAPFEnv
 from policies.network import ILLEGAL_LOGIT, NetConfig, PolicyValueNet
-from train.common import (EXIT_INTERRUPTED, SEED_START, OneLineParser, UsageError, add_scenario_flags,
-                          check_scenario_flags, check_seeds_clear_of_suites, positive, run_main)
+from train.common import (SEED_START, OneLineParser, UsageError, add_scenario_flags, argv_of, check_scenario_flags,
+                          check_seeds_clear_of_suites, env_settings, positive, run_main, scenario_ranges)
+from train.run import CsvLog, interrupted, latest_checkpoint, progress, set_torch_threads, tensorboard_dir
+from train.scenarios import ScenarioRanges
 
 OTHERS = ("pibt", "random")
 SB3_FILE = "ppo.zip"
@@ -67,7 +75,7 @@ class PolicyValueExtractor(BaseFeaturesExtractor):
     right after this forward pass in every SB3 code path.
     """
 
-    def __init__(self, observation_space: spaces.Dict, config: dict[str, Any] | None = None):
+    def __init__(self, observation_space: spaces.Dict, config: dict[str, Any] | None = None) -> None:
         self.config = NetConfig(**(config or {}))
         super().__init__(observation_space, features_dim=self.config.hidden)
         net = PolicyValueNet(self.config, seed=None)
@@ -84,20 +92,23 @@ class PolicyValueExtractor(BaseFeaturesExtractor):
 class MaskedPolicy(MultiInputActorCriticPolicy):
     """SB3's Dict-observation actor-critic with illegal moves' logits set to ILLEGAL_LOGIT, as the net does."""
 
-    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor):
-        logits = self.action_net(latent_pi).masked_fill(~self.features_extractor.legal, ILLEGAL_LOGIT)
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Distribution:
+        legal = cast(PolicyValueExtractor, self.features_extractor).legal
+        assert legal is not None, "the features extractor runs first"
+        logits = self.action_net(latent_pi).masked_fill(~legal, ILLEGAL_LOGIT)
         return self.action_dist.proba_distribution(action_logits=logits)
 
 
 def policy_kwargs(config: NetConfig) -> dict[str, Any]:
+    """SB3 policy_kwargs for MaskedPolicy: the net's trunk as the shared features extractor, empty MLPs."""
     return dict(features_extractor_class=PolicyValueExtractor, features_extractor_kwargs={"config": config.to_dict()},
                 net_arch=dict(pi=[], vf=[]), share_features_extractor=True)
 
 
-def export_net(model) -> PolicyValueNet:
+def export_net(model: PPO) -> PolicyValueNet:
     """A PolicyValueNet holding a copy of the SB3 policy's weights (trunk, action_net, value_net)."""
     policy = model.policy
-    extractor = policy.features_extractor
+    extractor = cast(PolicyValueExtractor, policy.features_extractor)
     net = PolicyValueNet(extractor.config, seed=None)
     for mine, theirs in ((net.conv, extractor.conv), (net.extra, extractor.extra), (net.joint, extractor.joint),
                          (net.policy_head, policy.action_net), (net.value_head, policy.value_net)):
@@ -105,58 +116,55 @@ def export_net(model) -> PolicyValueNet:
     return net.eval()
 
 
-def import_net(model, net: PolicyValueNet) -> None:
+def import_net(model: PPO, net: PolicyValueNet) -> None:
     """Load `net`'s weights into the SB3 policy (the inverse of `export_net`), for --init."""
     policy = model.policy
-    extractor = policy.features_extractor
+    extractor = cast(PolicyValueExtractor, policy.features_extractor)
     for mine, theirs in ((extractor.conv, net.conv), (extractor.extra, net.extra), (extractor.joint, net.joint),
                          (policy.action_net, net.policy_head), (policy.value_net, net.value_head)):
         mine.load_state_dict(theirs.state_dict())
 
 
 # --- env, logs, checkpoints ------------------------------------------------------------------------
-def make_env(args, seed_start: int):
-    """The single-agent view with the flags' scenario distribution, seeds from `seed_start`."""
-    from envs.single_agent import SingleAgentMAPFEnv
+@dataclass(frozen=True)
+class TrainingEnv:
+    """What the single-agent env is built from: the other agents' policy and seed, the scenario ranges, the
+    size of the scenario seed block, the episodes' rules and the reward shaping."""
+
+    others: str
+    seed: int
+    ranges: ScenarioRanges
+    seed_count: int
+    settings: EnvSettings
+    shaping: float
+
+
+def make_env(config: TrainingEnv, seed_start: int) -> SingleAgentMAPFEnv:
+    """The single-agent view with `config`'s scenario distribution, seeds from `seed_start`."""
     from policies import PIBTPolicy, RandomPolicy
 
-    others = PIBTPolicy(seed=args.seed) if args.others == "pibt" else RandomPolicy(seed=args.seed)
-    return SingleAgentMAPFEnv(others=others, size=(args.min_size, args.max_size),
-                              density=(args.min_density, args.max_density),
-                              num_agents=(args.min_agents, args.max_agents), seed_start=seed_start,
-                              seed_count=args.seed_count, obs_radius=args.radius, collision=args.collision,
-                              max_episode_steps=args.max_steps, shaping=args.shaping)
+    others = PIBTPolicy(seed=config.seed) if config.others == "pibt" else RandomPolicy(seed=config.seed)
+    r, s = config.ranges, config.settings
+    return SingleAgentMAPFEnv(others=others, size=(r.min_size, r.max_size), density=(r.min_density, r.max_density),
+                              num_agents=(r.min_agents, r.max_agents), seed_start=seed_start,
+                              seed_count=config.seed_count, obs_radius=s.obs_radius, collision=s.collision,
+                              max_episode_steps=s.max_episode_steps, shaping=config.shaping)
 
 
 class AppendingCSV(KVWriter):
     """SB3 logger output: one row per dump with fixed columns, appended (SB3's own CSV writer truncates)."""
 
-    def __init__(self, path: Path, append: bool):
-        new = not (append and path.is_file())
-        self.file = open(path, "w" if new else "a", newline="")
-        self.writer = csv.DictWriter(self.file, CSV_COLUMNS, extrasaction="ignore")
-        if new:
-            self.writer.writeheader()
+    def __init__(self, path: Path, append: bool) -> None:
+        self.log = CsvLog(path, CSV_COLUMNS, append)
 
     def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
-        values = filter_excluded_keys(key_values, key_excluded, "csv")
-        self.writer.writerow({k: values.get(k, "") for k in CSV_COLUMNS})
-        self.file.flush()
+        self.log.write(filter_excluded_keys(key_values, key_excluded, "csv"))
 
     def close(self) -> None:
-        self.file.close()
+        self.log.close()
 
 
-def latest_checkpoint(out: Path) -> tuple[Path, int] | None:
-    found = [(int(m.group(1)), p) for p in out.glob("step_*")
-             if (m := CHECKPOINT_PATTERN.match(p.name)) and (p / SB3_FILE).is_file()]
-    if not found:
-        return None
-    steps, path = max(found)
-    return path, steps
-
-
-def evaluate(model, env, episodes: int) -> dict[str, float]:
+def evaluate(model: PPO, env: SingleAgentMAPFEnv, episodes: int) -> dict[str, float]:
     """Greedy (argmax) episodes of the SB3 policy on `env`, reset with EVAL_SEED first."""
     rewards, lengths, successes = [], [], []
     obs, _ = env.reset(seed=EVAL_SEED)
@@ -166,7 +174,7 @@ def evaluate(model, env, episodes: int) -> dict[str, float]:
             action, _ = model.predict(obs, deterministic=True)
             obs, reward, terminated, truncated, info = env.step(int(action))
             total, length, done = total + reward, length + 1, terminated or truncated
-        rewards.append(total)
+        rewards.append(float(total))
         lengths.append(length)
         successes.append(bool(info.get("is_success")))
         obs, _ = env.reset()
@@ -177,16 +185,15 @@ def evaluate(model, env, episodes: int) -> dict[str, float]:
 class ProgressAndCheckpoints(BaseCallback):
     """A tqdm bar over this run's timesteps, and a checkpoint every `every` timesteps."""
 
-    def __init__(self, every: int, save, quiet: bool):
+    def __init__(self, every: int, save: Callable[[int], Path], quiet: bool) -> None:
         super().__init__()
         self.every, self.save, self.quiet = every, save, quiet
-        self.bar = None
+        self.bar: Any = None
 
     def _on_training_start(self) -> None:
-        from tqdm import tqdm
-        rollout = self.model.n_steps * self.training_env.num_envs  # learn() stops after a whole rollout
+        rollout = cast(PPO, self.model).n_steps * self.training_env.num_envs  # learn() stops after a whole rollout
         total = -(-(self.locals["total_timesteps"] - self.model.num_timesteps) // rollout) * rollout
-        self.bar = tqdm(total=total, desc="ppo", unit="step", disable=self.quiet)
+        self.bar = progress(total=total, desc="ppo", unit="step", disable=self.quiet)
         self.next = (self.model.num_timesteps // self.every + 1) * self.every
 
     def _on_step(self) -> bool:
@@ -211,14 +218,13 @@ class ProgressAndCheckpoints(BaseCallback):
             self.bar = None
 
 
-def train(args) -> int:
-    from stable_baselines3 import PPO
-
+def train(args: argparse.Namespace, argv: list[str]) -> int:
+    """Build or resume the PPO model, evaluate, learn for --timesteps with checkpoints, evaluate again."""
     from policies.network import CheckpointError, load_checkpoint, read_checkpoint_meta, save_checkpoint
 
-    torch.set_num_threads(max(1, args.threads))
+    set_torch_threads(args.threads)
     out = Path(args.out)
-    last = latest_checkpoint(out) if args.resume else None
+    last = latest_checkpoint(out, CHECKPOINT_PATTERN, needs=[SB3_FILE]) if args.resume else None
     if args.resume and last is None:
         raise UsageError(f"--resume: no step_NNNNNNNN/{SB3_FILE} checkpoint in {out}")
     init_net = None
@@ -227,39 +233,30 @@ def train(args) -> int:
             init_net = load_checkpoint(args.init)
         except CheckpointError as exc:
             raise UsageError(f"--init: {exc}") from None
-        if args.radius is not None and args.radius != init_net.config.obs_radius:
-            raise UsageError(f"--radius {args.radius} differs from the --init checkpoint's obs_radius "
-                             f"{init_net.config.obs_radius}")
-        args.radius = init_net.config.obs_radius
-    if last is not None:  # the exported net beside ppo.zip records the radius the env must match
-        saved_radius = int(read_checkpoint_meta(last[0])["config"]["obs_radius"])
-        if args.radius is not None and args.radius != saved_radius:
-            raise UsageError(f"--radius {args.radius} differs from the checkpoint's obs_radius {saved_radius}")
-        args.radius = saved_radius
-    if args.radius is None:
-        args.radius = NetConfig().obs_radius
-    if args.radius < 0:
-        raise UsageError(f"--radius must be >= 0, got {args.radius}")
+    # the exported net beside ppo.zip records the radius the env must match
+    saved_radius = None if last is None else int(read_checkpoint_meta(last[0])["config"]["obs_radius"])
+    radius = observation_radius(args.radius, None if init_net is None else init_net.config.obs_radius, saved_radius)
+    config = TrainingEnv(others=args.others, seed=args.seed, ranges=scenario_ranges(args), seed_count=args.seed_count,
+                         settings=env_settings(args, radius), shaping=args.shaping)
 
     out.mkdir(parents=True, exist_ok=True)
-    env = make_env(args, args.seed_start)
+    env = make_env(config, args.seed_start)
     if last is not None:
         model = PPO.load(last[0] / SB3_FILE, env=env, device="cpu")
         model.set_random_seed(args.seed + model.num_timesteps)  # fresh scenarios after the resume point
     else:
         model = PPO(MaskedPolicy, env, learning_rate=args.lr, n_steps=args.n_steps, batch_size=args.batch_size,
                     n_epochs=args.n_epochs, gamma=args.gamma, gae_lambda=args.gae_lambda, ent_coef=args.ent_coef,
-                    clip_range=args.clip_range, policy_kwargs=policy_kwargs(NetConfig(obs_radius=args.radius)),
+                    clip_range=args.clip_range, policy_kwargs=policy_kwargs(NetConfig(obs_radius=radius)),
                     seed=args.seed, device="cpu", verbose=0)
         if init_net is not None:
             import_net(model, init_net)
     start = model.num_timesteps
 
-    logdir = Path(args.logdir) if args.logdir else out / "tb"
-    tensorboard = TensorBoardOutputFormat(str(logdir))
+    tensorboard = TensorBoardOutputFormat(str(tensorboard_dir(out, args.logdir)))
     model.set_logger(Logger(folder=None, output_formats=[AppendingCSV(out / "log.csv", append=args.resume),
                                                          tensorboard]))
-    base_meta = {"command": shlex.join(["python", "-m", "train.ppo", *args.argv]), "seed": args.seed,
+    base_meta = {"command": shlex.join(["python", "-m", "train.ppo", *argv]), "seed": args.seed,
                  "others": args.others, "init": args.init,
                  "scenario_seeds": [args.seed_start, args.seed_start + args.seed_count - 1],
                  "gamma": model.gamma, "shaping": args.shaping, "trainer": "train.ppo"}
@@ -270,19 +267,14 @@ def train(args) -> int:
         model.save(path / SB3_FILE)
         return path
 
-    eval_env = make_env(args, args.seed_start + args.seed_count) if args.eval_episodes else None
-    eval_path = out / "eval.csv"
+    eval_env = make_env(config, args.seed_start + args.seed_count) if args.eval_episodes else None
 
     def run_eval() -> None:
         if eval_env is None:
             return
         result = {"timesteps": model.num_timesteps, **evaluate(model, eval_env, args.eval_episodes)}
-        new = not eval_path.is_file()
-        with open(eval_path, "a", newline="") as handle:
-            writer = csv.DictWriter(handle, EVAL_COLUMNS)
-            if new:
-                writer.writeheader()
-            writer.writerow(result)
+        with CsvLog(out / "eval.csv", EVAL_COLUMNS, append=True) as log:
+            log.write(result)
         for key in ("mean_reward", "success_rate", "mean_length"):
             tensorboard.writer.add_scalar(f"eval/{key}", result[key], model.num_timesteps)
         tensorboard.writer.flush()
@@ -302,8 +294,7 @@ def train(args) -> int:
         callback.close()
         path = checkpoint(model.num_timesteps)
         model.logger.close()
-        print(f"interrupted: saved {path}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return interrupted(f"interrupted: saved {path}")
     seconds = time.perf_counter() - began
     final = out / f"step_{model.num_timesteps:08d}"
     if not (final / SB3_FILE).is_file():
@@ -318,9 +309,23 @@ def train(args) -> int:
     return 0
 
 
+def observation_radius(flag: int | None, init: int | None, saved: int | None) -> int:
+    """The env's observation radius: --radius, which must match the --init net's and the resumed one's;
+    without it theirs, else the paper's."""
+    if flag is not None and init is not None and flag != init:
+        raise UsageError(f"--radius {flag} differs from the --init checkpoint's obs_radius {init}")
+    flag = init if init is not None else flag
+    if flag is not None and saved is not None and flag != saved:
+        raise UsageError(f"--radius {flag} differs from the checkpoint's obs_radius {saved}")
+    radius = next((r for r in (saved, flag) if r is not None), PAPER_SETTINGS.obs_radius)
+    if radius < 0:
+        raise UsageError(f"--radius must be >= 0, got {radius}")
+    return radius
+
+
 # --- command line ----------------------------------------------------------------------------------
 def build_parser() -> OneLineParser:
-    p = OneLineParser(prog="python -m train.ppo", description=__doc__.split("\n\n")[0],
+    p = OneLineParser(prog="python -m train.ppo", description=(__doc__ or "").split("\n\n")[0],
                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     g = p.add_argument_group("output and resuming")
     g.add_argument("--out", required=True, help="directory for log.csv, eval.csv, tb/ and step_NNNNNNNN/ checkpoints")
@@ -342,8 +347,8 @@ def build_parser() -> OneLineParser:
     e.add_argument("--seed-count", type=positive(int), default=1_000_000, help="size of the training seed block")
     e.add_argument("--seed", type=int, default=0, help="seeds PPO, the env's draws and the other agents' policy")
     add_scenario_flags(e)
-    e.add_argument("--max-steps", type=positive(int), default=64, help="episode length limit")
-    e.add_argument("--collision", default="random_priority", choices=("random_priority", "priority", "soft"),
+    e.add_argument("--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit")
+    e.add_argument("--collision", default=PAPER_SETTINGS.collision, choices=tuple(COLLISION_RULES),
                    help="the env's collision rule")
     e.add_argument("--shaping", type=float, default=0.0,
                    help="reward shaping * (BFS distance before - after) per step, added to the arrival reward")
@@ -353,7 +358,7 @@ def build_parser() -> OneLineParser:
     t.add_argument("--batch-size", type=positive(int), default=64)
     t.add_argument("--n-epochs", type=positive(int), default=4, help="passes over each rollout")
     t.add_argument("--lr", type=positive(float), default=3e-4, help="Adam learning rate")
-    t.add_argument("--gamma", type=float, default=0.9, help="discount (0.9 as train.imitate's value target)")
+    t.add_argument("--gamma", type=float, default=GAMMA, help="discount (0.9 as train.imitate's value target)")
     t.add_argument("--gae-lambda", type=float, default=0.95)
     t.add_argument("--ent-coef", type=float, default=0.01, help="entropy bonus")
     t.add_argument("--clip-range", type=positive(float), default=0.2)
@@ -361,7 +366,7 @@ def build_parser() -> OneLineParser:
     return p
 
 
-def check_args(args) -> None:
+def check_args(args: argparse.Namespace) -> None:
     check_scenario_flags(args, min_size=2)
     if args.resume and args.init:
         raise UsageError("--resume and --init exclude each other (a resumed run keeps its own weights)")
@@ -375,7 +380,8 @@ def check_args(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main(build_parser(), argv, check_args, train)  # args.argv: recorded in the checkpoints' metadata
+    arguments = argv_of(argv)  # recorded in the checkpoints' metadata
+    return run_main(build_parser(), arguments, check_args, lambda args: train(args, arguments))
 
 
 if __name__ == "__main__":

@@ -28,25 +28,35 @@ from the previous round). Same flags and --seed give the same datasets and weigh
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import re
-import shlex
 import shutil
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 if __package__ in (None, ""):  # run as `python train/search_loop.py`: make the repository root importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np
 
-from train.common import (EXIT_INTERRUPTED, OneLineParser, UsageError, add_scenario_flags, check_gamma_and_radius,
-                          check_scenario_flags, check_seeds_clear_of_suites, positive, run_main)
-from train.imitate import (OPTIMIZER_FILE, ScenarioSpec, evaluate_losses, expert_episode, load_dataset,
-                           scenario_specs, to_tensors, train_epoch, vars_of)
+from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
+from train.common import (OneLineParser, UsageError, add_scenario_flags, check_gamma_and_radius, check_scenario_flags,
+                          check_seeds_clear_of_suites, env_settings, positive, run_main, scenario_ranges)
+from train.data import Rows, concat_rows, expert_episode, load_dataset, save_dataset
+from train.run import (OPTIMIZER_FILE, CsvLog, adam, command_line, interrupted, numbered_dirs, progress,
+                       save_with_optimizer, set_torch_threads, tensorboard_writer)
+from train.scenarios import ScenarioSet, ScenarioSpec
+from train.supervised import epoch_generator, evaluate_losses, to_tensors, train_epoch
+
+if TYPE_CHECKING:
+    import torch
+
+    from hybrid.mcts.planner import Planner
+    from policies.network import PolicyValueNet
 
 SEED_START = 2_000_000  # clear of the suites' seeds and of train.imitate's default 1,000,000 upward
 PRESETS = ("guided_mamcts", "nn_prior_mamcts")
@@ -54,191 +64,53 @@ CSV_COLUMNS = ("round", "samples", "train_samples", "isr", "csr", "episode_lengt
                "policy_loss", "value_loss", "accuracy", "play_seconds", "train_seconds")
 ROUND_PATTERN = re.compile(r"^round_(\d{2,})$")
 DATASET_FILE = "dataset.npz"
+ROUND_FILES = ("model.pt", "model.json", OPTIMIZER_FILE, DATASET_FILE)  # a completed round's folder
+FLAGS = ("preset", "iterations", "scenarios", "seed", "seed_start", "rounds", "epochs", "window", "lr", "batch_size",
+         "value_weight", "gamma", "max_steps", "collision", "init")  # recorded in every round's checkpoint
 FLAGS_FIXED_ON_RESUME = ("seed", "seed_start", "scenarios")  # they decide the seeds: changing them could repeat one
+SAME_PLAY = ("round", "preset", "iterations", "seed", "seed_start", "scenarios", "gamma", "max_steps", "collision")
 
 
-def round_dir(out: Path, r: int) -> Path:
-    return out / f"round_{r:02d}"
+def main(argv: list[str] | None = None) -> int:
+    return run_main(build_parser(), argv, check_args, run)
 
 
-def round_seed_start(args, r: int) -> int:
-    """First scenario seed of round r: the rounds' seed ranges follow each other without overlap."""
-    return args.seed_start + (r - 1) * args.scenarios
-
-
-def round_specs(args, r: int) -> list[ScenarioSpec]:
-    """Round r's scenarios: fresh seeds (see round_seed_start), sizes drawn from (--seed, r)."""
-    return scenario_specs(args, seed_start=round_seed_start(args, r), rng_seed=[args.seed, r])
-
-
-def completed_rounds(out: Path) -> list[int]:
-    """Rounds whose checkpoint (weights, config and Adam state) is complete in OUT, ascending."""
-    found = []
-    for path in out.glob("round_*"):
-        m = ROUND_PATTERN.match(path.name)
-        if m and all((path / f).is_file() for f in ("model.pt", "model.json", OPTIMIZER_FILE, DATASET_FILE)):
-            found.append(int(m.group(1)))
-    return sorted(found)
-
-
-# --- one round -------------------------------------------------------------------------------------
-def make_expert(args, net, r: int):
-    """The round's search expert: the preset guided by the current net."""
-    import hybrid
-
-    return hybrid.make_planner(args.preset, net=net, iterations=args.iterations, seed=args.seed * 1000 + r,
-                               gamma=args.gamma)
-
-
-def play_round(args, net, r: int, radius: int, path: Path) -> tuple[dict[str, np.ndarray], dict[str, float]]:
-    """Round r's episodes by the net-guided expert: (the rows, saved to `path`; mean ISR, CSR, episode length)."""
-    from tqdm import tqdm
-
-    specs = round_specs(args, r)
-    expert = make_expert(args, net, r)
-    parts, metrics = [], []
-    bar = tqdm(specs, desc=f"round {r} play", unit="scenario", leave=False, disable=args.quiet)
-    for spec in bar:
-        rows, m = expert_episode(spec, expert, radius=radius, gamma=args.gamma, max_steps=args.max_steps,
-                                 collision=args.collision)
-        parts.append(rows)
-        metrics.append(m)
-        bar.set_postfix(ISR=f"{np.mean([x['ISR'] for x in metrics]):.3f}")
-    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    stats = {"isr": float(np.mean([m["ISR"] for m in metrics])), "csr": float(np.mean([m["CSR"] for m in metrics])),
-             "episode_length": float(np.mean([m["steps"] for m in metrics]))}
-    meta = {"round": r, "preset": args.preset, "iterations": args.iterations, "seed": args.seed, "init": args.init,
-            "seed_start": args.seed_start, "scenarios": args.scenarios, "gamma": args.gamma, "radius": radius,
-            "max_steps": args.max_steps, "collision": args.collision, "stats": stats,
-            "episodes": [{**vars_of(s), **m} for s, m in zip(specs, metrics)]}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, meta=np.array(json.dumps(meta)), **data)
-    return data, stats
-
-
-def saved_round(args, r: int, path: Path, radius: int) -> tuple[dict[str, np.ndarray], dict[str, float]] | None:
-    """A dataset saved earlier for round r by the same settings (resume), or None if there is none that fits."""
-    if not path.is_file():
-        return None
-    data, meta = load_dataset(path, radius)
-    keys = ("round", "preset", "iterations", "seed", "seed_start", "scenarios", "gamma", "max_steps", "collision")
-    keys += ("init",) if r == 1 else ()  # later rounds' expert is the previous round's checkpoint
-    same = {k: meta.get(k) for k in keys}
-    wanted = {k: (r if k == "round" else getattr(args, k)) for k in keys}
-    return (data, meta["stats"]) if same == wanted else None
-
-
-def concat(datasets: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    return {k: np.concatenate([d[k] for d in datasets]) for k in datasets[0]}
-
-
-def train_round(args, net, optimizer, data: dict[str, np.ndarray], r: int, on_epoch=None) -> np.ndarray:
-    """--epochs of Adam on `data` (the window's rows), batches shuffled from (--seed, r, epoch); the last
-    epoch's means (loss, policy loss, value loss, accuracy)."""
-    import torch
-
-    tensors = to_tensors(data)
-    net.train()
-    means = np.full(4, np.nan)
-    for epoch in range(args.epochs):
-        generator = torch.Generator().manual_seed(args.seed * 1_000_003 + r * 1009 + epoch)
-        means = train_epoch(net, optimizer, tensors, batch_size=args.batch_size, value_weight=args.value_weight,
-                            generator=generator)
-        if on_epoch is not None:
-            on_epoch(epoch + 1, means)
-    return means
-
-
-# --- the loop --------------------------------------------------------------------------------------
-def initial_net(args):
-    """Round 0: --init's checkpoint or an untrained net seeded with --seed."""
-    from policies.network import CheckpointError, NetConfig, PolicyValueNet, load_checkpoint
-
-    if args.init is None:
-        return PolicyValueNet(NetConfig(obs_radius=args.radius), seed=args.seed)
-    try:
-        return load_checkpoint(args.init)
-    except CheckpointError as exc:
-        raise UsageError(f"--init: {exc}") from None
-
-
-def resume_state(args, out: Path) -> tuple[int, Any, dict | None]:
-    """(last completed round, its net, the Adam state) from OUT, checking the seed-deciding flags match;
-    a run stopped inside round 1 restarts from round 0 (--init or the untrained net)."""
-    import torch
-
+def run(args: argparse.Namespace) -> int:
+    """Rounds after the last completed one (or from round 0) up to --rounds: play, train, checkpoint, log."""
     from policies.network import load_checkpoint
 
-    done = completed_rounds(out)
-    if not done and (out / "log.csv").is_file():
-        return 0, initial_net(args), None
-    if not done:
-        raise UsageError(f"--resume: no completed round_RR checkpoint (nor log.csv) in {out}")
-    last = done[-1]
-    path = round_dir(out, last)
-    extra = json.loads((path / "model.json").read_text()).get("extra", {})
-    differ = [f"--{k.replace('_', '-')} {extra.get('flags', {}).get(k)} (now {getattr(args, k)})"
-              for k in FLAGS_FIXED_ON_RESUME if extra.get("flags", {}).get(k) != getattr(args, k)]
-    if differ:
-        raise UsageError(f"--resume: {out} was run with {', '.join(differ)}; these decide the scenario seeds")
-    return last, load_checkpoint(path), torch.load(path / OPTIMIZER_FILE, weights_only=True)
-
-
-def run(args) -> int:
-    import torch
-    from tqdm import tqdm
-    from torch.utils.tensorboard import SummaryWriter
-
-    from policies.network import save_checkpoint
-
     out = Path(args.out)
-    start = 0
-    if args.resume:
-        start, net, optimizer_state = resume_state(args, out)
-    else:
-        net, optimizer_state = initial_net(args), None
-    radius = int(net.config.obs_radius)
-    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)
-    if optimizer_state is not None:
-        optimizer.load_state_dict(optimizer_state)
-    torch.set_num_threads(max(1, args.threads))
+    flags = {k: getattr(args, k) for k in FLAGS}
+    start, last = resume_point(out, flags) if args.resume else (0, None)
+    net = initial_net(args.init, args.radius, args.seed) if last is None else load_checkpoint(last)
+    plan = round_plan(args, int(net.config.obs_radius))
+    optimizer = adam(net, args.lr, last)
+    set_torch_threads(args.threads)
     out.mkdir(parents=True, exist_ok=True)
-    window: list[dict[str, np.ndarray]] = []  # the datasets of the last --window rounds
-    for r in range(max(1, start - args.window + 1), start + 1):
-        path = round_dir(out, r) / DATASET_FILE
-        if not path.is_file():
-            raise UsageError(f"--resume: {path} (in the --window) is missing")
-        window.append(load_dataset(path, radius)[0])
+    window = window_datasets(out, start, args.window, plan.settings.obs_radius)
 
-    flags = {k: getattr(args, k) for k in ("preset", "iterations", "scenarios", "seed", "seed_start", "rounds",
-                                            "epochs", "window", "lr", "batch_size", "value_weight", "gamma",
-                                            "max_steps", "collision", "init")}
-    log_path = out / "log.csv"
-    new_log = not args.resume or not log_path.is_file()
-    writer = SummaryWriter(log_dir=str(Path(args.logdir) if args.logdir else out / "tb"))
+    writer = tensorboard_writer(out, args.logdir)
     r, phase = start, "play"
     try:
-        with open(log_path, "w" if new_log else "a", newline="") as handle:
-            log = csv.writer(handle)
-            if new_log:
-                log.writerow(CSV_COLUMNS)
-            bar = tqdm(range(start + 1, args.rounds + 1), desc="rounds", unit="round", disable=args.quiet)
+        with CsvLog(out / "log.csv", CSV_COLUMNS, append=args.resume) as log:
+            bar = progress(range(start + 1, args.rounds + 1), desc="rounds", unit="round", disable=args.quiet)
             for r in bar:
                 phase = "play"
                 path = round_dir(out, r) / DATASET_FILE
                 began = time.perf_counter()
-                found = saved_round(args, r, path, radius) if args.resume else None
-                data, stats = found if found is not None else play_round(args, net, r, radius, path)
+                found = saved_round(plan, r, path) if args.resume else None
+                data, stats = found if found is not None else play_round(plan, net, r, path, args.quiet)
                 play_seconds = time.perf_counter() - began
                 window = (window + [data])[-args.window:]
-                train_data = concat(window)
+                train_data = concat_rows(window)
                 loss_before = evaluate_losses(net, to_tensors(data), value_weight=args.value_weight)[0]
 
                 phase = "train"
                 began = time.perf_counter()
-                epochs = tqdm(total=args.epochs, desc=f"round {r} train", unit="epoch", leave=False,
-                              disable=args.quiet)
-                means = train_round(args, net, optimizer, train_data, r,
+                epochs = progress(total=args.epochs, desc=f"round {r} train", unit="epoch", leave=False,
+                                  disable=args.quiet)
+                means = train_round(net, optimizer, train_data, r, epochs=args.epochs, batch_size=args.batch_size,
+                                    value_weight=args.value_weight, seed=args.seed,
                                     on_epoch=lambda e, m: (epochs.update(), epochs.set_postfix(loss=f"{m[0]:.4f}")))
                 epochs.close()
                 train_seconds = time.perf_counter() - began
@@ -248,31 +120,26 @@ def run(args) -> int:
                        **stats, "loss_before": loss_before, "loss": means[0], "policy_loss": means[1],
                        "value_loss": means[2], "accuracy": means[3], "play_seconds": play_seconds,
                        "train_seconds": train_seconds}
-                meta = {"command": shlex.join([sys.executable] + sys.argv), "round": r, "flags": flags,
+                meta = {"command": command_line(), "round": r, "flags": flags,
                         "scenario_seeds": [int(seeds.min()), int(seeds.max())], "samples": row["samples"],
                         "train_samples": row["train_samples"], "window_rounds": [max(1, r - args.window + 1), r],
                         "expert": {"preset": args.preset, "iterations": args.iterations, **stats},
                         "losses": {k: float(row[k]) for k in ("loss_before", "loss", "policy_loss", "value_loss",
                                                               "accuracy")}}
-                ckpt = save_checkpoint(round_dir(out, r), net, extra_meta=meta)
-                torch.save(optimizer.state_dict(), ckpt / OPTIMIZER_FILE)
+                ckpt = save_with_optimizer(round_dir(out, r), net, optimizer, meta)
                 shutil.rmtree(ckpt / "interrupted", ignore_errors=True)  # a resumed round's leftover
-                log.writerow([_fmt(row[k]) for k in CSV_COLUMNS])
-                handle.flush()
+                log.write({k: _fmt(row[k]) for k in CSV_COLUMNS})
                 for key in CSV_COLUMNS[1:]:
                     writer.add_scalar(f"search_loop/{key}", float(row[key]), r)
                 writer.flush()
                 bar.set_postfix(ISR=f"{stats['isr']:.3f}", loss=f"{means[0]:.4f}")
     except KeyboardInterrupt:
         if phase == "train":  # the round's data is saved; keep the part-trained net for inspection
-            path = save_checkpoint(round_dir(out, r) / "interrupted", net,
-                                   extra_meta={"round": r, "flags": flags, "interrupted": True})
-            torch.save(optimizer.state_dict(), path / OPTIMIZER_FILE)
-            print(f"interrupted in round {r}'s training: saved {path}; --resume redoes that round's training",
-                  file=sys.stderr)
-        else:
-            print(f"interrupted in round {r}'s play; --resume restarts it", file=sys.stderr)
-        return EXIT_INTERRUPTED
+            path = save_with_optimizer(round_dir(out, r) / "interrupted", net, optimizer,
+                                       {"round": r, "flags": flags, "interrupted": True})
+            return interrupted(f"interrupted in round {r}'s training: saved {path}; --resume redoes that round's "
+                               "training")
+        return interrupted(f"interrupted in round {r}'s play; --resume restarts it")
     finally:
         writer.close()
     if not args.quiet:
@@ -283,13 +150,150 @@ def run(args) -> int:
     return 0
 
 
-def _fmt(value) -> str:
+# --- rounds ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RoundPlan:
+    """What the rounds' play depends on: the net-guided expert, the scenarios, the discount and the rules."""
+
+    preset: str
+    iterations: int
+    seed: int
+    init: str | None
+    scenarios: ScenarioSet  # round 1's; later rounds' follow them (`specs`)
+    gamma: float
+    settings: EnvSettings
+
+    def specs(self, r: int) -> list[ScenarioSpec]:
+        """Round r's scenarios: seeds after the previous rounds' (no overlap), sizes drawn from (seed, r)."""
+        first = self.scenarios.seed_start + (r - 1) * self.scenarios.count
+        return replace(self.scenarios, seed_start=first, rng_seed=(self.seed, r)).specs()
+
+    def make_expert(self, net: PolicyValueNet, r: int) -> Planner:
+        """The round's search expert: the preset guided by the current net."""
+        import hybrid
+
+        return hybrid.make_planner(self.preset, net=net, iterations=self.iterations, seed=self.seed * 1000 + r,
+                                   gamma=self.gamma)
+
+    def record(self, r: int) -> dict[str, Any]:
+        """Round r's settings as its dataset's metadata records them."""
+        s = self.settings
+        return {"round": r, "preset": self.preset, "iterations": self.iterations, "seed": self.seed, "init": self.init,
+                "seed_start": self.scenarios.seed_start, "scenarios": self.scenarios.count, "gamma": self.gamma,
+                "radius": s.obs_radius, "max_steps": s.max_episode_steps, "collision": s.collision}
+
+
+def round_plan(args: argparse.Namespace, radius: int) -> RoundPlan:
+    """The flags' RoundPlan for a net of observation radius `radius`."""
+    scenarios = ScenarioSet(count=args.scenarios, seed_start=args.seed_start, rng_seed=args.seed,
+                            ranges=scenario_ranges(args))
+    return RoundPlan(preset=args.preset, iterations=args.iterations, seed=args.seed, init=args.init,
+                     scenarios=scenarios, gamma=args.gamma, settings=env_settings(args, radius))
+
+
+def round_dir(out: Path, r: int) -> Path:
+    return out / f"round_{r:02d}"
+
+
+def completed_rounds(out: Path) -> list[int]:
+    """Rounds whose checkpoint (weights, config and Adam state) and dataset are complete in OUT, ascending."""
+    return [r for r, _ in numbered_dirs(out, ROUND_PATTERN, ROUND_FILES)]
+
+
+def play_round(plan: RoundPlan, net: PolicyValueNet, r: int, path: Path,
+               quiet: bool) -> tuple[Rows, dict[str, float]]:
+    """Round r's episodes by the net-guided expert: (the rows, saved to `path`; mean ISR, CSR, episode length)."""
+    specs = plan.specs(r)
+    expert = plan.make_expert(net, r)
+    parts, metrics = [], []
+    bar = progress(specs, desc=f"round {r} play", unit="scenario", leave=False, disable=quiet)
+    for spec in bar:
+        rows, m = expert_episode(spec, expert, plan.settings, plan.gamma)
+        parts.append(rows)
+        metrics.append(m)
+        bar.set_postfix(ISR=f"{np.mean([x['ISR'] for x in metrics]):.3f}")
+    data = concat_rows(parts)
+    stats = {"isr": float(np.mean([m["ISR"] for m in metrics])), "csr": float(np.mean([m["CSR"] for m in metrics])),
+             "episode_length": float(np.mean([m["steps"] for m in metrics]))}
+    meta = {**plan.record(r), "stats": stats, "episodes": [{**s.record(), **m} for s, m in zip(specs, metrics)]}
+    save_dataset(path, data, meta)
+    return data, stats
+
+
+def saved_round(plan: RoundPlan, r: int, path: Path) -> tuple[Rows, dict[str, float]] | None:
+    """A dataset saved earlier for round r by the same settings (resume), or None if there is none that fits."""
+    if not path.is_file():
+        return None
+    data, meta = load_dataset(path, plan.settings.obs_radius)
+    keys = SAME_PLAY + (("init",) if r == 1 else ())  # later rounds' expert is the previous round's checkpoint
+    wanted = plan.record(r)
+    return (data, meta["stats"]) if all(meta.get(k) == wanted[k] for k in keys) else None
+
+
+def train_round(net: PolicyValueNet, optimizer: torch.optim.Optimizer, data: Rows, r: int, *, epochs: int,
+                batch_size: int, value_weight: float, seed: int,
+                on_epoch: Callable[[int, np.ndarray], Any] | None = None) -> np.ndarray:
+    """`epochs` of Adam on `data` (the window's rows), batches shuffled from (seed, r, epoch); the last
+    epoch's means (loss, policy loss, value loss, accuracy)."""
+    tensors = to_tensors(data)
+    net.train()
+    means = np.full(4, np.nan)
+    for epoch in range(epochs):
+        means = train_epoch(net, optimizer, tensors, batch_size=batch_size, value_weight=value_weight,
+                            generator=epoch_generator(seed * 1_000_003 + r * 1009 + epoch))
+        if on_epoch is not None:
+            on_epoch(epoch + 1, means)
+    return means
+
+
+# --- round 0 and resuming --------------------------------------------------------------------------
+def initial_net(init: str | None, radius: int, seed: int) -> PolicyValueNet:
+    """Round 0: the `init` checkpoint or an untrained net of radius `radius` seeded with `seed`."""
+    from policies.network import CheckpointError, NetConfig, PolicyValueNet, load_checkpoint
+
+    if init is None:
+        return PolicyValueNet(NetConfig(obs_radius=radius), seed=seed)
+    try:
+        return load_checkpoint(init)
+    except CheckpointError as exc:
+        raise UsageError(f"--init: {exc}") from None
+
+
+def resume_point(out: Path, flags: dict[str, Any]) -> tuple[int, Path | None]:
+    """(last completed round in OUT, its folder), checking that the seed-deciding flags match; (0, None) for a
+    run stopped inside round 1 (it restarts from round 0)."""
+    done = completed_rounds(out)
+    if not done and (out / "log.csv").is_file():
+        return 0, None
+    if not done:
+        raise UsageError(f"--resume: no completed round_RR checkpoint (nor log.csv) in {out}")
+    path = round_dir(out, done[-1])
+    saved = json.loads((path / "model.json").read_text()).get("extra", {}).get("flags", {})
+    differ = [f"--{k.replace('_', '-')} {saved.get(k)} (now {flags[k]})"
+              for k in FLAGS_FIXED_ON_RESUME if saved.get(k) != flags[k]]
+    if differ:
+        raise UsageError(f"--resume: {out} was run with {', '.join(differ)}; these decide the scenario seeds")
+    return done[-1], path
+
+
+def window_datasets(out: Path, start: int, window: int, radius: int) -> list[Rows]:
+    """The datasets of the last `window` rounds up to round `start` (those the next round trains on too)."""
+    datasets = []
+    for r in range(max(1, start - window + 1), start + 1):
+        path = round_dir(out, r) / DATASET_FILE
+        if not path.is_file():
+            raise UsageError(f"--resume: {path} (in the --window) is missing")
+        datasets.append(load_dataset(path, radius)[0])
+    return datasets
+
+
+def _fmt(value: Any) -> str:
     return str(value) if isinstance(value, (int, np.integer)) else f"{float(value):.6f}"
 
 
 # --- command line ----------------------------------------------------------------------------------
 def build_parser() -> OneLineParser:
-    p = OneLineParser(prog="python -m train.search_loop", description=__doc__.split("\n\n")[0],
+    p = OneLineParser(prog="python -m train.search_loop", description=(__doc__ or "").split("\n\n")[0],
                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     g = p.add_argument_group("output and resuming")
     g.add_argument("--out", required=True, help="directory for log.csv, tb/ and round_RR/ (checkpoint, optimizer.pt, "
@@ -313,13 +317,13 @@ def build_parser() -> OneLineParser:
     e.add_argument("--seed", type=int, default=0, help="draws scenario sizes; seeds the planner, the batches and "
                                                       "an untrained net")
     add_scenario_flags(e)
-    e.add_argument("--max-steps", type=positive(int), default=64, help="episode length limit")
-    e.add_argument("--collision", default="random_priority", help="the env's collision rule")
-    e.add_argument("--gamma", type=float, default=0.9, help="discount of the value target and of the search")
+    e.add_argument("--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit")
+    e.add_argument("--collision", default=PAPER_SETTINGS.collision, help="the env's collision rule")
+    e.add_argument("--gamma", type=float, default=GAMMA, help="discount of the value target and of the search")
     t = p.add_argument_group("training")
     t.add_argument("--epochs", type=positive(int), default=5, help="epochs per round")
     t.add_argument("--window", type=positive(int), default=2, help="train on the datasets of the last WINDOW rounds")
-    t.add_argument("--radius", type=int, default=5, help="observation radius of an untrained net (with --init, "
+    t.add_argument("--radius", type=int, default=PAPER_SETTINGS.obs_radius, help="observation radius of an untrained net (with --init, "
                                                           "the checkpoint's)")
     t.add_argument("--batch-size", type=positive(int), default=256)
     t.add_argument("--lr", type=positive(float), default=1e-3, help="Adam learning rate")
@@ -329,16 +333,12 @@ def build_parser() -> OneLineParser:
     return p
 
 
-def check_args(args) -> None:
+def check_args(args: argparse.Namespace) -> None:
     check_scenario_flags(args)
     check_gamma_and_radius(args)
     if args.init is not None and not Path(args.init).is_dir():
         raise UsageError(f"--init {args.init} is not a checkpoint directory")
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.rounds * args.scenarios))
-
-
-def main(argv: list[str] | None = None) -> int:
-    return run_main(build_parser(), argv, check_args, run)
 
 
 if __name__ == "__main__":

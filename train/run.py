@@ -1,0 +1,131 @@
+"""The run folder every training script writes: CSV and TensorBoard logs, numbered checkpoints (with the Adam
+state beside the net) and finding the latest one to resume from, and the Ctrl-C report (exit status 130).
+
+torch is imported inside the functions that need it, so that `--help` and the flag checks stay fast.
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+import shlex
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import torch
+    from torch.utils.tensorboard import SummaryWriter
+
+    from policies.network import PolicyValueNet
+
+EXIT_INTERRUPTED = 130  # the shell's status for a process stopped by Ctrl-C (SIGINT)
+OPTIMIZER_FILE = "optimizer.pt"  # the Adam state beside a checkpoint, for resuming
+LOG_FILE = "log.csv"
+
+
+def command_line() -> str:
+    """This process's command line, as the checkpoints' metadata records it."""
+    return shlex.join([sys.executable] + sys.argv)
+
+
+def tensorboard_dir(out: Path, logdir: str | None) -> Path:
+    """--logdir, or OUT/tb."""
+    return Path(logdir) if logdir else out / "tb"
+
+
+def tensorboard_writer(out: Path, logdir: str | None) -> SummaryWriter:
+    """A TensorBoard writer into `tensorboard_dir(out, logdir)`."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter(log_dir=str(tensorboard_dir(out, logdir)))
+
+
+class CsvLog:
+    """A CSV file with fixed columns, one flushed row per `write`: new with its header, or appended to when
+    `append` (a resumed run) and the file exists."""
+
+    def __init__(self, path: Path, columns: Sequence[str], append: bool) -> None:
+        new = not (append and path.is_file())
+        self.file = open(path, "w" if new else "a", newline="")
+        self.writer = csv.DictWriter(self.file, list(columns), extrasaction="ignore")
+        if new:
+            self.writer.writeheader()
+            self.file.flush()
+
+    def write(self, row: Mapping[str, Any]) -> None:
+        """One row; missing columns stay blank."""
+        self.writer.writerow({k: row.get(k, "") for k in self.writer.fieldnames})
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+    def __enter__(self) -> CsvLog:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, value: BaseException | None,
+                 traceback: TracebackType | None) -> None:
+        self.close()
+
+
+def numbered_dirs(out: Path, pattern: re.Pattern[str], needs: Iterable[str] = ()) -> list[tuple[int, Path]]:
+    """The folders of `out` whose name matches `pattern` (its group 1: the number) and that hold every file
+    in `needs`, as (number, path), ascending."""
+    needed = tuple(needs)
+    found = [(int(m.group(1)), path) for path in out.glob("*") if (m := pattern.match(path.name))
+             and path.is_dir() and all((path / name).is_file() for name in needed)]
+    return sorted(found)
+
+
+def latest_checkpoint(out: Path, pattern: re.Pattern[str], needs: Iterable[str] = ()) -> tuple[Path, int] | None:
+    """(path, number) of the highest-numbered checkpoint folder in `out` (see `numbered_dirs`), or None."""
+    found = numbered_dirs(out, pattern, needs)
+    if not found:
+        return None
+    number, path = found[-1]
+    return path, number
+
+
+def save_with_optimizer(path: Path, net: PolicyValueNet, optimizer: torch.optim.Optimizer,
+                        extra_meta: dict[str, Any]) -> Path:
+    """`policies.save_checkpoint` of `net` at `path`, with the optimizer's state beside it (OPTIMIZER_FILE)."""
+    import torch
+
+    from policies.network import save_checkpoint
+
+    saved = save_checkpoint(path, net, extra_meta=extra_meta)
+    torch.save(optimizer.state_dict(), saved / OPTIMIZER_FILE)
+    return saved
+
+
+def adam(net: PolicyValueNet, lr: float, checkpoint: Path | None = None) -> torch.optim.Adam:
+    """Adam over `net`'s parameters, with the state saved beside `checkpoint` when there is one (resume)."""
+    import torch
+
+    optimizer = torch.optim.Adam(net.parameters(), lr=lr)
+    if checkpoint is not None and (checkpoint / OPTIMIZER_FILE).is_file():
+        optimizer.load_state_dict(torch.load(checkpoint / OPTIMIZER_FILE, weights_only=True))
+    return optimizer
+
+
+def set_torch_threads(threads: int) -> None:
+    """torch's CPU threads for training (at least one)."""
+    import torch
+
+    torch.set_num_threads(max(1, threads))
+
+
+def progress(iterable: Iterable[Any] | None = None, **options: Any) -> Any:
+    """A tqdm progress bar (`tqdm(iterable, **options)`): the one place the training scripts import tqdm."""
+    from tqdm import tqdm  # type: ignore[import-untyped]  # no stubs installed
+
+    return tqdm(iterable, **options)
+
+
+def interrupted(message: str) -> int:
+    """Report a Ctrl-C on stderr; the exit status for it."""
+    print(message, file=sys.stderr)
+    return EXIT_INTERRUPTED
