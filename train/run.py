@@ -120,7 +120,7 @@ def set_torch_threads(threads: int) -> None:
 
 def progress(iterable: Iterable[Any] | None = None, **options: Any) -> Any:
     """A tqdm progress bar (`tqdm(iterable, **options)`): the one place the training scripts import tqdm."""
-    from tqdm import tqdm  # type: ignore[import-untyped]  # no stubs installed
+    from tqdm import tqdm  # no stubs installed
 
     return tqdm(iterable, **options)
 
