@@ -59,8 +59,9 @@ def core_rate(sc: envs.Scenario, collision: int, seconds: float) -> float:
     steps = 100_000
 
     def rollout() -> int:
-        return random_rollout(w.free, w.goals, sc.starts.copy(), np.ones(n, dtype=bool), steps, collision,
-                              NOTHING, rng, ws)
+        return random_rollout(
+            w.free, w.goals, sc.starts.copy(), np.ones(n, dtype=bool), steps, collision, NOTHING, rng, ws
+        )
 
     rollout()  # compile
     count, elapsed = _timed(rollout, seconds)
@@ -122,17 +123,23 @@ def main() -> None:
     print(f"scenario: {sc}")
     for name, code in COLLISION_RULES.items():
         rate = core_rate(sc, code, args.seconds)
-        print(f"(a) compiled core, {name:>15}: {rate / 1e6:8.2f} M agent-steps/s  "
-              f"({rate / args.agents / 1e6:.2f} M joint steps/s)")
+        print(
+            f"(a) compiled core, {name:>15}: {rate / 1e6:8.2f} M agent-steps/s  "
+            f"({rate / args.agents / 1e6:.2f} M joint steps/s)"
+        )
     env_steps = env_rate(sc, args.seconds)
     ref_steps = reference_rate(sc, args.seconds)
     print(f"(b) MAPFEnv.step with observations: {env_steps:10,.0f} joint steps/s")
-    print(f"(c) pure-Python reference loop:     {ref_steps:10,.0f} joint steps/s  "
-          f"(env is {env_steps / ref_steps:.1f}x faster, with observations)")
+    print(
+        f"(c) pure-Python reference loop:     {ref_steps:10,.0f} joint steps/s  "
+        f"(env is {env_steps / ref_steps:.1f}x faster, with observations)"
+    )
     for cold in (True, False):
         imp, first = first_call_seconds(cold)
-        print(f"first call, {'cold' if cold else 'warm'} numba cache: import {imp:.2f} s, "
-              f"first reset+step+rollout {first:.2f} s")
+        print(
+            f"first call, {'cold' if cold else 'warm'} numba cache: import {imp:.2f} s, "
+            f"first reset+step+rollout {first:.2f} s"
+        )
 
 
 if __name__ == "__main__":

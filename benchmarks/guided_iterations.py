@@ -23,8 +23,9 @@ from policies.network import PolicyValueNet, load_checkpoint
 from policies.shipped import shipped_checkpoint
 
 
-def time_preset(name: str, scenario, iterations: int, decisions: int, net,
-                leaf_batch: int | None = None) -> tuple[float, float, float]:
+def time_preset(
+    name: str, scenario, iterations: int, decisions: int, net, leaf_batch: int | None = None
+) -> tuple[float, float, float]:
     """(iterations/s, ms per decision, evaluator calls per iteration) over `decisions` steps after a warm-up."""
     extra = {} if name not in hybrid.NETWORK_PRESETS else {"net": net, "leaf_batch": leaf_batch}
     planner = hybrid.make_planner(name, iterations=iterations, seed=0, **extra)
@@ -53,15 +54,22 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--agents", type=int, default=16, help="agents (the first k of the scenario)")
     parser.add_argument("--iterations", type=int, default=200, help="search iterations per decision")
     parser.add_argument("--decisions", type=int, default=10, help="timed decisions")
-    parser.add_argument("--leaf-batch", type=int, nargs="+", default=[1, 8, 16, 32],
-                        help="leaf_batch values to time for the network presets")
+    parser.add_argument(
+        "--leaf-batch",
+        type=int,
+        nargs="+",
+        default=[1, 8, 16, 32],
+        help="leaf_batch values to time for the network presets",
+    )
     args = parser.parse_args(argv)
     scenario = envs.load_suite("cooperative-16x16")[0].first(args.agents)
     path = shipped_checkpoint()
     net = PolicyValueNet(seed=0) if path is None else load_checkpoint(path)
-    print(f"# {args.agents} agents, cooperative-16x16 scenario 0, {args.iterations} iterations/decision, "
-          f"{args.decisions} decisions; {time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} CPUs, "
-          f"torch {torch.__version__}, forward passes on 1 thread (NetworkEvaluator default)\n")
+    print(
+        f"# {args.agents} agents, cooperative-16x16 scenario 0, {args.iterations} iterations/decision, "
+        f"{args.decisions} decisions; {time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} CPUs, "
+        f"torch {torch.__version__}, forward passes on 1 thread (NetworkEvaluator default)\n"
+    )
     print("| preset | leaf_batch | iterations/s | ms/iteration | ms/decision | forward passes/iteration |")
     print("|---|---|---|---|---|---|")
     rate, ms, calls = time_preset("subgoal_mamcts_plus", scenario, args.iterations, args.decisions, net)

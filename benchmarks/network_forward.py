@@ -1,6 +1,6 @@
 """Time one `PolicyValueNet` forward pass for 16 agents on CPU (torch.inference_mode), and the features.
 
-    python benchmarks/network_forward.py [--agents 16] [--repeats 200]
+python benchmarks/network_forward.py [--agents 16] [--repeats 200]
 """
 
 from __future__ import annotations

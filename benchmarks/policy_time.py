@@ -23,6 +23,7 @@ POLICIES = {"random": policies.RandomPolicy, "astar": policies.AStarPolicy, "pib
 
 def time_policy(make_policy, args: argparse.Namespace) -> tuple[np.ndarray, float]:
     """Per-decision seconds over `args.steps` env steps, and the mean number of active agents."""
+
     def new_env(seed: int) -> envs.MAPFEnv:
         sc = envs.pogema_scenario(size=args.size, density=args.density, num_agents=args.agents, seed=seed)
         env = envs.MAPFEnv(sc, on_target=args.on_target, max_episode_steps=args.steps)
@@ -54,12 +55,18 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--density", type=float, default=0.3, help="obstacle density (default 0.3)")
     parser.add_argument("--steps", type=int, default=64, help="decisions to time (default 64, one episode's K_max)")
     parser.add_argument("--seed", type=int, default=0, help="first scenario seed (default 0)")
-    parser.add_argument("--on-target", default="finish", choices=["finish", "nothing"],
-                        help="the env's on_target rule (default finish: finished agents leave)")
+    parser.add_argument(
+        "--on-target",
+        default="finish",
+        choices=["finish", "nothing"],
+        help="the env's on_target rule (default finish: finished agents leave)",
+    )
     parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=list(POLICIES))
     args = parser.parse_args(argv)
-    print(f"{args.agents} agents, {args.size}x{args.size}, density {args.density:g}, on_target={args.on_target}, "
-          f"{args.steps} decisions")
+    print(
+        f"{args.agents} agents, {args.size}x{args.size}, density {args.density:g}, on_target={args.on_target}, "
+        f"{args.steps} decisions"
+    )
     print(f"{'policy':8s} {'mean ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'mean active':>12s}")
     for name in args.policies:
         seconds, active = time_policy(POLICIES[name], args)

@@ -16,9 +16,27 @@ from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
 from envs.state import EnvState, World
 from envs.suites import SUITE_NAMES, Suite, load_suite
 
-__all__ = ["GAMMA", "MOVES", "NUM_ACTIONS", "PAPER_SETTINGS", "SUITE_NAMES", "ActionError", "EnvSettings", "EnvState",
-           "EnvsError", "Grid", "GridError", "MAPFEnv", "MAPFParallelEnv", "Scenario", "ScenarioError", "Suite", "World",
-           "load_suite", "pogema_scenario"]
+__all__ = [
+    "GAMMA",
+    "MOVES",
+    "NUM_ACTIONS",
+    "PAPER_SETTINGS",
+    "SUITE_NAMES",
+    "ActionError",
+    "EnvSettings",
+    "EnvState",
+    "EnvsError",
+    "Grid",
+    "GridError",
+    "MAPFEnv",
+    "MAPFParallelEnv",
+    "Scenario",
+    "ScenarioError",
+    "Suite",
+    "World",
+    "load_suite",
+    "pogema_scenario",
+]
 
 if "MAPF-v0" not in gymnasium.registry:
     gymnasium.register(id="MAPF-v0", entry_point="envs.env:MAPFEnv")

@@ -147,8 +147,12 @@ def _soft_moves(free, positions, active, actions, ws):
         if not ok:
             continue
         j = occupant[tr, tc]
-        if (j > i and actions[j] != 0 and positions[j, 0] + MOVES[actions[j], 0] == positions[i, 0]
-                and positions[j, 1] + MOVES[actions[j], 1] == positions[i, 1]):
+        if (
+            j > i
+            and actions[j] != 0
+            and positions[j, 0] + MOVES[actions[j], 0] == positions[i, 0]
+            and positions[j, 1] + MOVES[actions[j], 1] == positions[i, 1]
+        ):
             _unclaim(ws, tr * cols + tc, i)
             _claim(ws, positions[i, 0] * cols + positions[i, 1], i)
             acts[i] = 0

@@ -8,12 +8,12 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from envs.core import first_invalid_action
 from envs.errors import ActionError
 from envs.metrics import episode_metrics
 from envs.observation import local_observations
 from envs.random import new_rng
 from envs.render import render_ansi, render_rgb
-from envs.core import first_invalid_action
 from envs.rules import NUM_ACTIONS, collision_code, on_target_code
 from envs.scenario import Scenario
 from envs.settings import PAPER_SETTINGS, EnvSettings
@@ -29,10 +29,16 @@ class MAPFEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
-    def __init__(self, scenario: Scenario, collision: str = PAPER_SETTINGS.collision,
-                 on_target: str = PAPER_SETTINGS.on_target, max_episode_steps: int = PAPER_SETTINGS.max_episode_steps,
-                 obs_radius: int = PAPER_SETTINGS.obs_radius, render_mode: str | None = None,
-                 r_target: float = 1.0):
+    def __init__(
+        self,
+        scenario: Scenario,
+        collision: str = PAPER_SETTINGS.collision,
+        on_target: str = PAPER_SETTINGS.on_target,
+        max_episode_steps: int = PAPER_SETTINGS.max_episode_steps,
+        obs_radius: int = PAPER_SETTINGS.obs_radius,
+        render_mode: str | None = None,
+        r_target: float = 1.0,
+    ):
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be an envs.Scenario, got {type(scenario).__name__}")
         if int(max_episode_steps) < 1:
@@ -48,9 +54,13 @@ class MAPFEnv(gymnasium.Env):
         self.obs_radius = int(obs_radius)
         self.render_mode = render_mode
         self.r_target = float(r_target)
-        self.world = World(free=np.ascontiguousarray(scenario.grid.free), goals=np.array(scenario.goals, dtype=np.int64),
-                           collision=collision_code(collision), on_target=on_target_code(on_target),
-                           max_episode_steps=self.max_episode_steps)
+        self.world = World(
+            free=np.ascontiguousarray(scenario.grid.free),
+            goals=np.array(scenario.goals, dtype=np.int64),
+            collision=collision_code(collision),
+            on_target=on_target_code(on_target),
+            max_episode_steps=self.max_episode_steps,
+        )
         n = scenario.num_agents
         size = 2 * self.obs_radius + 1
         self.num_agents = n
@@ -138,8 +148,7 @@ class MAPFEnv(gymnasium.Env):
 
     def _observe(self) -> np.ndarray:
         state = self._require_state()
-        local_observations(self.world.free, self.world.goals, state.positions, state.active,
-                           self.obs_radius, self._obs)
+        local_observations(self.world.free, self.world.goals, state.positions, state.active, self.obs_radius, self._obs)
         return self._obs.copy()
 
     def _info(self) -> dict[str, Any]:

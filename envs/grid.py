@@ -33,7 +33,9 @@ def _parse_rows(rows: list[str], free_chars: frozenset, blocked_chars: frozenset
                 free[r, c] = True
             elif ch not in blocked_chars:
                 allowed = "".join(sorted(free_chars | blocked_chars))
-                raise GridError(f"{source}: unknown character {ch!r} at row {r}, column {c}; expected one of {allowed!r}")
+                raise GridError(
+                    f"{source}: unknown character {ch!r} at row {r}, column {c}; expected one of {allowed!r}"
+                )
     return free
 
 
@@ -53,7 +55,7 @@ class Grid:
         object.__setattr__(self, "free", arr)
 
     @classmethod
-    def from_string(cls, text: str, name: str = "") -> "Grid":
+    def from_string(cls, text: str, name: str = "") -> Grid:
         """Parse POGEMA's text form: `.` free, `#` blocked (`@` also read as blocked), one line per row.
 
         Blank lines and surrounding whitespace on each line are ignored.
@@ -62,7 +64,7 @@ class Grid:
         return cls(_parse_rows(rows, _TEXT_FREE, _TEXT_BLOCKED, name or "map text"), name=name)
 
     @classmethod
-    def from_movingai(cls, path: str | Path) -> "Grid":
+    def from_movingai(cls, path: str | Path) -> Grid:
         """Load a MovingAI `.map` file (header `type`, `height`, `width`, then `map`)."""
         path = Path(path)
         lines = path.read_text().splitlines()
@@ -90,7 +92,7 @@ class Grid:
         return grid
 
     @classmethod
-    def from_obstacles(cls, obstacles: np.ndarray, name: str = "") -> "Grid":
+    def from_obstacles(cls, obstacles: np.ndarray, name: str = "") -> Grid:
         """Build from a 0/1 array where 1 marks a blocked cell (POGEMA's `obstacles`)."""
         return cls(np.asarray(obstacles) == 0, name=name)
 
@@ -123,7 +125,11 @@ class Grid:
         return connected_components(self.free)
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, Grid) and self.free.shape == other.free.shape and bool(np.array_equal(self.free, other.free))
+        return (
+            isinstance(other, Grid)
+            and self.free.shape == other.free.shape
+            and bool(np.array_equal(self.free, other.free))
+        )
 
     def __hash__(self) -> int:
         return hash((self.free.shape, self.free.tobytes()))

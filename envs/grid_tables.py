@@ -25,6 +25,7 @@ UNREACHABLE = np.iinfo(np.int64).max // 4  # large enough to never be a path len
 
 # --- BFS distance tables -------------------------------------------------------------------------
 
+
 @njit(cache=True)
 def _bfs_from(free, source_r, source_c, out, queue):
     rows, cols = free.shape
@@ -79,8 +80,9 @@ def reference_distance_tables(free: np.ndarray, sources: np.ndarray) -> np.ndarr
 
 def cell_distances(free: np.ndarray, sources: np.ndarray) -> np.ndarray:
     """`distance_tables` for any bool-like map and (k, 2) integer cells (converted), not cached."""
-    return distance_tables(np.ascontiguousarray(free, dtype=np.bool_),
-                           np.ascontiguousarray(np.reshape(sources, (-1, 2)), dtype=np.int64))
+    return distance_tables(
+        np.ascontiguousarray(free, dtype=np.bool_), np.ascontiguousarray(np.reshape(sources, (-1, 2)), dtype=np.int64)
+    )
 
 
 _CACHE: dict[tuple, np.ndarray] = {}
@@ -101,6 +103,7 @@ def goal_distances(free: np.ndarray, goals: np.ndarray) -> np.ndarray:
 
 
 # --- move table ------------------------------------------------------------------------------------
+
 
 @njit(cache=True)
 def fill_move_table(free, moves, num_moves):
@@ -143,6 +146,7 @@ def reference_move_table(free: np.ndarray) -> list[list[list[int]]]:
 
 
 # --- legal-move mask -------------------------------------------------------------------------------
+
 
 def legal_actions(free: np.ndarray, positions: np.ndarray) -> np.ndarray:
     """(n, 5) bool for positions (n, 2): each action's target cell is on the grid and free; wait is always legal.

@@ -28,8 +28,9 @@ class MAPFParallelEnv(ParallelEnv):
         self.possible_agents = [f"agent_{i}" for i in range(scenario.num_agents)]
         self._index = {name: i for i, name in enumerate(self.possible_agents)}
         self.agents: list[str] = []
-        self._obs_space = spaces.Box(0.0, 1.0, shape=(3, 2 * self._env.obs_radius + 1, 2 * self._env.obs_radius + 1),
-                                     dtype=np.float32)
+        self._obs_space = spaces.Box(
+            0.0, 1.0, shape=(3, 2 * self._env.obs_radius + 1, 2 * self._env.obs_radius + 1), dtype=np.float32
+        )
         self._act_space = spaces.Discrete(NUM_ACTIONS)
 
     @property
@@ -49,8 +50,10 @@ class MAPFParallelEnv(ParallelEnv):
             for i, space in enumerate((self._act_space, self._obs_space)):
                 space.seed(seed + i)
         self.agents = [name for name in self.possible_agents if info["active"][self._index[name]]]
-        return ({a: obs[self._index[a]] for a in self.agents},
-                {a: self._agent_info(info, self._index[a]) for a in self.agents})
+        return (
+            {a: obs[self._index[a]] for a in self.agents},
+            {a: self._agent_info(info, self._index[a]) for a in self.agents},
+        )
 
     def step(self, actions: dict[str, int]):
         unknown = set(actions) - set(self.agents)

@@ -53,8 +53,9 @@ def _soft_moves(free, pos: list[Cell], active, actions) -> list[Cell]:
     for i in range(n):
         if not active[i] or acts[i] == 0:
             continue
-        partner = [j for j in range(i + 1, n) if active[j] and acts[j] != 0
-                   and pos[j] == targets[i] and targets[j] == pos[i]]
+        partner = [
+            j for j in range(i + 1, n) if active[j] and acts[j] != 0 and pos[j] == targets[i] and targets[j] == pos[i]
+        ]
         if partner:
             claims[targets[i]].remove(i)
             claims.setdefault(pos[i], []).append(i)
@@ -101,5 +102,8 @@ def reference_step(free, goals, positions, active, actions, collision: int, on_t
     goal = [(int(r), int(c)) for r, c in goals]
     arrived = [act[i] and new_pos[i] == goal[i] and pos[i] != goal[i] for i in range(n)]
     new_active = [act[i] and not (on_target == FINISH and new_pos[i] == goal[i]) for i in range(n)]
-    return (np.array(new_pos, dtype=np.int64).reshape(n, 2), np.array(new_active, dtype=bool),
-            np.array(arrived, dtype=bool))
+    return (
+        np.array(new_pos, dtype=np.int64).reshape(n, 2),
+        np.array(new_active, dtype=bool),
+        np.array(arrived, dtype=bool),
+    )

@@ -4,10 +4,27 @@ from __future__ import annotations
 
 import numpy as np
 
-_PALETTE = np.array([
-    [230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
-    [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255], [170, 110, 40],
-    [128, 0, 0], [170, 255, 195], [128, 128, 0], [0, 0, 128]], dtype=np.uint8)
+_PALETTE = np.array(
+    [
+        [230, 25, 75],
+        [60, 180, 75],
+        [0, 130, 200],
+        [245, 130, 48],
+        [145, 30, 180],
+        [70, 240, 240],
+        [240, 50, 230],
+        [210, 245, 60],
+        [250, 190, 212],
+        [0, 128, 128],
+        [220, 190, 255],
+        [170, 110, 40],
+        [128, 0, 0],
+        [170, 255, 195],
+        [128, 128, 0],
+        [0, 0, 128],
+    ],
+    dtype=np.uint8,
+)
 _AGENT_CHARS = "ABCDEFGHIJKLMNOPQRSTUVWXYZ"
 
 
@@ -22,8 +39,9 @@ def render_ansi(free: np.ndarray, goals: np.ndarray, positions: np.ndarray, acti
     return "\n".join("".join(row) for row in canvas) + "\n"
 
 
-def render_rgb(free: np.ndarray, goals: np.ndarray, positions: np.ndarray, active: np.ndarray,
-               cell: int = 16) -> np.ndarray:
+def render_rgb(
+    free: np.ndarray, goals: np.ndarray, positions: np.ndarray, active: np.ndarray, cell: int = 16
+) -> np.ndarray:
     """An (rows*cell, cols*cell, 3) uint8 image: grey obstacles, filled squares for agents, rings for goals."""
     rows, cols = free.shape
     img = np.full((rows * cell, cols * cell, 3), 255, dtype=np.uint8)
@@ -35,10 +53,10 @@ def render_rgb(free: np.ndarray, goals: np.ndarray, positions: np.ndarray, activ
     for i, (r, c) in enumerate(goals):
         colour = _PALETTE[i % len(_PALETTE)]
         y, x = r * cell, c * cell
-        img[y + pad:y + cell - pad, x + pad:x + cell - pad] = colour
-        img[y + 2 * pad:y + cell - 2 * pad, x + 2 * pad:x + cell - 2 * pad] = 255
+        img[y + pad : y + cell - pad, x + pad : x + cell - pad] = colour
+        img[y + 2 * pad : y + cell - 2 * pad, x + 2 * pad : x + cell - 2 * pad] = 255
     for i, (r, c) in enumerate(positions):
         if active[i]:
             y, x = r * cell, c * cell
-            img[y + pad:y + cell - pad, x + pad:x + cell - pad] = _PALETTE[i % len(_PALETTE)]
+            img[y + pad : y + cell - pad, x + pad : x + cell - pad] = _PALETTE[i % len(_PALETTE)]
     return img

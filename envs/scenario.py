@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -49,7 +49,8 @@ class Scenario:
             for i, (r, c) in enumerate(cells.tolist()):
                 if not self.grid.in_bounds(r, c):
                     raise ScenarioError(
-                        f"agent {i}: {what} ({r}, {c}) is off the {self.grid.rows}x{self.grid.cols} grid")
+                        f"agent {i}: {what} ({r}, {c}) is off the {self.grid.rows}x{self.grid.cols} grid"
+                    )
                 if not self.grid.free[r, c]:
                     raise ScenarioError(f"agent {i}: {what} ({r}, {c}) is on an obstacle")
                 if (r, c) in seen:
@@ -69,14 +70,14 @@ class Scenario:
     def num_agents(self) -> int:
         return len(self.starts)
 
-    def first(self, k: int) -> "Scenario":
+    def first(self, k: int) -> Scenario:
         """The same scenario with only its first `k` agents (the paper's 4- and 8-agent variants)."""
         if not 1 <= k <= self.num_agents:
             raise ScenarioError(f"first(k) needs 1 <= k <= {self.num_agents}, got {k}")
         return Scenario(self.grid, self.starts[:k], self.goals[:k], name=self.name)
 
     @classmethod
-    def from_movingai(cls, map_path: str | Path, scen_path: str | Path, num_agents: int | None = None) -> "Scenario":
+    def from_movingai(cls, map_path: str | Path, scen_path: str | Path, num_agents: int | None = None) -> Scenario:
         """Load a MovingAI `.map` and `.scen` pair; the first `num_agents` lines of the scenario (all if None).
 
         A `.scen` line is `bucket map width height start_x start_y goal_x goal_y optimal`, x being the column.
@@ -96,7 +97,8 @@ class Scenario:
                 raise ScenarioError(f"{scen_path}:{lineno}: non-integer size or coordinates: {line!r}") from None
             if (height, width) != grid.shape:
                 raise ScenarioError(
-                    f"{scen_path}:{lineno}: scenario is for a {height}x{width} map, {map_path} is {grid.rows}x{grid.cols}")
+                    f"{scen_path}:{lineno}: scenario is for a {height}x{width} map, {map_path} is {grid.rows}x{grid.cols}"
+                )
             starts.append((sy, sx))
             goals.append((gy, gx))
             if num_agents is not None and len(starts) == num_agents:
@@ -107,16 +109,24 @@ class Scenario:
 
     def to_dict(self) -> dict:
         """JSON-ready form: the map text and the cells as lists."""
-        return {"name": self.name, "map": self.grid.to_string(),
-                "starts": self.starts.tolist(), "goals": self.goals.tolist()}
+        return {
+            "name": self.name,
+            "map": self.grid.to_string(),
+            "starts": self.starts.tolist(),
+            "goals": self.goals.tolist(),
+        }
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Scenario":
+    def from_dict(cls, data: dict) -> Scenario:
         return cls(Grid.from_string(data["map"]), data["starts"], data["goals"], name=data.get("name", ""))
 
     def __eq__(self, other: object) -> bool:
-        return (isinstance(other, Scenario) and self.grid == other.grid
-                and np.array_equal(self.starts, other.starts) and np.array_equal(self.goals, other.goals))
+        return (
+            isinstance(other, Scenario)
+            and self.grid == other.grid
+            and np.array_equal(self.starts, other.starts)
+            and np.array_equal(self.goals, other.goals)
+        )
 
     def __hash__(self) -> int:
         return hash((self.grid, self.starts.tobytes(), self.goals.tobytes()))

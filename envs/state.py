@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from numba import njit
 
 from envs.core import Workspace, make_workspace, step_agents
@@ -41,7 +40,7 @@ class EnvState:
     step: int  # joint steps taken so far
     rng: np.ndarray  # (1,) uint64, the collision rule's random generator
 
-    def copy(self) -> "EnvState":
+    def copy(self) -> EnvState:
         return EnvState(self.positions.copy(), self.active.copy(), self.arrival.copy(), self.step, self.rng.copy())
 
 
@@ -76,8 +75,20 @@ def _advance_arrays(free, goals, positions, active, arrival, step, actions, coll
 def advance(world: World, state: EnvState, actions: np.ndarray, ws: Workspace, arrived: np.ndarray) -> tuple[int, bool]:
     """Apply one joint step to `state` in place; returns (agents that arrived, whether all are on goal)."""
     state.step += 1
-    return _advance_arrays(world.free, world.goals, state.positions, state.active, state.arrival, state.step,
-                           actions, world.collision, world.on_target, state.rng, ws, arrived)
+    return _advance_arrays(
+        world.free,
+        world.goals,
+        state.positions,
+        state.active,
+        state.arrival,
+        state.step,
+        actions,
+        world.collision,
+        world.on_target,
+        state.rng,
+        ws,
+        arrived,
+    )
 
 
 def is_solved(world: World, state: EnvState) -> bool:

@@ -17,9 +17,16 @@ class InvalidSolution(AssertionError):
     """A recorded episode breaks a rule; the message says which step, which agents and which cell."""
 
 
-def validate_transition(free: np.ndarray, goals: np.ndarray, before_pos: np.ndarray, before_active: np.ndarray,
-                        after_pos: np.ndarray, after_active: np.ndarray, on_target: int = FINISH,
-                        step: int = 0) -> None:
+def validate_transition(
+    free: np.ndarray,
+    goals: np.ndarray,
+    before_pos: np.ndarray,
+    before_active: np.ndarray,
+    after_pos: np.ndarray,
+    after_active: np.ndarray,
+    on_target: int = FINISH,
+    step: int = 0,
+) -> None:
     """Raise `InvalidSolution` if one joint step from `before` to `after` breaks a rule."""
     rows, cols = free.shape
     n = len(before_pos)
@@ -54,8 +61,9 @@ def validate_transition(free: np.ndarray, goals: np.ndarray, before_pos: np.ndar
             raise InvalidSolution(f"step {step}: agents {i} and {j} swapped cells")
 
 
-def validate_episode(free: np.ndarray, goals: np.ndarray, starts: np.ndarray, positions: list, active: list,
-                     on_target: int = FINISH) -> None:
+def validate_episode(
+    free: np.ndarray, goals: np.ndarray, starts: np.ndarray, positions: list, active: list, on_target: int = FINISH
+) -> None:
     """Validate a whole episode: `positions[t]`, `active[t]` after step t+1, starting from `starts`."""
     pos = np.asarray(starts)
     act = ~np.all(pos == np.asarray(goals), axis=1) if on_target == FINISH else np.ones(len(pos), dtype=bool)

@@ -6,13 +6,31 @@
   docs/evaluation.md.
 """
 
-from hybrid.mcts.config import NETWORK_PRESETS, PRESETS, SearchConfig
 from hybrid.errors import ConfigError, EvaluatorError, HybridError, SearchInputError
+from hybrid.mcts.config import NETWORK_PRESETS, PRESETS, SearchConfig
 from hybrid.mcts.guidance import NetworkEvaluator, NetworkRollout
 from hybrid.mcts.parts import LeafBatch, PriorFn, RolloutValue, ValueFn
 from hybrid.mcts.planner import Planner, make_planner
 from hybrid.mcts.search import SearchResult, search
 from hybrid.mcts.tree import Tree
 
-__all__ = ["ConfigError", "EvaluatorError", "HybridError", "LeafBatch", "NETWORK_PRESETS", "NetworkEvaluator", "NetworkRollout", "PRESETS",
-           "Planner", "PriorFn", "RolloutValue", "SearchConfig", "SearchInputError", "SearchResult", "Tree", "ValueFn", "make_planner", "search"]
+__all__ = [
+    "ConfigError",
+    "EvaluatorError",
+    "HybridError",
+    "LeafBatch",
+    "NETWORK_PRESETS",
+    "NetworkEvaluator",
+    "NetworkRollout",
+    "PRESETS",
+    "Planner",
+    "PriorFn",
+    "RolloutValue",
+    "SearchConfig",
+    "SearchInputError",
+    "SearchResult",
+    "Tree",
+    "ValueFn",
+    "make_planner",
+    "search",
+]

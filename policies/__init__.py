@@ -10,15 +10,28 @@ from policies.base import Policy, PolicyError
 from policies.pibt import PIBTPolicy
 from policies.random_policy import RandomPolicy
 
-__all__ = ["AStarPolicy", "PIBTPolicy", "Policy", "PolicyError", "RandomPolicy", "UNREACHABLE",
-           "distance_tables", "goal_distances"]
+__all__ = [
+    "AStarPolicy",
+    "PIBTPolicy",
+    "Policy",
+    "PolicyError",
+    "RandomPolicy",
+    "UNREACHABLE",
+    "distance_tables",
+    "goal_distances",
+]
 
 # Other modules' exports follow (one import line each, extending __all__).
 
 # The learning pieces need torch, an optional extra: imported on first use, with a clear error without it.
-_LEARN_EXPORTS = {"LearnedPolicy": "policies.learned", "PolicyValueNet": "policies.network",
-                  "NetConfig": "policies.network", "save_checkpoint": "policies.network",
-                  "load_checkpoint": "policies.network", "CheckpointError": "policies.network"}
+_LEARN_EXPORTS = {
+    "LearnedPolicy": "policies.learned",
+    "PolicyValueNet": "policies.network",
+    "NetConfig": "policies.network",
+    "save_checkpoint": "policies.network",
+    "load_checkpoint": "policies.network",
+    "CheckpointError": "policies.network",
+}
 
 
 def __getattr__(name: str):
@@ -26,11 +39,13 @@ def __getattr__(name: str):
     if module is None:
         raise AttributeError(f"module 'policies' has no attribute {name!r}")
     import importlib
+
     try:
         value = getattr(importlib.import_module(module), name)
     except ImportError as exc:
-        raise ImportError(f"policies.{name} needs torch, an optional extra: pip install mapf-hybrid[learn] "
-                          f"({exc})") from exc
+        raise ImportError(
+            f"policies.{name} needs torch, an optional extra: pip install mapf-hybrid[learn] ({exc})"
+        ) from exc
     globals()[name] = value
     return value
 

@@ -54,9 +54,14 @@ def make_astar_scratch(rows: int, cols: int) -> AStarScratch:
     cells = rows * cols
     if (2 * cells + 1) * (cells + 1) * cells >= np.iinfo(np.int64).max:
         raise PolicyError(f"a {rows}x{cols} grid is too large for the A* heap keys (at most about 1.6 million cells)")
-    return AStarScratch(blocked=np.zeros((rows, cols), dtype=np.bool_), g=np.zeros(cells, dtype=np.int64),
-                        parent=np.zeros(cells, dtype=np.int64), seen=np.zeros(cells, dtype=np.int64),
-                        stamp=np.zeros(1, dtype=np.int64), heap=np.zeros(4 * cells + 1, dtype=np.int64))
+    return AStarScratch(
+        blocked=np.zeros((rows, cols), dtype=np.bool_),
+        g=np.zeros(cells, dtype=np.int64),
+        parent=np.zeros(cells, dtype=np.int64),
+        seen=np.zeros(cells, dtype=np.int64),
+        stamp=np.zeros(1, dtype=np.int64),
+        heap=np.zeros(4 * cells + 1, dtype=np.int64),
+    )
 
 
 @njit(cache=True, inline="always")
@@ -182,8 +187,9 @@ def astar_actions(free, dist, positions, active, stuck, rng, scratch, out):
             blocked[positions[i, 0], positions[i, 1]] = False
 
 
-def reference_astar(free: np.ndarray, blocked: set[tuple[int, int]], h: np.ndarray,
-                    start: tuple[int, int]) -> tuple[int, int]:
+def reference_astar(
+    free: np.ndarray, blocked: set[tuple[int, int]], h: np.ndarray, start: tuple[int, int]
+) -> tuple[int, int]:
     """Plain-Python twin of `astar_search` (heapq on (f, h, cell) tuples, dicts for costs and parents)."""
     rows, cols = free.shape
     sr, sc = start
@@ -218,8 +224,9 @@ def reference_astar(free: np.ndarray, blocked: set[tuple[int, int]], h: np.ndarr
     return 0, NO_PATH
 
 
-def reference_astar_actions(free: np.ndarray, dist: np.ndarray, positions: np.ndarray, active: np.ndarray,
-                            stuck: np.ndarray, rng: list[int]) -> np.ndarray:
+def reference_astar_actions(
+    free: np.ndarray, dist: np.ndarray, positions: np.ndarray, active: np.ndarray, stuck: np.ndarray, rng: list[int]
+) -> np.ndarray:
     """Plain-Python twin of `astar_actions` (`rng` is a one-element list, see `envs.random`)."""
     cells = [tuple(p) for p in positions.tolist()]
     out = np.zeros(len(cells), dtype=np.int64)

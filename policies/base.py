@@ -48,8 +48,10 @@ def read_env(env: Any) -> tuple[World, EnvState]:
     world = getattr(env, "world", None)
     get_state = getattr(env, "get_state", None)
     if not isinstance(world, World) or not callable(get_state):
-        raise PolicyError(f"act(env) needs an env with .world and .get_state() (an envs.MAPFEnv; for a "
-                          f"MAPFParallelEnv pass its .env), got {type(env).__name__}")
+        raise PolicyError(
+            f"act(env) needs an env with .world and .get_state() (an envs.MAPFEnv; for a "
+            f"MAPFParallelEnv pass its .env), got {type(env).__name__}"
+        )
     return world, get_state()
 
 
@@ -93,5 +95,9 @@ class EpisodeTracker:
 
 
 def _same_scenario(a: World, b: World) -> bool:
-    return (a.free.shape == b.free.shape and a.goals.shape == b.goals.shape
-            and np.array_equal(a.free, b.free) and np.array_equal(a.goals, b.goals))
+    return (
+        a.free.shape == b.free.shape
+        and a.goals.shape == b.goals.shape
+        and np.array_equal(a.free, b.free)
+        and np.array_equal(a.goals, b.goals)
+    )

@@ -34,20 +34,35 @@ import numpy as np
 
 from envs.grid_tables import UNREACHABLE, goal_distances, legal_actions
 from envs.observation import local_observations
-from envs.rules import MOVES, NUM_ACTIONS
+from envs.rules import MOVES
 from envs.state import EnvState, World
 from policies.pibt import pibt_proposals
 
 FEATURES_VERSION = 2  # 2: the pibt_<action> columns
 OBS_CHANNELS = 3
-EXTRA_NAMES = ("goal_distance", "goal_drow", "goal_dcol", "closer_wait", "closer_up", "closer_down",
-               "closer_left", "closer_right", "on_goal", "active", "pibt_wait", "pibt_up", "pibt_down",
-               "pibt_left", "pibt_right")
+EXTRA_NAMES = (
+    "goal_distance",
+    "goal_drow",
+    "goal_dcol",
+    "closer_wait",
+    "closer_up",
+    "closer_down",
+    "closer_left",
+    "closer_right",
+    "on_goal",
+    "active",
+    "pibt_wait",
+    "pibt_up",
+    "pibt_down",
+    "pibt_left",
+    "pibt_right",
+)
 NUM_EXTRA = len(EXTRA_NAMES)
 
 
-def agent_features(world: World, state: EnvState, radius: int,
-                   dist: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def agent_features(
+    world: World, state: EnvState, radius: int, dist: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(obs (n, 3, 2r+1, 2r+1) float32, extra (n, NUM_EXTRA) float32, legal (n, 5) bool) for every agent.
 
     `dist` is the (n, rows, cols) BFS table of `envs.grid_tables.goal_distances`; computed (and cached
@@ -57,8 +72,9 @@ def agent_features(world: World, state: EnvState, radius: int,
     return batch_features(world, positions, np.asarray(state.active, dtype=bool)[None], radius, dist)
 
 
-def batch_features(world: World, positions: np.ndarray, active: np.ndarray, radius: int,
-                   dist: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def batch_features(
+    world: World, positions: np.ndarray, active: np.ndarray, radius: int, dist: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`agent_features` of B joint states at once: positions (B, n, 2), active (B, n) -> rows (B * n, ...),
     state b's agents in rows b * n .. b * n + n - 1 (the search's leaf batches)."""
     radius = int(radius)

@@ -22,8 +22,13 @@ class LearnedPolicy:
     is used (its actions are still always legal). Inactive agents get 0 (wait).
     """
 
-    def __init__(self, checkpoint: str | Path | None = None, net: PolicyValueNet | None = None, seed: int = 0,
-                 greedy: bool = True):
+    def __init__(
+        self,
+        checkpoint: str | Path | None = None,
+        net: PolicyValueNet | None = None,
+        seed: int = 0,
+        greedy: bool = True,
+    ):
         if checkpoint is not None and net is not None:
             raise PolicyError("give LearnedPolicy a checkpoint or a net, not both")
         self.seed = check_seed(seed)

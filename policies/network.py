@@ -18,9 +18,10 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import torch
 from torch import nn
@@ -57,8 +58,9 @@ class NetConfig:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if int(self.obs_radius) < 0 or min(self.conv_channels) < 1:
-            raise ValueError(f"need obs_radius >= 0 and conv_channels >= 1, "
-                             f"got {self.obs_radius}, {self.conv_channels}")
+            raise ValueError(
+                f"need obs_radius >= 0 and conv_channels >= 1, got {self.obs_radius}, {self.conv_channels}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
@@ -66,7 +68,7 @@ class NetConfig:
         return data
 
     @classmethod
-    def from_dict(cls, data: Any) -> "NetConfig":
+    def from_dict(cls, data: Any) -> NetConfig:
         """The config from `to_dict`'s output; a `CheckpointError` naming unknown or missing keys."""
         if not isinstance(data, dict):
             raise CheckpointError(f"a NetConfig must be a JSON object, got {type(data).__name__}")
@@ -112,8 +114,12 @@ class PolicyValueNet(nn.Module):
             if seed is not None:
                 torch.manual_seed(int(seed))
             self.conv = nn.Sequential(
-                nn.Conv2d(config.obs_channels, c1, 3, padding=1), nn.ReLU(),
-                nn.Conv2d(c1, c2, 3, stride=2, padding=1), nn.ReLU(), nn.Flatten())
+                nn.Conv2d(config.obs_channels, c1, 3, padding=1),
+                nn.ReLU(),
+                nn.Conv2d(c1, c2, 3, stride=2, padding=1),
+                nn.ReLU(),
+                nn.Flatten(),
+            )
             with torch.no_grad():  # size the flattened conv output by a dry pass
                 flat = self.conv(torch.zeros(1, config.obs_channels, size, size)).shape[1]
             self.extra = nn.Sequential(nn.Linear(config.extra_features, config.extra_hidden), nn.ReLU())
@@ -121,8 +127,7 @@ class PolicyValueNet(nn.Module):
             self.policy_head = nn.Linear(config.hidden, NUM_ACTIONS)
             self.value_head = nn.Linear(config.hidden, 1)
 
-    def forward(self, obs: torch.Tensor, extra: torch.Tensor,
-                legal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, obs: torch.Tensor, extra: torch.Tensor, legal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """obs (B, C, H, W), extra (B, F), legal (B, 5) bool -> (masked logits (B, 5), value (B,))."""
         h = self.joint(torch.cat([self.conv(obs), self.extra(extra)], dim=1))
         logits = self.policy_head(h).masked_fill(~legal, ILLEGAL_LOGIT)
@@ -135,6 +140,7 @@ class PolicyValueNet(nn.Module):
 def _package_version() -> str:
     try:
         from importlib.metadata import version
+
         return version("mapf-hybrid")
     except Exception:  # not installed (running from a source tree)
         return "unknown"
@@ -144,8 +150,12 @@ def save_checkpoint(path: str | Path, net: PolicyValueNet, extra_meta: dict[str,
     """Write `path/model.pt` (state_dict) and `path/model.json` (config and metadata); returns `path`."""
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
-    meta = {"config": net.config.to_dict(), "features_version": FEATURES_VERSION,
-            "package_version": _package_version(), "extra": dict(extra_meta or {})}
+    meta = {
+        "config": net.config.to_dict(),
+        "features_version": FEATURES_VERSION,
+        "package_version": _package_version(),
+        "extra": dict(extra_meta or {}),
+    }
     torch.save(net.state_dict(), path / WEIGHTS_FILE)
     (path / CONFIG_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return path
@@ -176,13 +186,17 @@ def load_checkpoint(path: str | Path) -> PolicyValueNet:
     saved_version = meta.get("features_version", config.features_version)
     for where, version in (("features_version", saved_version), ("config.features_version", config.features_version)):
         if version != FEATURES_VERSION:
-            raise CheckpointError(f"{path / CONFIG_FILE}: {where} is {version!r}, but the code's features are "
-                                  f"version {FEATURES_VERSION} (policies.features.FEATURES_VERSION)")
+            raise CheckpointError(
+                f"{path / CONFIG_FILE}: {where} is {version!r}, but the code's features are "
+                f"version {FEATURES_VERSION} (policies.features.FEATURES_VERSION)"
+            )
     try:
         state = torch.load(path / WEIGHTS_FILE, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a corrupt file
-        raise CheckpointError(f"{path / WEIGHTS_FILE} is not a readable torch state_dict: "
-                              f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+        raise CheckpointError(
+            f"{path / WEIGHTS_FILE} is not a readable torch state_dict: "
+            f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        ) from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise CheckpointError(f"{path / WEIGHTS_FILE} does not hold a state_dict of tensors")
     with torch_threads():
@@ -191,12 +205,16 @@ def load_checkpoint(path: str | Path) -> PolicyValueNet:
     missing = [k for k in expected if k not in state]
     unexpected = [k for k in state if k not in expected]
     if missing or unexpected:
-        raise CheckpointError(f"{path / WEIGHTS_FILE} does not match the architecture in {CONFIG_FILE}: "
-                              f"missing keys {missing}, unexpected keys {unexpected}")
+        raise CheckpointError(
+            f"{path / WEIGHTS_FILE} does not match the architecture in {CONFIG_FILE}: "
+            f"missing keys {missing}, unexpected keys {unexpected}"
+        )
     for key, tensor in expected.items():
         if tuple(state[key].shape) != tuple(tensor.shape):
-            raise CheckpointError(f"{path / WEIGHTS_FILE}: tensor {key!r} has shape {tuple(state[key].shape)}, "
-                                  f"but the architecture in {CONFIG_FILE} needs {tuple(tensor.shape)}")
+            raise CheckpointError(
+                f"{path / WEIGHTS_FILE}: tensor {key!r} has shape {tuple(state[key].shape)}, "
+                f"but the architecture in {CONFIG_FILE} needs {tuple(tensor.shape)}"
+            )
     with torch_threads():
         net.load_state_dict(state)
     net.eval()

@@ -59,13 +59,15 @@ class PIBTScratch(NamedTuple):
 def make_pibt_scratch(rows: int, cols: int, num_agents: int) -> PIBTScratch:
     """Fresh PIBT arrays for `num_agents` agents on a rows x cols grid."""
     cells = rows * cols
-    return PIBTScratch(occupied_now=np.full(cells, NOBODY, dtype=np.int64),
-                       occupied_next=np.full(cells, NOBODY, dtype=np.int64),
-                       next_cell=np.full(num_agents, NOBODY, dtype=np.int64),
-                       candidates=np.zeros((num_agents, NUM_ACTIONS), dtype=np.int64),
-                       tie=np.zeros(NUM_ACTIONS, dtype=np.uint64),
-                       stack=np.zeros(num_agents, dtype=np.int64),
-                       next_k=np.zeros(num_agents, dtype=np.int64))
+    return PIBTScratch(
+        occupied_now=np.full(cells, NOBODY, dtype=np.int64),
+        occupied_next=np.full(cells, NOBODY, dtype=np.int64),
+        next_cell=np.full(num_agents, NOBODY, dtype=np.int64),
+        candidates=np.zeros((num_agents, NUM_ACTIONS), dtype=np.int64),
+        tie=np.zeros(NUM_ACTIONS, dtype=np.uint64),
+        stack=np.zeros(num_agents, dtype=np.int64),
+        next_k=np.zeros(num_agents, dtype=np.int64),
+    )
 
 
 @njit(cache=True)
@@ -176,8 +178,15 @@ def pibt_step(free, dist, moves, num_moves, positions, active, order, fixed, rng
         actions[i] = 1 if dr == -1 else 2 if dr == 1 else 3 if dc == -1 else 4 if dc == 1 else 0
 
 
-def reference_pibt_step(free: np.ndarray, dist: np.ndarray, positions: np.ndarray, active: np.ndarray,
-                        order: np.ndarray, rng: list[int], fixed: dict[int, int] | None = None) -> np.ndarray:
+def reference_pibt_step(
+    free: np.ndarray,
+    dist: np.ndarray,
+    positions: np.ndarray,
+    active: np.ndarray,
+    order: np.ndarray,
+    rng: list[int],
+    fixed: dict[int, int] | None = None,
+) -> np.ndarray:
     """Plain-Python twin of `pibt_step` (recursive, over tuples and dicts); returns the joint action (n,).
 
     `fixed` maps the agents PIBT plans around to their actions (returned as given).
@@ -260,8 +269,16 @@ def pibt_proposals(free: np.ndarray, dist: np.ndarray, positions: np.ndarray, ac
     rows, cols = free.shape
     moves, num_moves = move_table(free)
     out = np.zeros(active.shape, dtype=np.int64)
-    _proposals(np.ascontiguousarray(free), dist, moves, num_moves, positions, active,
-               make_pibt_scratch(rows, cols, active.shape[1]), out)
+    _proposals(
+        np.ascontiguousarray(free),
+        dist,
+        moves,
+        num_moves,
+        positions,
+        active,
+        make_pibt_scratch(rows, cols, active.shape[1]),
+        out,
+    )
     return out
 
 
@@ -282,7 +299,9 @@ class PIBTPolicy:
         self._tracker = EpisodeTracker()
         self._scratch: PIBTScratch | None = None
         self._dist: np.ndarray | None = None  # (n, rows, cols) BFS distances of the current scenario
-        self._moves: np.ndarray | None = None  # (rows, cols, 5) and (rows, cols): the map's `envs.grid_tables.move_table`
+        self._moves: np.ndarray | None = (
+            None  # (rows, cols, 5) and (rows, cols): the map's `envs.grid_tables.move_table`
+        )
         self._num_moves: np.ndarray | None = None
         self._unfixed: np.ndarray | None = None  # (n,) bool, all False: no agent's action is given
         self.reset()
@@ -304,8 +323,19 @@ class PIBTPolicy:
         priorities = (state.step - self._last_on_goal) + self._tie
         order = priority_order(priorities, state.active)
         out = np.zeros(n, dtype=np.int64)
-        pibt_step(world.free, self._dist, self._moves, self._num_moves, state.positions, state.active, order,
-                  self._unfixed, self._rng, self._scratch, out)
+        pibt_step(
+            world.free,
+            self._dist,
+            self._moves,
+            self._num_moves,
+            state.positions,
+            state.active,
+            order,
+            self._unfixed,
+            self._rng,
+            self._scratch,
+            out,
+        )
         return out
 
     def _start_episode(self, world) -> None:
@@ -315,8 +345,11 @@ class PIBTPolicy:
         self._dist = goal_distances(world.free, world.goals)
         self._moves, self._num_moves = move_table(world.free)
         self._unfixed = np.zeros(n, dtype=np.bool_)
-        if self._scratch is None or self._scratch.next_cell.shape[0] != n or \
-                self._scratch.occupied_now.shape[0] != rows * cols:
+        if (
+            self._scratch is None
+            or self._scratch.next_cell.shape[0] != n
+            or self._scratch.occupied_now.shape[0] != rows * cols
+        ):
             self._scratch = make_pibt_scratch(rows, cols, n)
         self._last_on_goal = np.zeros(n, dtype=np.int64)
         self._tie = np.array([random_unit(self._rng) for _ in range(n)], dtype=np.float64)

@@ -37,17 +37,21 @@ def random_actions(free, positions, active, avoid_obstacles, rng, out):
         out[i] = allowed[random_below(rng, k)]
 
 
-def reference_random_actions(free: np.ndarray, positions: np.ndarray, active: np.ndarray, avoid_obstacles: bool,
-                             rng: list[int]) -> np.ndarray:
+def reference_random_actions(
+    free: np.ndarray, positions: np.ndarray, active: np.ndarray, avoid_obstacles: bool, rng: list[int]
+) -> np.ndarray:
     """Plain-Python twin of `random_actions` (`rng` is a one-element list, see `envs.random`)."""
     rows, cols = free.shape
     out = np.zeros(len(positions), dtype=np.int64)
     for i, (r, c) in enumerate(positions.tolist()):
         if not active[i]:
             continue
-        allowed = [a for a in range(NUM_ACTIONS)
-                   if not avoid_obstacles or (0 <= r + MOVES[a][0] < rows and 0 <= c + MOVES[a][1] < cols
-                                              and free[r + MOVES[a][0], c + MOVES[a][1]])]
+        allowed = [
+            a
+            for a in range(NUM_ACTIONS)
+            if not avoid_obstacles
+            or (0 <= r + MOVES[a][0] < rows and 0 <= c + MOVES[a][1] < cols and free[r + MOVES[a][0], c + MOVES[a][1]])
+        ]
         out[i] = allowed[py_random_below(rng, len(allowed))]
     return out
 

@@ -76,8 +76,14 @@ def init_subgoals(table: np.ndarray, positions: np.ndarray, subgoals: np.ndarray
 
 
 @njit(cache=True, inline="always")
-def update_subgoals(table: np.ndarray, goals: np.ndarray, positions: np.ndarray, active: np.ndarray,
-                    subgoals: np.ndarray, hit: np.ndarray) -> int:
+def update_subgoals(
+    table: np.ndarray,
+    goals: np.ndarray,
+    positions: np.ndarray,
+    active: np.ndarray,
+    subgoals: np.ndarray,
+    hit: np.ndarray,
+) -> int:
     """After a joint step: mark in `hit` (n,) the active agents on their (non-goal) subgoal, renew subgoals
     that were hit or are >= RECOMPUTE_DISTANCE away (from `table`, see `subgoal_table`); returns the hits."""
     hits = 0
@@ -118,6 +124,7 @@ def cached_subgoal_table(dist: np.ndarray) -> np.ndarray:
 
 # --- the plain-Python oracle ------------------------------------------------------------------------
 
+
 def reference_subgoal_of(dist_to_goal: np.ndarray, cell: tuple[int, int]) -> tuple[int, int]:
     """Plain-Python twin of `subgoal_of`: walk down the table, first lower neighbour in action order."""
     rows, cols = dist_to_goal.shape
@@ -126,14 +133,18 @@ def reference_subgoal_of(dist_to_goal: np.ndarray, cell: tuple[int, int]) -> tup
         d = int(dist_to_goal[r, c])
         if d == 0 or d >= UNREACHABLE:
             break
-        lower = [(r + dr, c + dc) for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1))
-                 if 0 <= r + dr < rows and 0 <= c + dc < cols and dist_to_goal[r + dr, c + dc] == d - 1]
+        lower = [
+            (r + dr, c + dc)
+            for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1))
+            if 0 <= r + dr < rows and 0 <= c + dc < cols and dist_to_goal[r + dr, c + dc] == d - 1
+        ]
         r, c = lower[0]
     return r, c
 
 
-def reference_update_subgoals(dist: np.ndarray, goals: np.ndarray, positions: np.ndarray, active: np.ndarray,
-                              subgoals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def reference_update_subgoals(
+    dist: np.ndarray, goals: np.ndarray, positions: np.ndarray, active: np.ndarray, subgoals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Plain-Python twin of `update_subgoals`: returns new `(subgoals, hit)` without touching the inputs."""
     new = np.array(subgoals, dtype=np.int64).copy()
     hit = np.zeros(len(positions), dtype=bool)
@@ -149,6 +160,7 @@ def reference_update_subgoals(dist: np.ndarray, goals: np.ndarray, positions: np
 
 
 # --- the Python edge ----------------------------------------------------------------------------------
+
 
 class SubgoalTracker:
     """Every agent's current subgoal over a real episode; `subgoals` is what a planner's search starts from."""
@@ -167,6 +179,12 @@ class SubgoalTracker:
 
     def update(self, positions: np.ndarray, active: np.ndarray) -> np.ndarray:
         """Apply the rule after a real step to `positions`/`active`; returns which agents hit their subgoal."""
-        update_subgoals(self.table, self.goals, np.ascontiguousarray(positions, dtype=np.int64),
-                        np.ascontiguousarray(active, dtype=np.bool_), self.subgoals, self._hit)
+        update_subgoals(
+            self.table,
+            self.goals,
+            np.ascontiguousarray(positions, dtype=np.int64),
+            np.ascontiguousarray(active, dtype=np.bool_),
+            self.subgoals,
+            self._hit,
+        )
         return self._hit.copy()

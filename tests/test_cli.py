@@ -40,8 +40,23 @@ def run_cli(capsys, *argv) -> tuple[int, str, str]:
 
 
 def eval_args(out: Path, *extra) -> list:
-    return ["eval", "--suite", "tiny", "--agents", 2, 4, "--algos", "greedy", "random", "--maps", 3,
-            "--out", out, "--no-progress", *extra]
+    return [
+        "eval",
+        "--suite",
+        "tiny",
+        "--agents",
+        2,
+        4,
+        "--algos",
+        "greedy",
+        "random",
+        "--maps",
+        3,
+        "--out",
+        out,
+        "--no-progress",
+        *extra,
+    ]
 
 
 def main_table(stdout: str) -> str:
@@ -50,11 +65,14 @@ def main_table(stdout: str) -> str:
 
 
 def csv_without_timings(path: Path) -> list[dict]:
-    return [{k: v for k, v in row.items() if k not in report.TIMING_COLUMNS}
-            for row in csv.DictReader(io.StringIO(path.read_text()))]
+    return [
+        {k: v for k, v in row.items() if k not in report.TIMING_COLUMNS}
+        for row in csv.DictReader(io.StringIO(path.read_text()))
+    ]
 
 
 # --- help ---------------------------------------------------------------------------------------
+
 
 def test_top_level_help(capsys):
     code, out, _ = run_cli(capsys, "--help")
@@ -101,26 +119,37 @@ def test_python_dash_m_and_console_script():
 COOP = ["eval", "--suite", "cooperative-16x16", "--no-progress"]
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["eval", "--suite", "nope", "--algos", "random"], "unknown suite 'nope'; known suites: cooperative-16x16"),
-    (COOP + ["--algos", "nope"], "unknown algorithm 'nope'; valid: random, astar, pibt"),
-    (COOP + ["--algos", "random", "--agents", "4", "17"], "agent count 17 is out of range: suite "
-                                                          "'cooperative-16x16' has 16 agents per map"),
-    (COOP + ["--algos", "random", "--maps", "101"], "maps must be in 1..100"),
-    (COOP + ["--algos", "random", "--maps", "0"], "argument --maps: must be >= 1, got 0"),
-    (COOP + ["--algos", "random", "--workers", "0"], "--workers must be >= 1, got 0"),
-    (COOP + ["--algos", "random", "--agents", "x"], "argument --agents: not an integer: 'x'"),
-    (COOP + ["--algos", "random", "--bogus"], "unrecognized arguments: --bogus"),
-    (COOP + ["--algos", "random", "--collision", "bump"], "argument --collision: invalid choice: 'bump'"),
-    (COOP + ["--algos", "random:bogus=1"], "cannot build 'random:bogus=1'"),
-    (COOP + ["--algos", "random:bogus"], "is not key=value"),
-    (["render", "--suite", "cooperative-16x16", "--algo", "random", "--out", "{tmp}/x.mp4"],
-     "--out must end in .gif or .png"),
-    (["render", "--suite", "cooperative-16x16", "--algo", "random", "--map", "100", "--out", "{tmp}/x.gif"],
-     "--map must be in 0..99"),
-    (["render", "--suite", "cooperative-16x16", "--algo", "random", "--agents", "17", "--out", "{tmp}/x.gif"],
-     "--agents 17 is out of range"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["eval", "--suite", "nope", "--algos", "random"], "unknown suite 'nope'; known suites: cooperative-16x16"),
+        (COOP + ["--algos", "nope"], "unknown algorithm 'nope'; valid: random, astar, pibt"),
+        (
+            COOP + ["--algos", "random", "--agents", "4", "17"],
+            "agent count 17 is out of range: suite 'cooperative-16x16' has 16 agents per map",
+        ),
+        (COOP + ["--algos", "random", "--maps", "101"], "maps must be in 1..100"),
+        (COOP + ["--algos", "random", "--maps", "0"], "argument --maps: must be >= 1, got 0"),
+        (COOP + ["--algos", "random", "--workers", "0"], "--workers must be >= 1, got 0"),
+        (COOP + ["--algos", "random", "--agents", "x"], "argument --agents: not an integer: 'x'"),
+        (COOP + ["--algos", "random", "--bogus"], "unrecognized arguments: --bogus"),
+        (COOP + ["--algos", "random", "--collision", "bump"], "argument --collision: invalid choice: 'bump'"),
+        (COOP + ["--algos", "random:bogus=1"], "cannot build 'random:bogus=1'"),
+        (COOP + ["--algos", "random:bogus"], "is not key=value"),
+        (
+            ["render", "--suite", "cooperative-16x16", "--algo", "random", "--out", "{tmp}/x.mp4"],
+            "--out must end in .gif or .png",
+        ),
+        (
+            ["render", "--suite", "cooperative-16x16", "--algo", "random", "--map", "100", "--out", "{tmp}/x.gif"],
+            "--map must be in 0..99",
+        ),
+        (
+            ["render", "--suite", "cooperative-16x16", "--algo", "random", "--agents", "17", "--out", "{tmp}/x.gif"],
+            "--agents 17 is out of range",
+        ),
+    ],
+)
 def test_usage_errors_are_one_line_exit_2(capsys, tmp_path, argv, message):
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
     out_dir = tmp_path / "out"
@@ -140,6 +169,7 @@ def test_missing_required_flag(capsys):
 
 
 # --- eval end to end ----------------------------------------------------------------------------
+
 
 def test_eval_end_to_end_resume_and_determinism(capsys, tiny, tmp_path):
     code, out, err = run_cli(capsys, *eval_args(tmp_path / "a"))
@@ -167,12 +197,28 @@ def test_eval_workers_same_table(capsys, tiny, tmp_path):
     code, two, _ = run_cli(capsys, *eval_args(tmp_path / "two", "--workers", 2))
     assert code == 0
     assert main_table(one) == main_table(two)
-    assert csv_without_timings(tmp_path / "one" / "results.csv") == csv_without_timings(tmp_path / "two" / "results.csv")
+    assert csv_without_timings(tmp_path / "one" / "results.csv") == csv_without_timings(
+        tmp_path / "two" / "results.csv"
+    )
 
 
 def test_eval_override_label_is_the_row(capsys, tiny, tmp_path):
-    code, out, err = run_cli(capsys, "eval", "--suite", "tiny", "--agents", 4, "--maps", 2, "--no-progress",
-                             "--algos", "random", "random:avoid_obstacles=false", "--out", tmp_path)
+    code, out, err = run_cli(
+        capsys,
+        "eval",
+        "--suite",
+        "tiny",
+        "--agents",
+        4,
+        "--maps",
+        2,
+        "--no-progress",
+        "--algos",
+        "random",
+        "random:avoid_obstacles=false",
+        "--out",
+        tmp_path,
+    )
     assert code == 0, err
     assert "random:avoid_obstacles=false" in out
     rows = list(csv.DictReader((tmp_path / "results.csv").open()))
@@ -183,16 +229,33 @@ def test_compare_pairs_the_episodes_of_two_runs(capsys, tiny, tmp_path):
     """Two eval runs (other folders, other algorithms) of the same suite and seeds pair up episode by episode;
     an algorithm no run played, or an empty folder, is a one-line usage error."""
     assert run_cli(capsys, *eval_args(tmp_path / "a"))[0] == 0
-    code, _, err = run_cli(capsys, "eval", "--suite", "tiny", "--agents", 2, 4, "--algos", "random:avoid_obstacles=false",
-                           "--maps", 3, "--out", tmp_path / "b", "--no-progress")
+    code, _, err = run_cli(
+        capsys,
+        "eval",
+        "--suite",
+        "tiny",
+        "--agents",
+        2,
+        4,
+        "--algos",
+        "random:avoid_obstacles=false",
+        "--maps",
+        3,
+        "--out",
+        tmp_path / "b",
+        "--no-progress",
+    )
     assert code == 0, err
-    code, out, err = run_cli(capsys, "compare", tmp_path / "a", tmp_path / "b", "--a", "greedy",
-                             "--b", "random:avoid_obstacles=false")
+    code, out, err = run_cli(
+        capsys, "compare", tmp_path / "a", tmp_path / "b", "--a", "greedy", "--b", "random:avoid_obstacles=false"
+    )
     assert code == 0, err
     rows = [line for line in out.splitlines() if line.startswith("| tiny")]
     assert [row.split("|")[2:4] for row in rows] == [[" 2 ", " 3 "], [" 4 ", " 3 "]]
-    for argv, message in ([(tmp_path / "a", "--a", "greedy", "--b", "astar"), "no episode of 'astar'"],
-                          [(tmp_path / "none", "--a", "greedy", "--b", "random"), "holds no episodes.jsonl"]):
+    for argv, message in (
+        [(tmp_path / "a", "--a", "greedy", "--b", "astar"), "no episode of 'astar'"],
+        [(tmp_path / "none", "--a", "greedy", "--b", "random"), "holds no episodes.jsonl"],
+    ):
         folder, *flags = argv
         code, _, err = run_cli(capsys, "compare", folder, *flags)
         assert code == 2 and message in err and len(err.strip().splitlines()) == 1
@@ -214,22 +277,62 @@ def test_failed_episode_exits_1(capsys, tiny, tmp_path):
     from test_evaluate import TeleportingPolicy
 
     with agents.registered("teleport", TeleportingPolicy):
-        code, _, err = run_cli(capsys, "eval", "--suite", "tiny", "--agents", 4, "--algos", "teleport",
-                               "--maps", 1, "--out", tmp_path, "--no-progress")
+        code, _, err = run_cli(
+            capsys,
+            "eval",
+            "--suite",
+            "tiny",
+            "--agents",
+            4,
+            "--algos",
+            "teleport",
+            "--maps",
+            1,
+            "--out",
+            tmp_path,
+            "--no-progress",
+        )
     assert code == 1 and "is invalid" in err and "Traceback" not in err
 
 
 # --- render, suites, algos ----------------------------------------------------------------------
 
+
 def test_render_gif_and_png(capsys, tiny, tmp_path):
-    code, out, err = run_cli(capsys, "render", "--suite", "tiny", "--map", 2, "--agents", 4, "--algo", "greedy",
-                             "--out", tmp_path / "ep.gif", "--scale", 1)
+    code, out, err = run_cli(
+        capsys,
+        "render",
+        "--suite",
+        "tiny",
+        "--map",
+        2,
+        "--agents",
+        4,
+        "--algo",
+        "greedy",
+        "--out",
+        tmp_path / "ep.gif",
+        "--scale",
+        1,
+    )
     assert code == 0, err
     steps = int(out.split(" steps;")[0].rsplit(" ", 1)[1])
     with Image.open(tmp_path / "ep.gif") as gif:
         assert gif.n_frames == steps + 1 and gif.size == (5 * 16, 5 * 16)
-    code, _, _ = run_cli(capsys, "render", "--suite", "tiny", "--map", 2, "--algo", "greedy",
-                         "--out", tmp_path / "last.png", "--scale", 3)
+    code, _, _ = run_cli(
+        capsys,
+        "render",
+        "--suite",
+        "tiny",
+        "--map",
+        2,
+        "--algo",
+        "greedy",
+        "--out",
+        tmp_path / "last.png",
+        "--scale",
+        3,
+    )
     assert code == 0
     with Image.open(tmp_path / "last.png") as png:
         assert png.size == (5 * 16 * 3, 5 * 16 * 3)
@@ -271,15 +374,38 @@ def test_ctrl_c_saves_lines_exits_130_and_resumes(tmp_path, workers):
     script = tmp_path / "run.py"
     script.write_text(INTERRUPT_SCRIPT.format(tests=str(Path(__file__).resolve().parent)))
     out = tmp_path / "out"
-    argv = [PYTHON, str(script), "eval", "--suite", "tiny", "--agents", "2", "4", "--algos", "slow",
-            "--maps", "3", "--out", str(out), "--workers", str(workers), "--no-progress"]
+    argv = [
+        PYTHON,
+        str(script),
+        "eval",
+        "--suite",
+        "tiny",
+        "--agents",
+        "2",
+        "4",
+        "--algos",
+        "slow",
+        "--maps",
+        "3",
+        "--out",
+        str(out),
+        "--workers",
+        str(workers),
+        "--no-progress",
+    ]
     log = out / "episodes.jsonl"
     # SIGINT at its default in the child even when pytest itself runs with it ignored (a background job of a
     # non-interactive shell: `python -m pytest &`), since Python keeps an inherited SIG_IGN and never raises
     # KeyboardInterrupt then
-    proc = subprocess.Popen(argv, env={**os.environ, "SLOW": "0.5"}, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        argv,
+        env={**os.environ, "SLOW": "0.5"},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (log.exists() and log.read_text().count("\n") >= 1):
         time.sleep(0.02)

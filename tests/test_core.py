@@ -132,8 +132,18 @@ def test_soft_moves_a_rotation_and_blocks_a_swap():
     step_agents(free, goals, pos, np.ones(4, bool), np.array([4, 2, 3, 1]), SOFT, FINISH, rng, ws, arrived)
     assert pos.tolist() == [[0, 1], [1, 1], [1, 0], [0, 0]]
     pos = np.array([[0, 0], [0, 1]], dtype=np.int64)
-    step_agents(free, goals[:2], pos, np.ones(2, bool), np.array([4, 3]), SOFT, FINISH, rng,
-                make_workspace(2, 2, 2), arrived[:2])
+    step_agents(
+        free,
+        goals[:2],
+        pos,
+        np.ones(2, bool),
+        np.array([4, 3]),
+        SOFT,
+        FINISH,
+        rng,
+        make_workspace(2, 2, 2),
+        arrived[:2],
+    )
     assert pos.tolist() == [[0, 0], [0, 1]]
 
 

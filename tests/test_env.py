@@ -20,8 +20,14 @@ CORRIDOR = envs.Scenario(envs.Grid.from_string("....\n.#..\n...."), [(0, 0), (2,
 @pytest.mark.parametrize("on_target", ["finish", "nothing"])
 def test_gymnasium_check_env_passes_without_warnings(collision, on_target):
     for mode in ("ansi", "rgb_array"):
-        env = gymnasium.make("MAPF-v0", scenario=CORRIDOR, collision=collision, on_target=on_target,
-                             render_mode=mode, disable_env_checker=True).unwrapped
+        env = gymnasium.make(
+            "MAPF-v0",
+            scenario=CORRIDOR,
+            collision=collision,
+            on_target=on_target,
+            render_mode=mode,
+            disable_env_checker=True,
+        ).unwrapped
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             check_env(env, skip_render_check=False)
@@ -146,10 +152,17 @@ def test_nothing_mode_counts_agents_standing_on_goals_at_the_end():
     assert info["metrics"]["SoC"] == 6 and info["metrics"]["CSR"] == 1.0 and info["metrics"]["makespan"] == 3
 
 
-@pytest.mark.parametrize("bad, message", [
-    ([0], r"expected 2 actions"), ([[0, 1]], r"shape"), ([0, 5], r"agent 1: action 5"),
-    ([-1, 0], r"agent 0: action -1"), ([0.5, 1], r"integers"), (["a", "b"], r"integers"),
-])
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ([0], r"expected 2 actions"),
+        ([[0, 1]], r"shape"),
+        ([0, 5], r"agent 1: action 5"),
+        ([-1, 0], r"agent 0: action -1"),
+        ([0.5, 1], r"integers"),
+        (["a", "b"], r"integers"),
+    ],
+)
 def test_bad_actions_get_clear_errors(bad, message):
     env = envs.MAPFEnv(CORRIDOR)
     env.reset(seed=0)

@@ -8,10 +8,18 @@ import numpy as np
 import pytest
 
 import envs
-from hybrid.eval import agents, evaluate
 from envs.settings import EnvSettings
-from hybrid.eval.evaluate import (EpisodeFailed, EpisodeLog, EvalPlan, EvaluationError, episode_seed,
-                             read_episodes, run_episode, run_evaluation)
+from hybrid.eval import agents, evaluate
+from hybrid.eval.evaluate import (
+    EpisodeFailed,
+    EpisodeLog,
+    EvalPlan,
+    EvaluationError,
+    episode_seed,
+    read_episodes,
+    run_episode,
+    run_evaluation,
+)
 
 TINY_MAPS = [
     """
@@ -42,8 +50,10 @@ TINY_GOALS = [(4, 4), (0, 0), (4, 0), (0, 4)]
 
 def tiny_suite() -> list[envs.Scenario]:
     """Three 5x5 maps, 4 agents each crossing to the opposite corner."""
-    return [envs.Scenario(envs.Grid.from_string(text), TINY_STARTS, TINY_GOALS, name=f"tiny/{i}")
-            for i, text in enumerate(TINY_MAPS)]
+    return [
+        envs.Scenario(envs.Grid.from_string(text), TINY_STARTS, TINY_GOALS, name=f"tiny/{i}")
+        for i, text in enumerate(TINY_MAPS)
+    ]
 
 
 class GreedyPolicy:
@@ -67,9 +77,13 @@ class GreedyPolicy:
         for i, (r, c) in enumerate(state.positions):
             if not state.active[i]:
                 continue
-            best = [a for a in range(1, 5)
-                    if 0 <= r + envs.MOVES[a][0] < rows and 0 <= c + envs.MOVES[a][1] < cols
-                    and dist[i, r + envs.MOVES[a][0], c + envs.MOVES[a][1]] < dist[i, r, c]]
+            best = [
+                a
+                for a in range(1, 5)
+                if 0 <= r + envs.MOVES[a][0] < rows
+                and 0 <= c + envs.MOVES[a][1] < cols
+                and dist[i, r + envs.MOVES[a][0], c + envs.MOVES[a][1]] < dist[i, r, c]
+            ]
             out[i] = best[int(self.rng.integers(len(best)))] if best else 0
         return out
 
@@ -105,6 +119,7 @@ def strip_timings(record: dict) -> dict:
 
 # --- seeds and plans ----------------------------------------------------------------------------
 
+
 def test_episode_seed_formula():
     assert episode_seed(0, 0, 4) == 4
     assert episode_seed(0, 3, 8) == 3008
@@ -119,33 +134,43 @@ def test_episode_seed_formula():
 def test_plan_order_and_shared_seeds(tiny):
     episodes = plan().episodes()
     assert len(episodes) == 3 * 2 * 2
-    assert [(e.agents, e.map, e.algo) for e in episodes[:4]] == [(2, 0, "greedy"), (2, 0, "random"),
-                                                                  (2, 1, "greedy"), (2, 1, "random")]
+    assert [(e.agents, e.map, e.algo) for e in episodes[:4]] == [
+        (2, 0, "greedy"),
+        (2, 0, "random"),
+        (2, 1, "greedy"),
+        (2, 1, "random"),
+    ]
     by_cell = {}
     for e in episodes:
         by_cell.setdefault((e.map, e.agents), set()).add(e.seed)
     assert all(len(s) == 1 for s in by_cell.values())  # every algorithm gets the same seed for (m, k)
 
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(agents=(5,)), "agent count 5"),
-    (dict(agents=(0,)), "agent count 0"),
-    (dict(maps=4), "maps must be in 1..3"),
-    (dict(maps=0), "maps must be in 1..3"),
-    (dict(algos=("nope",)), "unknown algorithm 'nope'; valid: random, astar"),
-    (dict(algos=()), "no algorithms"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(agents=(5,)), "agent count 5"),
+        (dict(agents=(0,)), "agent count 0"),
+        (dict(maps=4), "maps must be in 1..3"),
+        (dict(maps=0), "maps must be in 1..3"),
+        (dict(algos=("nope",)), "unknown algorithm 'nope'; valid: random, astar"),
+        (dict(algos=()), "no algorithms"),
+    ],
+)
 def test_plan_check_errors(tiny, kw, match):
     with pytest.raises(ValueError, match=match):
         plan(**kw).check(tiny)
 
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(collision="bumper"), "unknown collision rule 'bumper'"),
-    (dict(on_target="vanish"), "unknown on_target mode 'vanish'"),
-    (dict(max_episode_steps=0), "max_episode_steps must be >= 1"),
-    (dict(obs_radius=-1), "obs_radius must be >= 0"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(collision="bumper"), "unknown collision rule 'bumper'"),
+        (dict(on_target="vanish"), "unknown on_target mode 'vanish'"),
+        (dict(max_episode_steps=0), "max_episode_steps must be >= 1"),
+        (dict(obs_radius=-1), "obs_radius must be >= 0"),
+    ],
+)
 def test_env_settings_refuse_bad_values(kw, match):
     with pytest.raises(ValueError, match=match):
         EnvSettings(**kw)
@@ -157,6 +182,7 @@ def test_unknown_suite_lists_known():
 
 
 # --- one episode --------------------------------------------------------------------------------
+
 
 def test_run_episode_greedy_solves_and_times_each_step(tiny):
     outcome = run_episode(tiny[2], GreedyPolicy(seed=1), EnvSettings().env_kwargs(), seed=7)
@@ -186,14 +212,33 @@ def test_invalid_episode_fails_loudly(tiny, tmp_path):
 
 # --- whole runs, the log, resume ----------------------------------------------------------------
 
+
 def test_end_to_end_records(tiny, tmp_path):
     run = run_evaluation(plan(), tmp_path, workers=1, progress=False)
     assert run.ran == 12 and run.skipped == 0
     lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 12
     record = json.loads(lines[0])
-    for field in ("suite", "map", "agents", "algo", "seed", "CSR", "ISR", "EL", "makespan", "SoC", "steps",
-                  "decision_time", "wall_time", "version", "collision", "on_target", "max_steps", "scenario"):
+    for field in (
+        "suite",
+        "map",
+        "agents",
+        "algo",
+        "seed",
+        "CSR",
+        "ISR",
+        "EL",
+        "makespan",
+        "SoC",
+        "steps",
+        "decision_time",
+        "wall_time",
+        "version",
+        "collision",
+        "on_target",
+        "max_steps",
+        "scenario",
+    ):
         assert field in record, field
     assert set(record["decision_time"]) == {"mean", "p95", "max", "per_step"}
     assert len(record["decision_time"]["per_step"]) == record["steps"]
@@ -289,6 +334,7 @@ def test_bad_workers(tiny, tmp_path):
 
 # --- the registry -------------------------------------------------------------------------------
 
+
 def test_registry_names_and_specs():
     names = agents.algorithm_names()
     assert names[:3] == ("random", "astar", "pibt")
@@ -299,13 +345,16 @@ def test_registry_names_and_specs():
     assert dict(spec.overrides) == {"iterations": 200, "reuse_tree": False, "c": 1.5, "mode": "fast", "x": None}
 
 
-@pytest.mark.parametrize("spec, match", [
-    ("nope", "unknown algorithm 'nope'; valid: random, astar, pibt"),
-    ("random:", "nothing after ':'"),
-    ("random:avoid", "is not key=value"),
-    ("random:a=1,a=2", "given twice"),
-    ("random:seed=3", "the seed comes from --seed"),
-])
+@pytest.mark.parametrize(
+    "spec, match",
+    [
+        ("nope", "unknown algorithm 'nope'; valid: random, astar, pibt"),
+        ("random:", "nothing after ':'"),
+        ("random:avoid", "is not key=value"),
+        ("random:a=1,a=2", "given twice"),
+        ("random:seed=3", "the seed comes from --seed"),
+    ],
+)
 def test_bad_specs(spec, match):
     with pytest.raises(agents.AlgorithmError, match=match):
         agents.parse_spec(spec)

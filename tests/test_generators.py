@@ -63,11 +63,14 @@ small_maps = arrays(bool, st.tuples(st.integers(2, 7), st.integers(2, 7)), eleme
 
 # --- POGEMA: the recorded oracle ----------------------------------------------------------------
 
+
 def test_oracle_has_thirty_distinct_configs() -> None:
     assert len(CASES) == 30
 
 
-@pytest.mark.parametrize("case", CASES, ids=lambda c: "size{size}-d{density}-a{num_agents}-s{seed}".format(**c["config"]))
+@pytest.mark.parametrize(
+    "case", CASES, ids=lambda c: "size{size}-d{density}-a{num_agents}-s{seed}".format(**c["config"])
+)
 def test_random_map_matches_pogema(case: dict) -> None:
     sc = pogema_scenario(**case["config"])
     assert np.array_equal((~sc.grid.free).astype(int), np.array(case["obstacles"]))
@@ -110,6 +113,7 @@ def test_first_k_of_a_pogema_scenario_is_pogemas_k_agent_scenario() -> None:
 
 # --- POGEMA: placement properties ---------------------------------------------------------------
 
+
 @settings(max_examples=150, deadline=None)
 @given(free=small_maps, num_agents=st.integers(1, 12), seed=st.integers(0, 2**32))
 def test_placement_properties(free: np.ndarray, num_agents: int, seed: int) -> None:
@@ -147,19 +151,22 @@ def test_goal_reachable_on_every_suite_like_map() -> None:
         assert ((0 < lengths) & (lengths < UNREACHABLE)).all()
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"size": 1}, r"size must be >= 2, got 1"),
-    ({"size": 5000}, r"size must be <= 4096"),
-    ({"size": 8.0}, r"size must be an integer, got 8\.0"),
-    ({"density": 1.0}, r"density must be in \[0, 1\), got 1\.0"),
-    ({"density": -0.1}, r"density must be in \[0, 1\)"),
-    ({"density": "0.3"}, r"density must be a number"),
-    ({"num_agents": 0}, r"num_agents must be >= 1, got 0"),
-    ({"seed": -1}, r"seed must be >= 0, got -1"),
-    ({"seed": 1.5}, r"seed must be an integer, got 1\.5"),
-    ({"seed": True}, r"seed must be an integer, got True"),
-    ({"seed": None}, r"seed must be an integer, got None"),
-])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"size": 1}, r"size must be >= 2, got 1"),
+        ({"size": 5000}, r"size must be <= 4096"),
+        ({"size": 8.0}, r"size must be an integer, got 8\.0"),
+        ({"density": 1.0}, r"density must be in \[0, 1\), got 1\.0"),
+        ({"density": -0.1}, r"density must be in \[0, 1\)"),
+        ({"density": "0.3"}, r"density must be a number"),
+        ({"num_agents": 0}, r"num_agents must be >= 1, got 0"),
+        ({"seed": -1}, r"seed must be >= 0, got -1"),
+        ({"seed": 1.5}, r"seed must be an integer, got 1\.5"),
+        ({"seed": True}, r"seed must be an integer, got True"),
+        ({"seed": None}, r"seed must be an integer, got None"),
+    ],
+)
 def test_bad_arguments(kwargs: dict, message: str) -> None:
     with pytest.raises(ScenarioError, match=message):
         pogema_scenario(**kwargs)
@@ -174,6 +181,7 @@ def test_grid_and_size_together_are_refused() -> None:
 
 
 # --- shortest paths and the cooperative measure -------------------------------------------------
+
 
 @settings(max_examples=60, deadline=None)
 @given(free=small_maps, seed=st.integers(0, 1000))
@@ -217,9 +225,13 @@ def test_forced_cells_in_a_corridor_are_all_its_cells() -> None:
 
 # --- filling small components -------------------------------------------------------------------
 
+
 @settings(max_examples=100, deadline=None)
-@given(free=arrays(bool, st.tuples(st.integers(2, 8), st.integers(2, 8)), elements=st.booleans()),
-       min_size=st.integers(1, 6), data=st.data())
+@given(
+    free=arrays(bool, st.tuples(st.integers(2, 8), st.integers(2, 8)), elements=st.booleans()),
+    min_size=st.integers(1, 6),
+    data=st.data(),
+)
 def test_fill_small_components(free: np.ndarray, min_size: int, data: st.DataObject) -> None:
     cells = [(int(r), int(c)) for r, c in zip(*np.nonzero(free))]
     keep = data.draw(st.lists(st.sampled_from(cells), max_size=4)) if cells else []
@@ -249,6 +261,7 @@ def test_fill_empty_small_components_keeps_agents() -> None:
 
 # --- labmaze ------------------------------------------------------------------------------------
 
+
 def test_labmaze_text_conversion() -> None:
     text = "*****\n* H *\n*PIG*\n*****\n"
     grid = grid_from_labmaze_text(text, name="t")
@@ -261,6 +274,7 @@ def test_labmaze_text_conversion() -> None:
 
 def test_missing_labmaze_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
     from envs.generators import labmaze_grid
+
     monkeypatch.setitem(sys.modules, "labmaze", None)
     with pytest.raises(ImportError, match=r"pip install mapf-hybrid\[maze\]"):
         labmaze_grid(0)
@@ -269,6 +283,7 @@ def test_missing_labmaze_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> Non
 def test_labmaze_maze_with_the_papers_parameters() -> None:
     pytest.importorskip("labmaze")
     from envs.generators import labmaze_grid, labmaze_scenario
+
     grid = labmaze_grid(3)
     assert grid.shape == (15, 15)
     assert not grid.free[0].any() and not grid.free[-1].any() and not grid.free[:, 0].any()
@@ -283,13 +298,19 @@ def test_labmaze_maze_with_the_papers_parameters() -> None:
 
 # --- data flows one way -------------------------------------------------------------------------
 
+
 def test_generators_and_suites_import_nothing_above_envs() -> None:
     root = Path(envs.__file__).parent
     files = list((root / "generators").glob("*.py")) + list((root / "suites").glob("*.py"))
     assert files
     for path in files:
         for node in ast.walk(ast.parse(path.read_text())):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
             for name in names:
                 assert name.split(".")[0] not in {"policies", "hybrid", "train"}, f"{path.name} imports {name}"

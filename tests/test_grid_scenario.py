@@ -28,11 +28,14 @@ def test_any_grid_round_trips_through_text(rows, cols, data):
     assert envs.Grid.from_string(grid.to_string()) == grid
 
 
-@pytest.mark.parametrize("text, message", [
-    ("", "empty"),
-    ("...\n..\n...", r"ragged rows: row 1 has 2 cells, row 0 has 3"),
-    ("..x\n...", r"unknown character 'x' at row 0, column 2"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("", "empty"),
+        ("...\n..\n...", r"ragged rows: row 1 has 2 cells, row 0 has 3"),
+        ("..x\n...", r"unknown character 'x' at row 0, column 2"),
+    ],
+)
 def test_bad_map_text_is_refused(text, message):
     with pytest.raises(envs.GridError, match=message):
         envs.Grid.from_string(text)
@@ -50,13 +53,16 @@ def test_movingai_map_and_scen(tmp_path):
         envs.Scenario.from_movingai(tmp_path / "m.map", tmp_path / "m.scen", num_agents=3)
 
 
-@pytest.mark.parametrize("text, message", [
-    ("type octile\nheight 2\nwidth 2\n..\n..\n", "no 'map' line"),
-    ("type octile\nheight x\nwidth 2\nmap\n..\n..\n", "integer 'height' and 'width'"),
-    ("type octile\nheight 3\nwidth 2\nmap\n..\n..\n", "height 3, the map has 2 rows"),
-    ("type octile\nheight 2\nwidth 3\nmap\n..\n..\n", "width 3, the map rows have 2"),
-    ("type octile\nheight 2\nwidth 2\nmap\n.#\n..\n", r"unknown character '#' at row 0, column 1"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("type octile\nheight 2\nwidth 2\n..\n..\n", "no 'map' line"),
+        ("type octile\nheight x\nwidth 2\nmap\n..\n..\n", "integer 'height' and 'width'"),
+        ("type octile\nheight 3\nwidth 2\nmap\n..\n..\n", "height 3, the map has 2 rows"),
+        ("type octile\nheight 2\nwidth 3\nmap\n..\n..\n", "width 3, the map rows have 2"),
+        ("type octile\nheight 2\nwidth 2\nmap\n.#\n..\n", r"unknown character '#' at row 0, column 1"),
+    ],
+)
 def test_bad_movingai_maps_are_refused(tmp_path, text, message):
     path = tmp_path / "bad.map"
     path.write_text(text)
@@ -77,17 +83,20 @@ def test_bad_scen_lines_are_refused(tmp_path):
 GRID = envs.Grid.from_string("..#.\n..#.\n....\n##..")
 
 
-@pytest.mark.parametrize("starts, goals, message", [
-    ([(0, 0)], [(0, 1), (1, 1)], "starts and goals differ in length: 1 starts, 2 goals"),
-    ([], [], "at least one agent"),
-    ([(5, 0)], [(0, 1)], r"agent 0: start \(5, 0\) is off the 4x4 grid"),
-    ([(0, 0)], [(0, -1)], r"agent 0: goal \(0, -1\) is off the 4x4 grid"),
-    ([(0, 2)], [(0, 1)], r"agent 0: start \(0, 2\) is on an obstacle"),
-    ([(0, 0)], [(3, 0)], r"agent 0: goal \(3, 0\) is on an obstacle"),
-    ([(0, 0), (0, 0)], [(0, 1), (1, 1)], r"agents 0 and 1 share the start cell \(0, 0\)"),
-    ([(0, 0), (1, 0)], [(0, 1), (0, 1)], r"agents 0 and 1 share the goal cell \(0, 1\)"),
-    ([(0, 0)], [[1, 2, 3]], r"pairs"),
-])
+@pytest.mark.parametrize(
+    "starts, goals, message",
+    [
+        ([(0, 0)], [(0, 1), (1, 1)], "starts and goals differ in length: 1 starts, 2 goals"),
+        ([], [], "at least one agent"),
+        ([(5, 0)], [(0, 1)], r"agent 0: start \(5, 0\) is off the 4x4 grid"),
+        ([(0, 0)], [(0, -1)], r"agent 0: goal \(0, -1\) is off the 4x4 grid"),
+        ([(0, 2)], [(0, 1)], r"agent 0: start \(0, 2\) is on an obstacle"),
+        ([(0, 0)], [(3, 0)], r"agent 0: goal \(3, 0\) is on an obstacle"),
+        ([(0, 0), (0, 0)], [(0, 1), (1, 1)], r"agents 0 and 1 share the start cell \(0, 0\)"),
+        ([(0, 0), (1, 0)], [(0, 1), (0, 1)], r"agents 0 and 1 share the goal cell \(0, 1\)"),
+        ([(0, 0)], [[1, 2, 3]], r"pairs"),
+    ],
+)
 def test_bad_scenarios_are_refused(starts, goals, message):
     with pytest.raises(envs.ScenarioError, match=message):
         envs.Scenario(GRID, starts, goals)

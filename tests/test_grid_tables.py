@@ -9,8 +9,17 @@ from hypothesis.extra.numpy import arrays
 
 import policies
 from envs import grid_tables
-from envs.grid_tables import (UNREACHABLE, cell_distances, distance_tables, goal_distances, legal_actions,
-                              move_table, reference_distance_tables, reference_legal_actions, reference_move_table)
+from envs.grid_tables import (
+    UNREACHABLE,
+    cell_distances,
+    distance_tables,
+    goal_distances,
+    legal_actions,
+    move_table,
+    reference_distance_tables,
+    reference_legal_actions,
+    reference_move_table,
+)
 
 PROPERTY = settings(max_examples=150, deadline=None)
 maps = arrays(bool, st.tuples(st.integers(1, 8), st.integers(1, 8)), elements=st.booleans())
@@ -47,8 +56,10 @@ def test_distances_are_symmetric_and_one_step_apart(case):
             assert dist[i, b[0], b[1]] == dist[j, a[0], a[1]]
     reached = dist < UNREACHABLE
     for axis in (1, 2):  # neighbouring reached cells differ by at most one move
-        both = np.logical_and(np.take(reached, range(1, free.shape[axis - 1]), axis=axis),
-                              np.take(reached, range(0, free.shape[axis - 1] - 1), axis=axis))
+        both = np.logical_and(
+            np.take(reached, range(1, free.shape[axis - 1]), axis=axis),
+            np.take(reached, range(0, free.shape[axis - 1] - 1), axis=axis),
+        )
         step = np.abs(np.diff(np.where(reached, dist, 0), axis=axis))
         assert np.all(step[both] <= 1)
 
@@ -70,7 +81,7 @@ def test_move_table_agrees_with_the_reference(free):
     expected = reference_move_table(free)
     for r in range(free.shape[0]):
         for c in range(free.shape[1]):
-            assert moves[r, c, :num_moves[r, c]].tolist() == expected[r][c]
+            assert moves[r, c, : num_moves[r, c]].tolist() == expected[r][c]
 
 
 @PROPERTY
@@ -82,7 +93,7 @@ def test_legal_actions_agree_with_the_reference(case):
     assert legal.tolist() == reference_legal_actions(free, positions)
     moves, num_moves = move_table(free)
     for (r, c), row in zip(positions.tolist(), legal):  # the mask and the move table say the same
-        assert np.flatnonzero(row).tolist() == moves[r, c, :num_moves[r, c]].tolist()
+        assert np.flatnonzero(row).tolist() == moves[r, c, : num_moves[r, c]].tolist()
 
 
 def test_known_corridor():

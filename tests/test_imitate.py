@@ -71,7 +71,7 @@ def test_arrival_values_are_each_agents_own_discounted_arrival():
     agent = np.array([0, 0, 1, 2, 0])
     step = np.array([0, 3, 0, 0, 2])
     got = arrival_values(arrival, agent, step, 0.9)
-    assert np.allclose(got, [0.9 ** 3, 1.0, 0.0, 1.0, 0.9])
+    assert np.allclose(got, [0.9**3, 1.0, 0.0, 1.0, 0.9])
 
 
 def test_resume_continues_epochs(run, tmp_path):
@@ -89,8 +89,16 @@ def test_resume_continues_epochs(run, tmp_path):
     load_checkpoint(out / "epoch_0003")
 
 
-@pytest.mark.parametrize("flags", [["--epochs", "0"], ["--seed-start", "1999"], ["--expert", "astar"],
-                                   ["--min-size", "12", "--max-size", "10"], ["--resume"]])
+@pytest.mark.parametrize(
+    "flags",
+    [
+        ["--epochs", "0"],
+        ["--seed-start", "1999"],
+        ["--expert", "astar"],
+        ["--min-size", "12", "--max-size", "10"],
+        ["--resume"],
+    ],
+)
 def test_bad_flags_one_line_exit_2(flags, tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         imitate.main(["--out", str(tmp_path / "none"), *flags])
@@ -110,8 +118,9 @@ def test_seeds_never_overlap_suites():
     imitate.check_seeds_clear_of_suites(s.seed for s in specs)
 
 
-@pytest.mark.parametrize("command", [[sys.executable, "-m", "train.imitate", "--help"],
-                                     [sys.executable, "train/imitate.py", "--help"]])
+@pytest.mark.parametrize(
+    "command", [[sys.executable, "-m", "train.imitate", "--help"], [sys.executable, "train/imitate.py", "--help"]]
+)
 def test_help_both_ways(command):
     done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "--resume" in done.stdout
@@ -119,8 +128,22 @@ def test_help_both_ways(command):
 
 def test_mazes_held_out_scenarios_and_a_smaller_net(tmp_path):
     out = tmp_path / "mazes"
-    argv = ["--out", str(out), "--epochs", "2", *TINY, "--labmaze-fraction", "1", "--val-scenarios", "2",
-            "--conv-channels", "8", "16", "--hidden", "32"]
+    argv = [
+        "--out",
+        str(out),
+        "--epochs",
+        "2",
+        *TINY,
+        "--labmaze-fraction",
+        "1",
+        "--val-scenarios",
+        "2",
+        "--conv-channels",
+        "8",
+        "16",
+        "--hidden",
+        "32",
+    ]
     assert imitate.main(argv) == 0
     rows = read_log(out)
     assert all(0.0 <= float(r["val_accuracy"]) <= 1.0 and float(r["val_loss"]) > 0 for r in rows)
@@ -150,12 +173,18 @@ def test_workers_give_the_same_dataset_and_a_network_expert_plays(tmp_path):
     assert not np.all(one["target"].max(axis=1) == 1.0)  # soft targets: the tree's root visits
 
 
-@pytest.mark.parametrize("flags,message", [(["--mcts-preset", "fastest"], "--mcts-preset must be one of"),
-                                           (["--mcts-checkpoint", "x"], "--mcts-checkpoint needs a network"),
-                                           (["--mcts-preset", "nn_prior_mamcts", "--mcts-checkpoint", "/absent",
-                                             "--workers", "2"], "checkpoint /absent is not a directory"),
-                                           (["--roll-in", "learned:foo=1", "--workers", "2"],
-                                            "cannot build 'learned:foo=1'")])
+@pytest.mark.parametrize(
+    "flags,message",
+    [
+        (["--mcts-preset", "fastest"], "--mcts-preset must be one of"),
+        (["--mcts-checkpoint", "x"], "--mcts-checkpoint needs a network"),
+        (
+            ["--mcts-preset", "nn_prior_mamcts", "--mcts-checkpoint", "/absent", "--workers", "2"],
+            "checkpoint /absent is not a directory",
+        ),
+        (["--roll-in", "learned:foo=1", "--workers", "2"], "cannot build 'learned:foo=1'"),
+    ],
+)
 def test_bad_expert_flags_are_refused_before_any_play(flags, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         imitate.main(["--out", str(tmp_path / "none"), "--expert", "mcts", *flags])
@@ -195,8 +224,22 @@ def copy_dataset(src: Path, dst: Path, **meta_changes) -> Path:
 def test_add_dataset_trains_on_all_rows(run, tmp_path):
     other = copy_dataset(run / "dataset.npz", tmp_path / "other.npz", roll_in="pibt")
     out = tmp_path / "aggregated"
-    assert imitate.main(["--out", str(out), "--dataset", str(run / "dataset.npz"), "--add-dataset", str(other),
-                         "--epochs", "1", *TINY]) == 0
+    assert (
+        imitate.main(
+            [
+                "--out",
+                str(out),
+                "--dataset",
+                str(run / "dataset.npz"),
+                "--add-dataset",
+                str(other),
+                "--epochs",
+                "1",
+                *TINY,
+            ]
+        )
+        == 0
+    )
     extra = json.loads((out / "epoch_0001" / "model.json").read_text())["extra"]
     single = json.loads((run / "epoch_0002" / "model.json").read_text())["extra"]["dataset_size"]
     assert extra["dataset_size"] == 2 * single and extra["added_datasets"] == [str(other)]
@@ -205,14 +248,24 @@ def test_add_dataset_trains_on_all_rows(run, tmp_path):
 @pytest.mark.parametrize("case", ["missing", "twice", "gamma", "not-npz"])
 def test_add_dataset_refuses_bad_files(case, run, tmp_path, capsys):
     base = run / "dataset.npz"
-    added = {"missing": [str(tmp_path / "none.npz")],
-             "twice": [str(base)],
-             "gamma": [str(copy_dataset(base, tmp_path / "g.npz", gamma=0.8))],
-             "not-npz": [str(ROOT / "README.md")]}[case]
+    added = {
+        "missing": [str(tmp_path / "none.npz")],
+        "twice": [str(base)],
+        "gamma": [str(copy_dataset(base, tmp_path / "g.npz", gamma=0.8))],
+        "not-npz": [str(ROOT / "README.md")],
+    }[case]
     flags = [f for path in added for f in ("--add-dataset", path)]
     with pytest.raises(SystemExit) as info:
         imitate.main(["--out", str(tmp_path / "out"), "--dataset", str(base), *flags, *TINY])
     assert info.value.code == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and {"missing": "does not exist", "twice": "named twice", "gamma": "gamma",
-                                             "not-npz": "is not an imitation dataset (.npz)"}[case] in err
+    assert (
+        err.count("\n") == 1
+        and {
+            "missing": "does not exist",
+            "twice": "named twice",
+            "gamma": "gamma",
+            "not-npz": "is not an imitation dataset (.npz)",
+        }[case]
+        in err
+    )

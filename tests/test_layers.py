@@ -14,7 +14,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("envs", "policies", "hybrid", "train")  # each may import only the ones before it
-FORBIDDEN = {layer: frozenset(LAYERS[i + 1:]) for i, layer in enumerate(LAYERS)}
+FORBIDDEN = {layer: frozenset(LAYERS[i + 1 :]) for i, layer in enumerate(LAYERS)}
 
 
 def imported_modules(source: str, package: str) -> list[tuple[int, str]]:
@@ -26,12 +26,16 @@ def imported_modules(source: str, package: str) -> list[tuple[int, str]]:
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 parts = package.split(".")
-                base = ".".join(parts[:len(parts) - node.level + 1])
+                base = ".".join(parts[: len(parts) - node.level + 1])
                 found.append((node.lineno, f"{base}.{node.module}" if node.module else base))
             else:
                 found.append((node.lineno, node.module or ""))
-        elif isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant) \
-                and isinstance(node.args[0].value, str):
+        elif (
+            isinstance(node, ast.Call)
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+        ):
             func = node.func
             name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
             if name == "import_module":
@@ -42,8 +46,11 @@ def imported_modules(source: str, package: str) -> list[tuple[int, str]]:
 def violations(source: str, filename: str, package: str) -> list[str]:
     """'file:line imports module' for each import of `source` that reaches into a layer above `package`'s."""
     forbidden = FORBIDDEN[package.split(".")[0]]
-    return [f"{filename}:{line} imports {module}" for line, module in imported_modules(source, package)
-            if module.split(".")[0] in forbidden]
+    return [
+        f"{filename}:{line} imports {module}"
+        for line, module in imported_modules(source, package)
+        if module.split(".")[0] in forbidden
+    ]
 
 
 def _package_of(path: Path) -> str:
@@ -60,23 +67,32 @@ def test_no_package_imports_a_layer_above_it():
     assert problems == [], "imports against the layering envs <- policies <- hybrid <- train:\n" + "\n".join(problems)
 
 
-@pytest.mark.parametrize("package, source, expected", [
-    ("envs", "import policies\n", ["envs/x.py:1 imports policies"]),
-    ("envs", "x = 1\nfrom hybrid.mcts import search\n", ["envs/x.py:2 imports hybrid.mcts"]),
-    ("envs.generators", "def f():\n    from train.ppo import main\n", ["envs/x.py:2 imports train.ppo"]),
-    ("policies", "import importlib\nm = importlib.import_module('hybrid.mcts')\n", ["envs/x.py:2 imports hybrid.mcts"]),
-    ("policies", "from importlib import import_module\nimport_module('train')\n", ["envs/x.py:2 imports train"]),
-    ("hybrid.mcts", "import envs, policies.pibt\nfrom hybrid import errors\n", []),
-    ("hybrid.mcts", "import numpy as np, train.common as c\n", ["envs/x.py:1 imports train.common"]),
-    ("train", "import envs, policies, hybrid, train\n", []),
-])
+@pytest.mark.parametrize(
+    "package, source, expected",
+    [
+        ("envs", "import policies\n", ["envs/x.py:1 imports policies"]),
+        ("envs", "x = 1\nfrom hybrid.mcts import search\n", ["envs/x.py:2 imports hybrid.mcts"]),
+        ("envs.generators", "def f():\n    from train.ppo import main\n", ["envs/x.py:2 imports train.ppo"]),
+        (
+            "policies",
+            "import importlib\nm = importlib.import_module('hybrid.mcts')\n",
+            ["envs/x.py:2 imports hybrid.mcts"],
+        ),
+        ("policies", "from importlib import import_module\nimport_module('train')\n", ["envs/x.py:2 imports train"]),
+        ("hybrid.mcts", "import envs, policies.pibt\nfrom hybrid import errors\n", []),
+        ("hybrid.mcts", "import numpy as np, train.common as c\n", ["envs/x.py:1 imports train.common"]),
+        ("train", "import envs, policies, hybrid, train\n", []),
+    ],
+)
 def test_the_checker_finds_violations(package, source, expected):
     assert violations(source, "envs/x.py", package) == expected
 
 
 def test_relative_imports_resolve_against_the_package():
     assert imported_modules("from .grid import Grid\nfrom .. import rules\n", "envs.generators") == [
-        (1, "envs.generators.grid"), (2, "envs")]
+        (1, "envs.generators.grid"),
+        (2, "envs"),
+    ]
     assert violations("from ..hybrid import x\n", "policies/sub/m.py", "policies.sub") == []  # policies.hybrid
     assert _package_of(ROOT / "envs" / "generators" / "cooperative.py") == "envs.generators"
     assert _package_of(ROOT / "envs" / "generators" / "__init__.py") == "envs.generators"

@@ -19,9 +19,8 @@ from envs.rules import MOVES, on_target_code  # noqa: E402
 from envs.state import EnvState, World  # noqa: E402
 from envs.validate import validate_episode  # noqa: E402
 from policies.features import EXTRA_NAMES, FEATURES_VERSION, NUM_EXTRA, agent_features  # noqa: E402
+from policies.network import CheckpointError, NetConfig, PolicyValueNet, load_checkpoint, save_checkpoint  # noqa: E402
 from policies.pibt import reference_pibt_step  # noqa: E402
-from policies.network import (CheckpointError, NetConfig, PolicyValueNet, load_checkpoint,  # noqa: E402
-                              save_checkpoint)
 from tests.conftest import random_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -39,6 +38,7 @@ def grid_scenario(rows: int, cols: int, agents: int, seed: int) -> envs.Scenario
 
 # --- features ----------------------------------------------------------------------------------
 
+
 def reference_extra(free, goals, positions, active, radius):
     """Plain-Python twin of `agent_features`' extra columns and legal mask."""
     rows, cols = free.shape
@@ -55,12 +55,21 @@ def reference_extra(free, goals, positions, active, radius):
         size = 2 * radius + 1
         d = 1.0 if here >= UNREACHABLE else here / (here + size)
         clip = lambda v: max(-radius, min(radius, v)) / max(radius, 1)  # noqa: E731
-        extra.append([d, clip(goals[i][0] - r), clip(goals[i][1] - c), *closer,
-                      float(r == goals[i][0] and c == goals[i][1]), float(active[i])])
+        extra.append(
+            [
+                d,
+                clip(goals[i][0] - r),
+                clip(goals[i][1] - c),
+                *closer,
+                float(r == goals[i][0] and c == goals[i][1]),
+                float(active[i]),
+            ]
+        )
         legal.append(row_legal)
     # PIBT's proposal: active agents farthest from their goals first (ties by index), tie draws from seed 0
-    order = sorted((i for i in range(len(positions)) if active[i]), key=lambda i: (-dist[i, positions[i, 0],
-                                                                                          positions[i, 1]], i))
+    order = sorted(
+        (i for i in range(len(positions)) if active[i]), key=lambda i: (-dist[i, positions[i, 0], positions[i, 1]], i)
+    )
     proposal = reference_pibt_step(free, dist, positions, np.asarray(active), np.array(order, dtype=np.int64), [0])
     for i, row in enumerate(extra):
         row.extend(float(a == proposal[i]) for a in range(5))
@@ -78,8 +87,11 @@ def test_features_on_a_hand_made_corridor():
     state = EnvState(positions, np.array([True, True, False]), np.full(3, -1), 0, np.zeros(1, np.uint64))
     obs, extra, legal = agent_features(world, state, radius=1)
     assert obs.shape == (3, 3, 3, 3) and extra.shape == (3, NUM_EXTRA) and legal.shape == (3, 5)
-    assert legal.tolist() == [[True, False, True, False, True], [True, True, True, True, False],
-                              [True, True, False, False, False]]
+    assert legal.tolist() == [
+        [True, False, True, False, True],
+        [True, True, True, True, False],
+        [True, True, False, False, False],
+    ]
     assert extra[0, 3:8].tolist() == [0, 0, 0, 0, 1]  # only "right" gets closer
     assert extra[1, 3:8].tolist() == [0, 1, 0, 0, 0]  # only "up"
     assert extra[2, 3:8].tolist() == [0, 0, 0, 0, 0] and extra[2, 8] == 1 and extra[2, 9] == 0
@@ -108,6 +120,7 @@ def test_features_agree_with_the_reference_on_random_states():
 
 
 # --- network shapes and masking ----------------------------------------------------------------
+
 
 @pytest.mark.parametrize("agents", [1, 4, 16])
 @pytest.mark.parametrize("shape", [(8, 8), (16, 16), (15, 15), (32, 20)])
@@ -152,6 +165,7 @@ def test_config_round_trips_through_a_dict():
 
 
 # --- checkpoints -------------------------------------------------------------------------------
+
 
 def random_batch(radius, n=6, seed=0):
     gen = torch.Generator().manual_seed(seed)
@@ -236,6 +250,7 @@ def test_corrupt_weights_are_refused(checkpoint):
 
 # --- LearnedPolicy -----------------------------------------------------------------------------
 
+
 def run_episode(scenario, policy, on_target="finish", env_seed=0, max_steps=24):
     env = envs.MAPFEnv(scenario, on_target=on_target, max_episode_steps=max_steps)
     env.reset(seed=env_seed)
@@ -298,12 +313,15 @@ def test_learned_policy_rejects_bad_arguments(tmp_path):
 
 # --- torch stays optional ----------------------------------------------------------------------
 
+
 def test_policies_import_without_torch_and_explain_the_extra():
-    code = ("import sys; sys.modules['torch'] = None\n"
-            "import policies\n"
-            "assert policies.PIBTPolicy\n"
-            "try:\n    policies.LearnedPolicy\n"
-            "except ImportError as e:\n    print(e)\n")
+    code = (
+        "import sys; sys.modules['torch'] = None\n"
+        "import policies\n"
+        "assert policies.PIBTPolicy\n"
+        "try:\n    policies.LearnedPolicy\n"
+        "except ImportError as e:\n    print(e)\n"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert result.returncode == 0, result.stderr
     assert "pip install mapf-hybrid[learn]" in result.stdout
@@ -318,6 +336,7 @@ def test_lazy_exports_are_the_real_objects():
 
 def test_docs_example_runs(capsys):
     import re
+
     text = (ROOT / "docs" / "network.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert blocks

@@ -13,11 +13,30 @@ from hybrid.eval.paired import format_paired, paired_cells, read_folders
 from hybrid.eval.report import t_interval
 
 
-def record(algo: str, map_index: int, isr: float, csr: float = 0.0, el: float = 10.0, agents: int = 4,
-           seed: int | None = None, suite: str = "s", collision: str = "random_priority") -> dict:
-    return {"suite": suite, "map": map_index, "agents": agents, "algo": algo,
-            "seed": map_index * 1000 + agents if seed is None else seed, "collision": collision,
-            "on_target": "finish", "max_steps": 64, "ISR": isr, "CSR": csr, "EL": el}
+def record(
+    algo: str,
+    map_index: int,
+    isr: float,
+    csr: float = 0.0,
+    el: float = 10.0,
+    agents: int = 4,
+    seed: int | None = None,
+    suite: str = "s",
+    collision: str = "random_priority",
+) -> dict:
+    return {
+        "suite": suite,
+        "map": map_index,
+        "agents": agents,
+        "algo": algo,
+        "seed": map_index * 1000 + agents if seed is None else seed,
+        "collision": collision,
+        "on_target": "finish",
+        "max_steps": 64,
+        "ISR": isr,
+        "CSR": csr,
+        "EL": el,
+    }
 
 
 def test_differences_are_per_pair_with_t_intervals():
@@ -33,11 +52,21 @@ def test_differences_are_per_pair_with_t_intervals():
 
 
 def test_only_matching_episodes_pair_and_cells_split_by_suite_and_agents():
-    a = [record("a", 0, 1.0), record("a", 1, 1.0), record("a", 0, 1.0, agents=8),
-         record("a", 0, 1.0, suite="t"), record("a", 2, 1.0, collision="priority")]
-    b = [record("b", 0, 0.5), record("b", 1, 0.5), record("b", 0, 0.5, agents=8),
-         record("b", 0, 0.5, suite="t"), record("b", 2, 0.5),  # other env settings: no pair
-         record("b", 1, 0.5, seed=5)]  # another seed: no pair
+    a = [
+        record("a", 0, 1.0),
+        record("a", 1, 1.0),
+        record("a", 0, 1.0, agents=8),
+        record("a", 0, 1.0, suite="t"),
+        record("a", 2, 1.0, collision="priority"),
+    ]
+    b = [
+        record("b", 0, 0.5),
+        record("b", 1, 0.5),
+        record("b", 0, 0.5, agents=8),
+        record("b", 0, 0.5, suite="t"),
+        record("b", 2, 0.5),  # other env settings: no pair
+        record("b", 1, 0.5, seed=5),
+    ]  # another seed: no pair
     cells = paired_cells(a + b, "a", "b")
     assert [(c.suite, c.agents, c.pairs) for c in cells] == [("s", 4, 2), ("s", 8, 1), ("t", 4, 1)]
     assert all(c.difference["ISR"].mean == -0.5 for c in cells)
@@ -46,11 +75,14 @@ def test_only_matching_episodes_pair_and_cells_split_by_suite_and_agents():
     assert "A = a" in text and "| s | 4 | 2 | 1.000 -> 0.500, -0.500" in text and "[n/a]" in text
 
 
-@pytest.mark.parametrize("records, message", [
-    ([record("a", 0, 1.0)], "no episode of 'b'"),
-    ([record("a", 0, 1.0), record("b", 1, 1.0)], "played no episode in common"),
-    ([record("a", 0, 1.0), record("a", 0, 1.0), record("b", 0, 1.0)], "appears twice"),
-])
+@pytest.mark.parametrize(
+    "records, message",
+    [
+        ([record("a", 0, 1.0)], "no episode of 'b'"),
+        ([record("a", 0, 1.0), record("b", 1, 1.0)], "played no episode in common"),
+        ([record("a", 0, 1.0), record("a", 0, 1.0), record("b", 0, 1.0)], "appears twice"),
+    ],
+)
 def test_refusals(records, message):
     with pytest.raises(EvaluationError, match=message):
         paired_cells(records, "a", "b")

@@ -17,8 +17,15 @@ from envs.grid_tables import move_table, reference_distance_tables
 from envs.random import new_rng
 from envs.rules import MOVES, on_target_code
 from envs.validate import validate_episode
-from policies.astar import (NO_PATH, astar_actions, astar_search, make_astar_scratch, reference_astar,
-                            reference_astar_actions, stuck_agents)
+from policies.astar import (
+    NO_PATH,
+    astar_actions,
+    astar_search,
+    make_astar_scratch,
+    reference_astar,
+    reference_astar_actions,
+    stuck_agents,
+)
 from policies.pibt import make_pibt_scratch, pibt_step, priority_order, reference_pibt_step
 from policies.random_policy import random_actions, reference_random_actions
 from tests.conftest import random_scenario
@@ -48,6 +55,7 @@ def run_episode(scenario, policy, collision="random_priority", on_target="finish
 
 
 # --- random situations for the kernels -------------------------------------------------------
+
 
 @st.composite
 def situations(draw, max_side=7, max_agents=6):
@@ -83,6 +91,7 @@ def bfs_length(free, blocked, start, goal):
 
 
 # --- compiled kernels against their twins ----------------------------------------------------
+
 
 @PROPERTY
 @given(situations(), st.booleans())
@@ -209,6 +218,7 @@ def test_pibt_top_agent_takes_its_best_cell():
 
 # --- the policies on envs ----------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("policy_class", POLICIES)
 def test_policies_return_legal_actions_and_pass_the_validator(policy_class):
     rng = np.random.default_rng(5)
@@ -216,8 +226,9 @@ def test_policies_return_legal_actions_and_pass_the_validator(policy_class):
         sc = random_scenario(rng, int(rng.integers(3, 9)), int(rng.integers(3, 9)), 0.25, int(rng.integers(1, 7)))
         for collision in COLLISIONS:
             for on_target in ("finish", "nothing"):
-                _, positions, active, _ = run_episode(sc, policy_class(seed=k), collision, on_target, env_seed=k,
-                                                      max_steps=24)
+                _, positions, active, _ = run_episode(
+                    sc, policy_class(seed=k), collision, on_target, env_seed=k, max_steps=24
+                )
                 validate_episode(sc.grid.free, sc.goals, sc.starts, positions, active, on_target_code(on_target))
 
 
@@ -280,8 +291,16 @@ def test_policies_read_only_world_and_state():
 
 
 def test_exports_and_the_docs_example():
-    assert {"AStarPolicy", "PIBTPolicy", "Policy", "PolicyError", "RandomPolicy", "UNREACHABLE", "distance_tables",
-            "goal_distances"} <= set(policies.__all__)
+    assert {
+        "AStarPolicy",
+        "PIBTPolicy",
+        "Policy",
+        "PolicyError",
+        "RandomPolicy",
+        "UNREACHABLE",
+        "distance_tables",
+        "goal_distances",
+    } <= set(policies.__all__)
     doc = (Path(__file__).parents[1] / "docs" / "policies.md").read_text()
     namespace: dict = {}
     exec(re.findall(r"```python\n(.*?)```", doc, re.S)[0], namespace)  # the protocol example

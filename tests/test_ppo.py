@@ -27,8 +27,21 @@ from train.single_agent import SingleAgentMAPFEnv  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SMALL = dict(size=(8, 10), num_agents=(2, 4))
-TINY = ["--n-steps", "64", "--batch-size", "32", "--n-epochs", "1", "--max-size", "10", "--max-agents", "4",
-        "--eval-episodes", "1", "--quiet"]
+TINY = [
+    "--n-steps",
+    "64",
+    "--batch-size",
+    "32",
+    "--n-epochs",
+    "1",
+    "--max-size",
+    "10",
+    "--max-agents",
+    "4",
+    "--eval-episodes",
+    "1",
+    "--quiet",
+]
 
 
 @pytest.fixture(scope="module")
@@ -81,8 +94,7 @@ def test_exported_net_matches_the_sb3_policy(run):
         raw = model.policy.action_net(latent)  # SB3's logits before its mask
         dist = model.policy.get_distribution(tensors).distribution
         values = model.policy.predict_values(tensors).squeeze(1)
-        logits, value = net(torch.from_numpy(obs["obs"]).reshape(-1, 3, 11, 11), torch.from_numpy(obs["extra"]),
-                            legal)
+        logits, value = net(torch.from_numpy(obs["obs"]).reshape(-1, 3, 11, 11), torch.from_numpy(obs["extra"]), legal)
     assert torch.allclose(raw[legal], logits[legal], atol=1e-6)
     assert torch.allclose(dist.probs, torch.softmax(logits, dim=1), atol=1e-6)
     assert torch.all(dist.probs[~legal] == 0) and torch.allclose(values, value, atol=1e-6)
@@ -90,8 +102,14 @@ def test_exported_net_matches_the_sb3_policy(run):
 
 def test_export_import_roundtrip():
     env = SingleAgentMAPFEnv(**SMALL)
-    model = PPO(ppo.MaskedPolicy, env, n_steps=64, batch_size=32, device="cpu",
-                policy_kwargs=ppo.policy_kwargs(PolicyValueNet().config))
+    model = PPO(
+        ppo.MaskedPolicy,
+        env,
+        n_steps=64,
+        batch_size=32,
+        device="cpu",
+        policy_kwargs=ppo.policy_kwargs(PolicyValueNet().config),
+    )
     net = PolicyValueNet(seed=7)
     ppo.import_net(model, net)
     exported = ppo.export_net(model).state_dict()
@@ -135,9 +153,16 @@ def test_ctrl_c_saves_and_exits_130(tmp_path, monkeypatch):
     assert saved == ["step_00000040"] and (tmp_path / "step_00000040" / ppo.SB3_FILE).is_file()
 
 
-BAD_FLAGS = [["--timesteps", "0"], ["--seed-start", "1999"], ["--others", "astar"], ["--resume"],
-             ["--init", "/nonexistent/checkpoint"], ["--resume", "--init", "x"],
-             ["--min-size", "12", "--max-size", "10"], ["--batch-size", "128", "--n-steps", "64"]]
+BAD_FLAGS = [
+    ["--timesteps", "0"],
+    ["--seed-start", "1999"],
+    ["--others", "astar"],
+    ["--resume"],
+    ["--init", "/nonexistent/checkpoint"],
+    ["--resume", "--init", "x"],
+    ["--min-size", "12", "--max-size", "10"],
+    ["--batch-size", "128", "--n-steps", "64"],
+]
 
 
 @pytest.mark.parametrize("flags", BAD_FLAGS)
@@ -149,8 +174,9 @@ def test_bad_flags_one_line_exit_2(flags, tmp_path, capsys):
     assert err.count("\n") == 1 and "error:" in err
 
 
-@pytest.mark.parametrize("command", [[sys.executable, "-m", "train.ppo", "--help"],
-                                     [sys.executable, "train/ppo.py", "--help"]])
+@pytest.mark.parametrize(
+    "command", [[sys.executable, "-m", "train.ppo", "--help"], [sys.executable, "train/ppo.py", "--help"]]
+)
 def test_help_both_ways(command):
     done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=180)  # cold torch + SB3 import
     assert done.returncode == 0 and "--resume" in done.stdout and "--others" in done.stdout

@@ -30,18 +30,36 @@ def fake_records(algos=("astar", "random"), agents=(4, 8), maps=10, seed=0) -> l
                 steps = rng.integers(10, 64, size=k)
                 cost = np.where(arrived, steps, 64)
                 times = list(rng.random(int(cost.max())) * 1e-3)
-                records.append({
-                    "suite": "cooperative-16x16", "map": m, "agents": k, "algo": algo, "seed": m * 1000 + k,
-                    "collision": "random_priority", "on_target": "finish", "max_steps": 64,
-                    "CSR": float(arrived.all()), "ISR": float(arrived.mean()), "EL": float(cost.mean()),
-                    "makespan": int(cost.max()), "SoC": int(cost.sum()), "steps": int(cost.max()),
-                    "decision_time": {"mean": float(np.mean(times)), "p95": float(np.percentile(times, 95)),
-                                      "max": float(np.max(times)), "per_step": times},
-                    "wall_time": float(sum(times))})
+                records.append(
+                    {
+                        "suite": "cooperative-16x16",
+                        "map": m,
+                        "agents": k,
+                        "algo": algo,
+                        "seed": m * 1000 + k,
+                        "collision": "random_priority",
+                        "on_target": "finish",
+                        "max_steps": 64,
+                        "CSR": float(arrived.all()),
+                        "ISR": float(arrived.mean()),
+                        "EL": float(cost.mean()),
+                        "makespan": int(cost.max()),
+                        "SoC": int(cost.sum()),
+                        "steps": int(cost.max()),
+                        "decision_time": {
+                            "mean": float(np.mean(times)),
+                            "p95": float(np.percentile(times, 95)),
+                            "max": float(np.max(times)),
+                            "per_step": times,
+                        },
+                        "wall_time": float(sum(times)),
+                    }
+                )
     return records
 
 
 # --- intervals ----------------------------------------------------------------------------------
+
 
 def test_wilson_known_values():
     all_ones = wilson_interval(100, 100)
@@ -54,7 +72,10 @@ def test_wilson_known_values():
     assert (half.low, half.high) == (pytest.approx(0.236593, abs=1e-6), pytest.approx(0.763407, abs=1e-6))
     z = 1.959963984540054  # the closed form, for one asymmetric case
     n, p = 20, 0.15
-    centre, spread = (p + z * z / (2 * n)) / (1 + z * z / n), z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    centre, spread = (
+        (p + z * z / (2 * n)) / (1 + z * z / n),
+        z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)),
+    )
     iv = wilson_interval(3, 20)
     assert (iv.low, iv.high) == (pytest.approx(centre - spread), pytest.approx(centre + spread))
     with pytest.raises(ValueError):
@@ -73,6 +94,7 @@ def test_t_interval_known_values():
 
 
 # --- aggregation and layout ---------------------------------------------------------------------
+
 
 def test_summary_values():
     records = fake_records()
@@ -111,6 +133,7 @@ def test_long_labels_widen_their_group():
     text = report.format_table(build_report(fake_records(algos=(label, "random"))))
     head, cols = text.splitlines()[:2]
     assert label in head
+
     def bars(line):
         return [i for i in range(len(line)) if line.startswith(" | ", i)]
 
@@ -144,8 +167,10 @@ def test_same_records_same_tables_timings_apart():
     assert report.format_timing_table(ra) != report.format_timing_table(rb)
 
     def no_timing(text):
-        return [{k: v for k, v in row.items() if k not in report.TIMING_COLUMNS}
-                for row in csv.DictReader(io.StringIO(text))]
+        return [
+            {k: v for k, v in row.items() if k not in report.TIMING_COLUMNS}
+            for row in csv.DictReader(io.StringIO(text))
+        ]
 
     assert no_timing(report.to_csv(ra)) == no_timing(report.to_csv(rb))
 
@@ -155,7 +180,12 @@ def test_csv_markdown_png(tmp_path):
     paths = report.write_report(rep, tmp_path)
     rows = list(csv.DictReader(paths["csv"].open()))
     assert list(rows[0]) == list(report.CSV_COLUMNS)
-    assert [(r["algo"], r["agents"]) for r in rows] == [("astar", "4"), ("astar", "8"), ("random", "4"), ("random", "8")]
+    assert [(r["algo"], r["agents"]) for r in rows] == [
+        ("astar", "4"),
+        ("astar", "8"),
+        ("random", "4"),
+        ("random", "8"),
+    ]
     cell = rep.cell("random", 8)
     assert float(rows[3]["CSR_high"]) == pytest.approx(cell.CSR.high)
     assert float(rows[3]["EL_half"]) == pytest.approx(cell.EL.half)
@@ -181,9 +211,10 @@ def test_build_report_needs_records():
 
 # --- the paper's tables ---------------------------------------------------------------------------
 
+
 def _tex_table(tex: str, label: str) -> tuple[str, dict[int, list[float]]]:
     start = tex.index(f"\\label{{{label}}}")
-    block = tex[tex.rindex("\\begin{table}", 0, start):tex.index("\\end{table}", start)]
+    block = tex[tex.rindex("\\begin{table}", 0, start) : tex.index("\\end{table}", start)]
     caption = re.search(r"\\caption\{(.*)\}\s*\n\s*\\label", block, re.S).group(1)
     rows = {}
     for line in block.splitlines():
@@ -201,7 +232,7 @@ def test_paper_tables_match_tex(table):
     assert sorted(rows) == list(paper_tables.PAPER_AGENTS)
     for k, values in rows.items():
         for j, algo in enumerate(paper_tables.PAPER_ALGORITHMS):
-            assert table.get(algo, k) == paper_tables.PaperCell(*values[3 * j:3 * j + 3]), (algo, k)
+            assert table.get(algo, k) == paper_tables.PaperCell(*values[3 * j : 3 * j + 3]), (algo, k)
     assert table.get("pibt", 4) is None
 
 

@@ -21,9 +21,31 @@ from train.data import load_dataset  # noqa: E402
 from train.run import EXIT_INTERRUPTED, OPTIMIZER_FILE  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-TINY = ["--rounds", "2", "--scenarios", "2", "--iterations", "10", "--min-size", "8", "--max-size", "8",
-        "--min-agents", "4", "--max-agents", "4", "--max-steps", "24", "--epochs", "1", "--batch-size", "64",
-        "--radius", "3", "--quiet"]
+TINY = [
+    "--rounds",
+    "2",
+    "--scenarios",
+    "2",
+    "--iterations",
+    "10",
+    "--min-size",
+    "8",
+    "--max-size",
+    "8",
+    "--min-agents",
+    "4",
+    "--max-agents",
+    "4",
+    "--max-steps",
+    "24",
+    "--epochs",
+    "1",
+    "--batch-size",
+    "64",
+    "--radius",
+    "3",
+    "--quiet",
+]
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +69,7 @@ def copy_round(src: Path, dst: Path, r: int) -> None:
     """dst holds src's log row and round directory of round r (as if the run had stopped after it)."""
     shutil.copytree(search_loop.round_dir(src, r), search_loop.round_dir(dst, r))
     lines = (src / "log.csv").read_text().splitlines(keepends=True)
-    (dst / "log.csv").write_text("".join(lines[:r + 1]))
+    (dst / "log.csv").write_text("".join(lines[: r + 1]))
 
 
 def test_log_has_a_row_per_round(run):
@@ -99,8 +121,9 @@ def test_training_lowers_the_loss_on_a_fixed_dataset(run):
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
     before = supervised.evaluate_losses(net, tensors, value_weight=1.0)[0]
     for epoch in range(5):
-        supervised.train_epoch(net, optimizer, tensors, batch_size=64, value_weight=1.0,
-                            generator=torch.Generator().manual_seed(epoch))
+        supervised.train_epoch(
+            net, optimizer, tensors, batch_size=64, value_weight=1.0, generator=torch.Generator().manual_seed(epoch)
+        )
     assert supervised.evaluate_losses(net, tensors, value_weight=1.0)[0] < before
 
 
@@ -111,8 +134,10 @@ def test_resume_after_round_1_gives_the_same_round_2(run, tmp_path):
     assert search_loop.main(["--out", str(out), "--resume", *TINY]) == 0
     assert [int(r["round"]) for r in read_log(out)] == [1, 2]
     assert same_weights(search_loop.round_dir(out, 2), search_loop.round_dir(run, 2))
-    with np.load(search_loop.round_dir(out, 2) / "dataset.npz") as a, \
-            np.load(search_loop.round_dir(run, 2) / "dataset.npz") as b:
+    with (
+        np.load(search_loop.round_dir(out, 2) / "dataset.npz") as a,
+        np.load(search_loop.round_dir(run, 2) / "dataset.npz") as b,
+    ):
         assert all(np.array_equal(a[k], b[k]) for k in ("obs", "target", "value", "scenario_seed"))
 
 
@@ -147,9 +172,19 @@ def test_init_checkpoint_is_round_0(tmp_path):
     assert load_checkpoint(search_loop.round_dir(tmp_path / "o", 1)).config.obs_radius == 2  # not --radius 3
 
 
-@pytest.mark.parametrize("flags", [["--rounds", "0"], ["--window", "0"], ["--seed-start", "1999"],
-                                   ["--preset", "mamcts"], ["--iterations", "-1"], ["--init", "/nonexistent"],
-                                   ["--resume"], ["--min-agents", "5", "--max-agents", "4"]])
+@pytest.mark.parametrize(
+    "flags",
+    [
+        ["--rounds", "0"],
+        ["--window", "0"],
+        ["--seed-start", "1999"],
+        ["--preset", "mamcts"],
+        ["--iterations", "-1"],
+        ["--init", "/nonexistent"],
+        ["--resume"],
+        ["--min-agents", "5", "--max-agents", "4"],
+    ],
+)
 def test_bad_flags_one_line_exit_2(flags, tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         search_loop.main(["--out", str(tmp_path / "none"), *flags])
@@ -177,8 +212,10 @@ def test_round_seeds_never_repeat_and_stay_clear():
         search_loop.check_args(search_loop.build_parser().parse_args(["--out", "x", "--seed-start", "0"]))
 
 
-@pytest.mark.parametrize("command", [[sys.executable, "-m", "train.search_loop", "--help"],
-                                     [sys.executable, "train/search_loop.py", "--help"]])
+@pytest.mark.parametrize(
+    "command",
+    [[sys.executable, "-m", "train.search_loop", "--help"], [sys.executable, "train/search_loop.py", "--help"]],
+)
 def test_help_both_ways(command):
     done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "--resume" in done.stdout and "--window" in done.stdout

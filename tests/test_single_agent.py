@@ -19,10 +19,14 @@ SMALL = dict(size=(8, 10), num_agents=(2, 4))
 
 
 def test_registered_on_import_and_no_longer_in_envs():
-    assert ENV_ID == "MAPFSingleAgent-v0" and gymnasium.spec(ENV_ID).entry_point == "train.single_agent:SingleAgentMAPFEnv"
+    assert (
+        ENV_ID == "MAPFSingleAgent-v0" and gymnasium.spec(ENV_ID).entry_point == "train.single_agent:SingleAgentMAPFEnv"
+    )
     assert not hasattr(envs, "SingleAgentMAPFEnv") and "train.single_agent" in (train.__doc__ or "")
-    code = ("import gymnasium, envs; assert 'MAPFSingleAgent-v0' not in gymnasium.registry; "
-            "env = gymnasium.make('train.single_agent:MAPFSingleAgent-v0'); print(type(env.unwrapped).__module__)")
+    code = (
+        "import gymnasium, envs; assert 'MAPFSingleAgent-v0' not in gymnasium.registry; "
+        "env = gymnasium.make('train.single_agent:MAPFSingleAgent-v0'); print(type(env.unwrapped).__module__)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "train.single_agent"
 

@@ -8,8 +8,15 @@ from hypothesis import strategies as st
 
 import envs
 from envs.grid_tables import UNREACHABLE, goal_distances
-from policies.subgoals import (SubgoalTracker, init_subgoals, reference_subgoal_of, reference_update_subgoals,
-                               subgoal_of, subgoal_table, update_subgoals)
+from policies.subgoals import (
+    SubgoalTracker,
+    init_subgoals,
+    reference_subgoal_of,
+    reference_update_subgoals,
+    subgoal_of,
+    subgoal_table,
+    update_subgoals,
+)
 
 
 @st.composite

@@ -109,6 +109,7 @@ def test_suite_is_an_immutable_sequence() -> None:
 
 # --- regeneration -------------------------------------------------------------------------------
 
+
 def test_first_cooperative_entries_regenerate_from_their_seeds() -> None:
     data = _file(COOPERATIVE)
     suite = load_suite(COOPERATIVE)
@@ -141,8 +142,9 @@ def test_cli_writes_and_checks(tmp_path: Path, capsys: pytest.CaptureFixture[str
 
 
 def test_cli_help_runs_as_a_module() -> None:
-    result = subprocess.run([sys.executable, "-m", "envs.suites", "regenerate", "--help"],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "envs.suites", "regenerate", "--help"], capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 0
     for flag in ("--suite", "--out", "--check", "--quiet"):
         assert flag in result.stdout
@@ -156,6 +158,7 @@ def test_cli_rejects_unknown_suite(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 # --- statistics and docs ------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("name", SUITE_NAMES)
 def test_stats_in_file_match_the_scenarios(name: str) -> None:

@@ -31,11 +31,13 @@ class OneLineParser(argparse.ArgumentParser):
 
 def positive(kind: Callable[[str], T]) -> Callable[[str], T]:
     """An argparse type: `kind(text)`, refused unless > 0."""
+
     def parse(text: str) -> T:
         value = kind(text)
         if value <= 0:
             raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
         return value
+
     parse.__name__ = kind.__name__
     return parse
 
@@ -81,8 +83,14 @@ def check_gamma_and_radius(args: argparse.Namespace) -> None:
 
 def scenario_ranges(args: argparse.Namespace) -> ScenarioRanges:
     """The scenario flags (`add_scenario_flags`) as ScenarioRanges."""
-    return ScenarioRanges(min_size=args.min_size, max_size=args.max_size, min_density=args.min_density,
-                          max_density=args.max_density, min_agents=args.min_agents, max_agents=args.max_agents)
+    return ScenarioRanges(
+        min_size=args.min_size,
+        max_size=args.max_size,
+        min_density=args.min_density,
+        max_density=args.max_density,
+        min_agents=args.min_agents,
+        max_agents=args.max_agents,
+    )
 
 
 def env_settings(args: argparse.Namespace, obs_radius: int) -> EnvSettings:
@@ -93,8 +101,12 @@ def env_settings(args: argparse.Namespace, obs_radius: int) -> EnvSettings:
         raise UsageError(str(exc)) from None
 
 
-def run_main(parser: OneLineParser, argv: list[str] | None, check: Callable[[argparse.Namespace], None],
-             body: Callable[[argparse.Namespace], int]) -> int:
+def run_main(
+    parser: OneLineParser,
+    argv: list[str] | None,
+    check: Callable[[argparse.Namespace], None],
+    body: Callable[[argparse.Namespace], int],
+) -> int:
     """Parse `argv`, `check` the flags, run `body(args)`; a UsageError (or a seed in the suites' ranges) exits 2
     in one line, Ctrl-C before `body` catches it exits 130 (nothing worth saving yet)."""
     args = parser.parse_args(argv)
@@ -113,4 +125,3 @@ def run_main(parser: OneLineParser, argv: list[str] | None, check: Callable[[arg
 def argv_of(argv: list[str] | None) -> list[str]:
     """The command-line arguments `main(argv)` runs with: `argv`, or this process's."""
     return list(sys.argv[1:] if argv is None else argv)
-

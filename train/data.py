@@ -22,8 +22,9 @@ Rows = dict[str, np.ndarray]  # a dataset: one array per key, one entry per (ste
 DATASET_KEYS = ("obs", "extra", "legal", "action", "target", "value")  # what every dataset holds
 
 
-def expert_episode(spec: ScenarioSpec, expert: Policy, settings: EnvSettings, gamma: float,
-                   roll_in: Policy | None = None) -> tuple[Rows, dict[str, float]]:
+def expert_episode(
+    spec: ScenarioSpec, expert: Policy, settings: EnvSettings, gamma: float, roll_in: Policy | None = None
+) -> tuple[Rows, dict[str, float]]:
     """One expert episode on `spec` under `settings`: (the dataset rows, `envs.metrics.episode_metrics`).
 
     Rows: for every active agent at every step, its features, the expert's action, the target
@@ -33,8 +34,8 @@ def expert_episode(spec: ScenarioSpec, expert: Policy, settings: EnvSettings, ga
     values, are the roll-in's).
     """
     import envs
-    from envs.metrics import episode_metrics
     from envs.grid_tables import goal_distances
+    from envs.metrics import episode_metrics
     from policies.features import agent_features
 
     env = envs.MAPFEnv(spec.scenario(), **settings.env_kwargs())

@@ -35,6 +35,7 @@ class ExpertConfig:
         """The expert, seeded with `seed`."""
         if self.expert == "pibt":
             from policies import PIBTPolicy
+
             return PIBTPolicy(seed=self.seed)
         import hybrid  # optional and slow: only for the mcts expert
 
@@ -68,9 +69,16 @@ class DataConfig:
     def meta(self) -> dict[str, Any]:
         """The dataset metadata these settings decide."""
         p, s = self.players, self.settings
-        return {"mcts_preset": p.mcts_preset, "mcts_iterations": p.mcts_iterations,
-                "mcts_checkpoint": p.mcts_checkpoint, "roll_in": p.roll_in, "gamma": self.gamma,
-                "radius": s.obs_radius, "max_steps": s.max_episode_steps, "collision": s.collision}
+        return {
+            "mcts_preset": p.mcts_preset,
+            "mcts_iterations": p.mcts_iterations,
+            "mcts_checkpoint": p.mcts_checkpoint,
+            "roll_in": p.roll_in,
+            "gamma": self.gamma,
+            "radius": s.obs_radius,
+            "max_steps": s.max_episode_steps,
+            "collision": s.collision,
+        }
 
 
 _WORKER: dict[str, Any] = {}  # a worker process's DataConfig and, from its first episode on, its expert and roll-in
@@ -91,12 +99,14 @@ def play_all(specs: list[ScenarioSpec], config: DataConfig, label: str) -> list[
     """Every spec's episode rows, in order, from `config.workers` processes (each with its own expert). The
     expert is reset before every episode (its generator back to its seed), so the rows do not depend on the
     worker count."""
-    bar: dict[str, Any] = dict(desc=f"{label} ({config.players.expert})", unit="scenario", total=len(specs),
-                               disable=config.quiet)
+    bar: dict[str, Any] = dict(
+        desc=f"{label} ({config.players.expert})", unit="scenario", total=len(specs), disable=config.quiet
+    )
     if config.workers <= 1:
         expert, roll_in = config.players.make_expert(), config.players.make_roll_in()
-        return [expert_episode(spec, expert, config.settings, config.gamma, roll_in)[0]
-                for spec in progress(specs, **bar)]
+        return [
+            expert_episode(spec, expert, config.settings, config.gamma, roll_in)[0] for spec in progress(specs, **bar)
+        ]
     import multiprocessing
 
     # fork: the workers need no pickling of the expert; nets are built and run on one torch thread
@@ -105,14 +115,20 @@ def play_all(specs: list[ScenarioSpec], config: DataConfig, label: str) -> list[
         return list(progress(pool.imap(_play_in_worker, specs), **bar))
 
 
-def build_dataset(config: DataConfig, specs: list[ScenarioSpec], path: Path,
-                  label: str = "dataset") -> tuple[Rows, dict[str, Any]]:
+def build_dataset(
+    config: DataConfig, specs: list[ScenarioSpec], path: Path, label: str = "dataset"
+) -> tuple[Rows, dict[str, Any]]:
     """Play `specs` with the expert, save the rows to `path` and return them with the metadata saved beside
     them (what `train.data.load_dataset` reads back)."""
     rows = concat_rows(play_all(specs, config, label))
     settings = config.meta()
-    meta = {"expert": config.players.expert, "seed": config.players.seed, "seed_start": specs[0].seed,
-            "scenarios": len(specs), **settings, "specs": [s.record() for s in specs]}
+    meta = {
+        "expert": config.players.expert,
+        "seed": config.players.seed,
+        "seed_start": specs[0].seed,
+        "scenarios": len(specs),
+        **settings,
+        "specs": [s.record() for s in specs],
+    }
     save_dataset(path, rows, meta)
     return rows, meta
-

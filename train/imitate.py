@@ -44,21 +44,50 @@ if __package__ in (None, ""):  # run as `python train/imitate.py`: make the repo
 import numpy as np
 
 from envs.settings import GAMMA, PAPER_SETTINGS
-from train.common import (SEED_START, OneLineParser, UsageError, add_scenario_flags, check_gamma_and_radius,
-                          check_scenario_flags, check_seeds_clear_of_suites, env_settings, positive, run_main,
-                          scenario_ranges)
+from train.common import (
+    SEED_START,
+    OneLineParser,
+    UsageError,
+    add_scenario_flags,
+    check_gamma_and_radius,
+    check_scenario_flags,
+    check_seeds_clear_of_suites,
+    env_settings,
+    positive,
+    run_main,
+    scenario_ranges,
+)
 from train.data import Rows, aggregate_datasets, load_dataset
 from train.experts import EXPERTS, DataConfig, ExpertConfig, build_dataset
-from train.run import (CsvLog, adam, command_line, interrupted, latest_checkpoint, progress, save_with_optimizer,
-                       set_torch_threads, tensorboard_writer)
+from train.run import (
+    CsvLog,
+    adam,
+    command_line,
+    interrupted,
+    latest_checkpoint,
+    progress,
+    save_with_optimizer,
+    set_torch_threads,
+    tensorboard_writer,
+)
 from train.scenarios import ScenarioSet
 from train.supervised import Tensors, epoch_generator, evaluate_losses, to_tensors, train_epoch
 
 if TYPE_CHECKING:
     from policies.network import PolicyValueNet
 
-CSV_COLUMNS = ("epoch", "loss", "policy_loss", "value_loss", "accuracy", "seconds",
-               "val_loss", "val_policy_loss", "val_value_loss", "val_accuracy")  # val_*: blank without --val-scenarios
+CSV_COLUMNS = (
+    "epoch",
+    "loss",
+    "policy_loss",
+    "value_loss",
+    "accuracy",
+    "seconds",
+    "val_loss",
+    "val_policy_loss",
+    "val_value_loss",
+    "val_accuracy",
+)  # val_*: blank without --val-scenarios
 CHECKPOINT_PATTERN = re.compile(r"^epoch_(\d{4,})$")
 DEFAULT_PLAYERS = ExpertConfig()  # the flags' defaults
 
@@ -99,8 +128,13 @@ def train(args: argparse.Namespace) -> int:
         raise UsageError(f"{dataset_path} holds no samples")
 
     if last is None:
-        net, start_epoch = PolicyValueNet(NetConfig(obs_radius=args.radius, conv_channels=tuple(args.conv_channels),
-                                                    hidden=args.hidden), seed=args.seed), 0
+        net, start_epoch = (
+            PolicyValueNet(
+                NetConfig(obs_radius=args.radius, conv_channels=tuple(args.conv_channels), hidden=args.hidden),
+                seed=args.seed,
+            ),
+            0,
+        )
     else:
         net, start_epoch = load_checkpoint(last[0]), last[1]
     optimizer = adam(net, args.lr, None if last is None else last[0])
@@ -118,17 +152,35 @@ def train(args: argparse.Namespace) -> int:
             bar = progress(range(start_epoch, end), desc="train", unit="epoch", disable=args.quiet)
             for epoch in bar:
                 began = time.perf_counter()
-                means = train_epoch(net, optimizer, tensors, batch_size=args.batch_size, value_weight=args.value_weight,
-                                    generator=epoch_generator(args.seed * 1_000_003 + epoch))
+                means = train_epoch(
+                    net,
+                    optimizer,
+                    tensors,
+                    batch_size=args.batch_size,
+                    value_weight=args.value_weight,
+                    generator=epoch_generator(args.seed * 1_000_003 + epoch),
+                )
                 seconds = time.perf_counter() - began
                 held_out = held_out_losses(net, val_tensors, args.value_weight)
-                log.write(dict(zip(CSV_COLUMNS, [epoch + 1] + [f"{x:.6f}" for x in means] + [f"{seconds:.3f}"]
-                                   + [x if x == "" else f"{x:.6f}" for x in held_out])))
+                log.write(
+                    dict(
+                        zip(
+                            CSV_COLUMNS,
+                            [epoch + 1]
+                            + [f"{x:.6f}" for x in means]
+                            + [f"{seconds:.3f}"]
+                            + [x if x == "" else f"{x:.6f}" for x in held_out],
+                        )
+                    )
+                )
                 row = dict(zip(CSV_COLUMNS, [epoch + 1, *means, seconds, *held_out]))
                 for key in CSV_COLUMNS[1:5] + (CSV_COLUMNS[6:] if val_tensors is not None else ()):
                     writer.add_scalar(f"imitate/{key}", row[key], epoch + 1)
-                bar.set_postfix(loss=f"{means[0]:.4f}", acc=f"{means[3]:.3f}",
-                                **({"val_acc": f"{held_out[3]:.3f}"} if val_tensors is not None else {}))
+                bar.set_postfix(
+                    loss=f"{means[0]:.4f}",
+                    acc=f"{means[3]:.3f}",
+                    **({"val_acc": f"{held_out[3]:.3f}"} if val_tensors is not None else {}),
+                )
                 done = epoch + 1
                 if done % args.checkpoint_every == 0 or done == end:
                     checkpoint(done)
@@ -145,20 +197,35 @@ def train(args: argparse.Namespace) -> int:
 # --- the dataset -----------------------------------------------------------------------------------
 def expert_config(args: argparse.Namespace) -> ExpertConfig:
     """The --expert, --mcts-* and --roll-in flags."""
-    return ExpertConfig(expert=args.expert, seed=args.seed, mcts_preset=args.mcts_preset,
-                        mcts_iterations=args.mcts_iterations, mcts_checkpoint=args.mcts_checkpoint, roll_in=args.roll_in)
+    return ExpertConfig(
+        expert=args.expert,
+        seed=args.seed,
+        mcts_preset=args.mcts_preset,
+        mcts_iterations=args.mcts_iterations,
+        mcts_checkpoint=args.mcts_checkpoint,
+        roll_in=args.roll_in,
+    )
 
 
 def training_scenarios(args: argparse.Namespace) -> ScenarioSet:
     """The --scenarios training scenarios: seeds --seed-start upward, sizes drawn from --seed."""
-    return ScenarioSet(count=args.scenarios, seed_start=args.seed_start, rng_seed=args.seed,
-                       ranges=scenario_ranges(args), labmaze_fraction=args.labmaze_fraction)
+    return ScenarioSet(
+        count=args.scenarios,
+        seed_start=args.seed_start,
+        rng_seed=args.seed,
+        ranges=scenario_ranges(args),
+        labmaze_fraction=args.labmaze_fraction,
+    )
 
 
 def validation_scenarios(args: argparse.Namespace) -> ScenarioSet:
     """The --val-scenarios held-out scenarios: seeds right after the training ones, sizes from --seed + 1."""
-    return replace(training_scenarios(args), count=args.val_scenarios, seed_start=args.seed_start + args.scenarios,
-                   rng_seed=args.seed + 1)
+    return replace(
+        training_scenarios(args),
+        count=args.val_scenarios,
+        seed_start=args.seed_start + args.scenarios,
+        rng_seed=args.seed + 1,
+    )
 
 
 def load_or_build(path: Path, config: DataConfig, scenarios: ScenarioSet, label: str) -> tuple[Rows, dict[str, Any]]:
@@ -179,64 +246,121 @@ def held_out_losses(net: PolicyValueNet, val_tensors: Tensors | None, value_weig
     return losses
 
 
-def checkpoint_meta(args: argparse.Namespace, dataset_path: Path, added: list[Path], data: Rows,
-                    meta: dict[str, Any]) -> dict[str, Any]:
+def checkpoint_meta(
+    args: argparse.Namespace, dataset_path: Path, added: list[Path], data: Rows, meta: dict[str, Any]
+) -> dict[str, Any]:
     """What every checkpoint's metadata records about the run besides its epoch."""
     seeds = np.unique(data.get("scenario_seed", np.empty(0, np.int64)))
-    return {"command": command_line(), "dataset": str(dataset_path),
-            **({"added_datasets": [str(p) for p in added]} if added else {}),
-            "dataset_size": len(data["action"]), "expert": meta.get("expert"), "seed": args.seed,
-            "scenario_seeds": [int(seeds.min()), int(seeds.max())] if seeds.size else [],
-            "lr": args.lr, "batch_size": args.batch_size, "value_weight": args.value_weight,
-            "labmaze_fraction": args.labmaze_fraction, "val_scenarios": args.val_scenarios}
+    return {
+        "command": command_line(),
+        "dataset": str(dataset_path),
+        **({"added_datasets": [str(p) for p in added]} if added else {}),
+        "dataset_size": len(data["action"]),
+        "expert": meta.get("expert"),
+        "seed": args.seed,
+        "scenario_seeds": [int(seeds.min()), int(seeds.max())] if seeds.size else [],
+        "lr": args.lr,
+        "batch_size": args.batch_size,
+        "value_weight": args.value_weight,
+        "labmaze_fraction": args.labmaze_fraction,
+        "val_scenarios": args.val_scenarios,
+    }
 
 
 # --- command line ----------------------------------------------------------------------------------
 def build_parser() -> OneLineParser:
-    p = OneLineParser(prog="python -m train.imitate", description=(__doc__ or "").split("\n\n")[0],
-                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = OneLineParser(
+        prog="python -m train.imitate",
+        description=(__doc__ or "").split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     g = p.add_argument_group("output and resuming")
     g.add_argument("--out", required=True, help="directory for dataset.npz, log.csv, tb/ and epoch_NNNN/ checkpoints")
-    g.add_argument("--dataset", help="dataset .npz: reused when it exists, built and saved there otherwise "
-                                     "(default OUT/dataset.npz)")
-    g.add_argument("--add-dataset", action="append", metavar="PATH",
-                   help="an existing dataset .npz whose rows join the training data (repeatable; DAgger aggregation)")
+    g.add_argument(
+        "--dataset",
+        help="dataset .npz: reused when it exists, built and saved there otherwise (default OUT/dataset.npz)",
+    )
+    g.add_argument(
+        "--add-dataset",
+        action="append",
+        metavar="PATH",
+        help="an existing dataset .npz whose rows join the training data (repeatable; DAgger aggregation)",
+    )
     g.add_argument("--logdir", help="TensorBoard directory (default OUT/tb)")
-    g.add_argument("--resume", action="store_true", help="continue from the highest OUT/epoch_NNNN checkpoint, "
-                                                         "weights and Adam state, appending to log.csv")
+    g.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the highest OUT/epoch_NNNN checkpoint, weights and Adam state, appending to log.csv",
+    )
     g.add_argument("--checkpoint-every", type=positive(int), default=5, help="epochs between checkpoints")
     g.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
     d = p.add_argument_group("dataset")
-    d.add_argument("--expert", choices=EXPERTS, default=DEFAULT_PLAYERS.expert,
-                   help="pibt: policies.PIBTPolicy (fast, one-hot targets); mcts: a hybrid planner (--mcts-preset; "
-                        "slow, root visit distributions as soft targets)")
-    d.add_argument("--mcts-preset", default=DEFAULT_PLAYERS.mcts_preset,
-                   help="the mcts expert's hybrid preset, e.g. nn_prior_mamcts (a network preset: the shipped "
-                        "checkpoint unless --mcts-checkpoint)")
+    d.add_argument(
+        "--expert",
+        choices=EXPERTS,
+        default=DEFAULT_PLAYERS.expert,
+        help="pibt: policies.PIBTPolicy (fast, one-hot targets); mcts: a hybrid planner (--mcts-preset; "
+        "slow, root visit distributions as soft targets)",
+    )
+    d.add_argument(
+        "--mcts-preset",
+        default=DEFAULT_PLAYERS.mcts_preset,
+        help="the mcts expert's hybrid preset, e.g. nn_prior_mamcts (a network preset: the shipped "
+        "checkpoint unless --mcts-checkpoint)",
+    )
     d.add_argument("--mcts-iterations", type=positive(int), help="override the planner's iterations per step")
     d.add_argument("--mcts-checkpoint", help="checkpoint directory of a network --mcts-preset")
-    d.add_argument("--roll-in", metavar="ALGO",
-                   help="DAgger: this algorithm (a `mapf-hybrid eval --algos` spec, e.g. "
-                        "nn_prior_mamcts:iterations=200) moves the agents and the expert only labels the states")
-    d.add_argument("--workers", type=positive(int), default=1,
-                   help="processes playing the expert's episodes (the dataset does not depend on it)")
+    d.add_argument(
+        "--roll-in",
+        metavar="ALGO",
+        help="DAgger: this algorithm (a `mapf-hybrid eval --algos` spec, e.g. "
+        "nn_prior_mamcts:iterations=200) moves the agents and the expert only labels the states",
+    )
+    d.add_argument(
+        "--workers",
+        type=positive(int),
+        default=1,
+        help="processes playing the expert's episodes (the dataset does not depend on it)",
+    )
     d.add_argument("--scenarios", type=positive(int), default=200, help="fresh scenarios, one episode each")
-    d.add_argument("--seed-start", type=int, default=SEED_START,
-                   help="scenario seeds are SEED_START .. SEED_START + SCENARIOS - 1; must be >= 2000 "
-                        "(the suites use POGEMA seeds 0..1999 and labmaze seeds 0..99)")
+    d.add_argument(
+        "--seed-start",
+        type=int,
+        default=SEED_START,
+        help="scenario seeds are SEED_START .. SEED_START + SCENARIOS - 1; must be >= 2000 "
+        "(the suites use POGEMA seeds 0..1999 and labmaze seeds 0..99)",
+    )
     d.add_argument("--seed", type=int, default=0, help="draws scenario sizes, the expert's and net's seeds, batches")
     add_scenario_flags(d)
-    d.add_argument("--labmaze-fraction", type=float, default=0.0,
-                   help="share of the scenarios that are 15x15 labmaze mazes (the labmaze suite's kind, other seeds)")
-    d.add_argument("--val-scenarios", type=int, default=0,
-                   help="held-out scenarios (seeds after the training ones) scored after every epoch (val_* columns)")
-    d.add_argument("--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit")
+    d.add_argument(
+        "--labmaze-fraction",
+        type=float,
+        default=0.0,
+        help="share of the scenarios that are 15x15 labmaze mazes (the labmaze suite's kind, other seeds)",
+    )
+    d.add_argument(
+        "--val-scenarios",
+        type=int,
+        default=0,
+        help="held-out scenarios (seeds after the training ones) scored after every epoch (val_* columns)",
+    )
+    d.add_argument(
+        "--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit"
+    )
     d.add_argument("--collision", default=PAPER_SETTINGS.collision, help="the env's collision rule")
     d.add_argument("--gamma", type=float, default=GAMMA, help="discount of the value target")
     t = p.add_argument_group("training")
-    t.add_argument("--radius", type=int, default=PAPER_SETTINGS.obs_radius, help="observation radius (NetConfig.obs_radius)")
-    t.add_argument("--conv-channels", type=positive(int), nargs=2, default=[16, 32], metavar=("C1", "C2"),
-                   help="channels of the two conv layers (NetConfig.conv_channels)")
+    t.add_argument(
+        "--radius", type=int, default=PAPER_SETTINGS.obs_radius, help="observation radius (NetConfig.obs_radius)"
+    )
+    t.add_argument(
+        "--conv-channels",
+        type=positive(int),
+        nargs=2,
+        default=[16, 32],
+        metavar=("C1", "C2"),
+        help="channels of the two conv layers (NetConfig.conv_channels)",
+    )
     t.add_argument("--hidden", type=positive(int), default=64, help="units of the joint layer (NetConfig.hidden)")
     t.add_argument("--epochs", type=positive(int), default=10, help="epochs to run (more epochs with --resume)")
     t.add_argument("--batch-size", type=positive(int), default=256)
@@ -275,8 +399,10 @@ def check_expert_flags(args: argparse.Namespace) -> None:
     if args.mcts_preset not in hybrid.PRESETS:
         raise UsageError(f"--mcts-preset must be one of {list(hybrid.PRESETS)}, got {args.mcts_preset!r}")
     if args.mcts_checkpoint is not None and args.mcts_preset not in hybrid.NETWORK_PRESETS:
-        raise UsageError(f"--mcts-checkpoint needs a network --mcts-preset ({list(hybrid.NETWORK_PRESETS)}), "
-                         f"got {args.mcts_preset!r}")
+        raise UsageError(
+            f"--mcts-checkpoint needs a network --mcts-preset ({list(hybrid.NETWORK_PRESETS)}), "
+            f"got {args.mcts_preset!r}"
+        )
 
 
 def check_players_build(args: argparse.Namespace) -> None:

@@ -49,20 +49,44 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from envs.rules import COLLISION_RULES
 from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
-from train.single_agent import SingleAgentMAPFEnv
 from policies.network import ILLEGAL_LOGIT, NetConfig, PolicyValueNet
-from train.common import (SEED_START, OneLineParser, UsageError, add_scenario_flags, argv_of, check_scenario_flags,
-                          check_seeds_clear_of_suites, env_settings, positive, run_main, scenario_ranges)
+from train.common import (
+    SEED_START,
+    OneLineParser,
+    UsageError,
+    add_scenario_flags,
+    argv_of,
+    check_scenario_flags,
+    check_seeds_clear_of_suites,
+    env_settings,
+    positive,
+    run_main,
+    scenario_ranges,
+)
 from train.run import CsvLog, interrupted, latest_checkpoint, progress, set_torch_threads, tensorboard_dir
 from train.scenarios import ScenarioRanges
+from train.single_agent import SingleAgentMAPFEnv
 
 OTHERS = ("pibt", "random")
 SB3_FILE = "ppo.zip"
 CHECKPOINT_PATTERN = re.compile(r"^step_(\d{8,})$")
-CSV_COLUMNS = ("time/total_timesteps", "time/iterations", "time/fps", "time/time_elapsed",
-               "rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/success_rate",
-               "train/loss", "train/policy_gradient_loss", "train/value_loss", "train/entropy_loss",
-               "train/approx_kl", "train/clip_fraction", "train/explained_variance", "train/learning_rate")
+CSV_COLUMNS = (
+    "time/total_timesteps",
+    "time/iterations",
+    "time/fps",
+    "time/time_elapsed",
+    "rollout/ep_rew_mean",
+    "rollout/ep_len_mean",
+    "rollout/success_rate",
+    "train/loss",
+    "train/policy_gradient_loss",
+    "train/value_loss",
+    "train/entropy_loss",
+    "train/approx_kl",
+    "train/clip_fraction",
+    "train/explained_variance",
+    "train/learning_rate",
+)
 EVAL_COLUMNS = ("timesteps", "episodes", "mean_reward", "success_rate", "mean_length")
 EVAL_SEED = 777  # the evaluation env's reset seed: the same episodes before and after training
 
@@ -101,8 +125,12 @@ class MaskedPolicy(MultiInputActorCriticPolicy):
 
 def policy_kwargs(config: NetConfig) -> dict[str, Any]:
     """SB3 policy_kwargs for MaskedPolicy: the net's trunk as the shared features extractor, empty MLPs."""
-    return dict(features_extractor_class=PolicyValueExtractor, features_extractor_kwargs={"config": config.to_dict()},
-                net_arch=dict(pi=[], vf=[]), share_features_extractor=True)
+    return dict(
+        features_extractor_class=PolicyValueExtractor,
+        features_extractor_kwargs={"config": config.to_dict()},
+        net_arch=dict(pi=[], vf=[]),
+        share_features_extractor=True,
+    )
 
 
 def export_net(model: PPO) -> PolicyValueNet:
@@ -110,8 +138,13 @@ def export_net(model: PPO) -> PolicyValueNet:
     policy = model.policy
     extractor = cast(PolicyValueExtractor, policy.features_extractor)
     net = PolicyValueNet(extractor.config, seed=None)
-    for mine, theirs in ((net.conv, extractor.conv), (net.extra, extractor.extra), (net.joint, extractor.joint),
-                         (net.policy_head, policy.action_net), (net.value_head, policy.value_net)):
+    for mine, theirs in (
+        (net.conv, extractor.conv),
+        (net.extra, extractor.extra),
+        (net.joint, extractor.joint),
+        (net.policy_head, policy.action_net),
+        (net.value_head, policy.value_net),
+    ):
         mine.load_state_dict(theirs.state_dict())
     return net.eval()
 
@@ -120,8 +153,13 @@ def import_net(model: PPO, net: PolicyValueNet) -> None:
     """Load `net`'s weights into the SB3 policy (the inverse of `export_net`), for --init."""
     policy = model.policy
     extractor = cast(PolicyValueExtractor, policy.features_extractor)
-    for mine, theirs in ((extractor.conv, net.conv), (extractor.extra, net.extra), (extractor.joint, net.joint),
-                         (policy.action_net, net.policy_head), (policy.value_net, net.value_head)):
+    for mine, theirs in (
+        (extractor.conv, net.conv),
+        (extractor.extra, net.extra),
+        (extractor.joint, net.joint),
+        (policy.action_net, net.policy_head),
+        (policy.value_net, net.value_head),
+    ):
         mine.load_state_dict(theirs.state_dict())
 
 
@@ -145,10 +183,18 @@ def make_env(config: TrainingEnv, seed_start: int) -> SingleAgentMAPFEnv:
 
     others = PIBTPolicy(seed=config.seed) if config.others == "pibt" else RandomPolicy(seed=config.seed)
     r, s = config.ranges, config.settings
-    return SingleAgentMAPFEnv(others=others, size=(r.min_size, r.max_size), density=(r.min_density, r.max_density),
-                              num_agents=(r.min_agents, r.max_agents), seed_start=seed_start,
-                              seed_count=config.seed_count, obs_radius=s.obs_radius, collision=s.collision,
-                              max_episode_steps=s.max_episode_steps, shaping=config.shaping)
+    return SingleAgentMAPFEnv(
+        others=others,
+        size=(r.min_size, r.max_size),
+        density=(r.min_density, r.max_density),
+        num_agents=(r.min_agents, r.max_agents),
+        seed_start=seed_start,
+        seed_count=config.seed_count,
+        obs_radius=s.obs_radius,
+        collision=s.collision,
+        max_episode_steps=s.max_episode_steps,
+        shaping=config.shaping,
+    )
 
 
 class AppendingCSV(KVWriter):
@@ -178,8 +224,12 @@ def evaluate(model: PPO, env: SingleAgentMAPFEnv, episodes: int) -> dict[str, fl
         lengths.append(length)
         successes.append(bool(info.get("is_success")))
         obs, _ = env.reset()
-    return {"episodes": episodes, "mean_reward": float(np.mean(rewards)), "success_rate": float(np.mean(successes)),
-            "mean_length": float(np.mean(lengths))}
+    return {
+        "episodes": episodes,
+        "mean_reward": float(np.mean(rewards)),
+        "success_rate": float(np.mean(successes)),
+        "mean_length": float(np.mean(lengths)),
+    }
 
 
 class ProgressAndCheckpoints(BaseCallback):
@@ -206,8 +256,10 @@ class ProgressAndCheckpoints(BaseCallback):
     def _on_rollout_end(self) -> None:
         episodes = self.model.ep_info_buffer
         if episodes:
-            self.bar.set_postfix(ep_rew=f"{np.mean([e['r'] for e in episodes]):.3f}",
-                                 success=f"{np.mean(self.model.ep_success_buffer or [0]):.2f}")
+            self.bar.set_postfix(
+                ep_rew=f"{np.mean([e['r'] for e in episodes]):.3f}",
+                success=f"{np.mean(self.model.ep_success_buffer or [0]):.2f}",
+            )
 
     def _on_training_end(self) -> None:
         self.close()
@@ -236,8 +288,14 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
     # the exported net beside ppo.zip records the radius the env must match
     saved_radius = None if last is None else int(read_checkpoint_meta(last[0])["config"]["obs_radius"])
     radius = observation_radius(args.radius, None if init_net is None else init_net.config.obs_radius, saved_radius)
-    config = TrainingEnv(others=args.others, seed=args.seed, ranges=scenario_ranges(args), seed_count=args.seed_count,
-                         settings=env_settings(args, radius), shaping=args.shaping)
+    config = TrainingEnv(
+        others=args.others,
+        seed=args.seed,
+        ranges=scenario_ranges(args),
+        seed_count=args.seed_count,
+        settings=env_settings(args, radius),
+        shaping=args.shaping,
+    )
 
     out.mkdir(parents=True, exist_ok=True)
     env = make_env(config, args.seed_start)
@@ -245,25 +303,45 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
         model = PPO.load(last[0] / SB3_FILE, env=env, device="cpu")
         model.set_random_seed(args.seed + model.num_timesteps)  # fresh scenarios after the resume point
     else:
-        model = PPO(MaskedPolicy, env, learning_rate=args.lr, n_steps=args.n_steps, batch_size=args.batch_size,
-                    n_epochs=args.n_epochs, gamma=args.gamma, gae_lambda=args.gae_lambda, ent_coef=args.ent_coef,
-                    clip_range=args.clip_range, policy_kwargs=policy_kwargs(NetConfig(obs_radius=radius)),
-                    seed=args.seed, device="cpu", verbose=0)
+        model = PPO(
+            MaskedPolicy,
+            env,
+            learning_rate=args.lr,
+            n_steps=args.n_steps,
+            batch_size=args.batch_size,
+            n_epochs=args.n_epochs,
+            gamma=args.gamma,
+            gae_lambda=args.gae_lambda,
+            ent_coef=args.ent_coef,
+            clip_range=args.clip_range,
+            policy_kwargs=policy_kwargs(NetConfig(obs_radius=radius)),
+            seed=args.seed,
+            device="cpu",
+            verbose=0,
+        )
         if init_net is not None:
             import_net(model, init_net)
     start = model.num_timesteps
 
     tensorboard = TensorBoardOutputFormat(str(tensorboard_dir(out, args.logdir)))
-    model.set_logger(Logger(folder=None, output_formats=[AppendingCSV(out / "log.csv", append=args.resume),
-                                                         tensorboard]))
-    base_meta = {"command": shlex.join(["python", "-m", "train.ppo", *argv]), "seed": args.seed,
-                 "others": args.others, "init": args.init,
-                 "scenario_seeds": [args.seed_start, args.seed_start + args.seed_count - 1],
-                 "gamma": model.gamma, "shaping": args.shaping, "trainer": "train.ppo"}
+    model.set_logger(
+        Logger(folder=None, output_formats=[AppendingCSV(out / "log.csv", append=args.resume), tensorboard])
+    )
+    base_meta = {
+        "command": shlex.join(["python", "-m", "train.ppo", *argv]),
+        "seed": args.seed,
+        "others": args.others,
+        "init": args.init,
+        "scenario_seeds": [args.seed_start, args.seed_start + args.seed_count - 1],
+        "gamma": model.gamma,
+        "shaping": args.shaping,
+        "trainer": "train.ppo",
+    }
 
     def checkpoint(timesteps: int) -> Path:
-        path = save_checkpoint(out / f"step_{timesteps:08d}", export_net(model),
-                               extra_meta={**base_meta, "timesteps": timesteps})
+        path = save_checkpoint(
+            out / f"step_{timesteps:08d}", export_net(model), extra_meta={**base_meta, "timesteps": timesteps}
+        )
         model.save(path / SB3_FILE)
         return path
 
@@ -279,17 +357,19 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
             tensorboard.writer.add_scalar(f"eval/{key}", result[key], model.num_timesteps)
         tensorboard.writer.flush()
         if not args.quiet:
-            print(f"eval at {result['timesteps']} timesteps: mean reward {result['mean_reward']:.3f}, "
-                  f"success {result['success_rate']:.3f}, length {result['mean_length']:.1f} "
-                  f"({args.eval_episodes} episodes)", file=sys.stderr)
+            print(
+                f"eval at {result['timesteps']} timesteps: mean reward {result['mean_reward']:.3f}, "
+                f"success {result['success_rate']:.3f}, length {result['mean_length']:.1f} "
+                f"({args.eval_episodes} episodes)",
+                file=sys.stderr,
+            )
 
     callback = ProgressAndCheckpoints(args.checkpoint_every, checkpoint, args.quiet)
     began = time.perf_counter()
     try:
         if start == 0:
             run_eval()
-        model.learn(total_timesteps=args.timesteps, callback=callback, log_interval=1,
-                    reset_num_timesteps=False)
+        model.learn(total_timesteps=args.timesteps, callback=callback, log_interval=1, reset_num_timesteps=False)
     except KeyboardInterrupt:
         callback.close()
         path = checkpoint(model.num_timesteps)
@@ -325,33 +405,58 @@ def observation_radius(flag: int | None, init: int | None, saved: int | None) ->
 
 # --- command line ----------------------------------------------------------------------------------
 def build_parser() -> OneLineParser:
-    p = OneLineParser(prog="python -m train.ppo", description=(__doc__ or "").split("\n\n")[0],
-                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = OneLineParser(
+        prog="python -m train.ppo",
+        description=(__doc__ or "").split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     g = p.add_argument_group("output and resuming")
     g.add_argument("--out", required=True, help="directory for log.csv, eval.csv, tb/ and step_NNNNNNNN/ checkpoints")
     g.add_argument("--logdir", help="TensorBoard directory (default OUT/tb)")
-    g.add_argument("--timesteps", type=positive(int), default=50_000,
-                   help="env steps to train (more with --resume); rounded up to whole rollouts of --n-steps")
-    g.add_argument("--resume", action="store_true", help=f"continue from the highest OUT/step_NNNNNNNN/{SB3_FILE}, "
-                                                         "appending to log.csv")
+    g.add_argument(
+        "--timesteps",
+        type=positive(int),
+        default=50_000,
+        help="env steps to train (more with --resume); rounded up to whole rollouts of --n-steps",
+    )
+    g.add_argument(
+        "--resume",
+        action="store_true",
+        help=f"continue from the highest OUT/step_NNNNNNNN/{SB3_FILE}, appending to log.csv",
+    )
     g.add_argument("--init", help="start from this PolicyValueNet checkpoint (e.g. from train.imitate)")
     g.add_argument("--checkpoint-every", type=positive(int), default=10_000, help="timesteps between checkpoints")
-    g.add_argument("--eval-episodes", type=int, default=50,
-                   help="greedy evaluation episodes on held-out scenarios before and after training (0: none)")
+    g.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=50,
+        help="greedy evaluation episodes on held-out scenarios before and after training (0: none)",
+    )
     g.add_argument("--quiet", action="store_true", help="no progress bar or summary lines")
     e = p.add_argument_group("environment")
     e.add_argument("--others", choices=OTHERS, default="pibt", help="policy of the agents that do not learn")
-    e.add_argument("--seed-start", type=int, default=SEED_START,
-                   help="training scenario seeds are SEED_START .. SEED_START + SEED_COUNT - 1, evaluation ones the "
-                        "next SEED_COUNT; must be >= 2000 (the suites use POGEMA seeds 0..1999, labmaze 0..99)")
+    e.add_argument(
+        "--seed-start",
+        type=int,
+        default=SEED_START,
+        help="training scenario seeds are SEED_START .. SEED_START + SEED_COUNT - 1, evaluation ones the "
+        "next SEED_COUNT; must be >= 2000 (the suites use POGEMA seeds 0..1999, labmaze 0..99)",
+    )
     e.add_argument("--seed-count", type=positive(int), default=1_000_000, help="size of the training seed block")
     e.add_argument("--seed", type=int, default=0, help="seeds PPO, the env's draws and the other agents' policy")
     add_scenario_flags(e)
-    e.add_argument("--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit")
-    e.add_argument("--collision", default=PAPER_SETTINGS.collision, choices=tuple(COLLISION_RULES),
-                   help="the env's collision rule")
-    e.add_argument("--shaping", type=float, default=0.0,
-                   help="reward shaping * (BFS distance before - after) per step, added to the arrival reward")
+    e.add_argument(
+        "--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit"
+    )
+    e.add_argument(
+        "--collision", default=PAPER_SETTINGS.collision, choices=tuple(COLLISION_RULES), help="the env's collision rule"
+    )
+    e.add_argument(
+        "--shaping",
+        type=float,
+        default=0.0,
+        help="reward shaping * (BFS distance before - after) per step, added to the arrival reward",
+    )
     e.add_argument("--radius", type=int, help="observation radius (default 5, or the --init / resumed net's)")
     t = p.add_argument_group("PPO (ignored with --resume: the saved model's are used)")
     t.add_argument("--n-steps", type=positive(int), default=512, help="env steps per rollout")

@@ -66,8 +66,9 @@ class CsvLog:
     def __enter__(self) -> CsvLog:
         return self
 
-    def __exit__(self, kind: type[BaseException] | None, value: BaseException | None,
-                 traceback: TracebackType | None) -> None:
+    def __exit__(
+        self, kind: type[BaseException] | None, value: BaseException | None, traceback: TracebackType | None
+    ) -> None:
         self.close()
 
 
@@ -75,8 +76,11 @@ def numbered_dirs(out: Path, pattern: re.Pattern[str], needs: Iterable[str] = ()
     """The folders of `out` whose name matches `pattern` (its group 1: the number) and that hold every file
     in `needs`, as (number, path), ascending."""
     needed = tuple(needs)
-    found = [(int(m.group(1)), path) for path in out.glob("*") if (m := pattern.match(path.name))
-             and path.is_dir() and all((path / name).is_file() for name in needed)]
+    found = [
+        (int(m.group(1)), path)
+        for path in out.glob("*")
+        if (m := pattern.match(path.name)) and path.is_dir() and all((path / name).is_file() for name in needed)
+    ]
     return sorted(found)
 
 
@@ -89,8 +93,9 @@ def latest_checkpoint(out: Path, pattern: re.Pattern[str], needs: Iterable[str] 
     return path, number
 
 
-def save_with_optimizer(path: Path, net: PolicyValueNet, optimizer: torch.optim.Optimizer,
-                        extra_meta: dict[str, Any]) -> Path:
+def save_with_optimizer(
+    path: Path, net: PolicyValueNet, optimizer: torch.optim.Optimizer, extra_meta: dict[str, Any]
+) -> Path:
     """`policies.save_checkpoint` of `net` at `path`, with the optimizer's state beside it (OPTIMIZER_FILE)."""
     import torch
 

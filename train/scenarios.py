@@ -34,13 +34,19 @@ class ScenarioSpec:
 
         if self.kind == "labmaze":
             from envs.generators.labmaze_maps import labmaze_scenario
+
             return labmaze_scenario(self.seed, num_agents=self.num_agents)
         return envs.pogema_scenario(size=self.size, density=self.density, num_agents=self.num_agents, seed=self.seed)
 
     def record(self) -> dict[str, Any]:
         """The spec as the datasets' metadata stores it."""
-        return {"seed": self.seed, "size": self.size, "density": self.density, "num_agents": self.num_agents,
-                "kind": self.kind}
+        return {
+            "seed": self.seed,
+            "size": self.size,
+            "density": self.density,
+            "num_agents": self.num_agents,
+            "kind": self.kind,
+        }
 
 
 @dataclass(frozen=True)
@@ -83,4 +89,3 @@ class ScenarioSet:
             specs.append(ScenarioSpec(seed, size, round(density, 4), max(1, min(agents, size * size // 8))))
         check_training_seeds(s.seed for s in specs)
         return specs
-

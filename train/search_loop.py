@@ -44,11 +44,31 @@ if __package__ in (None, ""):  # run as `python train/search_loop.py`: make the 
 import numpy as np
 
 from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
-from train.common import (OneLineParser, UsageError, add_scenario_flags, check_gamma_and_radius, check_scenario_flags,
-                          check_seeds_clear_of_suites, env_settings, positive, run_main, scenario_ranges)
+from train.common import (
+    OneLineParser,
+    UsageError,
+    add_scenario_flags,
+    check_gamma_and_radius,
+    check_scenario_flags,
+    check_seeds_clear_of_suites,
+    env_settings,
+    positive,
+    run_main,
+    scenario_ranges,
+)
 from train.data import Rows, concat_rows, expert_episode, load_dataset, save_dataset
-from train.run import (OPTIMIZER_FILE, CsvLog, adam, command_line, interrupted, numbered_dirs, progress,
-                       save_with_optimizer, set_torch_threads, tensorboard_writer)
+from train.run import (
+    OPTIMIZER_FILE,
+    CsvLog,
+    adam,
+    command_line,
+    interrupted,
+    numbered_dirs,
+    progress,
+    save_with_optimizer,
+    set_torch_threads,
+    tensorboard_writer,
+)
 from train.scenarios import ScenarioSet, ScenarioSpec
 from train.supervised import epoch_generator, evaluate_losses, to_tensors, train_epoch
 
@@ -60,13 +80,41 @@ if TYPE_CHECKING:
 
 SEED_START = 2_000_000  # clear of the suites' seeds and of train.imitate's default 1,000,000 upward
 PRESETS = ("guided_mamcts", "nn_prior_mamcts")
-CSV_COLUMNS = ("round", "samples", "train_samples", "isr", "csr", "episode_length", "loss_before", "loss",
-               "policy_loss", "value_loss", "accuracy", "play_seconds", "train_seconds")
+CSV_COLUMNS = (
+    "round",
+    "samples",
+    "train_samples",
+    "isr",
+    "csr",
+    "episode_length",
+    "loss_before",
+    "loss",
+    "policy_loss",
+    "value_loss",
+    "accuracy",
+    "play_seconds",
+    "train_seconds",
+)
 ROUND_PATTERN = re.compile(r"^round_(\d{2,})$")
 DATASET_FILE = "dataset.npz"
 ROUND_FILES = ("model.pt", "model.json", OPTIMIZER_FILE, DATASET_FILE)  # a completed round's folder
-FLAGS = ("preset", "iterations", "scenarios", "seed", "seed_start", "rounds", "epochs", "window", "lr", "batch_size",
-         "value_weight", "gamma", "max_steps", "collision", "init")  # recorded in every round's checkpoint
+FLAGS = (
+    "preset",
+    "iterations",
+    "scenarios",
+    "seed",
+    "seed_start",
+    "rounds",
+    "epochs",
+    "window",
+    "lr",
+    "batch_size",
+    "value_weight",
+    "gamma",
+    "max_steps",
+    "collision",
+    "init",
+)  # recorded in every round's checkpoint
 FLAGS_FIXED_ON_RESUME = ("seed", "seed_start", "scenarios")  # they decide the seeds: changing them could repeat one
 SAME_PLAY = ("round", "preset", "iterations", "seed", "seed_start", "scenarios", "gamma", "max_steps", "collision")
 
@@ -101,31 +149,56 @@ def run(args: argparse.Namespace) -> int:
                 found = saved_round(plan, r, path) if args.resume else None
                 data, stats = found if found is not None else play_round(plan, net, r, path, args.quiet)
                 play_seconds = time.perf_counter() - began
-                window = (window + [data])[-args.window:]
+                window = (window + [data])[-args.window :]
                 train_data = concat_rows(window)
                 loss_before = evaluate_losses(net, to_tensors(data), value_weight=args.value_weight)[0]
 
                 phase = "train"
                 began = time.perf_counter()
-                epochs = progress(total=args.epochs, desc=f"round {r} train", unit="epoch", leave=False,
-                                  disable=args.quiet)
-                means = train_round(net, optimizer, train_data, r, epochs=args.epochs, batch_size=args.batch_size,
-                                    value_weight=args.value_weight, seed=args.seed,
-                                    on_epoch=lambda e, m: (epochs.update(), epochs.set_postfix(loss=f"{m[0]:.4f}")))
+                epochs = progress(
+                    total=args.epochs, desc=f"round {r} train", unit="epoch", leave=False, disable=args.quiet
+                )
+                means = train_round(
+                    net,
+                    optimizer,
+                    train_data,
+                    r,
+                    epochs=args.epochs,
+                    batch_size=args.batch_size,
+                    value_weight=args.value_weight,
+                    seed=args.seed,
+                    on_epoch=lambda e, m, bar=epochs: (bar.update(), bar.set_postfix(loss=f"{m[0]:.4f}")),
+                )
                 epochs.close()
                 train_seconds = time.perf_counter() - began
 
                 seeds = np.unique(data["scenario_seed"])
-                row = {"round": r, "samples": len(data["action"]), "train_samples": len(train_data["action"]),
-                       **stats, "loss_before": loss_before, "loss": means[0], "policy_loss": means[1],
-                       "value_loss": means[2], "accuracy": means[3], "play_seconds": play_seconds,
-                       "train_seconds": train_seconds}
-                meta = {"command": command_line(), "round": r, "flags": flags,
-                        "scenario_seeds": [int(seeds.min()), int(seeds.max())], "samples": row["samples"],
-                        "train_samples": row["train_samples"], "window_rounds": [max(1, r - args.window + 1), r],
-                        "expert": {"preset": args.preset, "iterations": args.iterations, **stats},
-                        "losses": {k: float(row[k]) for k in ("loss_before", "loss", "policy_loss", "value_loss",
-                                                              "accuracy")}}
+                row = {
+                    "round": r,
+                    "samples": len(data["action"]),
+                    "train_samples": len(train_data["action"]),
+                    **stats,
+                    "loss_before": loss_before,
+                    "loss": means[0],
+                    "policy_loss": means[1],
+                    "value_loss": means[2],
+                    "accuracy": means[3],
+                    "play_seconds": play_seconds,
+                    "train_seconds": train_seconds,
+                }
+                meta = {
+                    "command": command_line(),
+                    "round": r,
+                    "flags": flags,
+                    "scenario_seeds": [int(seeds.min()), int(seeds.max())],
+                    "samples": row["samples"],
+                    "train_samples": row["train_samples"],
+                    "window_rounds": [max(1, r - args.window + 1), r],
+                    "expert": {"preset": args.preset, "iterations": args.iterations, **stats},
+                    "losses": {
+                        k: float(row[k]) for k in ("loss_before", "loss", "policy_loss", "value_loss", "accuracy")
+                    },
+                }
                 ckpt = save_with_optimizer(round_dir(out, r), net, optimizer, meta)
                 shutil.rmtree(ckpt / "interrupted", ignore_errors=True)  # a resumed round's leftover
                 log.write({k: _fmt(row[k]) for k in CSV_COLUMNS})
@@ -135,10 +208,12 @@ def run(args: argparse.Namespace) -> int:
                 bar.set_postfix(ISR=f"{stats['isr']:.3f}", loss=f"{means[0]:.4f}")
     except KeyboardInterrupt:
         if phase == "train":  # the round's data is saved; keep the part-trained net for inspection
-            path = save_with_optimizer(round_dir(out, r) / "interrupted", net, optimizer,
-                                       {"round": r, "flags": flags, "interrupted": True})
-            return interrupted(f"interrupted in round {r}'s training: saved {path}; --resume redoes that round's "
-                               "training")
+            path = save_with_optimizer(
+                round_dir(out, r) / "interrupted", net, optimizer, {"round": r, "flags": flags, "interrupted": True}
+            )
+            return interrupted(
+                f"interrupted in round {r}'s training: saved {path}; --resume redoes that round's training"
+            )
         return interrupted(f"interrupted in round {r}'s play; --resume restarts it")
     finally:
         writer.close()
@@ -172,23 +247,42 @@ class RoundPlan:
         """The round's search expert: the preset guided by the current net."""
         import hybrid
 
-        return hybrid.make_planner(self.preset, net=net, iterations=self.iterations, seed=self.seed * 1000 + r,
-                                   gamma=self.gamma)
+        return hybrid.make_planner(
+            self.preset, net=net, iterations=self.iterations, seed=self.seed * 1000 + r, gamma=self.gamma
+        )
 
     def record(self, r: int) -> dict[str, Any]:
         """Round r's settings as its dataset's metadata records them."""
         s = self.settings
-        return {"round": r, "preset": self.preset, "iterations": self.iterations, "seed": self.seed, "init": self.init,
-                "seed_start": self.scenarios.seed_start, "scenarios": self.scenarios.count, "gamma": self.gamma,
-                "radius": s.obs_radius, "max_steps": s.max_episode_steps, "collision": s.collision}
+        return {
+            "round": r,
+            "preset": self.preset,
+            "iterations": self.iterations,
+            "seed": self.seed,
+            "init": self.init,
+            "seed_start": self.scenarios.seed_start,
+            "scenarios": self.scenarios.count,
+            "gamma": self.gamma,
+            "radius": s.obs_radius,
+            "max_steps": s.max_episode_steps,
+            "collision": s.collision,
+        }
 
 
 def round_plan(args: argparse.Namespace, radius: int) -> RoundPlan:
     """The flags' RoundPlan for a net of observation radius `radius`."""
-    scenarios = ScenarioSet(count=args.scenarios, seed_start=args.seed_start, rng_seed=args.seed,
-                            ranges=scenario_ranges(args))
-    return RoundPlan(preset=args.preset, iterations=args.iterations, seed=args.seed, init=args.init,
-                     scenarios=scenarios, gamma=args.gamma, settings=env_settings(args, radius))
+    scenarios = ScenarioSet(
+        count=args.scenarios, seed_start=args.seed_start, rng_seed=args.seed, ranges=scenario_ranges(args)
+    )
+    return RoundPlan(
+        preset=args.preset,
+        iterations=args.iterations,
+        seed=args.seed,
+        init=args.init,
+        scenarios=scenarios,
+        gamma=args.gamma,
+        settings=env_settings(args, radius),
+    )
 
 
 def round_dir(out: Path, r: int) -> Path:
@@ -200,8 +294,7 @@ def completed_rounds(out: Path) -> list[int]:
     return [r for r, _ in numbered_dirs(out, ROUND_PATTERN, ROUND_FILES)]
 
 
-def play_round(plan: RoundPlan, net: PolicyValueNet, r: int, path: Path,
-               quiet: bool) -> tuple[Rows, dict[str, float]]:
+def play_round(plan: RoundPlan, net: PolicyValueNet, r: int, path: Path, quiet: bool) -> tuple[Rows, dict[str, float]]:
     """Round r's episodes by the net-guided expert: (the rows, saved to `path`; mean ISR, CSR, episode length)."""
     specs = plan.specs(r)
     expert = plan.make_expert(net, r)
@@ -213,8 +306,11 @@ def play_round(plan: RoundPlan, net: PolicyValueNet, r: int, path: Path,
         metrics.append(m)
         bar.set_postfix(ISR=f"{np.mean([x['ISR'] for x in metrics]):.3f}")
     data = concat_rows(parts)
-    stats = {"isr": float(np.mean([m["ISR"] for m in metrics])), "csr": float(np.mean([m["CSR"] for m in metrics])),
-             "episode_length": float(np.mean([m["steps"] for m in metrics]))}
+    stats = {
+        "isr": float(np.mean([m["ISR"] for m in metrics])),
+        "csr": float(np.mean([m["CSR"] for m in metrics])),
+        "episode_length": float(np.mean([m["steps"] for m in metrics])),
+    }
     meta = {**plan.record(r), "stats": stats, "episodes": [{**s.record(), **m} for s, m in zip(specs, metrics)]}
     save_dataset(path, data, meta)
     return data, stats
@@ -230,17 +326,32 @@ def saved_round(plan: RoundPlan, r: int, path: Path) -> tuple[Rows, dict[str, fl
     return (data, meta["stats"]) if all(meta.get(k) == wanted[k] for k in keys) else None
 
 
-def train_round(net: PolicyValueNet, optimizer: torch.optim.Optimizer, data: Rows, r: int, *, epochs: int,
-                batch_size: int, value_weight: float, seed: int,
-                on_epoch: Callable[[int, np.ndarray], Any] | None = None) -> np.ndarray:
+def train_round(
+    net: PolicyValueNet,
+    optimizer: torch.optim.Optimizer,
+    data: Rows,
+    r: int,
+    *,
+    epochs: int,
+    batch_size: int,
+    value_weight: float,
+    seed: int,
+    on_epoch: Callable[[int, np.ndarray], Any] | None = None,
+) -> np.ndarray:
     """`epochs` of Adam on `data` (the window's rows), batches shuffled from (seed, r, epoch); the last
     epoch's means (loss, policy loss, value loss, accuracy)."""
     tensors = to_tensors(data)
     net.train()
     means = np.full(4, np.nan)
     for epoch in range(epochs):
-        means = train_epoch(net, optimizer, tensors, batch_size=batch_size, value_weight=value_weight,
-                            generator=epoch_generator(seed * 1_000_003 + r * 1009 + epoch))
+        means = train_epoch(
+            net,
+            optimizer,
+            tensors,
+            batch_size=batch_size,
+            value_weight=value_weight,
+            generator=epoch_generator(seed * 1_000_003 + r * 1009 + epoch),
+        )
         if on_epoch is not None:
             on_epoch(epoch + 1, means)
     return means
@@ -269,8 +380,11 @@ def resume_point(out: Path, flags: dict[str, Any]) -> tuple[int, Path | None]:
         raise UsageError(f"--resume: no completed round_RR checkpoint (nor log.csv) in {out}")
     path = round_dir(out, done[-1])
     saved = json.loads((path / "model.json").read_text()).get("extra", {}).get("flags", {})
-    differ = [f"--{k.replace('_', '-')} {saved.get(k)} (now {flags[k]})"
-              for k in FLAGS_FIXED_ON_RESUME if saved.get(k) != flags[k]]
+    differ = [
+        f"--{k.replace('_', '-')} {saved.get(k)} (now {flags[k]})"
+        for k in FLAGS_FIXED_ON_RESUME
+        if saved.get(k) != flags[k]
+    ]
     if differ:
         raise UsageError(f"--resume: {out} was run with {', '.join(differ)}; these decide the scenario seeds")
     return done[-1], path
@@ -293,43 +407,68 @@ def _fmt(value: Any) -> str:
 
 # --- command line ----------------------------------------------------------------------------------
 def build_parser() -> OneLineParser:
-    p = OneLineParser(prog="python -m train.search_loop", description=(__doc__ or "").split("\n\n")[0],
-                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = OneLineParser(
+        prog="python -m train.search_loop",
+        description=(__doc__ or "").split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     g = p.add_argument_group("output and resuming")
-    g.add_argument("--out", required=True, help="directory for log.csv, tb/ and round_RR/ (checkpoint, optimizer.pt, "
-                                                "dataset.npz)")
-    g.add_argument("--init", help="round-0 checkpoint (e.g. train.imitate's OUT/epoch_NNNN); default an untrained "
-                                  "net seeded with --seed")
+    g.add_argument(
+        "--out", required=True, help="directory for log.csv, tb/ and round_RR/ (checkpoint, optimizer.pt, dataset.npz)"
+    )
+    g.add_argument(
+        "--init",
+        help="round-0 checkpoint (e.g. train.imitate's OUT/epoch_NNNN); default an untrained net seeded with --seed",
+    )
     g.add_argument("--logdir", help="TensorBoard directory (default OUT/tb)")
-    g.add_argument("--resume", action="store_true", help="continue after the highest completed OUT/round_RR, up to "
-                                                         "--rounds in all, appending to log.csv")
+    g.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue after the highest completed OUT/round_RR, up to --rounds in all, appending to log.csv",
+    )
     g.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
     e = p.add_argument_group("expert (search)")
-    e.add_argument("--preset", choices=PRESETS, default="guided_mamcts",
-                   help="guided_mamcts: network prior (PUCT) and network leaf value; nn_prior_mamcts: network "
-                        "prior, PIBT rollouts")
+    e.add_argument(
+        "--preset",
+        choices=PRESETS,
+        default="guided_mamcts",
+        help="guided_mamcts: network prior (PUCT) and network leaf value; nn_prior_mamcts: network "
+        "prior, PIBT rollouts",
+    )
     e.add_argument("--iterations", type=positive(int), default=100, help="search iterations per decision")
     e.add_argument("--rounds", type=positive(int), default=3, help="rounds in all (with --resume too)")
     e.add_argument("--scenarios", type=positive(int), default=20, help="fresh scenarios per round, one episode each")
-    e.add_argument("--seed-start", type=int, default=SEED_START,
-                   help="round r uses seeds SEED_START + (r-1)*SCENARIOS ..; must be >= 2000 (the suites use "
-                        "POGEMA seeds 0..1999 and labmaze seeds 0..99)")
-    e.add_argument("--seed", type=int, default=0, help="draws scenario sizes; seeds the planner, the batches and "
-                                                      "an untrained net")
+    e.add_argument(
+        "--seed-start",
+        type=int,
+        default=SEED_START,
+        help="round r uses seeds SEED_START + (r-1)*SCENARIOS ..; must be >= 2000 (the suites use "
+        "POGEMA seeds 0..1999 and labmaze seeds 0..99)",
+    )
+    e.add_argument(
+        "--seed", type=int, default=0, help="draws scenario sizes; seeds the planner, the batches and an untrained net"
+    )
     add_scenario_flags(e)
-    e.add_argument("--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit")
+    e.add_argument(
+        "--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit"
+    )
     e.add_argument("--collision", default=PAPER_SETTINGS.collision, help="the env's collision rule")
     e.add_argument("--gamma", type=float, default=GAMMA, help="discount of the value target and of the search")
     t = p.add_argument_group("training")
     t.add_argument("--epochs", type=positive(int), default=5, help="epochs per round")
     t.add_argument("--window", type=positive(int), default=2, help="train on the datasets of the last WINDOW rounds")
-    t.add_argument("--radius", type=int, default=PAPER_SETTINGS.obs_radius, help="observation radius of an untrained net (with --init, "
-                                                          "the checkpoint's)")
+    t.add_argument(
+        "--radius",
+        type=int,
+        default=PAPER_SETTINGS.obs_radius,
+        help="observation radius of an untrained net (with --init, the checkpoint's)",
+    )
     t.add_argument("--batch-size", type=positive(int), default=256)
     t.add_argument("--lr", type=positive(float), default=1e-3, help="Adam learning rate")
     t.add_argument("--value-weight", type=float, default=1.0, help="weight of the value MSE in the loss")
-    t.add_argument("--threads", type=int, default=2, help="torch CPU threads for training (the search's forward "
-                                                          "passes use one)")
+    t.add_argument(
+        "--threads", type=int, default=2, help="torch CPU threads for training (the search's forward passes use one)"
+    )
     return p
 
 

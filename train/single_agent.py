@@ -61,12 +61,22 @@ class SingleAgentMAPFEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["ansi"], "render_fps": 4}
 
-    def __init__(self, scenarios: Sequence[Scenario] | None = None, *, others: Any = None,
-                 size: tuple[int, int] = (8, 20), density: tuple[float, float] = (0.1, 0.35),
-                 num_agents: tuple[int, int] = (2, 16), seed_start: int = TRAINING_SEED_START,
-                 seed_count: int = 1_000_000, obs_radius: int = PAPER_SETTINGS.obs_radius,
-                 collision: str = PAPER_SETTINGS.collision, max_episode_steps: int = PAPER_SETTINGS.max_episode_steps,
-                 shaping: float = 0.0, render_mode: str | None = None):
+    def __init__(
+        self,
+        scenarios: Sequence[Scenario] | None = None,
+        *,
+        others: Any = None,
+        size: tuple[int, int] = (8, 20),
+        density: tuple[float, float] = (0.1, 0.35),
+        num_agents: tuple[int, int] = (2, 16),
+        seed_start: int = TRAINING_SEED_START,
+        seed_count: int = 1_000_000,
+        obs_radius: int = PAPER_SETTINGS.obs_radius,
+        collision: str = PAPER_SETTINGS.collision,
+        max_episode_steps: int = PAPER_SETTINGS.max_episode_steps,
+        shaping: float = 0.0,
+        render_mode: str | None = None,
+    ):
         """`scenarios`: a fixed list to draw from (uniformly); without it, scenario seeds are drawn from
         seed_start .. seed_start + seed_count - 1 (clear of the suites' seeds: envs.suites.check_training_seeds) and
         the size, density and agent count (capped at size*size/8) uniformly from the given ranges."""
@@ -100,11 +110,13 @@ class SingleAgentMAPFEnv(gymnasium.Env):
             raise TypeError(f"others must be a policy with act(env) and reset(), got {type(others).__name__}")
         self.others = others
         w = 2 * self.obs_radius + 1
-        self.observation_space = spaces.Dict({
-            "obs": spaces.Box(0.0, 1.0, shape=(3 * w * w,), dtype=np.float32),
-            "extra": spaces.Box(-1.0, 1.0, shape=(NUM_EXTRA,), dtype=np.float32),
-            "legal": spaces.MultiBinary(NUM_ACTIONS),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "obs": spaces.Box(0.0, 1.0, shape=(3 * w * w,), dtype=np.float32),
+                "extra": spaces.Box(-1.0, 1.0, shape=(NUM_EXTRA,), dtype=np.float32),
+                "legal": spaces.MultiBinary(NUM_ACTIONS),
+            }
+        )
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self.env: MAPFEnv | None = None  # the wrapped multi-agent env of the current episode
         self.agent = 0  # index of the learning agent in it
@@ -117,8 +129,13 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         super().reset(seed=seed)
         for _ in range(100):  # redraw in the (rare) case where every agent starts on its goal
             scenario = self._draw_scenario()
-            env = MAPFEnv(scenario, collision=self.collision, max_episode_steps=self.max_episode_steps,
-                          obs_radius=self.obs_radius, render_mode=self.render_mode)
+            env = MAPFEnv(
+                scenario,
+                collision=self.collision,
+                max_episode_steps=self.max_episode_steps,
+                obs_radius=self.obs_radius,
+                render_mode=self.render_mode,
+            )
             env.reset(seed=int(self.np_random.integers(0, 2**31 - 1)))
             movable = np.flatnonzero(env.state.active)
             if movable.size:
@@ -167,8 +184,9 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         density = round(float(rng.uniform(*self.density)), 4)
         agents = int(rng.integers(self.num_agents_range[0], self.num_agents_range[1] + 1))
         self._scenario_seed = self.seed_start + int(rng.integers(self.seed_count))
-        return pogema_scenario(size=size, density=density, num_agents=max(1, min(agents, size * size // 8)),
-                               seed=self._scenario_seed)
+        return pogema_scenario(
+            size=size, density=density, num_agents=max(1, min(agents, size * size // 8)), seed=self._scenario_seed
+        )
 
     def _require_env(self) -> MAPFEnv:
         if self.env is None:
@@ -187,8 +205,12 @@ class SingleAgentMAPFEnv(gymnasium.Env):
 
     def _info(self) -> dict[str, Any]:
         env = self._require_env()
-        return {"agent": self.agent, "scenario": env.scenario.name, "scenario_seed": self._scenario_seed,
-                "step": env.state.step}
+        return {
+            "agent": self.agent,
+            "scenario": env.scenario.name,
+            "scenario_seed": self._scenario_seed,
+            "step": env.state.step,
+        }
 
 
 ENV_ID = "MAPFSingleAgent-v0"

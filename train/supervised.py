@@ -16,8 +16,14 @@ if TYPE_CHECKING:
     from policies.network import PolicyValueNet
 
 Tensors = dict[str, "torch.Tensor"]
-TENSOR_DTYPES = {"obs": np.float32, "extra": np.float32, "legal": bool, "target": np.float32, "action": np.int64,
-                 "value": np.float32}  # what the net and the losses need
+TENSOR_DTYPES = {
+    "obs": np.float32,
+    "extra": np.float32,
+    "legal": bool,
+    "target": np.float32,
+    "action": np.int64,
+    "value": np.float32,
+}  # what the net and the losses need
 
 
 def to_tensors(data: Rows) -> Tensors:
@@ -27,8 +33,9 @@ def to_tensors(data: Rows) -> Tensors:
     return {k: torch.from_numpy(data[k].astype(dtype)) for k, dtype in TENSOR_DTYPES.items()}
 
 
-def batch_losses(net: PolicyValueNet, tensors: Tensors, idx: torch.Tensor,
-                 value_weight: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def batch_losses(
+    net: PolicyValueNet, tensors: Tensors, idx: torch.Tensor, value_weight: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """(loss, policy loss, value loss, correct count) of the rows `idx`: cross-entropy of the masked logits
     against the target distribution + value_weight * MSE of the value."""
     import torch
@@ -40,8 +47,15 @@ def batch_losses(net: PolicyValueNet, tensors: Tensors, idx: torch.Tensor,
     return policy_loss + value_weight * value_loss, policy_loss, value_loss, correct
 
 
-def train_epoch(net: PolicyValueNet, optimizer: torch.optim.Optimizer, tensors: Tensors, *, batch_size: int,
-                value_weight: float, generator: torch.Generator) -> np.ndarray:
+def train_epoch(
+    net: PolicyValueNet,
+    optimizer: torch.optim.Optimizer,
+    tensors: Tensors,
+    *,
+    batch_size: int,
+    value_weight: float,
+    generator: torch.Generator,
+) -> np.ndarray:
     """One pass over the dataset in minibatches shuffled by `generator`, one Adam step each; returns the
     sample-weighted means (loss, policy loss, value loss, accuracy) over the epoch's minibatches."""
     import torch
@@ -50,7 +64,7 @@ def train_epoch(net: PolicyValueNet, optimizer: torch.optim.Optimizer, tensors: 
     order = torch.randperm(size, generator=generator)
     sums = np.zeros(4)
     for lo in range(0, size, batch_size):
-        idx = order[lo:lo + batch_size]
+        idx = order[lo : lo + batch_size]
         loss, policy_loss, value_loss, correct = batch_losses(net, tensors, idx, value_weight)
         optimizer.zero_grad()
         loss.backward()
@@ -60,8 +74,9 @@ def train_epoch(net: PolicyValueNet, optimizer: torch.optim.Optimizer, tensors: 
     return sums / size
 
 
-def evaluate_losses(net: PolicyValueNet, tensors: Tensors, *, value_weight: float,
-                    batch_size: int = 4096) -> np.ndarray:
+def evaluate_losses(
+    net: PolicyValueNet, tensors: Tensors, *, value_weight: float, batch_size: int = 4096
+) -> np.ndarray:
     """(loss, policy loss, value loss, accuracy) of `net` on the whole dataset, without training."""
     import torch
 

@@ -15,9 +15,15 @@ import sys
 from hybrid.eval.paired import read_folders
 from hybrid.eval.report import build_report
 
-
-ORDER = ("pibt", "learned", "subgoal_mamcts_plus", "nn_prior_mamcts", "dagger_mamcts", "guided_mamcts",
-         "nn_rollout_mamcts")
+ORDER = (
+    "pibt",
+    "learned",
+    "subgoal_mamcts_plus",
+    "nn_prior_mamcts",
+    "dagger_mamcts",
+    "guided_mamcts",
+    "nn_rollout_mamcts",
+)
 
 
 def row_key(label: str) -> tuple:
@@ -40,8 +46,11 @@ def main(folders: list[str]) -> None:
             cells = []
             for k in report.agents:
                 cell = report.cell(algo, k)
-                cells.append("-" if cell is None else f"{cell.ISR.mean:.3f} / {cell.CSR.mean:.2f} "
-                             f"({cell.decision_mean * 1e3:.1f}) [{cell.episodes}]")
+                cells.append(
+                    "-"
+                    if cell is None
+                    else f"{cell.ISR.mean:.3f} / {cell.CSR.mean:.2f} ({cell.decision_mean * 1e3:.1f}) [{cell.episodes}]"
+                )
             print(f"| {algo} | " + " | ".join(cells) + " |")
 
 

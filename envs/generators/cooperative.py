@@ -16,7 +16,7 @@ ties broken by the smaller seed.
 
 from __future__ import annotations
 
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -104,6 +104,7 @@ def rank_cooperative(seeds: Iterable[int] = COOPERATIVE_SEEDS, progress: bool = 
     seeds = list(seeds)
     if progress:
         from tqdm import tqdm
+
         seeds_iter: Iterable[int] = tqdm(seeds, desc="scoring cooperative candidates", unit="map")
     else:
         seeds_iter = seeds

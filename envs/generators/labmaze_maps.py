@@ -11,8 +11,9 @@ The maze keeps labmaze's outer wall, so a 15x15 maze is 15x15 with a 13x13 insid
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -26,10 +27,19 @@ WALL_CHAR = "*"
 INSTALL_HINT = "pip install mapf-hybrid[maze]"
 
 # The paper's labmaze settings (Experimental Setup, "Maps"), as labmaze.RandomMaze's keyword arguments.
-PAPER_MAZE_PARAMS: Mapping[str, Any] = MappingProxyType({
-    "height": 15, "width": 15, "max_rooms": 30, "room_min_size": 5, "room_max_size": 5,
-    "has_doors": True, "simplify": False, "retry_count": 1000, "extra_connection_probability": 0.0,
-})
+PAPER_MAZE_PARAMS: Mapping[str, Any] = MappingProxyType(
+    {
+        "height": 15,
+        "width": 15,
+        "max_rooms": 30,
+        "room_min_size": 5,
+        "room_max_size": 5,
+        "has_doors": True,
+        "simplify": False,
+        "retry_count": 1000,
+        "extra_connection_probability": 0.0,
+    }
+)
 PAPER_MIN_COMPONENT_SIZE = 4
 
 
@@ -56,11 +66,14 @@ def _import_labmaze() -> Any:
 
 def labmaze_text(seed: int, **params: Any) -> str:
     """labmaze's entity layer for `random_seed=seed` and the paper's parameters (overridable by `params`)."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2 ** 31:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**31:
         raise GridError(f"a labmaze seed must be an integer in [0, 2**31), got {seed!r}")
     labmaze = _import_labmaze()
-    unknown = set(params) - set(PAPER_MAZE_PARAMS) - {"max_variations", "spawns_per_room", "objects_per_room",
-                                                       "spawn_token", "object_token"}
+    unknown = (
+        set(params)
+        - set(PAPER_MAZE_PARAMS)
+        - {"max_variations", "spawns_per_room", "objects_per_room", "spawn_token", "object_token"}
+    )
     if unknown:
         raise GridError(f"unknown labmaze parameters {sorted(unknown)}; known: {sorted(PAPER_MAZE_PARAMS)}")
     maze = labmaze.RandomMaze(**{**PAPER_MAZE_PARAMS, **params}, random_seed=int(seed))
@@ -73,8 +86,9 @@ def labmaze_grid(seed: int, min_component_size: int = PAPER_MIN_COMPONENT_SIZE, 
     return fill_small_components(grid, min_component_size)
 
 
-def labmaze_scenario(seed: int, num_agents: int = 16, placement_seed: int | None = None, name: str = "",
-                     **params: Any) -> Scenario:
+def labmaze_scenario(
+    seed: int, num_agents: int = 16, placement_seed: int | None = None, name: str = "", **params: Any
+) -> Scenario:
     """POGEMA's placement of `num_agents` on the labmaze maze of `seed` (placement seed defaults to `seed`)."""
     grid = labmaze_grid(seed, **params)
     placement_seed = seed if placement_seed is None else placement_seed

@@ -73,7 +73,9 @@ def max_placeable_agents(free: np.ndarray) -> int:
     return int((sizes // 2).sum())
 
 
-def pogema_placement(free: np.ndarray, num_agents: int, seed: int) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+def pogema_placement(
+    free: np.ndarray, num_agents: int, seed: int
+) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
     """POGEMA's placement of `num_agents` starts and goals on the True cells of `free`, as (row, col) lists.
 
     Raises `ScenarioError` where POGEMA raises `OverflowError` (the components hold too few agents).
@@ -111,13 +113,21 @@ def pogema_placement(free: np.ndarray, num_agents: int, seed: int) -> tuple[list
         raise ScenarioError(
             f"cannot place {num_agents} agents: each needs a start and a goal in one free component, and "
             f"this map's components hold at most {len(starts)} (POGEMA raises OverflowError here); "
-            f"lower num_agents or density, or use a larger map")
+            f"lower num_agents or density, or use a larger map"
+        )
     assert all(goal is not None for goal in goals), "every start placed gets its goal"
     return starts, goals  # type: ignore[return-value]
 
 
-def pogema_scenario(*, size: int | None = None, density: float | None = None, num_agents: int = DEFAULT_NUM_AGENTS,
-                    seed: int = DEFAULT_SEED, grid: Grid | None = None, name: str | None = None) -> Scenario:
+def pogema_scenario(
+    *,
+    size: int | None = None,
+    density: float | None = None,
+    num_agents: int = DEFAULT_NUM_AGENTS,
+    seed: int = DEFAULT_SEED,
+    grid: Grid | None = None,
+    name: str | None = None,
+) -> Scenario:
     """The scenario POGEMA 1.4.0 builds for `GridConfig(size=, density=, num_agents=, seed=)`.
 
     Without `grid`: a random `size` x `size` map at obstacle `density` (defaults 16 and 0.3, the paper's
@@ -130,7 +140,9 @@ def pogema_scenario(*, size: int | None = None, density: float | None = None, nu
     seed = _check_int(seed, "seed", 0, MAX_SEED)
     if grid is not None:
         if size is not None or density is not None:
-            raise ScenarioError("pass either grid= or size=/density=, not both: a given map has its own size and density")
+            raise ScenarioError(
+                "pass either grid= or size=/density=, not both: a given map has its own size and density"
+            )
         if not isinstance(grid, Grid):
             raise ScenarioError(f"grid must be an envs.Grid, got {type(grid).__name__}")
         starts, goals = pogema_placement(grid.free, num_agents, seed)
@@ -141,5 +153,7 @@ def pogema_scenario(*, size: int | None = None, density: float | None = None, nu
     obstacles = pogema_obstacles(size, density, seed)
     map_grid = Grid.from_obstacles(obstacles, name=f"pogema-{size}x{size}-d{density:g}-s{seed}")
     starts, goals = pogema_placement(map_grid.free, num_agents, seed)
-    label = name if name is not None else f"pogema(size={size}, density={density:g}, num_agents={num_agents}, seed={seed})"
+    label = (
+        name if name is not None else f"pogema(size={size}, density={density:g}, num_agents={num_agents}, seed={seed})"
+    )
     return Scenario(map_grid, np.asarray(starts, dtype=np.int64), np.asarray(goals, dtype=np.int64), name=label)

@@ -15,10 +15,11 @@ import argparse
 import functools
 import importlib.metadata
 import json
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence, overload
+from typing import Any, overload
 
 import numpy as np
 
@@ -57,8 +58,10 @@ def check_training_seeds(seeds: Iterable[int]) -> None:
     for name, used in SUITE_SEEDS.items():
         clash = _first_seed_in(seeds, used)
         if clash is not None:
-            raise SeedOverlapError(f"scenario seed {clash} overlaps the {name} suite's seeds "
-                                   f"{used.start}..{used.stop - 1}; training seeds must be >= {FIRST_TRAINING_SEED}")
+            raise SeedOverlapError(
+                f"scenario seed {clash} overlaps the {name} suite's seeds "
+                f"{used.start}..{used.stop - 1}; training seeds must be >= {FIRST_TRAINING_SEED}"
+            )
 
 
 def _first_seed_in(seeds: Iterable[int], used: range) -> int | None:
@@ -84,9 +87,9 @@ class Suite(Sequence[Scenario]):
     def __getitem__(self, index: int) -> Scenario: ...
 
     @overload
-    def __getitem__(self, index: slice) -> "Suite": ...
+    def __getitem__(self, index: slice) -> Suite: ...
 
-    def __getitem__(self, index: int | slice) -> "Scenario | Suite":
+    def __getitem__(self, index: int | slice) -> Scenario | Suite:
         if isinstance(index, slice):
             return Suite(self.name, self.scenarios[index], self.seeds[index], self.info)
         return self.scenarios[index]
@@ -130,14 +133,18 @@ def _load_cached(path: str, name: str, stamp: int) -> Suite:
     try:
         data = json.loads(Path(path).read_text())
     except FileNotFoundError:
-        raise SuiteError(f"{path}: suite file missing; rebuild it with `python -m envs.suites regenerate --suite {name}`") from None
+        raise SuiteError(
+            f"{path}: suite file missing; rebuild it with `python -m envs.suites regenerate --suite {name}`"
+        ) from None
     except json.JSONDecodeError as exc:
         raise SuiteError(f"{path}: not valid JSON ({exc})") from None
     if data.get("suite") != name or data.get("format") != FORMAT_VERSION:
-        raise SuiteError(f"{path}: expected suite {name!r} format {FORMAT_VERSION}, "
-                         f"got suite {data.get('suite')!r} format {data.get('format')!r}")
+        raise SuiteError(
+            f"{path}: expected suite {name!r} format {FORMAT_VERSION}, "
+            f"got suite {data.get('suite')!r} format {data.get('format')!r}"
+        )
     scenarios, seeds = [], []
-    for i, entry in enumerate(data["scenarios"]):
+    for entry in data["scenarios"]:
         grid = Grid.from_string("\n".join(entry["map"]), name=entry["name"])
         scenarios.append(Scenario(grid, entry["starts"], entry["goals"], name=entry["name"]))
         seeds.append(int(entry["seed"]))
@@ -147,10 +154,17 @@ def _load_cached(path: str, name: str, stamp: int) -> Suite:
 
 # --- building -----------------------------------------------------------------------------------
 
+
 def _entry(suite: str, index: int, seed: int, scenario: Scenario, **extra: Any) -> dict[str, Any]:
-    return {"index": index, "name": entry_name(suite, index, seed), "seed": seed, **extra,
-            "map": scenario.grid.to_string().split("\n"),
-            "starts": scenario.starts.tolist(), "goals": scenario.goals.tolist()}
+    return {
+        "index": index,
+        "name": entry_name(suite, index, seed),
+        "seed": seed,
+        **extra,
+        "map": scenario.grid.to_string().split("\n"),
+        "starts": scenario.starts.tolist(),
+        "goals": scenario.goals.tolist(),
+    }
 
 
 def suite_stats(scenarios: Sequence[Scenario]) -> dict[str, Any]:
@@ -180,15 +194,23 @@ def build_cooperative(progress: bool = False) -> dict[str, Any]:
     entries, scenarios = zip(*(cooperative_entry(i, seed) for i, (seed, _) in enumerate(kept)))
     seeds = coop.COOPERATIVE_SEEDS
     meta = {
-        "description": ("POGEMA 1.4.0 random maps (GridConfig(size=16, density=0.3, num_agents=16, seed=s)), "
-                        f"seeds {seeds.start}..{seeds.stop - 1}, ranked by bottleneck pairs (agent pairs whose "
-                        "forced shortest-path cells meet), highest first, ties by smaller seed; the 100 highest "
-                        "kept, then free components under 5 cells holding no start or goal filled."),
-        "generator": {"pogema": "1.4.0", "size": coop.COOPERATIVE_SIZE, "density": coop.COOPERATIVE_DENSITY,
-                      "num_agents": coop.COOPERATIVE_AGENTS, "seeds": [seeds.start, seeds.stop - 1],
-                      "measure": "bottleneck_pairs", "keep": SUITE_SIZE,
-                      "fill_components_smaller_than": coop.COOPERATIVE_MIN_COMPONENT,
-                      "score_range": [kept[-1][1], kept[0][1]]},
+        "description": (
+            "POGEMA 1.4.0 random maps (GridConfig(size=16, density=0.3, num_agents=16, seed=s)), "
+            f"seeds {seeds.start}..{seeds.stop - 1}, ranked by bottleneck pairs (agent pairs whose "
+            "forced shortest-path cells meet), highest first, ties by smaller seed; the 100 highest "
+            "kept, then free components under 5 cells holding no start or goal filled."
+        ),
+        "generator": {
+            "pogema": "1.4.0",
+            "size": coop.COOPERATIVE_SIZE,
+            "density": coop.COOPERATIVE_DENSITY,
+            "num_agents": coop.COOPERATIVE_AGENTS,
+            "seeds": [seeds.start, seeds.stop - 1],
+            "measure": "bottleneck_pairs",
+            "keep": SUITE_SIZE,
+            "fill_components_smaller_than": coop.COOPERATIVE_MIN_COMPONENT,
+            "score_range": [kept[-1][1], kept[0][1]],
+        },
     }
     return _document(COOPERATIVE, meta, list(entries), list(scenarios))
 
@@ -199,38 +221,56 @@ def build_labmaze(progress: bool = False) -> dict[str, Any]:
     seeds = list(LABMAZE_SEEDS)
     if progress:
         from tqdm import tqdm
+
         seeds = tqdm(seeds, desc="building labmaze mazes", unit="maze")
     entries, scenarios = zip(*(labmaze_entry(i, seed) for i, seed in enumerate(seeds)))
     meta = {
-        "description": ("labmaze.RandomMaze with the paper's parameters, random_seed s for s in 0..99; '*' walls, "
-                        "everything else free; free components under 4 cells blocked (min_component_size); "
-                        "POGEMA 1.4.0's placement of 16 agents on the maze with seed s."),
-        "generator": {"labmaze": importlib.metadata.version("labmaze"), **labmaze_maps.PAPER_MAZE_PARAMS,
-                      "min_component_size": labmaze_maps.PAPER_MIN_COMPONENT_SIZE,
-                      "seeds": [LABMAZE_SEEDS.start, LABMAZE_SEEDS.stop - 1], "placement": "pogema 1.4.0, seed = maze seed",
-                      "num_agents": SUITE_AGENTS},
+        "description": (
+            "labmaze.RandomMaze with the paper's parameters, random_seed s for s in 0..99; '*' walls, "
+            "everything else free; free components under 4 cells blocked (min_component_size); "
+            "POGEMA 1.4.0's placement of 16 agents on the maze with seed s."
+        ),
+        "generator": {
+            "labmaze": importlib.metadata.version("labmaze"),
+            **labmaze_maps.PAPER_MAZE_PARAMS,
+            "min_component_size": labmaze_maps.PAPER_MIN_COMPONENT_SIZE,
+            "seeds": [LABMAZE_SEEDS.start, LABMAZE_SEEDS.stop - 1],
+            "placement": "pogema 1.4.0, seed = maze seed",
+            "num_agents": SUITE_AGENTS,
+        },
     }
     return _document(LABMAZE, meta, list(entries), list(scenarios))
 
 
 def _document(name: str, meta: dict[str, Any], entries: list[dict], scenarios: list[Scenario]) -> dict[str, Any]:
-    return {"suite": name, "format": FORMAT_VERSION, "generated_on": GENERATED_ON,
-            "command": f"python -m envs.suites regenerate --suite {name}", **meta,
-            "stats": suite_stats(scenarios), "scenarios": entries}
+    return {
+        "suite": name,
+        "format": FORMAT_VERSION,
+        "generated_on": GENERATED_ON,
+        "command": f"python -m envs.suites regenerate --suite {name}",
+        **meta,
+        "stats": suite_stats(scenarios),
+        "scenarios": entries,
+    }
 
 
 BUILDERS: Mapping[str, Callable[..., dict[str, Any]]] = MappingProxyType(
-    {COOPERATIVE: build_cooperative, LABMAZE: build_labmaze})
+    {COOPERATIVE: build_cooperative, LABMAZE: build_labmaze}
+)
 
 
 def dumps_entry(entry: Mapping[str, Any]) -> str:
     """One scenario entry as JSON text: scalars and cells on a line each, map rows one per line."""
-    head = ", ".join(f"{json.dumps(k)}: {json.dumps(v)}" for k, v in entry.items() if k not in ("map", "starts", "goals"))
+    head = ", ".join(
+        f"{json.dumps(k)}: {json.dumps(v)}" for k, v in entry.items() if k not in ("map", "starts", "goals")
+    )
     rows = ",\n".join(f"      {json.dumps(row)}" for row in entry["map"])
-    return (f"    {{{head},\n"
-            f"     \"starts\": {json.dumps(entry['starts'])},\n"
-            f"     \"goals\": {json.dumps(entry['goals'])},\n"
-            f"     \"map\": [\n{rows}\n     ]}}")
+    return (
+        f"    {{{head},\n"
+        f'     "starts": {json.dumps(entry["starts"])},\n'
+        f'     "goals": {json.dumps(entry["goals"])},\n'
+        f'     "map": [\n{rows}\n     ]}}'
+    )
 
 
 def dumps_suite(document: Mapping[str, Any]) -> str:
@@ -238,7 +278,7 @@ def dumps_suite(document: Mapping[str, Any]) -> str:
     meta = {k: v for k, v in document.items() if k != "scenarios"}
     meta_text = json.dumps(meta, indent=2)[:-2]  # drop the closing "\n}"
     entries = ",\n".join(dumps_entry(e) for e in document["scenarios"])
-    return f"{meta_text},\n  \"scenarios\": [\n{entries}\n  ]\n}}\n"
+    return f'{meta_text},\n  "scenarios": [\n{entries}\n  ]\n}}\n'
 
 
 def regenerate(name: str, progress: bool = False) -> str:
@@ -249,19 +289,33 @@ def regenerate(name: str, progress: bool = False) -> str:
 
 # --- command line -------------------------------------------------------------------------------
 
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m envs.suites", description=__doc__.split("\n\n")[0])
     commands = parser.add_subparsers(dest="command", required=True)
     regen = commands.add_parser(
-        "regenerate", help="rebuild suite files from their seeds",
+        "regenerate",
+        help="rebuild suite files from their seeds",
         description="Rebuild suite files from their seeds, bit for bit (the cooperative suite scores all "
-                    "2000 seeds: a few seconds; labmaze needs `pip install mapf-hybrid[maze]`).")
-    regen.add_argument("--suite", action="append", choices=SUITE_NAMES, metavar="NAME",
-                       help=f"a suite to rebuild (repeatable; default: all of {', '.join(SUITE_NAMES)})")
-    regen.add_argument("--out", type=Path, default=DATA_DIR, metavar="DIR",
-                       help="folder to write NAME.json into (default: the package's envs/data/)")
-    regen.add_argument("--check", action="store_true",
-                       help="write nothing; exit 1 if a file in --out differs from a fresh build")
+        "2000 seeds: a few seconds; labmaze needs `pip install mapf-hybrid[maze]`).",
+    )
+    regen.add_argument(
+        "--suite",
+        action="append",
+        choices=SUITE_NAMES,
+        metavar="NAME",
+        help=f"a suite to rebuild (repeatable; default: all of {', '.join(SUITE_NAMES)})",
+    )
+    regen.add_argument(
+        "--out",
+        type=Path,
+        default=DATA_DIR,
+        metavar="DIR",
+        help="folder to write NAME.json into (default: the package's envs/data/)",
+    )
+    regen.add_argument(
+        "--check", action="store_true", help="write nothing; exit 1 if a file in --out differs from a fresh build"
+    )
     regen.add_argument("--quiet", action="store_true", help="no progress bars")
     commands.add_parser("list", help="print the known suites and their sizes")
     return parser
@@ -272,8 +326,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "list":
         for name in SUITE_NAMES:
             suite = load_suite(name)
-            print(f"{name}: {len(suite)} scenarios, {suite[0].num_agents} agents, "
-                  f"{suite[0].grid.rows}x{suite[0].grid.cols}; {suite.info.get('description', '')}")
+            print(
+                f"{name}: {len(suite)} scenarios, {suite[0].num_agents} agents, "
+                f"{suite[0].grid.rows}x{suite[0].grid.cols}; {suite.info.get('description', '')}"
+            )
         return 0
     status = 0
     for name in args.suite or SUITE_NAMES:

@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Callable, Iterator, Mapping, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -27,7 +28,8 @@ from hybrid.errors import HybridError
 
 # Tree-free policies: registry name -> class name in the `policies` package.
 POLICY_CLASSES: Mapping[str, str] = MappingProxyType(
-    {"random": "RandomPolicy", "astar": "AStarPolicy", "pibt": "PIBTPolicy", "learned": "LearnedPolicy"})
+    {"random": "RandomPolicy", "astar": "AStarPolicy", "pibt": "PIBTPolicy", "learned": "LearnedPolicy"}
+)
 
 
 class AlgorithmError(HybridError, ValueError):
@@ -74,7 +76,7 @@ def _policy_factory(name: str) -> AgentFactory:
 
 
 def _learned_factory() -> AgentFactory:
-    """"learned": the network alone, with the shipped checkpoint unless checkpoint= or net= is given."""
+    """ "learned": the network alone, with the shipped checkpoint unless checkpoint= or net= is given."""
     plain = _policy_factory("learned")
 
     def build(seed: int, **overrides: Any) -> Agent:
@@ -83,8 +85,9 @@ def _learned_factory() -> AgentFactory:
 
             overrides["checkpoint"] = shipped_checkpoint()
             if overrides["checkpoint"] is None:
-                raise AlgorithmError("algorithm 'learned' needs learned:checkpoint=PATH (this install lacks the "
-                                     "shipped checkpoint)")
+                raise AlgorithmError(
+                    "algorithm 'learned' needs learned:checkpoint=PATH (this install lacks the shipped checkpoint)"
+                )
         return plain(seed=seed, **overrides)
 
     build.__doc__ = f"{plain.__doc__}; the shipped checkpoint unless checkpoint=PATH (docs/guidance.md)"
@@ -100,9 +103,9 @@ def _planner_factory(name: str) -> AgentFactory:
         return make_planner(name, seed=seed, **overrides)
 
     network = name in NETWORK_PRESETS
-    build.__doc__ = (f"hybrid.make_planner({name!r}, seed=seed, **overrides)" +
-                     (f"; network: the shipped checkpoint unless {name}:checkpoint=PATH (docs/guidance.md)"
-                      if network else ""))
+    build.__doc__ = f"hybrid.make_planner({name!r}, seed=seed, **overrides)" + (
+        f"; network: the shipped checkpoint unless {name}:checkpoint=PATH (docs/guidance.md)" if network else ""
+    )
     return build
 
 
@@ -173,6 +176,7 @@ def registered(name: str, factory: AgentFactory) -> Iterator[None]:
 
 
 # --- specs --------------------------------------------------------------------------------------
+
 
 def parse_value(text: str) -> Any:
     """An override value: `true`/`false` -> bool, `none` -> None, then int, then float, else the text."""

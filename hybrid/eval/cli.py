@@ -11,9 +11,10 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from envs.settings import EnvSettings
@@ -69,46 +70,92 @@ def _add_env_flags(parser: argparse.ArgumentParser) -> None:
     from envs.rules import COLLISION_RULES, ON_TARGET_MODES
     from envs.settings import PAPER_SETTINGS
 
-    parser.add_argument("--collision", default=PAPER_SETTINGS.collision, choices=list(COLLISION_RULES),
-                        help="conflict rule: random_priority (the paper's: a random contender wins), priority "
-                             "(agent index order, POGEMA's default), soft (classic MAPF). Default: %(default)s")
-    parser.add_argument("--on-target", default=PAPER_SETTINGS.on_target, choices=list(ON_TARGET_MODES),
-                        help="finish: an agent leaves the grid at its goal (the paper's); nothing: it stays. "
-                             "Default: %(default)s")
-    parser.add_argument("--max-steps", type=_positive, default=PAPER_SETTINGS.max_episode_steps, metavar="K",
-                        help="episode length limit K_max in joint steps (default: %(default)s, the paper's)")
-    parser.add_argument("--seed", type=_non_negative, default=0,
-                        help="base seed; episode (map m, k agents) uses seed*1000000 + m*1000 + k for the env and "
-                             "the algorithm, so every algorithm sees the same seed on the same (m, k) "
-                             "(default: %(default)s)")
+    parser.add_argument(
+        "--collision",
+        default=PAPER_SETTINGS.collision,
+        choices=list(COLLISION_RULES),
+        help="conflict rule: random_priority (the paper's: a random contender wins), priority "
+        "(agent index order, POGEMA's default), soft (classic MAPF). Default: %(default)s",
+    )
+    parser.add_argument(
+        "--on-target",
+        default=PAPER_SETTINGS.on_target,
+        choices=list(ON_TARGET_MODES),
+        help="finish: an agent leaves the grid at its goal (the paper's); nothing: it stays. Default: %(default)s",
+    )
+    parser.add_argument(
+        "--max-steps",
+        type=_positive,
+        default=PAPER_SETTINGS.max_episode_steps,
+        metavar="K",
+        help="episode length limit K_max in joint steps (default: %(default)s, the paper's)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=_non_negative,
+        default=0,
+        help="base seed; episode (map m, k agents) uses seed*1000000 + m*1000 + k for the env and "
+        "the algorithm, so every algorithm sees the same seed on the same (m, k) "
+        "(default: %(default)s)",
+    )
 
 
 # --- eval ---------------------------------------------------------------------------------------
 
+
 def _configure_eval(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--suite", required=True,
-                        help="the benchmark suite (see `mapf-hybrid suites`): cooperative-16x16 (Table 1) or "
-                             "labmaze-15x15 (Table 2)")
-    parser.add_argument("--agents", type=_positive, nargs="+", default=[4, 8, 16], metavar="K",
-                        help="agent counts; each episode keeps a map's first K agents (default: 4 8 16)")
-    parser.add_argument("--algos", nargs="+", required=True, metavar="ALGO",
-                        help="algorithms (see `mapf-hybrid algos`), each NAME or NAME:key=value,key=value to "
-                             "override parameters (e.g. subgoal_mamcts_plus:iterations=200,reuse_tree=false); "
-                             "values are read as true/false, none, int, float or text; the whole string labels "
-                             "the table column")
-    parser.add_argument("--maps", type=_positive, default=None, metavar="N",
-                        help="play the suite's first N maps, 0..N-1 (default: all)")
-    parser.add_argument("--workers", type=_integer, default=1, metavar="W",
-                        help="episodes run in W processes at once; results do not depend on W (default: 1)")
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
-                        help="output folder: episodes.jsonl (one line per finished episode; rerunning with the "
-                             "same DIR skips those), results.csv, results.md, results.png")
+    parser.add_argument(
+        "--suite",
+        required=True,
+        help="the benchmark suite (see `mapf-hybrid suites`): cooperative-16x16 (Table 1) or labmaze-15x15 (Table 2)",
+    )
+    parser.add_argument(
+        "--agents",
+        type=_positive,
+        nargs="+",
+        default=[4, 8, 16],
+        metavar="K",
+        help="agent counts; each episode keeps a map's first K agents (default: 4 8 16)",
+    )
+    parser.add_argument(
+        "--algos",
+        nargs="+",
+        required=True,
+        metavar="ALGO",
+        help="algorithms (see `mapf-hybrid algos`), each NAME or NAME:key=value,key=value to "
+        "override parameters (e.g. subgoal_mamcts_plus:iterations=200,reuse_tree=false); "
+        "values are read as true/false, none, int, float or text; the whole string labels "
+        "the table column",
+    )
+    parser.add_argument(
+        "--maps", type=_positive, default=None, metavar="N", help="play the suite's first N maps, 0..N-1 (default: all)"
+    )
+    parser.add_argument(
+        "--workers",
+        type=_integer,
+        default=1,
+        metavar="W",
+        help="episodes run in W processes at once; results do not depend on W (default: 1)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="output folder: episodes.jsonl (one line per finished episode; rerunning with the "
+        "same DIR skips those), results.csv, results.md, results.png",
+    )
     _add_env_flags(parser)
-    parser.add_argument("--compare-paper", action=argparse.BooleanOptionalAction, default=None,
-                        help="put the paper's Table 1/2 numbers beside ours (default: on for the paper's suites "
-                             "with the paper's env settings)")
-    parser.add_argument("--no-progress", action="store_true",
-                        help="no progress bar (it is off anyway when stderr is not a terminal)")
+    parser.add_argument(
+        "--compare-paper",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="put the paper's Table 1/2 numbers beside ours (default: on for the paper's suites "
+        "with the paper's env settings)",
+    )
+    parser.add_argument(
+        "--no-progress", action="store_true", help="no progress bar (it is off anyway when stderr is not a terminal)"
+    )
 
 
 def _settings(args: argparse.Namespace) -> EnvSettings:
@@ -119,9 +166,9 @@ def _settings(args: argparse.Namespace) -> EnvSettings:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
+    from envs.settings import PAPER_SETTINGS
     from hybrid.eval import report as rep
     from hybrid.eval.agents import make_agent
-    from envs.settings import PAPER_SETTINGS, EnvSettings
     from hybrid.eval.evaluate import EvalPlan, EvaluationInterrupted, load_named_suite, run_evaluation
     from hybrid.eval.paper_tables import paper_table
 
@@ -129,9 +176,14 @@ def _run_eval(args: argparse.Namespace) -> int:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
     scenarios = load_named_suite(args.suite)
     algos = tuple(dict.fromkeys(a.strip() for a in args.algos))
-    plan = EvalPlan(suite=args.suite, maps=args.maps if args.maps is not None else len(scenarios),
-                    agents=tuple(dict.fromkeys(args.agents)), algos=algos, seed=args.seed,
-                    env=_settings(args))
+    plan = EvalPlan(
+        suite=args.suite,
+        maps=args.maps if args.maps is not None else len(scenarios),
+        agents=tuple(dict.fromkeys(args.agents)),
+        algos=algos,
+        seed=args.seed,
+        env=_settings(args),
+    )
     plan.check(scenarios)
     for label in algos:  # bad overrides fail here, in one line, before any episode runs
         make_agent(label, seed=0)
@@ -143,15 +195,17 @@ def _run_eval(args: argparse.Namespace) -> int:
         print(f"{PROG} eval: note: the paper has no table for suite {args.suite!r}", file=sys.stderr)
 
     try:
-        run = run_evaluation(plan, args.out, scenarios=scenarios, workers=args.workers,
-                             progress=False if args.no_progress else None)
+        run = run_evaluation(
+            plan, args.out, scenarios=scenarios, workers=args.workers, progress=False if args.no_progress else None
+        )
     except EvaluationInterrupted as exc:
         print(f"\n{PROG} eval: {exc}; rerun the same command to resume:\n  {args.command_line}", file=sys.stderr)
         return EXIT_INTERRUPTED
     if run.skipped:
         print(f"resumed: {run.skipped} of {len(run.records)} episodes were already in {run.path}", file=sys.stderr)
-    report = rep.build_report(run.records, suite=plan.suite, maps=plan.maps, seed=plan.seed, paper=paper,
-                              command=args.command_line)
+    report = rep.build_report(
+        run.records, suite=plan.suite, maps=plan.maps, seed=plan.seed, paper=paper, command=args.command_line
+    )
     paths = rep.write_report(report, args.out)
     print(rep.format_table(report))
     print(rep.format_timing_table(report))
@@ -161,9 +215,14 @@ def _run_eval(args: argparse.Namespace) -> int:
 
 # --- compare ------------------------------------------------------------------------------------
 
+
 def _configure_compare(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("folders", nargs="+", metavar="DIR",
-                        help="`eval --out` folders (episodes.jsonl or episodes.jsonl.gz), read together")
+    parser.add_argument(
+        "folders",
+        nargs="+",
+        metavar="DIR",
+        help="`eval --out` folders (episodes.jsonl or episodes.jsonl.gz), read together",
+    )
     parser.add_argument("--a", required=True, metavar="ALGO", help="the baseline's label as in `eval --algos`")
     parser.add_argument("--b", required=True, metavar="ALGO", help="the challenger's label")
 
@@ -178,19 +237,31 @@ def _run_compare(args: argparse.Namespace) -> int:
 
 # --- render -------------------------------------------------------------------------------------
 
+
 def _configure_render(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", required=True, help="the suite (see `mapf-hybrid suites`)")
     parser.add_argument("--map", type=_non_negative, default=0, metavar="M", help="map index (default: 0)")
-    parser.add_argument("--agents", type=_positive, default=None, metavar="K",
-                        help="keep the map's first K agents (default: all)")
-    parser.add_argument("--algo", required=True, metavar="ALGO",
-                        help="the algorithm, NAME or NAME:key=value,... as in `eval --algos`")
-    parser.add_argument("--out", type=Path, required=True, metavar="FILE",
-                        help="FILE.gif: the episode animated; FILE.png: its last frame")
+    parser.add_argument(
+        "--agents", type=_positive, default=None, metavar="K", help="keep the map's first K agents (default: all)"
+    )
+    parser.add_argument(
+        "--algo", required=True, metavar="ALGO", help="the algorithm, NAME or NAME:key=value,... as in `eval --algos`"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="FILE",
+        help="FILE.gif: the episode animated; FILE.png: its last frame",
+    )
     _add_env_flags(parser)
     parser.add_argument("--fps", type=_positive, default=4, help="GIF frames per second (default: %(default)s)")
-    parser.add_argument("--scale", type=_positive, default=2,
-                        help="enlarge each 16-pixel cell by this integer factor (default: %(default)s)")
+    parser.add_argument(
+        "--scale",
+        type=_positive,
+        default=2,
+        help="enlarge each 16-pixel cell by this integer factor (default: %(default)s)",
+    )
 
 
 def _run_render(args: argparse.Namespace) -> int:
@@ -222,8 +293,9 @@ def _run_render(args: argparse.Namespace) -> int:
     kwargs = {**env.env_kwargs(), "render_mode": "rgb_array"}
     outcome = run_episode(scenario, agent, kwargs, seed, observer=grab)
     scale = args.scale
-    images = [Image.fromarray(np.kron(f, np.ones((scale, scale, 1), dtype=np.uint8)) if scale > 1 else f)
-              for f in frames]
+    images = [
+        Image.fromarray(np.kron(f, np.ones((scale, scale, 1), dtype=np.uint8)) if scale > 1 else f) for f in frames
+    ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".png":
         images[-1].save(args.out)
@@ -232,12 +304,15 @@ def _run_render(args: argparse.Namespace) -> int:
         durations = [step_ms] * (len(images) - 1) + [step_ms * 4]  # hold the last frame
         images[0].save(args.out, save_all=True, append_images=images[1:], duration=durations, loop=0)
     m = outcome.metrics
-    print(f"{args.suite} map {args.map}, {k} agents, {args.algo}, seed {seed}: CSR {m['CSR']:g}, ISR {m['ISR']:.2f}, "
-          f"EL {m['EL']:.2f}, {m['steps']} steps; wrote {args.out} ({len(images)} frames)")
+    print(
+        f"{args.suite} map {args.map}, {k} agents, {args.algo}, seed {seed}: CSR {m['CSR']:g}, ISR {m['ISR']:.2f}, "
+        f"EL {m['EL']:.2f}, {m['steps']} steps; wrote {args.out} ({len(images)} frames)"
+    )
     return 0
 
 
 # --- suites, algos ------------------------------------------------------------------------------
+
 
 def _configure_nothing(parser: argparse.ArgumentParser) -> None:
     return None
@@ -252,8 +327,10 @@ def _run_suites(args: argparse.Namespace) -> int:
         first = scenarios[0]
         table = paper_table(name)
         extra = f"; the paper's Table {table.number}" if table else ""
-        print(f"{name}: {len(scenarios)} maps, {first.grid.rows}x{first.grid.cols}, "
-              f"{min(sc.num_agents for sc in scenarios)} agents per map{extra}")
+        print(
+            f"{name}: {len(scenarios)} maps, {first.grid.rows}x{first.grid.cols}, "
+            f"{min(sc.num_agents for sc in scenarios)} agents per map{extra}"
+        )
     return 0
 
 
@@ -269,31 +346,50 @@ def _run_algos(args: argparse.Namespace) -> int:
 COMMANDS: dict[str, Command] = {
     "eval": Command(
         help="evaluate algorithms on a suite: the paper's tables with 95%% CIs",
-        description=("Play every (map, agent count, algorithm) episode of a suite, writing one JSON line per "
-                     "finished episode to DIR/episodes.jsonl (a rerun with the same --out resumes), then print "
-                     "and write the table in the paper's layout (ISR, CSR, EL with 95% confidence intervals), "
-                     "results.csv, results.md, results.png and the decision time per step. Example: "
-                     "mapf-hybrid eval --suite cooperative-16x16 --agents 4 8 16 --algos subgoal_mamcts astar "
-                     "--maps 100 --workers 2 --out results/coop"),
-        configure=_configure_eval, run=_run_eval),
+        description=(
+            "Play every (map, agent count, algorithm) episode of a suite, writing one JSON line per "
+            "finished episode to DIR/episodes.jsonl (a rerun with the same --out resumes), then print "
+            "and write the table in the paper's layout (ISR, CSR, EL with 95% confidence intervals), "
+            "results.csv, results.md, results.png and the decision time per step. Example: "
+            "mapf-hybrid eval --suite cooperative-16x16 --agents 4 8 16 --algos subgoal_mamcts astar "
+            "--maps 100 --workers 2 --out results/coop"
+        ),
+        configure=_configure_eval,
+        run=_run_eval,
+    ),
     "compare": Command(
         help="paired comparison of two algorithms on the episodes both played: B - A with 95%% CIs",
-        description=("Match the episodes two algorithms played in `eval` folders (same suite, map, agents, seed and "
-                     "env settings) and print, per suite and agent count, each metric's mean for A and B and the "
-                     "mean of B - A with Student's t 95% interval over the pairs. Runs with other --seed values "
-                     "add pairs. Example: mapf-hybrid compare results/a results/b --a subgoal_mamcts_plus "
-                     "--b nn_prior_mamcts:iterations=200"),
-        configure=_configure_compare, run=_run_compare),
+        description=(
+            "Match the episodes two algorithms played in `eval` folders (same suite, map, agents, seed and "
+            "env settings) and print, per suite and agent count, each metric's mean for A and B and the "
+            "mean of B - A with Student's t 95% interval over the pairs. Runs with other --seed values "
+            "add pairs. Example: mapf-hybrid compare results/a results/b --a subgoal_mamcts_plus "
+            "--b nn_prior_mamcts:iterations=200"
+        ),
+        configure=_configure_compare,
+        run=_run_compare,
+    ),
     "render": Command(
         help="play one episode and write it as an animated GIF or a PNG of its last frame",
-        description=("Play one episode of a suite (the same seed as `eval` gives it) and draw it with "
-                     "env.render(): FILE.gif animates every step, FILE.png is the last frame."),
-        configure=_configure_render, run=_run_render),
-    "suites": Command(help="list the available suites", description="List the suites `eval --suite` accepts.",
-                      configure=_configure_nothing, run=_run_suites),
-    "algos": Command(help="list the available algorithms",
-                     description="List the names `eval --algos` accepts (overrides: NAME:key=value,...).",
-                     configure=_configure_nothing, run=_run_algos),
+        description=(
+            "Play one episode of a suite (the same seed as `eval` gives it) and draw it with "
+            "env.render(): FILE.gif animates every step, FILE.png is the last frame."
+        ),
+        configure=_configure_render,
+        run=_run_render,
+    ),
+    "suites": Command(
+        help="list the available suites",
+        description="List the suites `eval --suite` accepts.",
+        configure=_configure_nothing,
+        run=_run_suites,
+    ),
+    "algos": Command(
+        help="list the available algorithms",
+        description="List the names `eval --algos` accepts (overrides: NAME:key=value,...).",
+        configure=_configure_nothing,
+        run=_run_algos,
+    ),
 }
 
 
@@ -301,9 +397,14 @@ def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with one sub-parser per entry of `COMMANDS`."""
     from hybrid.eval.evaluate import package_version
 
-    parser = _Parser(prog=PROG, description=("Monte-Carlo Tree Search for multi-agent pathfinding: evaluate "
-                                             "planners on the paper's suites, render episodes."),
-                     epilog="Run `mapf-hybrid COMMAND --help` for a command's flags.")
+    parser = _Parser(
+        prog=PROG,
+        description=(
+            "Monte-Carlo Tree Search for multi-agent pathfinding: evaluate "
+            "planners on the paper's suites, render episodes."
+        ),
+        epilog="Run `mapf-hybrid COMMAND --help` for a command's flags.",
+    )
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, command in COMMANDS.items():

@@ -23,23 +23,37 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from envs.settings import EnvSettings
-from hybrid.eval.agents import Agent, AlgorithmError, make_agent, parse_spec
 from hybrid.errors import HybridError
+from hybrid.eval.agents import Agent, AlgorithmError, make_agent, parse_spec
 
 EPISODES_FILE = "episodes.jsonl"
 SEED_MAP_STRIDE = 1_000  # episode_seed = base * SEED_BASE_STRIDE + map * SEED_MAP_STRIDE + agents
 SEED_BASE_STRIDE = 1_000_000
 RECORD_FORMAT = 1
-REQUIRED_FIELDS = ("suite", "map", "agents", "algo", "seed", "CSR", "ISR", "EL", "makespan", "SoC", "steps",
-                   "decision_time", "wall_time")
+REQUIRED_FIELDS = (
+    "suite",
+    "map",
+    "agents",
+    "algo",
+    "seed",
+    "CSR",
+    "ISR",
+    "EL",
+    "makespan",
+    "SoC",
+    "steps",
+    "decision_time",
+    "wall_time",
+)
 
 
 class EvaluationError(HybridError, ValueError):
@@ -93,11 +107,14 @@ def load_named_suite(name: str) -> Sequence[Any]:
 
 # --- the plan -----------------------------------------------------------------------------------
 
+
 def episode_seed(base: int, map_index: int, agents: int) -> int:
     """The seed of episode (map, agents): `base * 1_000_000 + map * 1_000 + agents` (maps, agents < 1000)."""
     if not (0 <= map_index < SEED_BASE_STRIDE // SEED_MAP_STRIDE and 0 < agents < SEED_MAP_STRIDE and base >= 0):
-        raise EvaluationError(f"episode_seed needs base >= 0, 0 <= map < 1000, 0 < agents < 1000; "
-                              f"got base={base}, map={map_index}, agents={agents}")
+        raise EvaluationError(
+            f"episode_seed needs base >= 0, 0 <= map < 1000, 0 < agents < 1000; "
+            f"got base={base}, map={map_index}, agents={agents}"
+        )
     return base * SEED_BASE_STRIDE + map_index * SEED_MAP_STRIDE + agents
 
 
@@ -134,8 +151,12 @@ class EvalPlan:
 
     def episodes(self) -> list[Episode]:
         """Every episode in the order they are run: by agent count, then map, then algorithm."""
-        return [Episode(self.suite, m, k, a, episode_seed(self.seed, m, k))
-                for k in self.agents for m in range(self.maps) for a in self.algos]
+        return [
+            Episode(self.suite, m, k, a, episode_seed(self.seed, m, k))
+            for k in self.agents
+            for m in range(self.maps)
+            for a in self.algos
+        ]
 
     def check(self, scenarios: Sequence[Any]) -> None:
         """Raise `EvaluationError` (or `AlgorithmError`) naming the first thing wrong with this plan on `scenarios`."""
@@ -144,14 +165,19 @@ class EvalPlan:
         if not self.algos:
             raise EvaluationError("no algorithms given")
         if not 1 <= self.maps <= len(scenarios):
-            raise EvaluationError(f"maps must be in 1..{len(scenarios)} (suite {self.suite!r} has "
-                                  f"{len(scenarios)} maps), got {self.maps}")
+            raise EvaluationError(
+                f"maps must be in 1..{len(scenarios)} (suite {self.suite!r} has {len(scenarios)} maps), got {self.maps}"
+            )
         if self.maps > SEED_BASE_STRIDE // SEED_MAP_STRIDE:
-            raise EvaluationError(f"at most {SEED_BASE_STRIDE // SEED_MAP_STRIDE} maps (the seed formula), got {self.maps}")
-        most = min(sc.num_agents for sc in scenarios[:self.maps])
+            raise EvaluationError(
+                f"at most {SEED_BASE_STRIDE // SEED_MAP_STRIDE} maps (the seed formula), got {self.maps}"
+            )
+        most = min(sc.num_agents for sc in scenarios[: self.maps])
         for k in self.agents:
             if not 1 <= k <= most:
-                raise EvaluationError(f"agent count {k} is out of range: suite {self.suite!r} has {most} agents per map")
+                raise EvaluationError(
+                    f"agent count {k} is out of range: suite {self.suite!r} has {most} agents per map"
+                )
         if self.seed < 0:
             raise EvaluationError(f"seed must be >= 0, got {self.seed}")
         for label in self.algos:
@@ -159,6 +185,7 @@ class EvalPlan:
 
 
 # --- one episode --------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class EpisodeOutcome:
@@ -169,8 +196,9 @@ class EpisodeOutcome:
     wall_time: float  # seconds for the whole episode, validation included
 
 
-def run_episode(scenario: Any, agent: Agent, env_kwargs: Mapping[str, Any], seed: int,
-                observer: Callable[[Any], None] | None = None) -> EpisodeOutcome:
+def run_episode(
+    scenario: Any, agent: Agent, env_kwargs: Mapping[str, Any], seed: int, observer: Callable[[Any], None] | None = None
+) -> EpisodeOutcome:
     """Play `scenario` with `agent` to the end in `envs.MAPFEnv(scenario, **env_kwargs)` reset with `seed`.
 
     Each `agent.act(env)` is timed with `time.perf_counter`. The recorded positions are checked
@@ -221,16 +249,30 @@ def episode_record(episode: Episode, scenario: Any, env: EnvSettings, outcome: E
     spec = parse_spec(episode.algo)
     m = outcome.metrics
     return {
-        "suite": episode.suite, "map": episode.map, "agents": episode.agents, "algo": episode.algo,
-        "seed": episode.seed, "algo_name": spec.name, "overrides": dict(spec.overrides),
-        "scenario": getattr(scenario, "name", ""), **settings_record(env),
-        "CSR": float(m["CSR"]), "ISR": float(m["ISR"]), "EL": float(m["EL"]),
-        "makespan": int(m["makespan"]), "SoC": int(m["SoC"]), "steps": int(m["steps"]),
-        "decision_time": {"mean": float(times.mean()) if times.size else 0.0,
-                          "p95": float(np.percentile(times, 95)) if times.size else 0.0,
-                          "max": float(times.max()) if times.size else 0.0,
-                          "per_step": [float(t) for t in times]},
-        "wall_time": float(outcome.wall_time), "version": package_version(), "format": RECORD_FORMAT,
+        "suite": episode.suite,
+        "map": episode.map,
+        "agents": episode.agents,
+        "algo": episode.algo,
+        "seed": episode.seed,
+        "algo_name": spec.name,
+        "overrides": dict(spec.overrides),
+        "scenario": getattr(scenario, "name", ""),
+        **settings_record(env),
+        "CSR": float(m["CSR"]),
+        "ISR": float(m["ISR"]),
+        "EL": float(m["EL"]),
+        "makespan": int(m["makespan"]),
+        "SoC": int(m["SoC"]),
+        "steps": int(m["steps"]),
+        "decision_time": {
+            "mean": float(times.mean()) if times.size else 0.0,
+            "p95": float(np.percentile(times, 95)) if times.size else 0.0,
+            "max": float(times.max()) if times.size else 0.0,
+            "per_step": [float(t) for t in times],
+        },
+        "wall_time": float(outcome.wall_time),
+        "version": package_version(),
+        "format": RECORD_FORMAT,
     }
 
 
@@ -285,6 +327,7 @@ def _run_task(task: _Task) -> dict[str, Any]:
 
 # --- the log ------------------------------------------------------------------------------------
 
+
 def read_episodes(path: str | Path) -> list[dict[str, Any]]:
     """The records of an episodes.jsonl file (or of its gzip, episodes.jsonl.gz, as kept under archive/); a
     truncated (unparsable, unterminated) last line is skipped."""
@@ -321,7 +364,9 @@ class EpisodeLog:
             fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             self._file.close()
-            raise EvaluationError(f"{self.path} is being written by another run; wait for it or use another --out") from None
+            raise EvaluationError(
+                f"{self.path} is being written by another run; wait for it or use another --out"
+            ) from None
         self._drop_partial_tail()
         self.records = read_episodes(self.path)
 
@@ -348,7 +393,7 @@ class EpisodeLog:
     def close(self) -> None:
         self._file.close()
 
-    def __enter__(self) -> "EpisodeLog":
+    def __enter__(self) -> EpisodeLog:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -364,11 +409,11 @@ def _check_settings(records: Iterable[Mapping[str, Any]], env: EnvSettings, path
     for record in records:
         have = {k: record.get(k) for k in want}
         if have != want:
-            raise EvaluationError(f"{path} holds episodes run with {have}, this run asks for {want}; "
-                                  "use another --out")
+            raise EvaluationError(f"{path} holds episodes run with {have}, this run asks for {want}; use another --out")
 
 
 # --- running a plan -----------------------------------------------------------------------------
+
 
 def _worker_signals() -> None:
     """Workers leave Ctrl-C to the parent (which stops them) and die on SIGTERM as usual."""
@@ -383,9 +428,11 @@ class _Pool:
         self._tasks = tasks
         self._executor: ProcessPoolExecutor | None = None
         if workers > 1 and len(tasks) > 1:
-            self._executor = ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
-                                                 mp_context=multiprocessing.get_context("fork"),
-                                                 initializer=_worker_signals)
+            self._executor = ProcessPoolExecutor(
+                max_workers=min(workers, len(tasks)),
+                mp_context=multiprocessing.get_context("fork"),
+                initializer=_worker_signals,
+            )
             # Submitted in plan order; the fork context starts every worker at the first submit.
             self._pending: set[Future] = {self._executor.submit(_run_task, t) for t in tasks}
 
@@ -399,7 +446,7 @@ class _Pool:
             for future in finished:
                 yield future.result()
 
-    def __enter__(self) -> "_Pool":
+    def __enter__(self) -> _Pool:
         return self
 
     def __exit__(self, exc_type: type | None, *exc: object) -> None:
@@ -429,8 +476,13 @@ class EvalRun:
     path: Path
 
 
-def run_evaluation(plan: EvalPlan, out_dir: str | Path, scenarios: Sequence[Any] | None = None, workers: int = 1,
-                   progress: bool | None = None) -> EvalRun:
+def run_evaluation(
+    plan: EvalPlan,
+    out_dir: str | Path,
+    scenarios: Sequence[Any] | None = None,
+    workers: int = 1,
+    progress: bool | None = None,
+) -> EvalRun:
     """Run every episode of `plan` not already in `out_dir/episodes.jsonl`, appending each record as it ends.
 
     `scenarios` defaults to `load_named_suite(plan.suite)`. `progress`: a tqdm bar (None: only on a
@@ -455,8 +507,11 @@ def run_evaluation(plan: EvalPlan, out_dir: str | Path, scenarios: Sequence[Any]
         isr = [done[ep.key]["ISR"] for ep in wanted if ep.key in done]
         ran = 0
         try:
-            with _sigterm_as_interrupt(), _Pool(tasks, workers) as pool, \
-                    _progress_bar(len(wanted), skipped, progress) as bar:
+            with (
+                _sigterm_as_interrupt(),
+                _Pool(tasks, workers) as pool,
+                _progress_bar(len(wanted), skipped, progress) as bar,
+            ):
                 if isr:
                     bar.set_postfix(ISR=f"{np.mean(isr):.3f}")
                 for record in pool.results():

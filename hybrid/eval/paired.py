@@ -10,9 +10,10 @@ wholly above 0 says B is better on that metric; one that holds 0 says the runs c
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -66,8 +67,9 @@ def paired_cells(records: Iterable[Mapping[str, Any]], algo_a: str, algo_b: str)
             raise EvaluationError(f"no episode of {algo!r} in the records")
     common = sorted(set(played[algo_a]) & set(played[algo_b]), key=lambda k: (k[0], k[2], k[1], k[3]))
     if not common:
-        raise EvaluationError(f"{algo_a!r} and {algo_b!r} played no episode in common (same suite, map, agents, "
-                              f"seed and env settings)")
+        raise EvaluationError(
+            f"{algo_a!r} and {algo_b!r} played no episode in common (same suite, map, agents, seed and env settings)"
+        )
     cells = []
     groups: dict[tuple[str, int], list[tuple]] = {}
     for key in common:
@@ -75,24 +77,34 @@ def paired_cells(records: Iterable[Mapping[str, Any]], algo_a: str, algo_b: str)
     for (suite, agents), keys in groups.items():
         a = {m: np.array([played[algo_a][k][m] for k in keys], dtype=float) for m in METRICS}
         b = {m: np.array([played[algo_b][k][m] for k in keys], dtype=float) for m in METRICS}
-        cells.append(PairedCell(suite=suite, agents=int(agents), pairs=len(keys),
-                                mean_a={m: float(a[m].mean()) for m in METRICS},
-                                mean_b={m: float(b[m].mean()) for m in METRICS},
-                                difference={m: t_interval(b[m] - a[m]) for m in METRICS}))
+        cells.append(
+            PairedCell(
+                suite=suite,
+                agents=int(agents),
+                pairs=len(keys),
+                mean_a={m: float(a[m].mean()) for m in METRICS},
+                mean_b={m: float(b[m].mean()) for m in METRICS},
+                difference={m: t_interval(b[m] - a[m]) for m in METRICS},
+            )
+        )
     return cells
 
 
 def format_paired(cells: Sequence[PairedCell], algo_a: str, algo_b: str) -> str:
     """A Markdown table: per cell, each metric as `A -> B, B - A [low, high]`."""
+
     def one(cell: PairedCell, m: str) -> str:
         d = cell.difference[m]
         digits = 1 if m == "EL" else 3
         bounds = "n/a" if np.isnan(d.low) else f"{d.low:+.{digits}f}, {d.high:+.{digits}f}"
         return f"{cell.mean_a[m]:.{digits}f} -> {cell.mean_b[m]:.{digits}f}, {d.mean:+.{digits}f} [{bounds}]"
 
-    lines = [f"A = {algo_a}", f"B = {algo_b}", "",
-             "| suite | agents | pairs | " + " | ".join(f"{m}: A -> B, B - A [95% CI]" for m in METRICS) + " |",
-             "|---|---|---|" + "---|" * len(METRICS)]
-    lines += [f"| {c.suite} | {c.agents} | {c.pairs} | " + " | ".join(one(c, m) for m in METRICS) + " |"
-              for c in cells]
+    lines = [
+        f"A = {algo_a}",
+        f"B = {algo_b}",
+        "",
+        "| suite | agents | pairs | " + " | ".join(f"{m}: A -> B, B - A [95% CI]" for m in METRICS) + " |",
+        "|---|---|---|" + "---|" * len(METRICS),
+    ]
+    lines += [f"| {c.suite} | {c.agents} | {c.pairs} | " + " | ".join(one(c, m) for m in METRICS) + " |" for c in cells]
     return "\n".join(lines)

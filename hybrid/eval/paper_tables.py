@@ -9,13 +9,14 @@ collisions, agents removed at their goals, 64 steps, 1000 MCTS iterations, C_p =
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Mapping
 
 # Our algorithm name -> the paper's column heading.
 PAPER_ALGORITHMS: Mapping[str, str] = MappingProxyType(
-    {"joint_mcts": "Joint MCTS", "mamcts": "MAMCTS", "subgoal_mamcts": "Subgoal MAMCTS", "astar": "A*"})
+    {"joint_mcts": "Joint MCTS", "mamcts": "MAMCTS", "subgoal_mamcts": "Subgoal MAMCTS", "astar": "A*"}
+)
 PAPER_AGENTS: tuple[int, ...] = (4, 8, 16)
 
 
@@ -48,36 +49,49 @@ def _cells(rows: Mapping[int, tuple[float, ...]]) -> Mapping[tuple[str, int], Pa
     cells = {}
     for agents, values in rows.items():
         for j, algorithm in enumerate(PAPER_ALGORITHMS):
-            isr, csr, el = values[3 * j:3 * j + 3]
+            isr, csr, el = values[3 * j : 3 * j + 3]
             cells[(algorithm, agents)] = PaperCell(ISR=isr, CSR=csr, EL=el)
     return MappingProxyType(cells)
 
 
 TABLE_1 = PaperTable(
-    label="tab:exp-random-maps", number=1, suite="cooperative-16x16",
+    label="tab:exp-random-maps",
+    number=1,
+    suite="cooperative-16x16",
     caption="The performance of different algorithms was compared on 100 cooperative random maps of size 16x16. ",
-    cells=_cells({
-        #     Joint MCTS            MAMCTS               Subgoal MAMCTS       A*
-        4: (0.31, 0.04, 49.37, 0.43, 0.0, 41.31, 1.0, 1.0, 18.8, 0.84, 0.75, 24.73),
-        8: (0.29, 0.0, 50.83, 0.48, 0.0, 40.08, 0.99, 0.93, 21.7, 0.66, 0.39, 32.3),
-        16: (0.24, 0.0, 53.3, 0.4, 0.0, 44.47, 0.9, 0.21, 30.14, 0.4, 0.0, 44.21),
-    }))
+    cells=_cells(
+        {
+            #     Joint MCTS            MAMCTS               Subgoal MAMCTS       A*
+            4: (0.31, 0.04, 49.37, 0.43, 0.0, 41.31, 1.0, 1.0, 18.8, 0.84, 0.75, 24.73),
+            8: (0.29, 0.0, 50.83, 0.48, 0.0, 40.08, 0.99, 0.93, 21.7, 0.66, 0.39, 32.3),
+            16: (0.24, 0.0, 53.3, 0.4, 0.0, 44.47, 0.9, 0.21, 30.14, 0.4, 0.0, 44.21),
+        }
+    ),
+)
 
 TABLE_2 = PaperTable(
-    label="tab:maze-maps", number=2, suite="labmaze-15x15",
-    caption=("Testing results of algorithms on $100$ labmaze maps of size $15\\times15$. "
-             "The Subgoal MAMCTS algorithm showed the best results."),
-    cells=_cells({
-        4: (0.39, 0.0, 48.25, 0.54, 0.0, 37.74, 1.0, 1.0, 17.17, 0.9, 0.79, 22.41),
-        8: (0.32, 0.0, 50.82, 0.55, 0.0, 39.16, 0.98, 0.89, 20.18, 0.83, 0.54, 26.42),
-        16: (0.22, 0.0, 54.19, 0.5, 0.0, 42.02, 0.94, 0.46, 25.64, 0.58, 0.07, 38.62),
-    }))
+    label="tab:maze-maps",
+    number=2,
+    suite="labmaze-15x15",
+    caption=(
+        "Testing results of algorithms on $100$ labmaze maps of size $15\\times15$. "
+        "The Subgoal MAMCTS algorithm showed the best results."
+    ),
+    cells=_cells(
+        {
+            4: (0.39, 0.0, 48.25, 0.54, 0.0, 37.74, 1.0, 1.0, 17.17, 0.9, 0.79, 22.41),
+            8: (0.32, 0.0, 50.82, 0.55, 0.0, 39.16, 0.98, 0.89, 20.18, 0.83, 0.54, 26.42),
+            16: (0.22, 0.0, 54.19, 0.5, 0.0, 42.02, 0.94, 0.46, 25.64, 0.58, 0.07, 38.62),
+        }
+    ),
+)
 
 PAPER_TABLES: Mapping[str, PaperTable] = MappingProxyType({TABLE_1.suite: TABLE_1, TABLE_2.suite: TABLE_2})
 
 # Seconds to choose the actions of 16 agents, "on average across all types of maps" (Experimental Results).
 PAPER_DECISION_SECONDS_16: Mapping[str, float] = MappingProxyType(
-    {"joint_mcts": 12.1, "mamcts": 12.7, "subgoal_mamcts": 4.2, "astar": 0.02})
+    {"joint_mcts": 12.1, "mamcts": 12.7, "subgoal_mamcts": 4.2, "astar": 0.02}
+)
 
 
 def paper_table(suite: str) -> PaperTable | None:

@@ -17,9 +17,10 @@ import csv
 import io
 import math
 import textwrap
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -30,6 +31,7 @@ METRICS = ("ISR", "CSR", "EL")
 
 
 # --- confidence intervals -----------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Interval:
@@ -77,6 +79,7 @@ def wilson_interval(successes: int, n: int, confidence: float = CONFIDENCE) -> I
 
 # --- aggregation --------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class CellSummary:
     """One algorithm at one agent count, over its episodes."""
@@ -108,7 +111,9 @@ def summarize_cell(algo: str, agents: int, records: Sequence[Mapping[str, Any]])
         raise ValueError(f"{algo!r}, {agents} agents: CSR must be 0 or 1 per episode")
     times = np.concatenate([np.asarray(r["decision_time"]["per_step"], dtype=float) for r in records])
     return CellSummary(
-        algo=algo, agents=agents, episodes=len(records),
+        algo=algo,
+        agents=agents,
+        episodes=len(records),
         ISR=t_interval([r["ISR"] for r in records]),
         CSR=wilson_interval(int(sum(csr)), len(csr)),
         EL=t_interval([r["EL"] for r in records]),
@@ -144,8 +149,15 @@ class Report:
         return self.paper.get(algo, agents) if self.paper is not None else None
 
 
-def build_report(records: Iterable[Mapping[str, Any]], *, suite: str | None = None, maps: int | None = None,
-                 seed: int = 0, paper: PaperTable | None = None, command: str | None = None) -> Report:
+def build_report(
+    records: Iterable[Mapping[str, Any]],
+    *,
+    suite: str | None = None,
+    maps: int | None = None,
+    seed: int = 0,
+    paper: PaperTable | None = None,
+    command: str | None = None,
+) -> Report:
     """Group `records` by (algo, agents) and summarize; algorithms in first-seen order, agent counts sorted."""
     records = list(records)
     if not records:
@@ -159,12 +171,21 @@ def build_report(records: Iterable[Mapping[str, Any]], *, suite: str | None = No
     agents = tuple(sorted({k for _, k in groups}))
     cells = {key: summarize_cell(key[0], key[1], rs) for key, rs in groups.items()}
     env = {k: records[0].get(k) for k in ("collision", "on_target", "max_steps")}
-    return Report(suite=suite or records[0]["suite"], algos=tuple(algos), agents=agents, cells=cells,
-                  maps=maps if maps is not None else len({r["map"] for r in records}), seed=seed, env=env,
-                  paper=paper, command=command)
+    return Report(
+        suite=suite or records[0]["suite"],
+        algos=tuple(algos),
+        agents=agents,
+        cells=cells,
+        maps=maps if maps is not None else len({r["map"] for r in records}),
+        seed=seed,
+        env=env,
+        paper=paper,
+        command=command,
+    )
 
 
 # --- formatting ---------------------------------------------------------------------------------
+
 
 def _num(x: float, digits: int = 2) -> str:
     return "n/a" if math.isnan(x) else f"{x:.{digits}f}"
@@ -206,20 +227,26 @@ def _metric_rows(report: Report) -> tuple[list[str], list[list[str]]]:
             prow = [f"{k} paper"]
             for algo in report.algos:
                 pc, cell = report.paper_cell(algo, k), report.cell(algo, k)
-                prow += [format_paper_value(m, getattr(pc, m), cell.metric(m) if cell else None) if pc else ""
-                         for m in METRICS]
+                prow += [
+                    format_paper_value(m, getattr(pc, m), cell.metric(m) if cell else None) if pc else ""
+                    for m in METRICS
+                ]
             body.append(prow)
     return header, body
 
 
 def _legend(report: Report) -> str:
     env = report.env
-    text = (f"{report.suite}, {report.maps} maps, seed {report.seed} ({env.get('collision')}, "
-            f"on_target={env.get('on_target')}, {env.get('max_steps')} steps). Mean ± 95% CI half-width "
-            "(ISR, EL: Student t); CSR: mean [95% Wilson interval]. EL: mean arrival step, max steps if not arrived.")
+    text = (
+        f"{report.suite}, {report.maps} maps, seed {report.seed} ({env.get('collision')}, "
+        f"on_target={env.get('on_target')}, {env.get('max_steps')} steps). Mean ± 95% CI half-width "
+        "(ISR, EL: Student t); CSR: mean [95% Wilson interval]. EL: mean arrival step, max steps if not arrived."
+    )
     if report.paper is not None:
-        text += (f" 'paper' rows: Table {report.paper.number} of the paper ({report.paper.caption.strip()}); "
-                 "* = outside our interval.")
+        text += (
+            f" 'paper' rows: Table {report.paper.number} of the paper ({report.paper.caption.strip()}); "
+            "* = outside our interval."
+        )
     return text
 
 
@@ -229,7 +256,7 @@ def format_table(report: Report) -> str:
     width = [max(len(r[j]) for r in [header] + body) for j in range(len(header))]
     groups = []
     for g, algo in enumerate(report.algos):
-        span = sum(width[1 + 3 * g:4 + 3 * g]) + 2 * 2
+        span = sum(width[1 + 3 * g : 4 + 3 * g]) + 2 * 2
         if len(algo) > span:  # a long label (an ablation spec) widens its group's last column
             width[3 + 3 * g] += len(algo) - span
             span = len(algo)
@@ -281,13 +308,33 @@ def format_timing_table(report: Report) -> str:
     return "\n".join(lines) + "\n"
 
 
-CSV_COLUMNS = ("suite", "algo", "agents", "episodes",
-               "ISR_mean", "ISR_low", "ISR_high", "ISR_half",
-               "CSR_mean", "CSR_low", "CSR_high",
-               "EL_mean", "EL_low", "EL_high", "EL_half",
-               "makespan_mean", "SoC_mean", "steps_mean",
-               "decision_mean_s", "decision_p95_s", "decision_max_s", "wall_time_s",
-               "paper_ISR", "paper_CSR", "paper_EL")
+CSV_COLUMNS = (
+    "suite",
+    "algo",
+    "agents",
+    "episodes",
+    "ISR_mean",
+    "ISR_low",
+    "ISR_high",
+    "ISR_half",
+    "CSR_mean",
+    "CSR_low",
+    "CSR_high",
+    "EL_mean",
+    "EL_low",
+    "EL_high",
+    "EL_half",
+    "makespan_mean",
+    "SoC_mean",
+    "steps_mean",
+    "decision_mean_s",
+    "decision_p95_s",
+    "decision_max_s",
+    "wall_time_s",
+    "paper_ISR",
+    "paper_CSR",
+    "paper_EL",
+)
 TIMING_COLUMNS = ("decision_mean_s", "decision_p95_s", "decision_max_s", "wall_time_s")
 
 
@@ -302,20 +349,41 @@ def to_csv(report: Report) -> str:
             if c is None:
                 continue
             pc = report.paper_cell(algo, k)
-            writer.writerow([
-                report.suite, algo, k, c.episodes,
-                c.ISR.mean, c.ISR.low, c.ISR.high, c.ISR.half,
-                c.CSR.mean, c.CSR.low, c.CSR.high,
-                c.EL.mean, c.EL.low, c.EL.high, c.EL.half,
-                c.makespan, c.SoC, c.steps,
-                c.decision_mean, c.decision_p95, c.decision_max, c.wall_time,
-                *((pc.ISR, pc.CSR, pc.EL) if pc else ("", "", "")),
-            ])
+            writer.writerow(
+                [
+                    report.suite,
+                    algo,
+                    k,
+                    c.episodes,
+                    c.ISR.mean,
+                    c.ISR.low,
+                    c.ISR.high,
+                    c.ISR.half,
+                    c.CSR.mean,
+                    c.CSR.low,
+                    c.CSR.high,
+                    c.EL.mean,
+                    c.EL.low,
+                    c.EL.high,
+                    c.EL.half,
+                    c.makespan,
+                    c.SoC,
+                    c.steps,
+                    c.decision_mean,
+                    c.decision_p95,
+                    c.decision_max,
+                    c.wall_time,
+                    *((pc.ISR, pc.CSR, pc.EL) if pc else ("", "", "")),
+                ]
+            )
     return out.getvalue()
 
 
 def _md_table(header: list[str], body: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---:" if j else ":---" for j in range(len(header))) + "|"]
+    lines = [
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join("---:" if j else ":---" for j in range(len(header))) + "|",
+    ]
     lines += ["| " + " | ".join(row) + " |" for row in body]
     return "\n".join(lines) + "\n"
 
@@ -358,8 +426,15 @@ def plot(report: Report, path: str | Path) -> Path:
             ax.errorbar(ks, mean, yerr=err, marker="o", capsize=3, color=colour, label=algo)
             pks = [k for k in ks if report.paper_cell(algo, k)]
             if pks:
-                ax.plot(pks, [getattr(report.paper_cell(algo, k), metric) for k in pks], linestyle="--",
-                        marker="s", markerfacecolor="none", color=colour, label=f"{algo} (paper)")
+                ax.plot(
+                    pks,
+                    [getattr(report.paper_cell(algo, k), metric) for k in pks],
+                    linestyle="--",
+                    marker="s",
+                    markerfacecolor="none",
+                    color=colour,
+                    label=f"{algo} (paper)",
+                )
     for ax, metric in zip(axes, METRICS):
         ax.set_xlabel("agents")
         ax.set_ylabel(metric)
