@@ -167,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
                     batch_size=args.batch_size,
                     value_weight=args.value_weight,
                     seed=args.seed,
-                    on_epoch=lambda e, m, bar=epochs: (bar.update(), bar.set_postfix(loss=f"{m[0]:.4f}")),
+                    on_epoch=_advance_bar(epochs),
                 )
                 epochs.close()
                 train_seconds = time.perf_counter() - began
@@ -324,6 +324,16 @@ def saved_round(plan: RoundPlan, r: int, path: Path) -> tuple[Rows, dict[str, fl
     keys = SAME_PLAY + (("init",) if r == 1 else ())  # later rounds' expert is the previous round's checkpoint
     wanted = plan.record(r)
     return (data, meta["stats"]) if all(meta.get(k) == wanted[k] for k in keys) else None
+
+
+def _advance_bar(bar: Any) -> Callable[[int, np.ndarray], None]:
+    """An `on_epoch` callback that ticks the epoch bar and shows the epoch's loss."""
+
+    def on_epoch(epoch: int, means: np.ndarray) -> None:
+        bar.update()
+        bar.set_postfix(loss=f"{means[0]:.4f}")
+
+    return on_epoch
 
 
 def train_round(
