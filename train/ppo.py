@@ -46,6 +46,7 @@ from stable_baselines3.common.distributions import Distribution
 from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat, filter_excluded_keys
 from stable_baselines3.common.policies import MultiInputActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
 
 from envs.rules import COLLISION_RULES
 from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
@@ -135,32 +136,30 @@ def policy_kwargs(config: NetConfig) -> dict[str, Any]:
 
 def export_net(model: PPO) -> PolicyValueNet:
     """A PolicyValueNet holding a copy of the SB3 policy's weights (trunk, action_net, value_net)."""
-    policy = model.policy
-    extractor = cast(PolicyValueExtractor, policy.features_extractor)
+    extractor = cast(PolicyValueExtractor, model.policy.features_extractor)
     net = PolicyValueNet(extractor.config, seed=None)
-    for mine, theirs in (
-        (net.conv, extractor.conv),
-        (net.extra, extractor.extra),
-        (net.joint, extractor.joint),
-        (net.policy_head, policy.action_net),
-        (net.value_head, policy.value_net),
-    ):
-        mine.load_state_dict(theirs.state_dict())
+    for ours, theirs in _paired_layers(model, net):
+        ours.load_state_dict(theirs.state_dict())
     return net.eval()
 
 
 def import_net(model: PPO, net: PolicyValueNet) -> None:
     """Load `net`'s weights into the SB3 policy (the inverse of `export_net`), for --init."""
+    for ours, theirs in _paired_layers(model, net):
+        theirs.load_state_dict(ours.state_dict())
+
+
+def _paired_layers(model: PPO, net: PolicyValueNet) -> list[tuple[nn.Module, nn.Module]]:
+    """(net's layer, the SB3 policy's layer) for every layer the two share."""
     policy = model.policy
     extractor = cast(PolicyValueExtractor, policy.features_extractor)
-    for mine, theirs in (
-        (extractor.conv, net.conv),
-        (extractor.extra, net.extra),
-        (extractor.joint, net.joint),
-        (policy.action_net, net.policy_head),
-        (policy.value_net, net.value_head),
-    ):
-        mine.load_state_dict(theirs.state_dict())
+    return [
+        (net.conv, extractor.conv),
+        (net.extra, extractor.extra),
+        (net.joint, extractor.joint),
+        (net.policy_head, policy.action_net),
+        (net.value_head, policy.value_net),
+    ]
 
 
 # --- env, logs, checkpoints ------------------------------------------------------------------------
