@@ -114,12 +114,12 @@ class SearchConfig:
         return Params(c_p=float(self.c_p), gamma=float(self.gamma), r_target=float(self.r_target),
                       r_subgoal=float(self.r_subgoal), rollout_depth=int(depth),
                       rollout_policy=POLICIES[self.rollout_policy], fill_policy=POLICIES[self.fill_policy],
-                      epsilon=float(self.epsilon), normalize=bool(self.normalize_values),
-                      widen_k=float(self.widening_k), widen_alpha=float(self.widening_alpha),
-                      expand_heuristic=self.expand_order == "heuristic", use_prior=self.prior_fn is not None,
-                      first_play_parent=self.first_play == "parent", distance_tail=self.rollout_tail == "distance",
+                      epsilon=float(self.epsilon), normalize_values=bool(self.normalize_values),
+                      widening_k=float(self.widening_k), widening_alpha=float(self.widening_alpha),
+                      expand_order=self.expand_order == "heuristic", use_prior=self.prior_fn is not None,
+                      first_play=self.first_play == "parent", rollout_tail=self.rollout_tail == "distance",
                       collision=int(world.collision), on_target=int(world.on_target),
-                      max_steps=int(world.max_episode_steps), num_agents=int(world.num_agents))
+                      max_episode_steps=int(world.max_episode_steps), num_agents=int(world.num_agents))
 
 
 FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SearchConfig))

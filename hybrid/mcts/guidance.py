@@ -153,7 +153,7 @@ class NetworkRollout:
         returns, discount = np.zeros(size), np.ones(size)
         for t in range(int(batch.budget.max(initial=0))):
             live = [b for b in range(size) if batch.budget[b] > t and states[b].active.any()
-                    and states[b].step[0] < params.max_steps]
+                    and states[b].step[0] < params.max_episode_steps]
             if not live:
                 break
             view = LeafBatch(world=world, dist=batch.dist, positions=np.stack([states[b].positions for b in live]),
@@ -168,7 +168,7 @@ class NetworkRollout:
                 reward = simulate_step(sim_world, params, states[b], step_actions, batch.rng, ws, arrived, hit, counters)
                 returns[b] += discount[b] * reward
                 discount[b] *= params.gamma
-        if params.distance_tail:
+        if params.rollout_tail:
             for b, state in enumerate(states):
                 returns[b] += discount[b] * distance_tail(sim_world.dist, state.positions, state.active,
                                                           state.step[0], params)

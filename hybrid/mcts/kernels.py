@@ -71,11 +71,11 @@ def make_scratch(num_agents: int, capacity: int, rows: int, cols: int, ranking: 
 
 
 @njit(cache=True, inline="always")
-def _allowed_children(visits, available, widen_k, widen_alpha):
+def _allowed_children(visits, available, widening_k, widening_alpha):
     """How many children a node visited `visits` times may have: all `available`, or progressively fewer."""
-    if widen_alpha <= 0.0:
+    if widening_alpha <= 0.0:
         return available
-    return min(available, max(1, int(math.ceil(widen_k * visits ** widen_alpha))))
+    return min(available, max(1, int(math.ceil(widening_k * visits ** widening_alpha))))
 
 
 @njit(cache=True)
@@ -108,10 +108,10 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
 
     SELECT at a node: the agent of its level picks among the actions that stay on free cells (from its
     cell in this walk's state): with a prior, by PUCT over all of them (an unvisited edge has value 0, or
-    the node's mean with `first_play_parent`; the prior is the agent's row at the joint step's level-0
+    the node's mean with `first_play`; the prior is the agent's row at the joint step's level-0
     node, `prior[anchor * n + agent]`);
     without, an untried one first (while progressive widening allows; the nearest to its goal first with
-    `expand_heuristic`, else uniformly), else by UCT V_j/k_j + C_p sqrt(2 ln k / k_j). An agent that has
+    `expand_order`, else uniformly), else by UCT V_j/k_j + C_p sqrt(2 ln k / k_j). An agent that has
     finished in this walk only waits. Ties go to the first action in action order.
     """
     st = s.state
@@ -128,13 +128,13 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
             for i in range(n):
                 actions[i] = 0
             shift, scale = 0.0, 1.0
-            if p.normalize and bounds[1] > bounds[0]:
+            if p.normalize_values and bounds[1] > bounds[0]:
                 shift, scale = bounds[0], 1.0 / (bounds[1] - bounds[0])
             node = ROOT
             path[0] = ROOT
             plen, steps, status = 1, 0, TERMINAL
             anchor = ROOT  # the level-0 node of the current joint step: its prior rows hold this state's priors
-            while step[0] < p.max_steps:
+            while step[0] < p.max_episode_steps:
                 lvl = level[node]
                 if lvl == 0:
                     anchor = node
@@ -152,8 +152,8 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
                     nvalid = num_moves[r, c]
                     if p.use_prior:
                         root_k = math.sqrt(max(visits[node], 1))
-                        unvisited = 0.0  # first-play value: 0, or the node's own mean with first_play_parent
-                        if p.first_play_parent and visits[node] > 0:
+                        unvisited = 0.0  # first-play value: 0, or the node's own mean with first_play
+                        if p.first_play and visits[node] > 0:
                             unvisited = (value_sum[node] / visits[node] - shift) * scale
                         best = -np.inf
                         for j in range(nvalid):
@@ -171,7 +171,7 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
                         for j in range(nvalid):
                             if children[node, moves[r, c, j]] != UNEXPANDED:
                                 nchild += 1
-                        if nchild < _allowed_children(visits[node], nvalid, p.widen_k, p.widen_alpha):
+                        if nchild < _allowed_children(visits[node], nvalid, p.widening_k, p.widening_alpha):
                             expand = True
                             # an untried action: the nearest to the goal (random among equals), or uniform
                             best_d = np.iinfo(np.int64).max
@@ -179,7 +179,7 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
                             for j in range(nvalid):
                                 b = moves[r, c, j]
                                 if children[node, b] == UNEXPANDED:
-                                    d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if p.expand_heuristic else 0
+                                    d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if p.expand_order else 0
                                     if d < best_d:
                                         best_d, ties = d, 1
                                     elif d == best_d:
@@ -188,7 +188,7 @@ def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, valu
                             for j in range(nvalid):
                                 b = moves[r, c, j]
                                 if children[node, b] == UNEXPANDED:
-                                    d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if p.expand_heuristic else 0
+                                    d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if p.expand_order else 0
                                     if d == best_d:
                                         if k == 0:
                                             a = b
@@ -408,12 +408,12 @@ def joint_iterations(tree, world, p, root, s, rng, ws, count, first, last, value
         if first <= SELECT:
             copy_state(root, st)
             shift, scale = 0.0, 1.0
-            if p.normalize and bounds[1] > bounds[0]:
+            if p.normalize_values and bounds[1] > bounds[0]:
                 shift, scale = bounds[0], 1.0 / (bounds[1] - bounds[0])
             node = ROOT
             path[0] = ROOT
             plen, steps, status = 1, 0, TERMINAL
-            while step[0] < p.max_steps:
+            while step[0] < p.max_episode_steps:
                 available = 1.0  # joint actions of non-obstacle moves here (a float: it is 5^n at worst)
                 anyone = False
                 for i in range(n):
@@ -422,7 +422,7 @@ def joint_iterations(tree, world, p, root, s, rng, ws, count, first, last, value
                         available *= num_moves[positions[i, 0], positions[i, 1]]
                 if not anyone:
                     break
-                allowed = _allowed_children(float(visits[node]), available, p.widen_k, p.widen_alpha)
+                allowed = _allowed_children(float(visits[node]), available, p.widening_k, p.widening_alpha)
                 nchild = 0
                 if allowed < visits.shape[0]:  # else no node can have that many children: skip the count
                     c = first_child[node]

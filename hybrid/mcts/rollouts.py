@@ -139,14 +139,14 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
 def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, hit, counters):
     """Discounted return sum_j gamma^j r_j of at most `steps` joint steps of policy `code` from `state`
     (advanced in place), stopping early when every agent has finished or the episode's last step is done;
-    with `p.distance_tail`, plus the discounted goal reward of every agent still active at the end, as if
+    with `p.rollout_tail`, plus the discounted goal reward of every agent still active at the end, as if
     it walked its shortest path alone (if it would arrive within the episode).
     The step is `hybrid.mcts.sim.simulate_step` spelled out (see the note above)."""
     value = 0.0
     discount = 1.0
     positions, active, subgoals = state.positions, state.active, state.subgoals
     n = active.shape[0]
-    last = min(steps, p.max_steps - state.step[0])
+    last = min(steps, p.max_episode_steps - state.step[0])
     done = 0
     while done < last:
         m = 0
@@ -178,7 +178,7 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
         discount *= p.gamma
     state.step[0] += done
     counters[0] += done
-    if p.distance_tail:
+    if p.rollout_tail:
         value += discount * distance_tail(world.dist, positions, active, state.step[0], p)
     return value
 
@@ -191,7 +191,7 @@ def distance_tail(dist, positions, active, step, p):
     for i in range(active.shape[0]):
         if active[i]:
             d = dist[i, positions[i, 0], positions[i, 1]]
-            if 0 < d and step + d <= p.max_steps:
+            if 0 < d and step + d <= p.max_episode_steps:
                 value += p.gamma ** (d - 1) * p.r_target / p.num_agents
     return value
 

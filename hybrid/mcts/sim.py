@@ -103,16 +103,19 @@ class Params(NamedTuple):
     rollout_policy: int  # hybrid.mcts.rollouts code of the simulation policy
     fill_policy: int  # hybrid.mcts.rollouts code of the policy for actions the tree did not decide
     epsilon: float  # randomness of the A*-subgoal policy
-    normalize: bool  # min-max normalise node values in the selection score (MuZero)
-    widen_k: float  # progressive widening: a node visited k times may have ceil(widen_k * k**widen_alpha)
-    widen_alpha: float  # children; widen_alpha <= 0 turns widening off (every untried action first)
-    expand_heuristic: bool  # agents tree: expand the untried action nearest the goal first (else random)
-    use_prior: bool  # select by PUCT with the stored priors instead of UCT
-    first_play_parent: bool  # PUCT: an unvisited edge's value is its node's mean value (else 0)
-    distance_tail: bool  # rollouts end with each active agent's discounted shortest-path arrival reward
+    normalize_values: bool  # min-max normalise node values in the selection score (MuZero)
+    widening_k: float  # progressive widening: a node visited k times may have ceil(widening_k * k**widening_alpha)
+    widening_alpha: float  # children; widening_alpha <= 0 turns widening off (every untried action first)
+    expand_order: bool  # code of SearchConfig.expand_order, True: "heuristic" (agents tree: expand the untried
+    #                     action nearest the goal first), False: "random"
+    use_prior: bool  # SearchConfig.prior_fn is not None: select by PUCT with the stored priors instead of UCT
+    first_play: bool  # code of SearchConfig.first_play, True: "parent" (PUCT: an unvisited edge's value is its
+    #                   node's mean value), False: "zero"
+    rollout_tail: bool  # code of SearchConfig.rollout_tail, True: "distance" (rollouts end with each active
+    #                     agent's discounted shortest-path arrival reward), False: None
     collision: int  # envs.rules collision code
     on_target: int  # envs.rules on-target code
-    max_steps: int  # the episode's K_max
+    max_episode_steps: int  # the episode's K_max
     num_agents: int  # n, the reward's divisor (the paper's eq. 2)
 
 
