@@ -1,26 +1,24 @@
-"""The compiled search: one loop per tree kind over the four phases of an iteration, and the decision.
+"""The compiled search: one iteration loop for both tree kinds, its four steps as named helpers, and the decision.
 
-An iteration has four phases:
+An iteration has four steps (mctx's simulate / expand / backward, with the env's rules in the walk):
 
-- SELECT: walk down from the root on a fresh copy of the root state, choosing each agent's (or the
-  joint) action by UCT / PUCT or expanding an untried one, and applying each joint action the tree
-  completes (with the env's rules) until a node is created or the state is terminal;
-- COMPLETE (MAMCTS only): the agents below the new node's level, and the followers, get fill-policy
-  actions and the joint step is applied (it counts as the first simulation step);
-- EVALUATE: the leaf value, here the rollout return of the default policy;
-- BACKUP: every node on the path gets the return of the joint step its incoming action belongs to,
-  G_t = r_t + gamma * G_{t+1} (all agent levels of step t alike; discounting once per joint step).
+- SELECT (`_select`: `_agents_select`, `_joint_select`): walk down from the root on a fresh copy of the
+  root state, choosing each agent's (`_agent_edge`) or the joint (`_joint_edge`) action by UCT / PUCT or
+  expanding an untried one (`_expand_agent`, `_expand_joint` create the node), and applying each joint
+  action the tree completes (`_simulate`, with the env's rules) until a node is created or the state
+  is terminal;
+- COMPLETE (`_complete`, MAMCTS only): the agents below the new node's level, and the followers, get
+  fill-policy actions and the joint step is applied (it counts as the first simulation step);
+- EVALUATE (`_evaluate`): the leaf value, here the rollout return of the default policy;
+- BACKUP (`_backup_walk`): every node on the path gets the return of the joint step its incoming action
+  belongs to, G_t = r_t + gamma * G_{t+1} (all agent levels of step t alike; discounting once per joint step).
 
-`agents_iterations` / `joint_iterations` run phases `first..last` of `count` iterations. The
-all-compiled search runs SELECT..BACKUP for every iteration in one call; with Python evaluators
-(`hybrid.search`) they are called per phase, the evaluator running in between, and the state
-between calls lives in `Scratch.info`.
+`run_iterations` is that loop, `count` times, for either tree kind (the kind picks the SELECT and
+COMPLETE variant). With Python evaluators (`hybrid.mcts.search`) the steps are called one by one
+instead (`select_leaf` = SELECT + COMPLETE, `evaluate_leaf`, `backup_leaf`; `agents_collect` gathers a
+batch of walks), the evaluator running in between; the state between calls lives in `Scratch.info`.
 
-Performance note: numba reference-counts every array passed to a function (also to an
-inline="always" one), ~10 ns per array per call; a tree, a world and the scratch are ~50 arrays. So
-the loops below unpack the tuples once and spell the selection rules out rather than calling a
-helper per level or per child, and only a few calls (the transition, the fill policy, the rollout,
-the backup) remain per iteration.
+Performance note: PERFNOTE
 """
 
 from __future__ import annotations
@@ -37,7 +35,6 @@ from hybrid.mcts.rollouts import PolicyScratch, make_policy_scratch, policy_acti
 from hybrid.mcts.sim import SimState, copy_state, simulate_step
 from hybrid.mcts.tree import NO_NODE, ROOT, UNEXPANDED
 
-SELECT, COMPLETE, EVALUATE, BACKUP = 0, 1, 2, 3  # the phases of an iteration
 EXPANDED, TERMINAL = 0, 1  # how an iteration's walk ended
 PATH_LEN, NUM_STEPS, LEAF, STATUS, FILLED = 0, 1, 2, 3, 4  # fields of Scratch.info
 SIM_STEPS, ITERATIONS = 0, 1  # fields of Scratch.counters
@@ -56,7 +53,6 @@ class Scratch(NamedTuple):
     returns: np.ndarray  # (N + 3,) float64, G_t for each of those steps, the leaf value last
     info: np.ndarray  # (5,) int64, PATH_LEN, NUM_STEPS, LEAF, STATUS, FILLED of the current iteration
     counters: np.ndarray  # (2,) int64, SIM_STEPS (simulator joint steps), ITERATIONS (backed up)
-    value: np.ndarray  # (1,) float64, the leaf value EVALUATE computed (when BACKUP runs in a later call)
     policy: PolicyScratch  # the default policies' working arrays
 
 
@@ -67,7 +63,7 @@ def make_scratch(num_agents: int, capacity: int, rows: int, cols: int, ranking: 
                      np.zeros(1, np.int64))
     return Scratch(state, np.zeros(n, np.int64), np.zeros(n, np.bool_), np.zeros(n, np.bool_),
                    np.zeros(capacity + 1, np.int64), np.zeros(capacity + 2), np.zeros(capacity + 3),
-                   np.zeros(5, np.int64), np.zeros(2, np.int64), np.zeros(1), make_policy_scratch(rows, cols, n, ranking))
+                   np.zeros(5, np.int64), np.zeros(2, np.int64), make_policy_scratch(rows, cols, n, ranking))
 
 
 @njit(cache=True, inline="always")
@@ -102,166 +98,441 @@ def _backup(visits, value_sum, stops, depth, bounds, path, rewards, returns, inf
     counters[ITERATIONS] += 1
 
 
-@njit(cache=True)
-def agents_iterations(tree, world, p, root, s, rng, ws, count, first, last, value_in):
-    """Phases first..last of `count` MAMCTS iterations (see the module docstring).
+@njit(cache=True, inline="always")
+def _backup_walk(tree, s, value, gamma):
+    """BACKUP: credit the path of the walk in `s` with `value` as its leaf value."""
+    _backup(tree.visits, tree.value_sum, tree.stops, tree.depth, tree.value_bounds, s.path, s.rewards, s.returns,
+            s.info, s.counters, value, gamma)
 
-    SELECT at a node: the agent of its level picks among the actions that stay on free cells (from its
-    cell in this walk's state): with a prior, by PUCT over all of them (an unvisited edge has value 0, or
-    the node's mean with `first_play`; the prior is the agent's row at the joint step's level-0
-    node, `prior[anchor * n + agent]`);
-    without, an untried one first (while progressive widening allows; the nearest to its goal first with
-    `expand_order`, else uniformly), else by UCT V_j/k_j + C_p sqrt(2 ln k / k_j). An agent that has
-    finished in this walk only waits. Ties go to the first action in action order.
-    """
-    st = s.state
-    positions, active, step = st.positions, st.active, st.step
-    actions, path, rewards, info = s.actions, s.path, s.rewards, s.info
-    visits, value_sum, parent, action_of = tree.visits, tree.value_sum, tree.parent, tree.action
-    depth, level, children, prior, bounds = tree.depth, tree.level, tree.children, tree.prior, tree.value_bounds
-    agents, followers = tree.agents, tree.followers
-    moves, num_moves, dist = world.moves, world.num_moves, world.dist
-    n, m, nf = active.shape[0], agents.shape[0], followers.shape[0]
-    for _ in range(count):
-        if first <= SELECT:
-            copy_state(root, st)
-            for i in range(n):
-                actions[i] = 0
-            shift, scale = 0.0, 1.0
-            if p.normalize_values and bounds[1] > bounds[0]:
-                shift, scale = bounds[0], 1.0 / (bounds[1] - bounds[0])
-            node = ROOT
-            path[0] = ROOT
-            plen, steps, status = 1, 0, TERMINAL
-            anchor = ROOT  # the level-0 node of the current joint step: its prior rows hold this state's priors
-            while step[0] < p.max_episode_steps:
-                lvl = level[node]
-                if lvl == 0:
-                    anchor = node
-                    anyone = False
-                    for i in range(n):
-                        anyone = anyone or active[i]
-                    if not anyone:
-                        break
-                agent = agents[lvl]
-                expand, a = False, 0
-                if not active[agent]:  # finished in this simulated future: it only waits
-                    expand = children[node, 0] == UNEXPANDED
-                else:
-                    r, c = positions[agent, 0], positions[agent, 1]
-                    nvalid = num_moves[r, c]
-                    if p.use_prior:
-                        root_k = math.sqrt(max(visits[node], 1))
-                        unvisited = 0.0  # first-play value: 0, or the node's own mean with first_play
-                        if p.first_play and visits[node] > 0:
-                            unvisited = (value_sum[node] / visits[node] - shift) * scale
-                        best = -np.inf
-                        for j in range(nvalid):
-                            b = moves[r, c, j]
-                            ch = children[node, b]
-                            q, n_b = unvisited, 0
-                            if ch != UNEXPANDED:
-                                q, n_b = (value_sum[ch] / visits[ch] - shift) * scale, visits[ch]
-                            score = q + p.c_p * prior[anchor * n + agent, b] * root_k / (1 + n_b)
-                            if score > best:
-                                best, a = score, b
-                        expand = children[node, a] == UNEXPANDED
-                    else:
-                        nchild = 0
-                        for j in range(nvalid):
-                            if children[node, moves[r, c, j]] != UNEXPANDED:
-                                nchild += 1
-                        if nchild < _allowed_children(visits[node], nvalid, p.widening_k, p.widening_alpha):
-                            expand = True
-                            # an untried action: the nearest to the goal (random among equals), or uniform
-                            best_d = np.iinfo(np.int64).max
-                            ties = 0
-                            for j in range(nvalid):
-                                b = moves[r, c, j]
-                                if children[node, b] == UNEXPANDED:
-                                    d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if p.expand_order else 0
-                                    if d < best_d:
-                                        best_d, ties = d, 1
-                                    elif d == best_d:
-                                        ties += 1
-                            k = 0 if ties == 1 else random_below(rng, ties)
-                            for j in range(nvalid):
-                                b = moves[r, c, j]
-                                if children[node, b] == UNEXPANDED:
-                                    d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if p.expand_order else 0
-                                    if d == best_d:
-                                        if k == 0:
-                                            a = b
-                                            break
-                                        k -= 1
-                        else:
-                            log_k = math.log(visits[node])
-                            best = -np.inf
-                            for j in range(nvalid):
-                                b = moves[r, c, j]
-                                ch = children[node, b]
-                                if ch != UNEXPANDED:
-                                    score = ((value_sum[ch] / visits[ch] - shift) * scale
-                                             + p.c_p * math.sqrt(2.0 * log_k / visits[ch]))
-                                    if score > best:
-                                        best, a = score, b
-                if expand:
-                    child = tree.num_nodes[0]
-                    tree.num_nodes[0] = child + 1
-                    parent[child] = node
-                    action_of[child] = a
-                    children[node, a] = child
-                    level[child] = 0 if lvl == m - 1 else lvl + 1
-                    depth[child] = depth[node] + 1 if lvl == m - 1 else depth[node]
-                    visits[child] = 0
-                    value_sum[child] = 0.0
-                    tree.stops[child] = 0
-                    for b in range(5):
-                        children[child, b] = UNEXPANDED
-                else:
-                    child = children[node, a]
-                actions[agent] = a
-                path[plen] = child
-                plen += 1
-                if lvl == m - 1:
-                    if nf > 0:
-                        policy_actions(p.fill_policy, world, positions, active, followers, 0, nf, world.nobody,
-                                       p.epsilon, rng, s.policy, actions)
-                    rewards[steps] = simulate_step(world, p, st, actions, rng, ws, s.arrived, s.hit, s.counters)
-                    steps += 1
-                node = child
-                if expand:
-                    status = EXPANDED
+
+# --- the walk, both tree kinds -----------------------------------------------------------------------------
+
+@njit(cache=True, inline="always")
+def _value_scale(p, bounds):
+    """(shift, scale) of the node values in the selection score: min-max normalisation with
+    `p.normalize_values` once two means differ (bounds (2,): min, max), else (0, 1)."""
+    if p.normalize_values and bounds[1] > bounds[0]:
+        return bounds[0], 1.0 / (bounds[1] - bounds[0])
+    return 0.0, 1.0
+
+
+@njit(cache=True, inline="always")
+def _any_active(active):
+    """Whether any agent of `active` (n,) is still active."""
+    for i in range(active.shape[0]):
+        if active[i]:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _simulate(world, p, s, rng, ws, steps):
+    """Apply the joint action `s.actions` to the walk's state; its reward becomes `s.rewards[steps]`.
+    Returns steps + 1."""
+    s.rewards[steps] = simulate_step(world, p, s.state, s.actions, rng, ws, s.arrived, s.hit, s.counters)
+    return steps + 1
+
+
+@njit(cache=True, inline="always")
+def _end_walk(info, plen, steps, leaf, status):
+    """Record how the walk ended in `info` (5,) (nothing filled yet)."""
+    info[PATH_LEN] = plen
+    info[NUM_STEPS] = steps
+    info[LEAF] = leaf
+    info[STATUS] = status
+    info[FILLED] = 0
+
+
+# --- agents tree (MAMCTS): one agent's choice per level ----------------------------------------------------
+
+@njit(cache=True, inline="always")
+def _puct_action(tree, world, p, node, prior_row, r, c, shift, scale):
+    """PUCT over the actions valid at (r, c): Q + C_p P sqrt(k) / (1 + k_j), an unvisited edge's Q 0, or the
+    node's own mean with `p.first_play`; P from `tree.prior[prior_row]`. Ties: the first in action order."""
+    visits, value_sum, children, moves = tree.visits, tree.value_sum, tree.children, world.moves
+    a = 0
+    root_k = math.sqrt(max(visits[node], 1))
+    unvisited = 0.0  # first-play value: 0, or the node's own mean with first_play
+    if p.first_play and visits[node] > 0:
+        unvisited = (value_sum[node] / visits[node] - shift) * scale
+    best = -np.inf
+    for j in range(world.num_moves[r, c]):
+        b = moves[r, c, j]
+        ch = children[node, b]
+        q, n_b = unvisited, 0
+        if ch != UNEXPANDED:
+            q, n_b = (value_sum[ch] / visits[ch] - shift) * scale, visits[ch]
+        score = q + p.c_p * tree.prior[prior_row, b] * root_k / (1 + n_b)
+        if score > best:
+            best, a = score, b
+    return a
+
+
+@njit(cache=True, inline="always")
+def _uct_action(tree, world, p, node, r, c, shift, scale):
+    """UCT V_j/k_j + C_p sqrt(2 ln k / k_j) over the tried actions valid at (r, c). Ties: the first."""
+    visits, value_sum, children, moves = tree.visits, tree.value_sum, tree.children, world.moves
+    a = 0
+    log_k = math.log(visits[node])
+    best = -np.inf
+    for j in range(world.num_moves[r, c]):
+        b = moves[r, c, j]
+        ch = children[node, b]
+        if ch != UNEXPANDED:
+            score = (value_sum[ch] / visits[ch] - shift) * scale + p.c_p * math.sqrt(2.0 * log_k / visits[ch])
+            if score > best:
+                best, a = score, b
+    return a
+
+
+@njit(cache=True, inline="always")
+def _untried_action(tree, world, p, node, agent, r, c, rng):
+    """An untried action valid at (r, c): with `p.expand_order` the nearest to the agent's goal (random among
+    equals), else uniformly (one draw when there is a choice)."""
+    children, moves, dist = tree.children, world.moves, world.dist
+    nvalid = world.num_moves[r, c]
+    best_d = np.iinfo(np.int64).max
+    ties = 0
+    for j in range(nvalid):
+        b = moves[r, c, j]
+        if children[node, b] == UNEXPANDED:
+            d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if p.expand_order else 0
+            if d < best_d:
+                best_d, ties = d, 1
+            elif d == best_d:
+                ties += 1
+    k = 0 if ties == 1 else random_below(rng, ties)
+    for j in range(nvalid):
+        b = moves[r, c, j]
+        if children[node, b] == UNEXPANDED:
+            d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if p.expand_order else 0
+            if d == best_d:
+                if k == 0:
+                    return b
+                k -= 1
+    return 0
+
+
+@njit(cache=True, inline="always")
+def _agent_edge(tree, world, p, node, agent, prior_row, st, shift, scale, rng):
+    """The action `agent` takes at `node` in this walk (state `st`) and whether it creates the child:
+    (action, expand). A finished agent only waits; with a prior PUCT; else an untried action while
+    progressive widening allows, then UCT."""
+    children = tree.children
+    if not st.active[agent]:  # finished in this simulated future: it only waits
+        return 0, children[node, 0] == UNEXPANDED
+    r, c = st.positions[agent, 0], st.positions[agent, 1]
+    if p.use_prior:
+        a = _puct_action(tree, world, p, node, prior_row, r, c, shift, scale)
+        return a, children[node, a] == UNEXPANDED
+    nvalid = world.num_moves[r, c]
+    nchild = 0
+    for j in range(nvalid):
+        if children[node, world.moves[r, c, j]] != UNEXPANDED:
+            nchild += 1
+    if nchild < _allowed_children(tree.visits[node], nvalid, p.widening_k, p.widening_alpha):
+        return _untried_action(tree, world, p, node, agent, r, c, rng), True
+    return _uct_action(tree, world, p, node, r, c, shift, scale), False
+
+
+@njit(cache=True, inline="always")
+def _expand_agent(tree, node, a, last_level):
+    """EXPAND: a new child of `node` by action `a` (the next level, or level 0 of the next joint step after
+    the `last_level`); returns it."""
+    child = tree.num_nodes[0]
+    tree.num_nodes[0] = child + 1
+    tree.parent[child] = node
+    tree.action[child] = a
+    tree.children[node, a] = child
+    tree.level[child] = 0 if last_level else tree.level[node] + 1
+    tree.depth[child] = tree.depth[node] + 1 if last_level else tree.depth[node]
+    tree.visits[child] = 0
+    tree.value_sum[child] = 0.0
+    tree.stops[child] = 0
+    for b in range(5):
+        tree.children[child, b] = UNEXPANDED
+    return child
+
+
+@njit(cache=True, inline="always")
+def _agents_select(tree, world, p, root, s, rng, ws):
+    """SELECT in the agents tree: one level per agent; after the last level the followers get fill-policy
+    actions and the joint step is applied. PUCT's prior is the agent's row at the joint step's level-0
+    node, `prior[anchor * n + agent]`. An agent that has finished in this walk only waits."""
+    st, actions, path = s.state, s.actions, s.path
+    copy_state(root, st)
+    for i in range(actions.shape[0]):
+        actions[i] = 0
+    shift, scale = _value_scale(p, tree.value_bounds)
+    n, m, nf = st.active.shape[0], tree.agents.shape[0], tree.followers.shape[0]
+    node = ROOT
+    path[0] = ROOT
+    plen, steps, status = 1, 0, TERMINAL
+    anchor = ROOT  # the level-0 node of the current joint step: its prior rows hold this state's priors
+    while st.step[0] < p.max_episode_steps:
+        lvl = tree.level[node]
+        if lvl == 0:
+            anchor = node
+            if not _any_active(st.active):
+                break
+        agent = tree.agents[lvl]
+        a, expand = _agent_edge(tree, world, p, node, agent, anchor * n + agent, st, shift, scale, rng)
+        last_level = lvl == m - 1
+        child = _expand_agent(tree, node, a, last_level) if expand else tree.children[node, a]
+        actions[agent] = a
+        path[plen] = child
+        plen += 1
+        if last_level:
+            if nf > 0:
+                policy_actions(p.fill_policy, world, st.positions, st.active, tree.followers, 0, nf, world.nobody,
+                               p.epsilon, rng, s.policy, actions)
+            steps = _simulate(world, p, s, rng, ws, steps)
+        node = child
+        if expand:
+            status = EXPANDED
+            break
+    _end_walk(s.info, plen, steps, node, status)
+
+
+@njit(cache=True, inline="always")
+def _agents_complete(tree, world, p, s, rng, ws):
+    """COMPLETE in the agents tree: a walk that created a node below level 0 fills the agents below it (and
+    the followers) by the fill policy and applies that joint step (FILLED: the rollout's first step)."""
+    info = s.info
+    lvl = tree.level[info[LEAF]]
+    if info[STATUS] == EXPANDED and lvl != 0:
+        st = s.state
+        policy_actions(p.fill_policy, world, st.positions, st.active, tree.agents, lvl, tree.agents.shape[0],
+                       tree.followers, p.epsilon, rng, s.policy, s.actions)
+        info[NUM_STEPS] = _simulate(world, p, s, rng, ws, info[NUM_STEPS])
+        info[FILLED] = 1
+
+
+# --- joint tree (Joint MCTS): one joint action per node ------------------------------------------------------
+
+@njit(cache=True, inline="always")
+def joint_key(actions):
+    """FNV-1a hash of a joint action (n,) of codes 0..4."""
+    h = np.uint64(14695981039346656037)
+    for i in range(actions.shape[0]):
+        h = (h ^ np.uint64(actions[i])) * np.uint64(1099511628211)
+    return h
+
+
+@njit(cache=True)
+def _prior_actions(prior, node, world, st, rng, actions):
+    """Every active agent's action drawn from its prior row at `node` (rows node * n + i), over valid actions."""
+    n = actions.shape[0]
+    for i in range(n):
+        actions[i] = 0
+        if not st.active[i]:
+            continue
+        r, c = st.positions[i, 0], st.positions[i, 1]
+        nvalid = world.num_moves[r, c]
+        total = 0.0
+        for j in range(nvalid):
+            total += prior[node * n + i, world.moves[r, c, j]]
+        u = random_unit(rng) * total
+        for j in range(nvalid):
+            a = world.moves[r, c, j]
+            actions[i] = a
+            u -= prior[node * n + i, a]
+            if u < 0.0:
+                break
+
+
+@njit(cache=True, inline="always")
+def _joint_actions_available(world, st):
+    """How many joint actions of non-obstacle moves the active agents of `st` have (a float: 5^n at worst)."""
+    available = 1.0
+    for i in range(st.active.shape[0]):
+        if st.active[i]:
+            available *= world.num_moves[st.positions[i, 0], st.positions[i, 1]]
+    return available
+
+
+@njit(cache=True, inline="always")
+def _count_children(tree, node):
+    """How many children `node` has (the length of its child list)."""
+    count = 0
+    c = tree.first_child[node]
+    while c != NO_NODE:
+        count += 1
+        c = tree.next_sibling[c]
+    return count
+
+
+@njit(cache=True, inline="always")
+def _has_child(tree, node, actions, key):
+    """Whether `node` has a child by the joint action `actions` (n,) of hash `key`."""
+    c = tree.first_child[node]
+    while c != NO_NODE:
+        if tree.joint_key[c] == key:
+            same = True
+            for i in range(actions.shape[0]):
+                if tree.joint_action[c, i] != actions[i]:
+                    same = False
                     break
-            info[PATH_LEN] = plen
-            info[NUM_STEPS] = steps
-            info[LEAF] = node
-            info[STATUS] = status
-            info[FILLED] = 0
-            if last == SELECT:
-                return
-        if first <= COMPLETE:
-            lvl = level[info[LEAF]]
-            if info[STATUS] == EXPANDED and lvl != 0:
-                policy_actions(p.fill_policy, world, positions, active, agents, lvl, m, followers, p.epsilon, rng,
-                               s.policy, actions)
-                rewards[info[NUM_STEPS]] = simulate_step(world, p, st, actions, rng, ws, s.arrived, s.hit, s.counters)
-                info[NUM_STEPS] += 1
-                info[FILLED] = 1
-            if last == COMPLETE:
-                return
-        value = value_in
-        if first <= EVALUATE:
-            value = 0.0
-            if info[STATUS] == EXPANDED:
-                value = rollout_return(p.rollout_policy, world, p, st, p.rollout_depth - info[FILLED], rng, ws,
-                                       s.policy, actions, s.arrived, s.hit, s.counters)
-            if last == EVALUATE:
-                s.value[0] = value
-                return
-        _backup(visits, value_sum, tree.stops, depth, bounds, path, rewards, s.returns, info, s.counters, value,
-                p.gamma)
-        first = SELECT
+            if same:
+                return True
+        c = tree.next_sibling[c]
+    return False
+
+
+@njit(cache=True, inline="always")
+def _expand_joint(tree, node, actions, key):
+    """EXPAND: a new child of `node` by the joint action `actions` (n,) of hash `key`, at the head of its
+    child list; returns it."""
+    child = tree.num_nodes[0]
+    tree.num_nodes[0] = child + 1
+    tree.parent[child] = node
+    tree.depth[child] = tree.depth[node] + 1
+    tree.level[child] = 0
+    tree.visits[child] = 0
+    tree.value_sum[child] = 0.0
+    tree.stops[child] = 0
+    for i in range(actions.shape[0]):
+        tree.joint_action[child, i] = actions[i]
+    tree.joint_key[child] = key
+    tree.first_child[child] = NO_NODE
+    tree.next_sibling[child] = tree.first_child[node]
+    tree.first_child[node] = child
+    return child
+
+
+@njit(cache=True, inline="always")
+def _draw_new_joint(tree, world, p, node, s, rng):
+    """Up to JOINT_DRAWS joint actions drawn into `s.actions` from the prior (or the fill policy) until one is
+    not yet a child of `node`; that one is expanded and returned, else NO_NODE."""
+    st, actions = s.state, s.actions
+    n = actions.shape[0]
+    for _draw in range(JOINT_DRAWS):
+        if p.use_prior:
+            _prior_actions(tree.prior, node, world, st, rng, actions)
+        else:
+            policy_actions(p.fill_policy, world, st.positions, st.active, world.index, 0, n, world.nobody, p.epsilon,
+                           rng, s.policy, actions)
+        key = joint_key(actions)
+        if not _has_child(tree, node, actions, key):
+            return _expand_joint(tree, node, actions, key)
+    return NO_NODE
+
+
+@njit(cache=True, inline="always")
+def _uct_joint(tree, p, node, shift, scale):
+    """The child of `node` with the best UCT score (ties: the newest child)."""
+    visits, value_sum = tree.visits, tree.value_sum
+    log_k = math.log(visits[node])
+    best, child = -np.inf, NO_NODE
+    c = tree.first_child[node]
+    while c != NO_NODE:
+        score = (value_sum[c] / visits[c] - shift) * scale + p.c_p * math.sqrt(2.0 * log_k / visits[c])
+        if score > best:
+            best, child = score, c
+        c = tree.next_sibling[c]
+    return child
+
+
+@njit(cache=True, inline="always")
+def _joint_edge(tree, world, p, node, s, rng, shift, scale):
+    """The joint action taken at `node` in this walk, left in `s.actions`, and its child: (child, expand).
+    While the node has fewer children than the joint actions of non-obstacle moves here (or than
+    progressive widening allows) a fresh one is drawn (`_draw_new_joint`); else (or when every draw was a
+    duplicate) UCT chooses among the children."""
+    allowed = _allowed_children(float(tree.visits[node]), _joint_actions_available(world, s.state), p.widening_k,
+                                p.widening_alpha)
+    nchild = 0
+    if allowed < tree.visits.shape[0]:  # else no node can have that many children: skip the count
+        nchild = _count_children(tree, node)
+    if nchild < allowed:
+        child = _draw_new_joint(tree, world, p, node, s, rng)
+        if child != NO_NODE:
+            return child, True
+    child = _uct_joint(tree, p, node, shift, scale)
+    actions = s.actions
+    for i in range(actions.shape[0]):
+        actions[i] = tree.joint_action[child, i]
+    return child, False
+
+
+@njit(cache=True, inline="always")
+def _joint_select(tree, world, p, root, s, rng, ws):
+    """SELECT in the joint tree: one joint action per node, applied at once."""
+    st, path = s.state, s.path
+    copy_state(root, st)
+    shift, scale = _value_scale(p, tree.value_bounds)
+    node = ROOT
+    path[0] = ROOT
+    plen, steps, status = 1, 0, TERMINAL
+    while st.step[0] < p.max_episode_steps:
+        if not _any_active(st.active):
+            break
+        child, expand = _joint_edge(tree, world, p, node, s, rng, shift, scale)
+        steps = _simulate(world, p, s, rng, ws, steps)
+        path[plen] = child
+        plen += 1
+        node = child
+        if expand:
+            status = EXPANDED
+            break
+    _end_walk(s.info, plen, steps, node, status)
+
+
+# --- one iteration, both tree kinds ------------------------------------------------------------------------
+
+@njit(cache=True, inline="always")
+def _select(tree, world, p, root, s, rng, ws):
+    """SELECT: the walk of the tree's kind (see `_agents_select`, `_joint_select`)."""
+    if tree.first_child.shape[0] > 0:
+        _joint_select(tree, world, p, root, s, rng, ws)
+    else:
+        _agents_select(tree, world, p, root, s, rng, ws)
+
+
+@njit(cache=True, inline="always")
+def _complete(tree, world, p, s, rng, ws):
+    """COMPLETE: the fill step of an agents-tree walk that stopped below level 0 (nothing in the joint tree)."""
+    if tree.first_child.shape[0] == 0:
+        _agents_complete(tree, world, p, s, rng, ws)
+
+
+@njit(cache=True, inline="always")
+def _evaluate(world, p, s, rng, ws):
+    """EVALUATE: the leaf value of the walk in `s`, the default policy's rollout return over the rollout depth
+    left (0 for a walk that ended in a terminal state)."""
+    if s.info[STATUS] != EXPANDED:
+        return 0.0
+    return rollout_return(p.rollout_policy, world, p, s.state, p.rollout_depth - s.info[FILLED], rng, ws, s.policy,
+                          s.actions, s.arrived, s.hit, s.counters)
+
+
+@njit(cache=True)
+def run_iterations(tree, world, p, root, s, rng, ws, count):
+    """`count` iterations with the compiled parts: SELECT, COMPLETE, EVALUATE (rollout), BACKUP."""
+    for _ in range(count):
+        _select(tree, world, p, root, s, rng, ws)
+        _complete(tree, world, p, s, rng, ws)
+        _backup_walk(tree, s, _evaluate(world, p, s, rng, ws), p.gamma)
+
+
+@njit(cache=True)
+def select_leaf(tree, world, p, root, s, rng, ws):
+    """SELECT and COMPLETE of one iteration, for a Python driver (the walk's end is in `s.info`, its state in
+    `s.state`)."""
+    _select(tree, world, p, root, s, rng, ws)
+    _complete(tree, world, p, s, rng, ws)
+
+
+@njit(cache=True)
+def evaluate_leaf(world, p, s, rng, ws):
+    """EVALUATE of the walk `select_leaf` left in `s`: the compiled rollout return, for a Python driver."""
+    return _evaluate(world, p, s, rng, ws)
+
+
+@njit(cache=True)
+def backup_leaf(tree, s, value, gamma):
+    """BACKUP of the walk `select_leaf` left in `s` with the leaf value `value`, for a Python driver."""
+    _backup_walk(tree, s, value, gamma)
 
 
 # --- leaf batches for Python evaluators (agents tree) -----------------------------------------------------
@@ -303,7 +574,8 @@ def agents_collect(tree, world, p, root, s, rng, ws, count, defer_value, slots):
     k = slots.filled[0]
     done = 0
     while done < count and k < slots.anchor.shape[0]:
-        agents_iterations(tree, world, p, root, s, rng, ws, 1, SELECT, COMPLETE, 0.0)
+        _agents_select(tree, world, p, root, s, rng, ws)
+        _agents_complete(tree, world, p, s, rng, ws)
         done += 1
         expanded = info[STATUS] == EXPANDED
         new_anchor = expanded and tree.level[info[LEAF]] == 0 and p.use_prior
@@ -329,9 +601,9 @@ def agents_collect(tree, world, p, root, s, rng, ws, count, defer_value, slots):
                 for j in range(info[PATH_LEN]):
                     tree.visits[s.path[j]] += 1
             else:
-                agents_iterations(tree, world, p, root, s, rng, ws, 1, BACKUP, BACKUP, 0.0)
+                _backup_walk(tree, s, 0.0, p.gamma)
         else:
-            agents_iterations(tree, world, p, root, s, rng, ws, 1, EVALUATE, BACKUP, 0.0)
+            _backup_walk(tree, s, _evaluate(world, p, s, rng, ws), p.gamma)
     slots.filled[0] = k
     return done
 
@@ -354,155 +626,6 @@ def agents_settle(tree, s, slots, defer_value, values, priors, gamma):
             _backup(tree.visits, tree.value_sum, tree.stops, tree.depth, tree.value_bounds, path, slots.rewards[k],
                     s.returns, info, s.counters, values[k], gamma)
     slots.filled[0] = 0
-
-
-# --- joint tree (Joint MCTS) ---------------------------------------------------------------------------
-
-@njit(cache=True, inline="always")
-def joint_key(actions):
-    """FNV-1a hash of a joint action (n,) of codes 0..4."""
-    h = np.uint64(14695981039346656037)
-    for i in range(actions.shape[0]):
-        h = (h ^ np.uint64(actions[i])) * np.uint64(1099511628211)
-    return h
-
-
-@njit(cache=True)
-def _prior_actions(prior, node, world, st, rng, actions):
-    """Every active agent's action drawn from its prior row at `node` (rows node * n + i), over valid actions."""
-    n = actions.shape[0]
-    for i in range(n):
-        actions[i] = 0
-        if not st.active[i]:
-            continue
-        r, c = st.positions[i, 0], st.positions[i, 1]
-        nvalid = world.num_moves[r, c]
-        total = 0.0
-        for j in range(nvalid):
-            total += prior[node * n + i, world.moves[r, c, j]]
-        u = random_unit(rng) * total
-        for j in range(nvalid):
-            a = world.moves[r, c, j]
-            actions[i] = a
-            u -= prior[node * n + i, a]
-            if u < 0.0:
-                break
-
-
-@njit(cache=True)
-def joint_iterations(tree, world, p, root, s, rng, ws, count, first, last, value_in):
-    """Phases first..last of `count` Joint MCTS iterations (COMPLETE does nothing: the tree decides every agent).
-
-    SELECT at a node: while it has fewer children than the joint actions of non-obstacle moves here (or
-    than progressive widening allows), draw a fresh joint action from the fill policy (or the prior),
-    up to JOINT_DRAWS tries, and expand it; else choose a child by UCT (ties: the newest child).
-    """
-    st = s.state
-    positions, active, step = st.positions, st.active, st.step
-    actions, path, rewards, info = s.actions, s.path, s.rewards, s.info
-    visits, value_sum, bounds = tree.visits, tree.value_sum, tree.value_bounds
-    first_child, next_sibling, joint_action, keys = tree.first_child, tree.next_sibling, tree.joint_action, tree.joint_key
-    num_moves = world.num_moves
-    n = active.shape[0]
-    for _ in range(count):
-        if first <= SELECT:
-            copy_state(root, st)
-            shift, scale = 0.0, 1.0
-            if p.normalize_values and bounds[1] > bounds[0]:
-                shift, scale = bounds[0], 1.0 / (bounds[1] - bounds[0])
-            node = ROOT
-            path[0] = ROOT
-            plen, steps, status = 1, 0, TERMINAL
-            while step[0] < p.max_episode_steps:
-                available = 1.0  # joint actions of non-obstacle moves here (a float: it is 5^n at worst)
-                anyone = False
-                for i in range(n):
-                    if active[i]:
-                        anyone = True
-                        available *= num_moves[positions[i, 0], positions[i, 1]]
-                if not anyone:
-                    break
-                allowed = _allowed_children(float(visits[node]), available, p.widening_k, p.widening_alpha)
-                nchild = 0
-                if allowed < visits.shape[0]:  # else no node can have that many children: skip the count
-                    c = first_child[node]
-                    while c != NO_NODE:
-                        nchild += 1
-                        c = next_sibling[c]
-                child, expand = NO_NODE, False
-                if nchild < allowed:
-                    for _draw in range(JOINT_DRAWS):
-                        if p.use_prior:
-                            _prior_actions(tree.prior, node, world, st, rng, actions)
-                        else:
-                            policy_actions(p.fill_policy, world, positions, active, world.index, 0, n, world.nobody,
-                                           p.epsilon, rng, s.policy, actions)
-                        key = joint_key(actions)
-                        dup = False
-                        c = first_child[node]
-                        while c != NO_NODE and not dup:
-                            if keys[c] == key:
-                                dup = True
-                                for i in range(n):
-                                    if joint_action[c, i] != actions[i]:
-                                        dup = False
-                                        break
-                            c = next_sibling[c]
-                        if not dup:
-                            child = tree.num_nodes[0]
-                            tree.num_nodes[0] = child + 1
-                            tree.parent[child] = node
-                            tree.depth[child] = tree.depth[node] + 1
-                            tree.level[child] = 0
-                            visits[child] = 0
-                            value_sum[child] = 0.0
-                            tree.stops[child] = 0
-                            for i in range(n):
-                                joint_action[child, i] = actions[i]
-                            keys[child] = key
-                            first_child[child] = NO_NODE
-                            next_sibling[child] = first_child[node]
-                            first_child[node] = child
-                            expand = True
-                            break
-                if child == NO_NODE:  # UCT among the joint actions drawn so far
-                    log_k = math.log(visits[node])
-                    best = -np.inf
-                    c = first_child[node]
-                    while c != NO_NODE:
-                        score = (value_sum[c] / visits[c] - shift) * scale + p.c_p * math.sqrt(2.0 * log_k / visits[c])
-                        if score > best:
-                            best, child = score, c
-                        c = next_sibling[c]
-                    for i in range(n):
-                        actions[i] = joint_action[child, i]
-                rewards[steps] = simulate_step(world, p, st, actions, rng, ws, s.arrived, s.hit, s.counters)
-                steps += 1
-                path[plen] = child
-                plen += 1
-                node = child
-                if expand:
-                    status = EXPANDED
-                    break
-            info[PATH_LEN] = plen
-            info[NUM_STEPS] = steps
-            info[LEAF] = node
-            info[STATUS] = status
-            info[FILLED] = 0
-        if last <= COMPLETE:
-            return
-        value = value_in
-        if first <= EVALUATE:
-            value = 0.0
-            if info[STATUS] == EXPANDED:
-                value = rollout_return(p.rollout_policy, world, p, st, p.rollout_depth, rng, ws, s.policy, actions,
-                                       s.arrived, s.hit, s.counters)
-            if last == EVALUATE:
-                s.value[0] = value
-                return
-        _backup(visits, value_sum, tree.stops, tree.depth, bounds, path, rewards, s.returns, info, s.counters, value,
-                p.gamma)
-        first = SELECT
 
 
 # --- the decision ------------------------------------------------------------------------------------------

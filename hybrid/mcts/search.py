@@ -18,9 +18,9 @@ from envs.core import make_workspace
 from envs.state import EnvState, World
 from hybrid.mcts.config import SearchConfig
 from hybrid.errors import ConfigError, SearchInputError
-from hybrid.mcts.kernels import (BACKUP, COMPLETE, EXPANDED, FILLED, ITERATIONS, LEAF, SELECT, SIM_STEPS, STATUS, Slots,
-                            agents_collect, agents_decide, agents_iterations, agents_settle, joint_decide,
-                            joint_iterations, make_scratch, make_slots)
+from hybrid.mcts.kernels import (EXPANDED, FILLED, ITERATIONS, LEAF, SIM_STEPS, STATUS, Slots, agents_collect,
+                                 agents_decide, agents_settle, backup_leaf, evaluate_leaf, joint_decide, make_scratch,
+                                 make_slots, run_iterations, select_leaf)
 from hybrid.mcts.ordering import agent_order
 from hybrid.mcts.parts import LeafBatch, checked_priors, checked_values, masked_prior
 from hybrid.mcts.sim import SimState, SimWorld, make_sim_world, sim_state
@@ -109,10 +109,9 @@ def search(world: World, state: EnvState, config: SearchConfig, rng: np.ndarray,
             if slots is not None:
                 count = _run_agents_batch(tree, sim_world, params, root, scratch, rng, ws, count, slots, config, world)
             elif evaluators:
-                _run_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count, config, world)
+                _run_joint_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count, config, world)
             else:
-                iterations = joint_iterations if joint else agents_iterations
-                iterations(tree, sim_world, params, root, scratch, rng, ws, count, SELECT, BACKUP, 0.0)
+                run_iterations(tree, sim_world, params, root, scratch, rng, ws, count)
             done += count
             if deadline is not None and time.perf_counter() >= deadline:
                 break
@@ -171,26 +170,25 @@ def _run_agents_batch(tree, sim_world, params, root, scratch, rng, ws, count, sl
     return done
 
 
-def _run_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count, config, world):
-    """The joint tree's split loop: compiled SELECT, the Python prior, compiled COMPLETE, the value (Python or
-    compiled rollout), compiled BACKUP, one state per evaluator call."""
-    iterations = joint_iterations
+def _run_joint_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, count, config, world) -> None:
+    """The joint tree's split loop, one state per evaluator call: the same iteration as
+    `kernels.run_iterations`, with the Python prior of a new node after SELECT and the Python value (or
+    the compiled rollout) as EVALUATE."""
     for _ in range(count):
-        iterations(tree, sim_world, params, root, scratch, rng, ws, 1, SELECT, SELECT, 0.0)
+        select_leaf(tree, sim_world, params, root, scratch, rng, ws)
         expanded = scratch.info[STATUS] == EXPANDED
         if expanded and config.prior_fn is not None:
             _set_prior(tree, int(scratch.info[LEAF]), scratch.state, config, world, sim_world, rng,
                        scratch.policy.ranking)
         if config.value_fn is None:
-            iterations(tree, sim_world, params, root, scratch, rng, ws, 1, COMPLETE, BACKUP, 0.0)
-            continue
-        iterations(tree, sim_world, params, root, scratch, rng, ws, 1, COMPLETE, COMPLETE, 0.0)
-        value = 0.0
-        if expanded:
+            value = evaluate_leaf(sim_world, params, scratch, rng, ws)
+        elif expanded:
             batch = _batch(world, sim_world.dist, scratch.state, rng, scratch.policy.ranking,
                            params.rollout_depth - int(scratch.info[FILLED]))
             value = float(checked_values(config.value_fn(batch), 1)[0])
-        iterations(tree, sim_world, params, root, scratch, rng, ws, 1, BACKUP, BACKUP, value)
+        else:
+            value = 0.0
+        backup_leaf(tree, scratch, value, params.gamma)
 
 
 def _batch(world: World, dist: np.ndarray, state: SimState, rng: np.ndarray, ranking: np.ndarray,
