@@ -126,14 +126,6 @@ def _any_active(active):
 
 
 @njit(cache=True, inline="always")
-def _simulate(world, p, s, rng, ws, steps):
-    """Apply the joint action `s.actions` to the walk's state; its reward becomes `s.rewards[steps]`.
-    Returns steps + 1."""
-    s.rewards[steps] = simulate_step(world, p, s.state, s.actions, rng, ws, s.arrived, s.hit, s.counters)
-    return steps + 1
-
-
-@njit(cache=True, inline="always")
 def _end_walk(info, plen, steps, leaf, status):
     """Record how the walk ended in `info` (5,) (nothing filled yet)."""
     info[PATH_LEN] = plen
@@ -146,43 +138,21 @@ def _end_walk(info, plen, steps, leaf, status):
 # --- agents tree (MAMCTS): one agent's choice per level ----------------------------------------------------
 
 @njit(cache=True, inline="always")
-def _puct_action(tree, world, p, node, prior_row, r, c, shift, scale):
-    """PUCT over the actions valid at (r, c): Q + C_p P sqrt(k) / (1 + k_j), an unvisited edge's Q 0, or the
-    node's own mean with `p.first_play`; P from `tree.prior[prior_row]`. Ties: the first in action order."""
-    visits, value_sum, children, moves = tree.visits, tree.value_sum, tree.children, world.moves
-    a = 0
-    root_k = math.sqrt(max(visits[node], 1))
-    unvisited = 0.0  # first-play value: 0, or the node's own mean with first_play
-    if p.first_play and visits[node] > 0:
-        unvisited = (value_sum[node] / visits[node] - shift) * scale
-    best = -np.inf
-    for j in range(world.num_moves[r, c]):
-        b = moves[r, c, j]
-        ch = children[node, b]
-        q, n_b = unvisited, 0
-        if ch != UNEXPANDED:
-            q, n_b = (value_sum[ch] / visits[ch] - shift) * scale, visits[ch]
-        score = q + p.c_p * tree.prior[prior_row, b] * root_k / (1 + n_b)
-        if score > best:
-            best, a = score, b
-    return a
+def _scaled(mean, shift, scale):
+    """A node's mean value as the selection score sees it (min-max normalised with shift, scale)."""
+    return (mean - shift) * scale
 
 
 @njit(cache=True, inline="always")
-def _uct_action(tree, world, p, node, r, c, shift, scale):
-    """UCT V_j/k_j + C_p sqrt(2 ln k / k_j) over the tried actions valid at (r, c). Ties: the first."""
-    visits, value_sum, children, moves = tree.visits, tree.value_sum, tree.children, world.moves
-    a = 0
-    log_k = math.log(visits[node])
-    best = -np.inf
-    for j in range(world.num_moves[r, c]):
-        b = moves[r, c, j]
-        ch = children[node, b]
-        if ch != UNEXPANDED:
-            score = (value_sum[ch] / visits[ch] - shift) * scale + p.c_p * math.sqrt(2.0 * log_k / visits[ch])
-            if score > best:
-                best, a = score, b
-    return a
+def _puct_score(q, prior, root_k, child_visits, c_p):
+    """PUCT's Q + C_p P sqrt(k) / (1 + k_j) of one edge (root_k = sqrt(k))."""
+    return q + c_p * prior * root_k / (1 + child_visits)
+
+
+@njit(cache=True, inline="always")
+def _uct_score(q, log_k, child_visits, c_p):
+    """UCT's V_j/k_j + C_p sqrt(2 ln k / k_j) of one child (q = its scaled mean, log_k = ln k)."""
+    return q + c_p * math.sqrt(2.0 * log_k / child_visits)
 
 
 @njit(cache=True, inline="always")
@@ -214,28 +184,6 @@ def _untried_action(tree, world, p, node, agent, r, c, rng):
 
 
 @njit(cache=True, inline="always")
-def _agent_edge(tree, world, p, node, agent, prior_row, st, shift, scale, rng):
-    """The action `agent` takes at `node` in this walk (state `st`) and whether it creates the child:
-    (action, expand). A finished agent only waits; with a prior PUCT; else an untried action while
-    progressive widening allows, then UCT."""
-    children = tree.children
-    if not st.active[agent]:  # finished in this simulated future: it only waits
-        return 0, children[node, 0] == UNEXPANDED
-    r, c = st.positions[agent, 0], st.positions[agent, 1]
-    if p.use_prior:
-        a = _puct_action(tree, world, p, node, prior_row, r, c, shift, scale)
-        return a, children[node, a] == UNEXPANDED
-    nvalid = world.num_moves[r, c]
-    nchild = 0
-    for j in range(nvalid):
-        if children[node, world.moves[r, c, j]] != UNEXPANDED:
-            nchild += 1
-    if nchild < _allowed_children(tree.visits[node], nvalid, p.widening_k, p.widening_alpha):
-        return _untried_action(tree, world, p, node, agent, r, c, rng), True
-    return _uct_action(tree, world, p, node, r, c, shift, scale), False
-
-
-@njit(cache=True, inline="always")
 def _expand_agent(tree, node, a, last_level):
     """EXPAND: a new child of `node` by action `a` (the next level, or level 0 of the next joint step after
     the `last_level`); returns it."""
@@ -255,57 +203,101 @@ def _expand_agent(tree, node, a, last_level):
 
 
 @njit(cache=True, inline="always")
-def _agents_select(tree, world, p, root, s, rng, ws):
-    """SELECT in the agents tree: one level per agent; after the last level the followers get fill-policy
-    actions and the joint step is applied. PUCT's prior is the agent's row at the joint step's level-0
-    node, `prior[anchor * n + agent]`. An agent that has finished in this walk only waits."""
-    st, actions, path = s.state, s.actions, s.path
+def _agents_walk(tree, world, p, root, s, rng, ws):
+    """SELECT and COMPLETE in the agents tree. SELECT: at each level its agent picks among the actions that stay on free cells
+    (from its cell in this walk's state): with a prior by PUCT over all of them (an unvisited edge's Q is 0,
+    or the node's mean with `p.first_play`; P is the agent's row at the joint step's level-0 node,
+    `prior[anchor * n + agent]`); without, an untried one first while progressive widening allows
+    (`_untried_action`), else by UCT. Ties go to the first action in action order. An agent that has
+    finished in this walk only waits. After the last level the followers get fill-policy actions and the
+    joint step is applied. COMPLETE: a walk that created a node below level 0 fills the agents below it (and
+    the followers) by the fill policy and applies that joint step (FILLED: the rollout's first step).
+    (The per-level loop is spelled out with its arrays unpacked once: see the performance note.)"""
+    st, actions, path, rewards = s.state, s.actions, s.path, s.rewards
+    positions, active, step = st.positions, st.active, st.step
+    visits, value_sum, children, prior, level, agents = (tree.visits, tree.value_sum, tree.children, tree.prior,
+                                                         tree.level, tree.agents)
+    moves, num_moves = world.moves, world.num_moves
     copy_state(root, st)
     for i in range(actions.shape[0]):
         actions[i] = 0
     shift, scale = _value_scale(p, tree.value_bounds)
-    n, m, nf = st.active.shape[0], tree.agents.shape[0], tree.followers.shape[0]
+    n, m, nf = active.shape[0], agents.shape[0], tree.followers.shape[0]
     node = ROOT
     path[0] = ROOT
     plen, steps, status = 1, 0, TERMINAL
     anchor = ROOT  # the level-0 node of the current joint step: its prior rows hold this state's priors
-    while st.step[0] < p.max_episode_steps:
-        lvl = tree.level[node]
+    while step[0] < p.max_episode_steps:
+        lvl = level[node]
         if lvl == 0:
             anchor = node
-            if not _any_active(st.active):
+            if not _any_active(active):
                 break
-        agent = tree.agents[lvl]
-        a, expand = _agent_edge(tree, world, p, node, agent, anchor * n + agent, st, shift, scale, rng)
+        agent = agents[lvl]
+        expand, a = False, 0
+        if not active[agent]:  # finished in this simulated future: it only waits
+            expand = children[node, 0] == UNEXPANDED
+        else:
+            r, c = positions[agent, 0], positions[agent, 1]
+            nvalid = num_moves[r, c]
+            if p.use_prior:
+                root_k = math.sqrt(max(visits[node], 1))
+                unvisited = 0.0  # first-play value: 0, or the node's own mean with first_play
+                if p.first_play and visits[node] > 0:
+                    unvisited = _scaled(value_sum[node] / visits[node], shift, scale)
+                best = -np.inf
+                for j in range(nvalid):
+                    b = moves[r, c, j]
+                    ch = children[node, b]
+                    q, n_b = unvisited, 0
+                    if ch != UNEXPANDED:
+                        q, n_b = _scaled(value_sum[ch] / visits[ch], shift, scale), visits[ch]
+                    score = _puct_score(q, prior[anchor * n + agent, b], root_k, n_b, p.c_p)
+                    if score > best:
+                        best, a = score, b
+                expand = children[node, a] == UNEXPANDED
+            else:
+                nchild = 0
+                for j in range(nvalid):
+                    if children[node, moves[r, c, j]] != UNEXPANDED:
+                        nchild += 1
+                if nchild < _allowed_children(visits[node], nvalid, p.widening_k, p.widening_alpha):
+                    expand = True
+                    a = _untried_action(tree, world, p, node, agent, r, c, rng)
+                else:
+                    log_k = math.log(visits[node])
+                    best = -np.inf
+                    for j in range(nvalid):
+                        b = moves[r, c, j]
+                        ch = children[node, b]
+                        if ch != UNEXPANDED:
+                            score = _uct_score(_scaled(value_sum[ch] / visits[ch], shift, scale), log_k, visits[ch],
+                                               p.c_p)
+                            if score > best:
+                                best, a = score, b
         last_level = lvl == m - 1
-        child = _expand_agent(tree, node, a, last_level) if expand else tree.children[node, a]
+        child = _expand_agent(tree, node, a, last_level) if expand else children[node, a]
         actions[agent] = a
         path[plen] = child
         plen += 1
         if last_level:
             if nf > 0:
-                policy_actions(p.fill_policy, world, st.positions, st.active, tree.followers, 0, nf, world.nobody,
-                               p.epsilon, rng, s.policy, actions)
-            steps = _simulate(world, p, s, rng, ws, steps)
+                policy_actions(p.fill_policy, world, positions, active, tree.followers, 0, nf, world.nobody, p.epsilon,
+                               rng, s.policy, actions)
+            rewards[steps] = simulate_step(world, p, st, actions, rng, ws, s.arrived, s.hit, s.counters)
+            steps += 1
         node = child
         if expand:
             status = EXPANDED
             break
     _end_walk(s.info, plen, steps, node, status)
-
-
-@njit(cache=True, inline="always")
-def _agents_complete(tree, world, p, s, rng, ws):
-    """COMPLETE in the agents tree: a walk that created a node below level 0 fills the agents below it (and
-    the followers) by the fill policy and applies that joint step (FILLED: the rollout's first step)."""
-    info = s.info
-    lvl = tree.level[info[LEAF]]
-    if info[STATUS] == EXPANDED and lvl != 0:
-        st = s.state
-        policy_actions(p.fill_policy, world, st.positions, st.active, tree.agents, lvl, tree.agents.shape[0],
-                       tree.followers, p.epsilon, rng, s.policy, s.actions)
-        info[NUM_STEPS] = _simulate(world, p, s, rng, ws, info[NUM_STEPS])
-        info[FILLED] = 1
+    lvl = level[node]
+    if status == EXPANDED and lvl != 0:  # COMPLETE
+        policy_actions(p.fill_policy, world, positions, active, agents, lvl, m, tree.followers, p.epsilon, rng,
+                       s.policy, actions)
+        rewards[steps] = simulate_step(world, p, st, actions, rng, ws, s.arrived, s.hit, s.counters)
+        s.info[NUM_STEPS] = steps + 1
+        s.info[FILLED] = 1
 
 
 # --- joint tree (Joint MCTS): one joint action per node ------------------------------------------------------
@@ -342,23 +334,23 @@ def _prior_actions(prior, node, world, st, rng, actions):
 
 
 @njit(cache=True, inline="always")
-def _joint_actions_available(world, st):
-    """How many joint actions of non-obstacle moves the active agents of `st` have (a float: 5^n at worst)."""
+def _joint_actions_available(num_moves, positions, active):
+    """How many joint actions of non-obstacle moves the active agents have (a float: 5^n at worst)."""
     available = 1.0
-    for i in range(st.active.shape[0]):
-        if st.active[i]:
-            available *= world.num_moves[st.positions[i, 0], st.positions[i, 1]]
+    for i in range(active.shape[0]):
+        if active[i]:
+            available *= num_moves[positions[i, 0], positions[i, 1]]
     return available
 
 
 @njit(cache=True, inline="always")
-def _count_children(tree, node):
+def _count_children(first_child, next_sibling, node):
     """How many children `node` has (the length of its child list)."""
     count = 0
-    c = tree.first_child[node]
+    c = first_child[node]
     while c != NO_NODE:
         count += 1
-        c = tree.next_sibling[c]
+        c = next_sibling[c]
     return count
 
 
@@ -419,56 +411,53 @@ def _draw_new_joint(tree, world, p, node, s, rng):
 
 
 @njit(cache=True, inline="always")
-def _uct_joint(tree, p, node, shift, scale):
+def _uct_child(visits, value_sum, first_child, next_sibling, node, c_p, shift, scale):
     """The child of `node` with the best UCT score (ties: the newest child)."""
-    visits, value_sum = tree.visits, tree.value_sum
     log_k = math.log(visits[node])
     best, child = -np.inf, NO_NODE
-    c = tree.first_child[node]
+    c = first_child[node]
     while c != NO_NODE:
-        score = (value_sum[c] / visits[c] - shift) * scale + p.c_p * math.sqrt(2.0 * log_k / visits[c])
+        score = _uct_score(_scaled(value_sum[c] / visits[c], shift, scale), log_k, visits[c], c_p)
         if score > best:
             best, child = score, c
-        c = tree.next_sibling[c]
+        c = next_sibling[c]
     return child
 
 
 @njit(cache=True, inline="always")
-def _joint_edge(tree, world, p, node, s, rng, shift, scale):
-    """The joint action taken at `node` in this walk, left in `s.actions`, and its child: (child, expand).
-    While the node has fewer children than the joint actions of non-obstacle moves here (or than
-    progressive widening allows) a fresh one is drawn (`_draw_new_joint`); else (or when every draw was a
-    duplicate) UCT chooses among the children."""
-    allowed = _allowed_children(float(tree.visits[node]), _joint_actions_available(world, s.state), p.widening_k,
-                                p.widening_alpha)
-    nchild = 0
-    if allowed < tree.visits.shape[0]:  # else no node can have that many children: skip the count
-        nchild = _count_children(tree, node)
-    if nchild < allowed:
-        child = _draw_new_joint(tree, world, p, node, s, rng)
-        if child != NO_NODE:
-            return child, True
-    child = _uct_joint(tree, p, node, shift, scale)
-    actions = s.actions
-    for i in range(actions.shape[0]):
-        actions[i] = tree.joint_action[child, i]
-    return child, False
-
-
-@njit(cache=True, inline="always")
-def _joint_select(tree, world, p, root, s, rng, ws):
-    """SELECT in the joint tree: one joint action per node, applied at once."""
-    st, path = s.state, s.path
+def _joint_walk(tree, world, p, root, s, rng, ws):
+    """SELECT in the joint tree (it has no COMPLETE: the tree decides every agent). At a node: while it has
+    fewer children than the joint actions of non-obstacle moves here (or than progressive widening
+    allows), a fresh joint action is drawn and expanded (`_draw_new_joint`); else (or when every draw
+    was a duplicate) UCT chooses a child. Each joint action is applied at once."""
+    st, actions, path, rewards = s.state, s.actions, s.path, s.rewards
+    positions, active, step = st.positions, st.active, st.step
+    visits, value_sum, first_child, next_sibling = tree.visits, tree.value_sum, tree.first_child, tree.next_sibling
+    joint_action, num_moves = tree.joint_action, world.num_moves
+    n = active.shape[0]
     copy_state(root, st)
     shift, scale = _value_scale(p, tree.value_bounds)
     node = ROOT
     path[0] = ROOT
     plen, steps, status = 1, 0, TERMINAL
-    while st.step[0] < p.max_episode_steps:
-        if not _any_active(st.active):
+    while step[0] < p.max_episode_steps:
+        if not _any_active(active):
             break
-        child, expand = _joint_edge(tree, world, p, node, s, rng, shift, scale)
-        steps = _simulate(world, p, s, rng, ws, steps)
+        allowed = _allowed_children(float(visits[node]), _joint_actions_available(num_moves, positions, active),
+                                    p.widening_k, p.widening_alpha)
+        nchild = 0
+        if allowed < visits.shape[0]:  # else no node can have that many children: skip the count
+            nchild = _count_children(first_child, next_sibling, node)
+        child, expand = NO_NODE, False
+        if nchild < allowed:
+            child = _draw_new_joint(tree, world, p, node, s, rng)
+            expand = child != NO_NODE
+        if child == NO_NODE:  # UCT among the joint actions drawn so far
+            child = _uct_child(visits, value_sum, first_child, next_sibling, node, p.c_p, shift, scale)
+            for i in range(n):
+                actions[i] = joint_action[child, i]
+        rewards[steps] = simulate_step(world, p, st, actions, rng, ws, s.arrived, s.hit, s.counters)
+        steps += 1
         path[plen] = child
         plen += 1
         node = child
@@ -481,19 +470,12 @@ def _joint_select(tree, world, p, root, s, rng, ws):
 # --- one iteration, both tree kinds ------------------------------------------------------------------------
 
 @njit(cache=True, inline="always")
-def _select(tree, world, p, root, s, rng, ws):
-    """SELECT: the walk of the tree's kind (see `_agents_select`, `_joint_select`)."""
+def _walk(tree, world, p, root, s, rng, ws):
+    """SELECT (and COMPLETE) of the tree's kind: `_joint_walk` or `_agents_walk`."""
     if tree.first_child.shape[0] > 0:
-        _joint_select(tree, world, p, root, s, rng, ws)
+        _joint_walk(tree, world, p, root, s, rng, ws)
     else:
-        _agents_select(tree, world, p, root, s, rng, ws)
-
-
-@njit(cache=True, inline="always")
-def _complete(tree, world, p, s, rng, ws):
-    """COMPLETE: the fill step of an agents-tree walk that stopped below level 0 (nothing in the joint tree)."""
-    if tree.first_child.shape[0] == 0:
-        _agents_complete(tree, world, p, s, rng, ws)
+        _agents_walk(tree, world, p, root, s, rng, ws)
 
 
 @njit(cache=True, inline="always")
@@ -508,19 +490,30 @@ def _evaluate(world, p, s, rng, ws):
 
 @njit(cache=True)
 def run_iterations(tree, world, p, root, s, rng, ws, count):
-    """`count` iterations with the compiled parts: SELECT, COMPLETE, EVALUATE (rollout), BACKUP."""
+    """`count` iterations with the compiled parts, either tree kind: the walk (SELECT, COMPLETE), EVALUATE
+    (the rollout return), BACKUP. EVALUATE and BACKUP are spelled out on arrays unpacked once, rather
+    than through `_evaluate` / `_backup_walk` (see the performance note)."""
+    joint = tree.first_child.shape[0] > 0
+    st, info = s.state, s.info
+    visits, value_sum, stops, depth, bounds = tree.visits, tree.value_sum, tree.stops, tree.depth, tree.value_bounds
     for _ in range(count):
-        _select(tree, world, p, root, s, rng, ws)
-        _complete(tree, world, p, s, rng, ws)
-        _backup_walk(tree, s, _evaluate(world, p, s, rng, ws), p.gamma)
+        if joint:
+            _joint_walk(tree, world, p, root, s, rng, ws)
+        else:
+            _agents_walk(tree, world, p, root, s, rng, ws)
+        value = 0.0
+        if info[STATUS] == EXPANDED:
+            value = rollout_return(p.rollout_policy, world, p, st, p.rollout_depth - info[FILLED], rng, ws, s.policy,
+                                   s.actions, s.arrived, s.hit, s.counters)
+        _backup(visits, value_sum, stops, depth, bounds, s.path, s.rewards, s.returns, info, s.counters, value,
+                p.gamma)
 
 
 @njit(cache=True)
 def select_leaf(tree, world, p, root, s, rng, ws):
     """SELECT and COMPLETE of one iteration, for a Python driver (the walk's end is in `s.info`, its state in
     `s.state`)."""
-    _select(tree, world, p, root, s, rng, ws)
-    _complete(tree, world, p, s, rng, ws)
+    _walk(tree, world, p, root, s, rng, ws)
 
 
 @njit(cache=True)
@@ -574,8 +567,7 @@ def agents_collect(tree, world, p, root, s, rng, ws, count, defer_value, slots):
     k = slots.filled[0]
     done = 0
     while done < count and k < slots.anchor.shape[0]:
-        _agents_select(tree, world, p, root, s, rng, ws)
-        _agents_complete(tree, world, p, s, rng, ws)
+        _agents_walk(tree, world, p, root, s, rng, ws)
         done += 1
         expanded = info[STATUS] == EXPANDED
         new_anchor = expanded and tree.level[info[LEAF]] == 0 and p.use_prior
