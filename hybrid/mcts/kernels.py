@@ -1,24 +1,35 @@
-"""The compiled search: one iteration loop for both tree kinds, its four steps as named helpers, and the decision.
+"""The compiled search: one iteration loop for both tree kinds, its steps as named helpers, and the decision.
 
 An iteration has four steps (mctx's simulate / expand / backward, with the env's rules in the walk):
 
-- SELECT (`_select`: `_agents_select`, `_joint_select`): walk down from the root on a fresh copy of the
-  root state, choosing each agent's (`_agent_edge`) or the joint (`_joint_edge`) action by UCT / PUCT or
-  expanding an untried one (`_expand_agent`, `_expand_joint` create the node), and applying each joint
-  action the tree completes (`_simulate`, with the env's rules) until a node is created or the state
-  is terminal;
-- COMPLETE (`_complete`, MAMCTS only): the agents below the new node's level, and the followers, get
-  fill-policy actions and the joint step is applied (it counts as the first simulation step);
+- SELECT (`_agents_walk`, `_joint_walk`): walk down from the root on a fresh copy of the root state,
+  choosing each agent's action (PUCT `_puct_score`, UCT `_uct_score`, or an untried one,
+  `_untried_action`) or the joint action (`_draw_new_joint`, `_uct_child`), creating the node the walk
+  ends at (`_expand_agent`, `_expand_joint`) and applying each joint action the tree completes
+  (`sim.simulate_step`, with the env's rules) until a node is created or the state is terminal;
+- COMPLETE (the end of `_agents_walk`, MAMCTS only): the agents below the new node's level, and the
+  followers, get fill-policy actions and the joint step is applied (it counts as the first simulation step);
 - EVALUATE (`_evaluate`): the leaf value, here the rollout return of the default policy;
-- BACKUP (`_backup_walk`): every node on the path gets the return of the joint step its incoming action
+- BACKUP (`_backup`): every node on the path gets the return of the joint step its incoming action
   belongs to, G_t = r_t + gamma * G_{t+1} (all agent levels of step t alike; discounting once per joint step).
 
-`run_iterations` is that loop, `count` times, for either tree kind (the kind picks the SELECT and
-COMPLETE variant). With Python evaluators (`hybrid.mcts.search`) the steps are called one by one
-instead (`select_leaf` = SELECT + COMPLETE, `evaluate_leaf`, `backup_leaf`; `agents_collect` gathers a
-batch of walks), the evaluator running in between; the state between calls lives in `Scratch.info`.
+`run_iterations` is that loop, `count` times, for either tree kind (the kind picks the walk; EVALUATE
+and BACKUP are written once for both). With Python evaluators (`hybrid.mcts.search`) the steps are
+called one by one instead (`select_leaf` = the walk, `evaluate_leaf`, `backup_leaf`; `agents_collect`
+gathers a batch of walks), the evaluator running in between; the state between calls lives in
+`Scratch.info`.
 
-Performance note: PERFNOTE
+Performance note: numba reference-counts every array handed to a helper, inlined (`inline="always"`)
+or not, the arrays inside a NamedTuple argument included: ~10 ns per array per call, and a tree, a
+world and the scratch are ~60 arrays. (A tiny helper's counts can be pruned by LLVM; in these loops they
+are not: handing the tuples to separate SELECT, COMPLETE, EVALUATE and BACKUP helpers made
+subgoal_mamcts ~15 % slower.) So the helpers are sized by how often they run: per child only scalar
+helpers (`_scaled`, `_puct_score`, `_uct_score`, `_allowed_children`); per level or joint step, helpers
+of a few arrays (`_any_active`, `_count_children`, `_joint_actions_available`, `_uct_child`); the
+walk (`_agents_walk`, `_joint_walk`) once per iteration, unpacking the arrays it uses once; once per
+expansion the node-creating helpers; EVALUATE and BACKUP are spelled out in `run_iterations` on arrays
+unpacked once per call. The calls per joint step (the transition, the fill policy, the rollout) are the
+ones the policies need.
 """
 
 from __future__ import annotations
@@ -156,17 +167,17 @@ def _uct_score(q, log_k, child_visits, c_p):
 
 
 @njit(cache=True, inline="always")
-def _untried_action(tree, world, p, node, agent, r, c, rng):
-    """An untried action valid at (r, c): with `p.expand_order` the nearest to the agent's goal (random among
-    equals), else uniformly (one draw when there is a choice)."""
-    children, moves, dist = tree.children, world.moves, world.dist
-    nvalid = world.num_moves[r, c]
+def _untried_action(children, moves, num_moves, dist, node, agent, r, c, nearest, rng):
+    """An untried action valid at (r, c) (`world.moves`, `num_moves`): with `nearest` (expand_order
+    "heuristic") the nearest to the agent's goal by `dist` (random among equals), else uniformly (one draw
+    when there is a choice)."""
+    nvalid = num_moves[r, c]
     best_d = np.iinfo(np.int64).max
     ties = 0
     for j in range(nvalid):
         b = moves[r, c, j]
         if children[node, b] == UNEXPANDED:
-            d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if p.expand_order else 0
+            d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if nearest else 0
             if d < best_d:
                 best_d, ties = d, 1
             elif d == best_d:
@@ -175,7 +186,7 @@ def _untried_action(tree, world, p, node, agent, r, c, rng):
     for j in range(nvalid):
         b = moves[r, c, j]
         if children[node, b] == UNEXPANDED:
-            d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if p.expand_order else 0
+            d = dist[agent, r + MOVES[b, 0], c + MOVES[b, 1]] if nearest else 0
             if d == best_d:
                 if k == 0:
                     return b
@@ -204,9 +215,9 @@ def _expand_agent(tree, node, a, last_level):
 
 @njit(cache=True, inline="always")
 def _agents_walk(tree, world, p, root, s, rng, ws):
-    """SELECT and COMPLETE in the agents tree. SELECT: at each level its agent picks among the actions that stay on free cells
-    (from its cell in this walk's state): with a prior by PUCT over all of them (an unvisited edge's Q is 0,
-    or the node's mean with `p.first_play`; P is the agent's row at the joint step's level-0 node,
+    """SELECT and COMPLETE in the agents tree. SELECT: at each level its agent picks among the actions that
+    stay on free cells (from its cell in this walk's state): with a prior by PUCT over all of them (an
+    unvisited edge's Q is 0, or the node's mean with `p.first_play`; P is the agent's row at the joint step's level-0 node,
     `prior[anchor * n + agent]`); without, an untried one first while progressive widening allows
     (`_untried_action`), else by UCT. Ties go to the first action in action order. An agent that has
     finished in this walk only waits. After the last level the followers get fill-policy actions and the
@@ -263,7 +274,7 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
                         nchild += 1
                 if nchild < _allowed_children(visits[node], nvalid, p.widening_k, p.widening_alpha):
                     expand = True
-                    a = _untried_action(tree, world, p, node, agent, r, c, rng)
+                    a = _untried_action(children, moves, num_moves, world.dist, node, agent, r, c, p.expand_order, rng)
                 else:
                     log_k = math.log(visits[node])
                     best = -np.inf
