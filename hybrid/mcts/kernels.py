@@ -146,8 +146,6 @@ def _end_walk(info, plen, steps, leaf, status):
     info[FILLED] = 0
 
 
-# --- agents tree (MAMCTS): one agent's choice per level ----------------------------------------------------
-
 @njit(cache=True, inline="always")
 def _scaled(mean, shift, scale):
     """A node's mean value as the selection score sees it (min-max normalised with shift, scale)."""
@@ -165,6 +163,8 @@ def _uct_score(q, log_k, child_visits, c_p):
     """UCT's V_j/k_j + C_p sqrt(2 ln k / k_j) of one child (q = its scaled mean, log_k = ln k)."""
     return q + c_p * math.sqrt(2.0 * log_k / child_visits)
 
+
+# --- agents tree (MAMCTS): one agent's choice per level ----------------------------------------------------
 
 @njit(cache=True, inline="always")
 def _untried_action(children, moves, num_moves, dist, node, agent, r, c, nearest, rng):
