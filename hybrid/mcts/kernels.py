@@ -217,8 +217,8 @@ def _expand_agent(tree, node, a, last_level):
 def _agents_walk(tree, world, p, root, s, rng, ws):
     """SELECT and COMPLETE in the agents tree. SELECT: at each level its agent picks among the actions that
     stay on free cells (from its cell in this walk's state): with a prior by PUCT over all of them (an
-    unvisited edge's Q is 0, or the node's mean with `p.first_play`; P is the agent's row at the joint step's level-0 node,
-    `prior[anchor * n + agent]`); without, an untried one first while progressive widening allows
+    unvisited edge's Q is 0, or the node's mean with `p.first_play`; P is the agent's row at the joint
+    step's level-0 node, `prior[anchor * n + agent]`); without, an untried one first while progressive widening allows
     (`_untried_action`), else by UCT. Ties go to the first action in action order. An agent that has
     finished in this walk only waits. After the last level the followers get fill-policy actions and the
     joint step is applied. COMPLETE: a walk that created a node below level 0 fills the agents below it (and
@@ -226,14 +226,14 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
     (The per-level loop is spelled out with its arrays unpacked once: see the performance note.)"""
     st, actions, path, rewards = s.state, s.actions, s.path, s.rewards
     positions, active, step = st.positions, st.active, st.step
-    visits, value_sum, children, prior, level, agents = (tree.visits, tree.value_sum, tree.children, tree.prior,
-                                                         tree.level, tree.agents)
+    visits, value_sum, children, prior = tree.visits, tree.value_sum, tree.children, tree.prior
+    level, agents, followers = tree.level, tree.agents, tree.followers
     moves, num_moves = world.moves, world.num_moves
     copy_state(root, st)
     for i in range(actions.shape[0]):
         actions[i] = 0
     shift, scale = _value_scale(p, tree.value_bounds)
-    n, m, nf = active.shape[0], agents.shape[0], tree.followers.shape[0]
+    n, m, nf = active.shape[0], agents.shape[0], followers.shape[0]
     node = ROOT
     path[0] = ROOT
     plen, steps, status = 1, 0, TERMINAL
@@ -293,8 +293,8 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
         plen += 1
         if last_level:
             if nf > 0:
-                policy_actions(p.fill_policy, world, positions, active, tree.followers, 0, nf, world.nobody, p.epsilon,
-                               rng, s.policy, actions)
+                policy_actions(p.fill_policy, world, positions, active, followers, 0, nf, world.nobody, p.epsilon, rng,
+                               s.policy, actions)
             rewards[steps] = simulate_step(world, p, st, actions, rng, ws, s.arrived, s.hit, s.counters)
             steps += 1
         node = child
@@ -304,8 +304,8 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
     _end_walk(s.info, plen, steps, node, status)
     lvl = level[node]
     if status == EXPANDED and lvl != 0:  # COMPLETE
-        policy_actions(p.fill_policy, world, positions, active, agents, lvl, m, tree.followers, p.epsilon, rng,
-                       s.policy, actions)
+        policy_actions(p.fill_policy, world, positions, active, agents, lvl, m, followers, p.epsilon, rng, s.policy,
+                       actions)
         rewards[steps] = simulate_step(world, p, st, actions, rng, ws, s.arrived, s.hit, s.counters)
         s.info[NUM_STEPS] = steps + 1
         s.info[FILLED] = 1
