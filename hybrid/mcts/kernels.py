@@ -6,7 +6,7 @@ An iteration has four steps (mctx's simulate / expand / backward, with the env's
   choosing each agent's action (PUCT `_puct_score`, UCT `_uct_score`, or an untried one,
   `_untried_action`) or the joint action (`_draw_new_joint`, `_uct_child`), creating the node the walk
   ends at (`_expand_agent`, `_expand_joint`) and applying each joint action the tree completes
-  (`sim.simulate_step`, with the env's rules) until a node is created or the state is terminal;
+  (`sim.step_reward`, with the env's rules) until a node is created or the state is terminal;
 - COMPLETE (the end of `_agents_walk`, MAMCTS only): the agents below the new node's level, and the
   followers, get fill-policy actions and the joint step is applied (it counts as the first simulation step);
 - EVALUATE (`_evaluate`): the leaf value, here the rollout return of the default policy;
@@ -28,8 +28,8 @@ helpers (`_scaled`, `_puct_score`, `_uct_score`, `_allowed_children`); per level
 of a few arrays (`_any_active`, `_count_children`, `_joint_actions_available`, `_uct_child`); the
 walk (`_agents_walk`, `_joint_walk`) once per iteration, unpacking the arrays it uses once; once per
 expansion the node-creating helpers; EVALUATE and BACKUP are spelled out in `run_iterations` on arrays
-unpacked once per call. The calls per joint step (the transition, the fill policy, the rollout) are the
-ones the policies need.
+unpacked once per call. The transition is `sim.step_reward`, which takes the three world tables it reads
+rather than the SimWorld's 11 arrays.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ from numba import njit
 from envs.random import random_below, random_unit
 from envs.rules import MOVES
 from hybrid.mcts.rollouts import PolicyScratch, make_policy_scratch, policy_actions, rollout_return
-from hybrid.mcts.sim import SimState, copy_state, simulate_step
+from hybrid.mcts.sim import SimState, copy_state, step_reward
 from hybrid.mcts.tree import NO_NODE, ROOT, UNEXPANDED
 
 EXPANDED, TERMINAL = 0, 1  # how an iteration's walk ended
@@ -295,7 +295,8 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
             if nf > 0:
                 policy_actions(p.fill_policy, world, positions, active, followers, 0, nf, world.nobody, p.epsilon, rng,
                                s.policy, actions)
-            rewards[steps] = simulate_step(world, p, st, actions, rng, ws, s.arrived, s.hit, s.counters)
+            rewards[steps] = step_reward(world.free, world.goals, world.subgoal_cells, p, st, actions, rng, ws,
+                                         s.arrived, s.hit, s.counters)
             steps += 1
         node = child
         if expand:
@@ -306,7 +307,8 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
     if status == EXPANDED and lvl != 0:  # COMPLETE
         policy_actions(p.fill_policy, world, positions, active, agents, lvl, m, followers, p.epsilon, rng, s.policy,
                        actions)
-        rewards[steps] = simulate_step(world, p, st, actions, rng, ws, s.arrived, s.hit, s.counters)
+        rewards[steps] = step_reward(world.free, world.goals, world.subgoal_cells, p, st, actions, rng, ws, s.arrived,
+                                     s.hit, s.counters)
         s.info[NUM_STEPS] = steps + 1
         s.info[FILLED] = 1
 
@@ -467,7 +469,8 @@ def _joint_walk(tree, world, p, root, s, rng, ws):
             child = _uct_child(visits, value_sum, first_child, next_sibling, node, p.c_p, shift, scale)
             for i in range(n):
                 actions[i] = joint_action[child, i]
-        rewards[steps] = simulate_step(world, p, st, actions, rng, ws, s.arrived, s.hit, s.counters)
+        rewards[steps] = step_reward(world.free, world.goals, world.subgoal_cells, p, st, actions, rng, ws, s.arrived,
+                                     s.hit, s.counters)
         steps += 1
         path[plen] = child
         plen += 1

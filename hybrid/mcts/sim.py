@@ -141,11 +141,19 @@ def copy_state(src, dst):
 def simulate_step(world, p, state, actions, rng, ws, arrived, hit, counters):
     """Apply `actions` (n,) to `state` in place with the env's rules; returns the paper's shaped reward
     (1/n) * (r_target * arrivals + r_subgoal * subgoal hits). counters[0] counts simulator steps."""
-    arrivals = step_agents(world.free, world.goals, state.positions, state.active, actions,
-                           p.collision, p.on_target, rng, ws, arrived)
+    return step_reward(world.free, world.goals, world.subgoal_cells, p, state, actions, rng, ws, arrived, hit,
+                       counters)
+
+
+@njit(cache=True)
+def step_reward(free, goals, subgoal_cells, p, state, actions, rng, ws, arrived, hit, counters):
+    """`simulate_step` with the three `SimWorld` tables it reads passed one by one: what the search loops call
+    once per joint step (numba reference-counts each array a call is handed, the 11 of a SimWorld included)."""
+    arrivals = step_agents(free, goals, state.positions, state.active, actions, p.collision, p.on_target, rng, ws,
+                           arrived)
     hits = 0
     if p.r_subgoal != 0.0:
-        hits = update_subgoals(world.subgoal_cells, world.goals, state.positions, state.active, state.subgoals, hit)
+        hits = update_subgoals(subgoal_cells, goals, state.positions, state.active, state.subgoals, hit)
     state.step[0] += 1
     counters[0] += 1
     return (p.r_target * arrivals + p.r_subgoal * hits) / p.num_agents
