@@ -103,16 +103,19 @@ class Params(NamedTuple):
     rollout_policy: int  # hybrid.mcts.rollouts code of the simulation policy
     fill_policy: int  # hybrid.mcts.rollouts code of the policy for actions the tree did not decide
     epsilon: float  # randomness of the A*-subgoal policy
-    normalize: bool  # min-max normalise node values in the selection score (MuZero)
-    widen_k: float  # progressive widening: a node visited k times may have ceil(widen_k * k**widen_alpha)
-    widen_alpha: float  # children; widen_alpha <= 0 turns widening off (every untried action first)
-    expand_heuristic: bool  # agents tree: expand the untried action nearest the goal first (else random)
-    use_prior: bool  # select by PUCT with the stored priors instead of UCT
-    first_play_parent: bool  # PUCT: an unvisited edge's value is its node's mean value (else 0)
-    distance_tail: bool  # rollouts end with each active agent's discounted shortest-path arrival reward
+    normalize_values: bool  # min-max normalise node values in the selection score (MuZero)
+    widening_k: float  # progressive widening: a node visited k times may have ceil(widening_k * k**widening_alpha)
+    widening_alpha: float  # children; widening_alpha <= 0 turns widening off (every untried action first)
+    expand_order: bool  # code of SearchConfig.expand_order, True: "heuristic" (agents tree: expand the untried
+    #                     action nearest the goal first), False: "random"
+    use_prior: bool  # SearchConfig.prior_fn is not None: select by PUCT with the stored priors instead of UCT
+    first_play: bool  # code of SearchConfig.first_play, True: "parent" (PUCT: an unvisited edge's value is its
+    #                   node's mean value), False: "zero"
+    rollout_tail: bool  # code of SearchConfig.rollout_tail, True: "distance" (rollouts end with each active
+    #                     agent's discounted shortest-path arrival reward), False: None
     collision: int  # envs.rules collision code
     on_target: int  # envs.rules on-target code
-    max_steps: int  # the episode's K_max
+    max_episode_steps: int  # the episode's K_max
     num_agents: int  # n, the reward's divisor (the paper's eq. 2)
 
 
@@ -138,11 +141,19 @@ def copy_state(src, dst):
 def simulate_step(world, p, state, actions, rng, ws, arrived, hit, counters):
     """Apply `actions` (n,) to `state` in place with the env's rules; returns the paper's shaped reward
     (1/n) * (r_target * arrivals + r_subgoal * subgoal hits). counters[0] counts simulator steps."""
-    arrivals = step_agents(world.free, world.goals, state.positions, state.active, actions,
-                           p.collision, p.on_target, rng, ws, arrived)
+    return step_reward(world.free, world.goals, world.subgoal_cells, p, state, actions, rng, ws, arrived, hit,
+                       counters)
+
+
+@njit(cache=True)
+def step_reward(free, goals, subgoal_cells, p, state, actions, rng, ws, arrived, hit, counters):
+    """`simulate_step` with the three `SimWorld` tables it reads passed one by one: what the search loops call
+    once per joint step (numba reference-counts each array a call is handed, the 11 of a SimWorld included)."""
+    arrivals = step_agents(free, goals, state.positions, state.active, actions, p.collision, p.on_target, rng, ws,
+                           arrived)
     hits = 0
     if p.r_subgoal != 0.0:
-        hits = update_subgoals(world.subgoal_cells, world.goals, state.positions, state.active, state.subgoals, hit)
+        hits = update_subgoals(subgoal_cells, goals, state.positions, state.active, state.subgoals, hit)
     state.step[0] += 1
     counters[0] += 1
     return (p.r_target * arrivals + p.r_subgoal * hits) / p.num_agents
