@@ -56,8 +56,14 @@ def raw_step_seconds(env: envs.MAPFEnv, runs: int = 20000, depth: int = 10) -> f
     world, n = env.world, env.num_agents
     starts = np.ascontiguousarray(env.scenario.starts, dtype=np.int64)
     args = (world.free, world.goals, starts)
-    scratch = (new_rng(0), make_workspace(*world.free.shape, n), np.zeros((n, 2), np.int64), np.zeros(n, np.bool_),
-               np.zeros(n, np.int64), np.zeros(n, np.bool_))
+    scratch = (
+        new_rng(0),
+        make_workspace(*world.free.shape, n),
+        np.zeros((n, 2), np.int64),
+        np.zeros(n, np.bool_),
+        np.zeros(n, np.int64),
+        np.zeros(n, np.bool_),
+    )
     _raw_steps(*args, 1, depth, world.collision, *scratch)
     best = np.inf
     for _ in range(3):
@@ -98,8 +104,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenarios", type=int, nargs="+", default=[0], help="scenario indices in the suite")
     parser.add_argument("--agents", type=int, default=16, help="agents per scenario (the first k)")
     parser.add_argument("--iterations", type=int, default=1000, help="search iterations per decision")
-    parser.add_argument("--presets", nargs="+", default=[n for n in hybrid.PRESETS if n not in hybrid.NETWORK_PRESETS],
-                        help="MCTS presets to time (the network-guided ones need a checkpoint: see docs/guidance.md)")
+    parser.add_argument(
+        "--presets",
+        nargs="+",
+        default=[n for n in hybrid.PRESETS if n not in hybrid.NETWORK_PRESETS],
+        help="MCTS presets to time (the network-guided ones need a checkpoint: see docs/guidance.md)",
+    )
     parser.add_argument("--no-baselines", action="store_true", help="skip A* and PIBT")
     args = parser.parse_args(argv)
 
@@ -108,9 +118,11 @@ def main(argv: list[str] | None = None) -> None:
     env = envs.MAPFEnv(scenarios[0])
     env.reset(seed=0)
     raw = raw_step_seconds(env)
-    print(f"# decision time, {args.agents} agents, {args.suite} scenarios {args.scenarios}, "
-          f"{args.iterations} iterations; {time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} CPUs")
+    print(
+        f"# decision time, {args.agents} agents, {args.suite} scenarios {args.scenarios}, "
+        f"{args.iterations} iterations; {time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} CPUs"
+    )
     print(f"# raw simulator step (envs.core.step_agents, random actions): {raw * 1e6:.3f} us per joint step\n")
     print("| planner | ms/decision (mean) | first | p95 | iterations/s | sim steps/decision | overhead |")
     print("|---|---|---|---|---|---|---|")
@@ -118,13 +130,17 @@ def main(argv: list[str] | None = None) -> None:
         stats = time_agent(hybrid.make_planner(name, iterations=args.iterations, seed=0), scenarios)
         sec, its, steps = stats["seconds"], stats["iterations"], stats["sim_steps"]
         overhead = float(np.mean(sec / np.maximum(steps * raw, 1e-12)))
-        print(f"| {name} | {sec.mean() * 1e3:.1f} | {sec[0] * 1e3:.1f} | {np.percentile(sec, 95) * 1e3:.1f} | "
-              f"{its.sum() / sec.sum():,.0f} | {steps.mean():,.0f} | {overhead:.2f} |")
+        print(
+            f"| {name} | {sec.mean() * 1e3:.1f} | {sec[0] * 1e3:.1f} | {np.percentile(sec, 95) * 1e3:.1f} | "
+            f"{its.sum() / sec.sum():,.0f} | {steps.mean():,.0f} | {overhead:.2f} |"
+        )
     if not args.no_baselines:
         for name, make in (("astar", policies.AStarPolicy), ("pibt", policies.PIBTPolicy)):
             sec = time_agent(make(seed=0), scenarios)["seconds"]
-            print(f"| {name} | {sec.mean() * 1e3:.3f} | {sec[0] * 1e3:.3f} | {np.percentile(sec, 95) * 1e3:.3f} "
-                  f"| - | - | - |")
+            print(
+                f"| {name} | {sec.mean() * 1e3:.3f} | {sec[0] * 1e3:.3f} | {np.percentile(sec, 95) * 1e3:.3f} "
+                f"| - | - | - |"
+            )
 
 
 if __name__ == "__main__":

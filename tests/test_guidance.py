@@ -17,8 +17,8 @@ import hybrid  # noqa: E402
 from envs.grid_tables import goal_distances  # noqa: E402
 from envs.rules import MOVES  # noqa: E402
 from envs.validate import validate_episode  # noqa: E402
-from hybrid.eval.agents import make_agent  # noqa: E402
 from hybrid.errors import ConfigError  # noqa: E402
+from hybrid.eval.agents import make_agent  # noqa: E402
 from hybrid.mcts.guidance import NetworkEvaluator, NetworkRollout  # noqa: E402
 from hybrid.mcts.parts import LeafBatch  # noqa: E402
 from policies import shipped  # noqa: E402
@@ -33,8 +33,11 @@ def _scenario(agents: int = 6) -> envs.Scenario:
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    return save_checkpoint(tmp_path_factory.mktemp("net") / "untrained", PolicyValueNet(seed=7),
-                           extra_meta={"note": "untrained, for tests"})
+    return save_checkpoint(
+        tmp_path_factory.mktemp("net") / "untrained",
+        PolicyValueNet(seed=7),
+        extra_meta={"note": "untrained, for tests"},
+    )
 
 
 def _batch(env, size: int) -> LeafBatch:
@@ -52,9 +55,16 @@ def _batch(env, size: int) -> LeafBatch:
         act = active[-1].copy()
         act[len(act) - 1] = False  # one state with a finished agent
         active.append(act)
-    return LeafBatch(world=world, dist=goal_distances(world.free, world.goals), positions=np.stack(positions),
-                     active=np.stack(active), subgoals=np.stack(positions), step=np.zeros(size, np.int64),
-                     rng=np.zeros(1, np.uint64), budget=np.full(size, 10, np.int64))
+    return LeafBatch(
+        world=world,
+        dist=goal_distances(world.free, world.goals),
+        positions=np.stack(positions),
+        active=np.stack(active),
+        subgoals=np.stack(positions),
+        step=np.zeros(size, np.int64),
+        rng=np.zeros(1, np.uint64),
+        budget=np.full(size, 10, np.int64),
+    )
 
 
 @pytest.mark.parametrize("size", [1, 4])
@@ -79,13 +89,21 @@ def test_evaluator_shapes_and_one_batched_pass(checkpoint, size):
                     assert priors[b, i, a] == 0.0
     # each state alone gives the same numbers as in the batch; the value is r_target / n * sum over active agents
     for b in range(size):
-        one = LeafBatch(world=batch.world, dist=batch.dist, positions=batch.positions[b:b + 1],
-                        active=batch.active[b:b + 1], subgoals=batch.subgoals[b:b + 1], step=batch.step[b:b + 1],
-                        rng=batch.rng, budget=batch.budget[b:b + 1])
+        one = LeafBatch(
+            world=batch.world,
+            dist=batch.dist,
+            positions=batch.positions[b : b + 1],
+            active=batch.active[b : b + 1],
+            subgoals=batch.subgoals[b : b + 1],
+            step=batch.step[b : b + 1],
+            rng=batch.rng,
+            budget=batch.budget[b : b + 1],
+        )
         np.testing.assert_allclose(evaluator.prior(one)[0], priors[b], atol=1e-6)
         np.testing.assert_allclose(evaluator.value(one)[0], values[b], atol=1e-6)
     net = evaluator.net
     from policies.features import agent_features
+
     obs, extra, legal = agent_features(env.world, env.get_state(), 5)
     with torch.inference_mode():
         per_agent = net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))[1].double().numpy()
@@ -254,9 +272,16 @@ def test_network_rollout_scores_a_state_the_net_solves(checkpoint):
     world, net = _one_agent_world_and_constant_net("...\n...", (0, 1), 4)  # "right"
     config = hybrid.PRESETS["nn_rollout_mamcts"].replace(value_fn=None, r_subgoal=0.0)
     rollout = NetworkRollout(NetworkEvaluator(net), config)
-    batch = LeafBatch(world=world, dist=goal_distances(world.free, world.goals), positions=np.array([[[0, 0]], [[0, 1]]]),
-                      active=np.array([[True], [False]]), subgoals=np.array([[[0, 1]], [[0, 1]]]),
-                      step=np.zeros(2, np.int64), rng=np.zeros(1, np.uint64), budget=np.array([5, 5]))
+    batch = LeafBatch(
+        world=world,
+        dist=goal_distances(world.free, world.goals),
+        positions=np.array([[[0, 0]], [[0, 1]]]),
+        active=np.array([[True], [False]]),
+        subgoals=np.array([[[0, 1]], [[0, 1]]]),
+        step=np.zeros(2, np.int64),
+        rng=np.zeros(1, np.uint64),
+        budget=np.array([5, 5]),
+    )
     assert np.allclose(rollout(batch), [1.0, 0.0])
 
 
@@ -282,8 +307,26 @@ def test_the_shipped_checkpoint_works_right_after_install(tmp_path, capsys):
     meta = json.loads((path / "model.json").read_text())
     assert "train/imitate.py" in meta["extra"]["command"] and meta["extra"]["expert"] == "mcts"
     load_checkpoint(path)
-    assert main(["eval", "--suite", "cooperative-16x16", "--agents", "3", "--maps", "1", "--no-progress",
-                 "--algos", "guided_mamcts:iterations=10", "learned", "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--suite",
+                "cooperative-16x16",
+                "--agents",
+                "3",
+                "--maps",
+                "1",
+                "--no-progress",
+                "--algos",
+                "guided_mamcts:iterations=10",
+                "learned",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     assert "guided_mamcts:iterations=10" in capsys.readouterr().out
 
 
@@ -295,12 +338,19 @@ def test_dagger_mamcts_is_nn_prior_mamcts_with_the_dagger_net_made_for_200_itera
     assert hybrid.PRESETS["dagger_mamcts"].iterations == 200
     assert (config.prior_temperature, config.rollout_tail, config.leaf_batch) == (1.5, "distance", 16)
     assert config.prior_fn.__self__.net.config == load_checkpoint(shipped.DAGGER_CHECKPOINT).config
-    same = hybrid.make_planner("nn_prior_mamcts", checkpoint=shipped.DAGGER_CHECKPOINT, iterations=40, seed=0,
-                               prior_temperature=1.5, rollout_tail="distance")
+    same = hybrid.make_planner(
+        "nn_prior_mamcts",
+        checkpoint=shipped.DAGGER_CHECKPOINT,
+        iterations=40,
+        seed=0,
+        prior_temperature=1.5,
+        rollout_tail="distance",
+    )
     assert np.array_equal(preset.act(env), same.act(env))
     assert np.array_equal(preset.last_result.tree.prior, same.last_result.tree.prior)
-    default_net = hybrid.make_planner("nn_prior_mamcts", iterations=40, seed=0, prior_temperature=1.5,
-                                      rollout_tail="distance")
+    default_net = hybrid.make_planner(
+        "nn_prior_mamcts", iterations=40, seed=0, prior_temperature=1.5, rollout_tail="distance"
+    )
     default_net.act(env)
     assert not np.array_equal(preset.last_result.tree.prior, default_net.last_result.tree.prior)  # guided-v1
     assert shipped.shipped_checkpoint("dagger-v1") == shipped.DAGGER_CHECKPOINT
@@ -316,8 +366,9 @@ def test_the_dagger_checkpoint_ships_and_guides_the_search():
     env.reset(seed=0)
     planner = hybrid.make_planner("nn_prior_mamcts", checkpoint=path, iterations=50, seed=0)
     actions = planner.act(env)
-    assert actions.shape == (6,) and np.array_equal(actions, hybrid.make_planner(
-        "nn_prior_mamcts", checkpoint=path, iterations=50, seed=0).act(env))
+    assert actions.shape == (6,) and np.array_equal(
+        actions, hybrid.make_planner("nn_prior_mamcts", checkpoint=path, iterations=50, seed=0).act(env)
+    )
 
 
 FORKED_EVAL = """
@@ -336,8 +387,12 @@ def test_forked_eval_workers_run_after_the_parent_built_a_network(checkpoint, tm
     """A parent whose torch started its thread pool deadlocked forked workers; nets are built on one thread."""
     import subprocess
 
-    done = subprocess.run([sys.executable, "-c", FORKED_EVAL, str(checkpoint), str(tmp_path / "out")],
-                          capture_output=True, text=True, timeout=240)
+    done = subprocess.run(
+        [sys.executable, "-c", FORKED_EVAL, str(checkpoint), str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.split()[-1] == "2"
 
@@ -346,10 +401,17 @@ def test_network_rollout_ends_with_the_distance_tail(checkpoint):
     """A net that only waits: no goal reward within the budget; the distance tail adds gamma^(d-1) / n for
     the agent d steps from its goal, as the compiled rollout's tail does."""
     world, net = _one_agent_world_and_constant_net(".....\n.....", (0, 4), 0)  # "wait"
-    batch = LeafBatch(world=world, dist=goal_distances(world.free, world.goals), positions=np.array([[[0, 0]]]),
-                      active=np.array([[True]]), subgoals=np.array([[[0, 4]]]), step=np.zeros(1, np.int64),
-                      rng=np.zeros(1, np.uint64), budget=np.array([3]))
+    batch = LeafBatch(
+        world=world,
+        dist=goal_distances(world.free, world.goals),
+        positions=np.array([[[0, 0]]]),
+        active=np.array([[True]]),
+        subgoals=np.array([[[0, 4]]]),
+        step=np.zeros(1, np.int64),
+        rng=np.zeros(1, np.uint64),
+        budget=np.array([3]),
+    )
     config = hybrid.PRESETS["nn_rollout_mamcts"].replace(value_fn=None, r_subgoal=0.0)
     assert NetworkRollout(NetworkEvaluator(net), config)(batch)[0] == 0.0
     tailed = NetworkRollout(NetworkEvaluator(net), config.replace(rollout_tail="distance"))(batch)[0]
-    assert np.isclose(tailed, config.gamma ** 3 * config.gamma ** (4 - 1))
+    assert np.isclose(tailed, config.gamma**3 * config.gamma ** (4 - 1))

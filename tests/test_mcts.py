@@ -15,8 +15,8 @@ from envs.grid_tables import goal_distances
 from envs.random import new_rng
 from envs.rules import MOVES
 from envs.validate import validate_episode
-from hybrid.mcts.config import FIELD_NAMES
 from hybrid.errors import ConfigError, EvaluatorError, SearchInputError
+from hybrid.mcts.config import FIELD_NAMES
 from hybrid.mcts.parts import LeafBatch, RolloutValue, masked_prior
 from hybrid.mcts.search import CHUNK, search
 from hybrid.mcts.tree import check_invariants
@@ -57,6 +57,7 @@ def _legal(env, actions):
 
 # --- the public API ------------------------------------------------------------------------------------
 
+
 def test_presets_hold_the_papers_settings():
     assert set(PRESET_NAMES) <= set(hybrid.PRESETS)
     for name in PRESET_NAMES:
@@ -65,10 +66,19 @@ def test_presets_hold_the_papers_settings():
     assert hybrid.PRESETS["joint_mcts"].tree == "joint" and hybrid.PRESETS["mamcts"].tree == "agents"
     for name in ("joint_mcts", "mamcts"):
         cfg = hybrid.PRESETS[name]
-        assert (cfg.r_subgoal, cfg.rollout_depth, cfg.rollout_policy, cfg.fill_policy) == (0.0, None, "random", "random")
+        assert (cfg.r_subgoal, cfg.rollout_depth, cfg.rollout_policy, cfg.fill_policy) == (
+            0.0,
+            None,
+            "random",
+            "random",
+        )
     paper = hybrid.PRESETS["subgoal_mamcts"]
-    assert (paper.r_subgoal, paper.rollout_depth, paper.rollout_policy, paper.fill_policy) == (0.1, 10, "random",
-                                                                                               "random")
+    assert (paper.r_subgoal, paper.rollout_depth, paper.rollout_policy, paper.fill_policy) == (
+        0.1,
+        10,
+        "random",
+        "random",
+    )
     assert not (paper.normalize_values or paper.reuse_tree) and paper.agent_order == "index"
     assert paper.tree_agents is None and paper.widening_alpha == 0.0
 
@@ -78,14 +88,28 @@ def test_make_planner_validates_names_and_values():
         hybrid.make_planner("subgoal_mcts")
     with pytest.raises(ConfigError, match="iterations"):
         hybrid.make_planner("mamcts", iteration=10)
-    for bad in (dict(iterations=0), dict(c_p=-1.0), dict(gamma=1.5), dict(rollout_depth=0), dict(tree="graph"),
-                dict(fill_policy="greedy"), dict(agent_order="random"), dict(time_budget=0.0), dict(seed=-1),
-                dict(epsilon=2.0), dict(widening_alpha=-0.1), dict(reuse_tree="yes"), dict(value_fn=3),
-                dict(tree_agents=0), dict(iterations=10.5)):
+    for bad in (
+        dict(iterations=0),
+        dict(c_p=-1.0),
+        dict(gamma=1.5),
+        dict(rollout_depth=0),
+        dict(tree="graph"),
+        dict(fill_policy="greedy"),
+        dict(agent_order="random"),
+        dict(time_budget=0.0),
+        dict(seed=-1),
+        dict(epsilon=2.0),
+        dict(widening_alpha=-0.1),
+        dict(reuse_tree="yes"),
+        dict(value_fn=3),
+        dict(tree_agents=0),
+        dict(iterations=10.5),
+    ):
         with pytest.raises(ConfigError, match=next(iter(bad))):
             hybrid.make_planner("mamcts", **bad)
-    planner = hybrid.make_planner("subgoal_mamcts", iterations=7, seed=3, c_p=0.5, gamma=0.8, rollout_depth=4,
-                                  time_budget=1.0, reuse_tree=True)
+    planner = hybrid.make_planner(
+        "subgoal_mamcts", iterations=7, seed=3, c_p=0.5, gamma=0.8, rollout_depth=4, time_budget=1.0, reuse_tree=True
+    )
     assert (planner.config.iterations, planner.config.seed, planner.config.r_subgoal) == (7, 3, 0.1)
     assert "iterations" in FIELD_NAMES and isinstance(ConfigError("x"), ValueError)
 
@@ -94,8 +118,9 @@ def test_every_preset_takes_the_common_options():
     env = envs.MAPFEnv(_scenario(4))
     env.reset(seed=0)
     for name in PRESET_NAMES:
-        planner = hybrid.make_planner(name, iterations=40, time_budget=5.0, seed=1, c_p=2.0, gamma=0.5,
-                                      rollout_depth=3, reuse_tree=True)
+        planner = hybrid.make_planner(
+            name, iterations=40, time_budget=5.0, seed=1, c_p=2.0, gamma=0.5, rollout_depth=3, reuse_tree=True
+        )
         _legal(env, planner.act(env))
         result = planner.last_result
         assert result.iterations == 40 and result.wall_time > 0 and result.sim_steps > 0
@@ -103,6 +128,7 @@ def test_every_preset_takes_the_common_options():
 
 
 # --- decisions: legal, reproducible, trees that keep their invariants ----------------------------------------
+
 
 @pytest.mark.parametrize("name", PRESET_NAMES)
 def test_planner_plays_legal_reproducible_valid_episodes(name):
@@ -143,17 +169,17 @@ def test_reset_restarts_the_generator():
     assert np.array_equal(planner.act(env), first)
 
 
-@pytest.mark.parametrize("collision,on_target", [("priority", "finish"), ("soft", "finish"),
-                                                 ("random_priority", "nothing")])
+@pytest.mark.parametrize(
+    "collision,on_target", [("priority", "finish"), ("soft", "finish"), ("random_priority", "nothing")]
+)
 def test_planners_follow_the_envs_rules(collision, on_target):
     sc = _scenario(6, index=7)
     for name in PRESET_NAMES:
         env = envs.MAPFEnv(sc, collision=collision, on_target=on_target, max_episode_steps=12)
         env.reset(seed=1)
         planner = hybrid.make_planner(name, iterations=60)
-        positions, active, _ = _play(planner, env, check=lambda e, a: check_invariants(planner.last_result.tree))
-        validate_episode(env.world.free, env.world.goals, sc.starts, positions, active,
-                         on_target=env.world.on_target)
+        positions, active, _ = _play(planner, env, check=lambda e, a, p=planner: check_invariants(p.last_result.tree))
+        validate_episode(env.world.free, env.world.goals, sc.starts, positions, active, on_target=env.world.on_target)
 
 
 def test_planner_does_not_touch_the_env():
@@ -189,7 +215,7 @@ def test_tree_agents_caps_the_levels():
     tree = planner.last_result.tree
     assert len(tree.agents) == 3 and len(tree.followers) == 7
     assert sorted(np.concatenate([tree.agents, tree.followers]).tolist()) == list(range(10))
-    assert tree.depth[:tree.size].max() >= 1  # with 3 levels the tree reaches past the first joint step
+    assert tree.depth[: tree.size].max() >= 1  # with 3 levels the tree reaches past the first joint step
     check_invariants(tree)
 
 
@@ -253,6 +279,7 @@ def test_corridor_is_solved_by_subgoal_mamcts_plus_and_not_by_astar():
 
 # --- memory -----------------------------------------------------------------------------------------------
 
+
 def test_joint_mcts_memory_is_linear_in_the_iterations():
     sc = _scenario(16, index=0)
     env = envs.MAPFEnv(sc)
@@ -275,6 +302,7 @@ def test_joint_mcts_memory_is_linear_in_the_iterations():
 
 
 # --- Python evaluators -----------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("name", PRESET_NAMES)
 def test_python_value_fn_gives_the_compiled_tree(name):
@@ -337,9 +365,16 @@ def test_distance_tail_completes_a_lone_shortest_path_walk():
     base = hybrid.SearchConfig(rollout_policy="astar_subgoal", epsilon=0.0)
 
     def value(config, budget):
-        batch = LeafBatch(world=env.world, dist=dist, positions=state.positions[None].copy(),
-                          active=state.active[None].copy(), subgoals=state.positions[None].copy(),
-                          step=np.array([state.step]), rng=new_rng(0), budget=np.array([budget]))
+        batch = LeafBatch(
+            world=env.world,
+            dist=dist,
+            positions=state.positions[None].copy(),
+            active=state.active[None].copy(),
+            subgoals=state.positions[None].copy(),
+            step=np.array([state.step]),
+            rng=new_rng(0),
+            budget=np.array([budget]),
+        )
         return float(RolloutValue(config)(batch)[0])
 
     full = value(base, env.world.max_episode_steps)
@@ -355,7 +390,9 @@ def test_prior_mix_blends_in_the_uniform_over_valid_moves():
     valid = np.array([[True, True, True, False, False], [True, False, True, True, True]])
     assert np.allclose(masked_prior(prior, valid), [[0, 0, 1, 0, 0], [1, 0, 0, 0, 0]])
     mixed = masked_prior(prior, valid, 0.25)
-    assert np.allclose(mixed, [[0.25 / 3, 0.25 / 3, 0.75 + 0.25 / 3, 0, 0], [0.75 + 0.25 / 4, 0, 0.25 / 4, 0.25 / 4, 0.25 / 4]])
+    assert np.allclose(
+        mixed, [[0.25 / 3, 0.25 / 3, 0.75 + 0.25 / 3, 0, 0], [0.75 + 0.25 / 4, 0, 0.25 / 4, 0.25 / 4, 0.25 / 4]]
+    )
     assert np.allclose(masked_prior(prior, valid, 1.0), valid / valid.sum(axis=1, keepdims=True))
     with pytest.raises(ConfigError, match="prior_mix must be >= 0.0 and <= 1.0"):
         hybrid.make_planner("mamcts", prior_mix=1.5)
@@ -367,8 +404,9 @@ def test_prior_temperature_sharpens_or_flattens_over_valid_moves():
     prior = np.array([[0.2, 0.6, 0.2, 0.0, 0.0], [0.5, 0.25, 0.25, 0.0, 0.0]])
     valid = np.array([[True, True, True, False, False], [True, True, False, True, True]])
     sharp = masked_prior(prior, valid, temperature=0.5)  # squares, renormalised over the valid moves
-    assert np.allclose(sharp, [[0.04 / 0.44, 0.36 / 0.44, 0.04 / 0.44, 0, 0],
-                               [0.25 / 0.3125, 0.0625 / 0.3125, 0, 0, 0]])
+    assert np.allclose(
+        sharp, [[0.04 / 0.44, 0.36 / 0.44, 0.04 / 0.44, 0, 0], [0.25 / 0.3125, 0.0625 / 0.3125, 0, 0, 0]]
+    )
     allowed = valid & (prior > 0)  # a very high temperature: uniform over the valid moves the prior allows
     assert np.allclose(masked_prior(prior, valid, temperature=1e6), allowed / allowed.sum(1, keepdims=True), atol=1e-5)
     assert np.allclose(masked_prior(prior, valid, temperature=1.0), masked_prior(prior, valid))
@@ -423,8 +461,9 @@ def test_leaf_batches_keep_the_tree_sound_and_reproducible(leaf_batch):
         out[:, :, 0] = 3.0
         return out
 
-    runs = [search(env.world, env.get_state(), config.replace(value_fn=value, prior_fn=prior), new_rng(2))
-            for _ in range(2)]
+    runs = [
+        search(env.world, env.get_state(), config.replace(value_fn=value, prior_fn=prior), new_rng(2)) for _ in range(2)
+    ]
     for a, b in zip(runs[0].tree, runs[1].tree):
         assert np.array_equal(a, b)
     tree = runs[0].tree
@@ -434,11 +473,13 @@ def test_leaf_batches_keep_the_tree_sound_and_reproducible(leaf_batch):
     # priors live in the rows of level-0 nodes: evaluated ones hold the masked prior, others stay 0.2
     n = 6
     level0 = [node for node in range(tree.size) if tree.level[node] == 0]
-    evaluated = [node for node in level0 if not np.allclose(tree.prior[node * n:(node + 1) * n], 0.2)]
+    evaluated = [node for node in level0 if not np.allclose(tree.prior[node * n : (node + 1) * n], 0.2)]
     assert evaluated == level0 and len(tree.agents) == 4
     roots = [agents for agents in asked if agents is None]  # each search's root: every agent's prior
     assert len(roots) == 2 and all(np.array_equal(agents, tree.agents) for agents in asked if agents is not None)
-    assert all(np.allclose(tree.prior[node * n:(node + 1) * n], 0.2) for node in range(tree.size) if node not in level0)
+    assert all(
+        np.allclose(tree.prior[node * n : (node + 1) * n], 0.2) for node in range(tree.size) if node not in level0
+    )
 
 
 def test_joint_tree_takes_no_leaf_batch():
@@ -461,8 +502,12 @@ def test_search_checks_its_inputs():
     env = envs.MAPFEnv(_scenario(3))
     env.reset(seed=0)
     world, state, config = env.world, env.get_state(), hybrid.PRESETS["mamcts"].replace(iterations=5)
-    for kwargs, what in ((dict(rng=np.zeros(1, np.int64)), "rng"), (dict(subgoals=np.zeros((2, 2))), "subgoals"),
-                         (dict(agents=[0, 0, 1]), "agents"), (dict(pibt_ranking=[0, 1, 1]), "pibt_ranking")):
+    for kwargs, what in (
+        (dict(rng=np.zeros(1, np.int64)), "rng"),
+        (dict(subgoals=np.zeros((2, 2))), "subgoals"),
+        (dict(agents=[0, 0, 1]), "agents"),
+        (dict(pibt_ranking=[0, 1, 1]), "pibt_ranking"),
+    ):
         args = dict(rng=new_rng(0)) | kwargs
         rng = args.pop("rng")
         with pytest.raises(SearchInputError, match=what):

@@ -16,8 +16,15 @@ from envs.random import new_rng
 from envs.rules import MOVES
 from hybrid.mcts.ordering import agent_order, conflict_counts, reference_conflict_counts
 from hybrid.mcts.reference import ReferenceSearch
-from hybrid.mcts.rollouts import (ASTAR_SUBGOAL, PIBT, RANDOM, astar_action, make_policy_scratch, policy_actions,
-                             random_action)
+from hybrid.mcts.rollouts import (
+    ASTAR_SUBGOAL,
+    PIBT,
+    RANDOM,
+    astar_action,
+    make_policy_scratch,
+    policy_actions,
+    random_action,
+)
 from hybrid.mcts.sim import make_sim_world
 
 
@@ -51,13 +58,17 @@ def test_move_tables(case):
     world = _world(free, goals)
     rows, cols = free.shape
     for r, c in np.argwhere(free):  # agents only ever stand on free cells
-        valid = [a for a in range(5) if 0 <= r + MOVES[a, 0] < rows and 0 <= c + MOVES[a, 1] < cols
-                 and free[r + MOVES[a, 0], c + MOVES[a, 1]]]
-        assert world.moves[r, c, :world.num_moves[r, c]].tolist() == valid
+        valid = [
+            a
+            for a in range(5)
+            if 0 <= r + MOVES[a, 0] < rows and 0 <= c + MOVES[a, 1] < cols and free[r + MOVES[a, 0], c + MOVES[a, 1]]
+        ]
+        assert world.moves[r, c, : world.num_moves[r, c]].tolist() == valid
         for i in range(len(goals)):
-            closer = [a for a in valid if a and world.dist[i, r + MOVES[a, 0], c + MOVES[a, 1]]
-                      == world.dist[i, r, c] - 1]
-            assert world.closer[i, r, c, :world.num_closer[i, r, c]].tolist() == closer
+            closer = [
+                a for a in valid if a and world.dist[i, r + MOVES[a, 0], c + MOVES[a, 1]] == world.dist[i, r, c] - 1
+            ]
+            assert world.closer[i, r, c, : world.num_closer[i, r, c]].tolist() == closer
 
 
 @settings(max_examples=100, deadline=None)
@@ -71,14 +82,29 @@ def test_policy_loop_agrees_with_the_one_off_policies(case, name, epsilon):
     rng_loop, rng_one = new_rng(seed), new_rng(seed)
     actions = np.full(n, 7, dtype=np.int64)
     agents = np.arange(n, dtype=np.int64)[::-1].copy()
-    policy_actions(code, world, positions, active, agents, 0, n, world.nobody, epsilon, rng_loop,
-                   make_policy_scratch(*free.shape, n), actions)
+    policy_actions(
+        code,
+        world,
+        positions,
+        active,
+        agents,
+        0,
+        n,
+        world.nobody,
+        epsilon,
+        rng_loop,
+        make_policy_scratch(*free.shape, n),
+        actions,
+    )
     expected = np.zeros(n, dtype=np.int64)
     for i in agents:
         if active[i]:
             r, c = positions[i]
-            expected[i] = (astar_action(world, i, r, c, epsilon, rng_one) if code == ASTAR_SUBGOAL
-                           else random_action(world, r, c, rng_one))
+            expected[i] = (
+                astar_action(world, i, r, c, epsilon, rng_one)
+                if code == ASTAR_SUBGOAL
+                else random_action(world, r, c, rng_one)
+            )
     assert np.array_equal(actions, expected) and rng_loop[0] == rng_one[0]
     for i in agents:  # the moves never run into an obstacle; the A* moves (epsilon 0) go closer
         r, c = positions[i] + MOVES[actions[i]]
@@ -106,8 +132,20 @@ def test_pibt_policy_code_plans_around_fixed_agents():
     world = _world(free, goals)
     positions, active = np.array([[1, 1], [1, 2]]), np.array([True, True])
     actions = np.array([4, 0])  # agent 0 decided to move right, into agent 1's cell
-    policy_actions(PIBT, world, positions, active, np.array([1]), 0, 1, world.nobody, 0.0, new_rng(0),
-                   make_policy_scratch(*free.shape, 2), actions)
+    policy_actions(
+        PIBT,
+        world,
+        positions,
+        active,
+        np.array([1]),
+        0,
+        1,
+        world.nobody,
+        0.0,
+        new_rng(0),
+        make_policy_scratch(*free.shape, 2),
+        actions,
+    )
     assert actions.tolist() == [4, 4]  # agent 1 gets out of the way (to the right) rather than swap
 
 

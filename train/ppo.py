@@ -214,7 +214,8 @@ def evaluate(model: PPO, env: SingleAgentMAPFEnv, episodes: int) -> dict[str, fl
     rewards, lengths, successes = [], [], []
     obs, _ = env.reset(seed=EVAL_SEED)
     for _ in range(episodes):
-        total, length, done, info = 0.0, 0, False, {}
+        total, length, done = 0.0, 0, False
+        info: dict[str, Any] = {}
         while not done:
             action, _ = model.predict(obs, deterministic=True)
             obs, reward, terminated, truncated, info = env.step(int(action))

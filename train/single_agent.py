@@ -125,7 +125,9 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         self._done = True
 
     # --- Gymnasium API -----------------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
         for _ in range(100):  # redraw in the (rare) case where every agent starts on its goal
             scenario = self._draw_scenario()
@@ -148,7 +150,7 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         self._done = False
         return self._observe(), self._info()
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         env = self._require_env()
         if self._done:
             raise RuntimeError("the episode has ended; call reset() before step()")
@@ -170,7 +172,7 @@ class SingleAgentMAPFEnv(gymnasium.Env):
             info["is_success"] = arrived
         return self._observe(), float(reward), arrived, truncated, info
 
-    def render(self):
+    def render(self) -> Any:
         """The wrapped env's text picture of the current state (render_mode="ansi"); None otherwise."""
         return self._require_env().render() if self.render_mode == "ansi" else None
 

@@ -10,9 +10,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any, Callable, Mapping
+from typing import Any
 
 from envs.settings import GAMMA
 from envs.state import World
@@ -75,8 +76,9 @@ class SearchConfig:
         _integer("iterations", self.iterations, 1)
         _integer("leaf_batch", self.leaf_batch, 1)
         if self.tree == "joint" and self.leaf_batch != 1:
-            raise ConfigError(f"leaf_batch must be 1 with tree='joint' (it evaluates one state at a time), "
-                              f"got {self.leaf_batch}")
+            raise ConfigError(
+                f"leaf_batch must be 1 with tree='joint' (it evaluates one state at a time), got {self.leaf_batch}"
+            )
         _integer("seed", self.seed, 0)
         if self.rollout_depth is not None:
             _integer("rollout_depth", self.rollout_depth, 1)
@@ -101,7 +103,7 @@ class SearchConfig:
             if fn is not None and not callable(fn):
                 raise ConfigError(f"{name} must be None or a callable taking a hybrid.LeafBatch, got {fn!r}")
 
-    def replace(self, **overrides: Any) -> "SearchConfig":
+    def replace(self, **overrides: Any) -> SearchConfig:
         """A copy with some fields replaced; unknown names raise a ConfigError listing the valid ones."""
         unknown = sorted(set(overrides) - set(FIELD_NAMES))
         if unknown:
@@ -111,21 +113,33 @@ class SearchConfig:
     def params(self, world: World) -> Params:
         """The kernel's scalar settings for this config in `world`."""
         depth = world.max_episode_steps if self.rollout_depth is None else self.rollout_depth
-        return Params(c_p=float(self.c_p), gamma=float(self.gamma), r_target=float(self.r_target),
-                      r_subgoal=float(self.r_subgoal), rollout_depth=int(depth),
-                      rollout_policy=POLICIES[self.rollout_policy], fill_policy=POLICIES[self.fill_policy],
-                      epsilon=float(self.epsilon), normalize_values=bool(self.normalize_values),
-                      widening_k=float(self.widening_k), widening_alpha=float(self.widening_alpha),
-                      expand_order=self.expand_order == "heuristic", use_prior=self.prior_fn is not None,
-                      first_play=self.first_play == "parent", rollout_tail=self.rollout_tail == "distance",
-                      collision=int(world.collision), on_target=int(world.on_target),
-                      max_episode_steps=int(world.max_episode_steps), num_agents=int(world.num_agents))
+        return Params(
+            c_p=float(self.c_p),
+            gamma=float(self.gamma),
+            r_target=float(self.r_target),
+            r_subgoal=float(self.r_subgoal),
+            rollout_depth=int(depth),
+            rollout_policy=POLICIES[self.rollout_policy],
+            fill_policy=POLICIES[self.fill_policy],
+            epsilon=float(self.epsilon),
+            normalize_values=bool(self.normalize_values),
+            widening_k=float(self.widening_k),
+            widening_alpha=float(self.widening_alpha),
+            expand_order=self.expand_order == "heuristic",
+            use_prior=self.prior_fn is not None,
+            first_play=self.first_play == "parent",
+            rollout_tail=self.rollout_tail == "distance",
+            collision=int(world.collision),
+            on_target=int(world.on_target),
+            max_episode_steps=int(world.max_episode_steps),
+            num_agents=int(world.num_agents),
+        )
 
 
 FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SearchConfig))
 
 
-def _choice(name: str, value: object, options: tuple[str, ...]) -> None:
+def _choice(name: str, value: object, options: tuple[str | None, ...]) -> None:
     if value not in options:
         raise ConfigError(f"{name} must be one of {list(options)}, got {value!r}")
 
@@ -138,7 +152,7 @@ def _integer(name: str, value: object, low: int) -> None:
 def _number(name: str, value: object, low: float, high: float, low_open: bool = False) -> None:
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
         raise ConfigError(f"{name} must be a finite number, got {value!r}")
-    if value < low or value > high or (low_open and value == low):
+    if float(value) < low or float(value) > high or (low_open and value == low):
         bound = f"{'>' if low_open else '>='} {low}" + ("" if high == math.inf else f" and <= {high}")
         raise ConfigError(f"{name} must be {bound}, got {value!r}")
 
@@ -159,9 +173,11 @@ class NetworkSlot:
         self.checkpoint = checkpoint  # the shipped net the preset uses by default (policies.shipped); None: guided-v1
 
     def __call__(self, batch: object) -> None:
-        raise ConfigError(f"planner preset {self.preset!r} needs a network for its {self.role}: build it with "
-                          f"hybrid.make_planner({self.preset!r}) (the shipped checkpoint), checkpoint=PATH "
-                          f"or net=PolicyValueNet")
+        raise ConfigError(
+            f"planner preset {self.preset!r} needs a network for its {self.role}: build it with "
+            f"hybrid.make_planner({self.preset!r}) (the shipped checkpoint), checkpoint=PATH "
+            f"or net=PolicyValueNet"
+        )
 
     def __repr__(self) -> str:
         return f"NetworkSlot({self.preset!r}, {self.role!r})"
@@ -172,23 +188,41 @@ class NetworkSlot:
 # its value instead of the rollout; nn_rollout_mamcts keeps UCT and rolls out with the network's policy.
 # The network presets gather 16 leaves per forward pass (leaf_batch, benchmarks/guided_iterations.py).
 PAPER = SearchConfig()
-PLUS = PAPER.replace(tree="agents", r_subgoal=0.1, rollout_depth=10, rollout_policy="pibt", fill_policy="pibt",
-                     normalize_values=True, agent_order="conflicts", tree_agents=4)
-PRESETS: Mapping[str, SearchConfig] = MappingProxyType({
-    "joint_mcts": PAPER.replace(tree="joint"),
-    "mamcts": PAPER.replace(tree="agents"),
-    "subgoal_mamcts": PAPER.replace(tree="agents", r_subgoal=0.1, rollout_depth=10),
-    "subgoal_mamcts_plus": PLUS,
-    "guided_mamcts": PLUS.replace(prior_fn=NetworkSlot("guided_mamcts", PRIOR),
-                                  value_fn=NetworkSlot("guided_mamcts", LEAF_VALUE), leaf_batch=16),
-    "nn_prior_mamcts": PLUS.replace(prior_fn=NetworkSlot("nn_prior_mamcts", PRIOR), leaf_batch=16),
-    "nn_rollout_mamcts": PLUS.replace(value_fn=NetworkSlot("nn_rollout_mamcts", ROLLOUT), leaf_batch=16),
-    # nn_prior_mamcts made for 200 iterations: the DAgger net, a flatter prior and the distance tail
-    # (docs/guidance.md, "The issue's targets": level with subgoal_mamcts_plus at 1000 on labmaze, ahead on
-    # cooperative, over 15 seeds)
-    "dagger_mamcts": PLUS.replace(prior_fn=NetworkSlot("dagger_mamcts", PRIOR, checkpoint=DAGGER_NAME),
-                                  leaf_batch=16, iterations=200, prior_temperature=1.5, rollout_tail="distance"),
-})
+PLUS = PAPER.replace(
+    tree="agents",
+    r_subgoal=0.1,
+    rollout_depth=10,
+    rollout_policy="pibt",
+    fill_policy="pibt",
+    normalize_values=True,
+    agent_order="conflicts",
+    tree_agents=4,
+)
+PRESETS: Mapping[str, SearchConfig] = MappingProxyType(
+    {
+        "joint_mcts": PAPER.replace(tree="joint"),
+        "mamcts": PAPER.replace(tree="agents"),
+        "subgoal_mamcts": PAPER.replace(tree="agents", r_subgoal=0.1, rollout_depth=10),
+        "subgoal_mamcts_plus": PLUS,
+        "guided_mamcts": PLUS.replace(
+            prior_fn=NetworkSlot("guided_mamcts", PRIOR),
+            value_fn=NetworkSlot("guided_mamcts", LEAF_VALUE),
+            leaf_batch=16,
+        ),
+        "nn_prior_mamcts": PLUS.replace(prior_fn=NetworkSlot("nn_prior_mamcts", PRIOR), leaf_batch=16),
+        "nn_rollout_mamcts": PLUS.replace(value_fn=NetworkSlot("nn_rollout_mamcts", ROLLOUT), leaf_batch=16),
+        # nn_prior_mamcts made for 200 iterations: the DAgger net, a flatter prior and the distance tail
+        # (docs/guidance.md, "The issue's targets": level with subgoal_mamcts_plus at 1000 on labmaze, ahead on
+        # cooperative, over 15 seeds)
+        "dagger_mamcts": PLUS.replace(
+            prior_fn=NetworkSlot("dagger_mamcts", PRIOR, checkpoint=DAGGER_NAME),
+            leaf_batch=16,
+            iterations=200,
+            prior_temperature=1.5,
+            rollout_tail="distance",
+        ),
+    }
+)
 
 
 def needs_network(config: SearchConfig) -> bool:

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from hybrid.mcts.config import ROLLOUT, NetworkSlot, SearchConfig
 from hybrid.errors import ConfigError
+from hybrid.mcts.config import ROLLOUT, NetworkSlot, SearchConfig
 from hybrid.mcts.parts import LeafBatch
 
 
@@ -35,8 +35,9 @@ def _learn_modules() -> tuple[Any, Any]:
 
         from policies import network
     except ImportError as exc:
-        raise ImportError(f"the network-guided planners need torch, an optional extra: "
-                          f"pip install mapf-hybrid[learn] ({exc})") from exc
+        raise ImportError(
+            f"the network-guided planners need torch, an optional extra: pip install mapf-hybrid[learn] ({exc})"
+        ) from exc
     return torch, network
 
 
@@ -51,12 +52,21 @@ class NetworkEvaluator:
     of one thread per core is over 100 times slower than one thread (docs/guidance.md).
     """
 
-    def __init__(self, net: Any = None, *, checkpoint: str | os.PathLike | None = None, r_target: float = 1.0,
-                 threads: int | None = 1, prior_only: bool = False):
+    def __init__(
+        self,
+        net: Any = None,
+        *,
+        checkpoint: str | os.PathLike | None = None,
+        r_target: float = 1.0,
+        threads: int | None = 1,
+        prior_only: bool = False,
+    ):
         torch, network = _learn_modules()
         if (net is None) == (checkpoint is None):
-            raise ConfigError("a NetworkEvaluator needs exactly one of net= (a policies.PolicyValueNet) "
-                              "and checkpoint= (a checkpoint directory)")
+            raise ConfigError(
+                "a NetworkEvaluator needs exactly one of net= (a policies.PolicyValueNet) "
+                "and checkpoint= (a checkpoint directory)"
+            )
         if checkpoint is not None:
             if not isinstance(checkpoint, (str, os.PathLike)):
                 raise ConfigError(f"checkpoint must be a path to a checkpoint directory, got {checkpoint!r}")
@@ -147,31 +157,50 @@ class NetworkRollout:
         n, (rows, cols) = world.num_agents, world.free.shape
         sim_world, params = self._sim_world(batch), self.config.params(world)
         draws = np.random.default_rng(int(random_u64(batch.rng)))
-        states = [sim_state(batch.positions[b], batch.active[b], batch.subgoals[b], int(batch.step[b]))
-                  for b in range(size)]
-        ws, arrived, hit, counters = make_workspace(rows, cols, n), np.zeros(n, np.bool_), np.zeros(n, np.bool_), np.zeros(2, np.int64)
+        states = [
+            sim_state(batch.positions[b], batch.active[b], batch.subgoals[b], int(batch.step[b])) for b in range(size)
+        ]
+        ws, arrived, hit, counters = (
+            make_workspace(rows, cols, n),
+            np.zeros(n, np.bool_),
+            np.zeros(n, np.bool_),
+            np.zeros(2, np.int64),
+        )
         returns, discount = np.zeros(size), np.ones(size)
         for t in range(int(batch.budget.max(initial=0))):
-            live = [b for b in range(size) if batch.budget[b] > t and states[b].active.any()
-                    and states[b].step[0] < params.max_episode_steps]
+            live = [
+                b
+                for b in range(size)
+                if batch.budget[b] > t and states[b].active.any() and states[b].step[0] < params.max_episode_steps
+            ]
             if not live:
                 break
-            view = LeafBatch(world=world, dist=batch.dist, positions=np.stack([states[b].positions for b in live]),
-                             active=np.stack([states[b].active for b in live]), subgoals=batch.subgoals[:0],
-                             step=batch.step[:0], rng=batch.rng, budget=batch.budget[:0])
+            view = LeafBatch(
+                world=world,
+                dist=batch.dist,
+                positions=np.stack([states[b].positions for b in live]),
+                active=np.stack([states[b].active for b in live]),
+                subgoals=batch.subgoals[:0],
+                step=batch.step[:0],
+                rng=batch.rng,
+                budget=batch.budget[:0],
+            )
             probs = self.evaluator.prior(view)  # (L, n, 5), moves into walls at probability 0
             cumulative = probs.cumsum(axis=2)
             u = draws.random((len(live), n, 1)) * cumulative[:, :, -1:]
             actions = np.minimum((cumulative <= u).sum(axis=2), 4).astype(np.int64)
             for k, b in enumerate(live):
                 step_actions = np.where(states[b].active, actions[k], 0)
-                reward = simulate_step(sim_world, params, states[b], step_actions, batch.rng, ws, arrived, hit, counters)
+                reward = simulate_step(
+                    sim_world, params, states[b], step_actions, batch.rng, ws, arrived, hit, counters
+                )
                 returns[b] += discount[b] * reward
                 discount[b] *= params.gamma
         if params.rollout_tail:
             for b, state in enumerate(states):
-                returns[b] += discount[b] * distance_tail(sim_world.dist, state.positions, state.active,
-                                                          state.step[0], params)
+                returns[b] += discount[b] * distance_tail(
+                    sim_world.dist, state.positions, state.active, state.step[0], params
+                )
         return returns
 
 
@@ -185,13 +214,19 @@ def attach_network(config: SearchConfig, name: str, checkpoint: Any = None, net:
         slots = [slot for slot in (config.prior_fn, config.value_fn) if isinstance(slot, NetworkSlot)]
         checkpoint = shipped_checkpoint(slots[0].checkpoint)
         if checkpoint is None:
-            raise ConfigError(f"planner {name!r} needs a network: pass checkpoint=PATH (a policies.save_checkpoint "
-                              f"directory) or net=PolicyValueNet (this install lacks the shipped checkpoint)")
+            raise ConfigError(
+                f"planner {name!r} needs a network: pass checkpoint=PATH (a policies.save_checkpoint "
+                f"directory) or net=PolicyValueNet (this install lacks the shipped checkpoint)"
+            )
     if checkpoint is not None and net is not None:
         raise ConfigError(f"planner {name!r}: give checkpoint= or net=, not both")
     value_slot = config.value_fn if isinstance(config.value_fn, NetworkSlot) else None
-    evaluator = NetworkEvaluator(net, checkpoint=checkpoint, r_target=config.r_target,
-                                 prior_only=value_slot is None or value_slot.role == ROLLOUT)
+    evaluator = NetworkEvaluator(
+        net,
+        checkpoint=checkpoint,
+        r_target=config.r_target,
+        prior_only=value_slot is None or value_slot.role == ROLLOUT,
+    )
     fields = {}
     if isinstance(config.prior_fn, NetworkSlot):
         fields["prior_fn"] = evaluator.prior

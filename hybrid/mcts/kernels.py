@@ -70,11 +70,21 @@ class Scratch(NamedTuple):
 def make_scratch(num_agents: int, capacity: int, rows: int, cols: int, ranking: np.ndarray | None = None) -> Scratch:
     """Scratch for a tree of `capacity` nodes; `ranking`: PIBT's priority order of all agents (see rollouts)."""
     n = num_agents
-    state = SimState(np.zeros((n, 2), np.int64), np.zeros(n, np.bool_), np.zeros((n, 2), np.int64),
-                     np.zeros(1, np.int64))
-    return Scratch(state, np.zeros(n, np.int64), np.zeros(n, np.bool_), np.zeros(n, np.bool_),
-                   np.zeros(capacity + 1, np.int64), np.zeros(capacity + 2), np.zeros(capacity + 3),
-                   np.zeros(5, np.int64), np.zeros(2, np.int64), make_policy_scratch(rows, cols, n, ranking))
+    state = SimState(
+        np.zeros((n, 2), np.int64), np.zeros(n, np.bool_), np.zeros((n, 2), np.int64), np.zeros(1, np.int64)
+    )
+    return Scratch(
+        state,
+        np.zeros(n, np.int64),
+        np.zeros(n, np.bool_),
+        np.zeros(n, np.bool_),
+        np.zeros(capacity + 1, np.int64),
+        np.zeros(capacity + 2),
+        np.zeros(capacity + 3),
+        np.zeros(5, np.int64),
+        np.zeros(2, np.int64),
+        make_policy_scratch(rows, cols, n, ranking),
+    )
 
 
 @njit(cache=True, inline="always")
@@ -82,7 +92,7 @@ def _allowed_children(visits, available, widening_k, widening_alpha):
     """How many children a node visited `visits` times may have: all `available`, or progressively fewer."""
     if widening_alpha <= 0.0:
         return available
-    return min(available, max(1, int(math.ceil(widening_k * visits ** widening_alpha))))
+    return min(available, max(1, int(math.ceil(widening_k * visits**widening_alpha))))
 
 
 @njit(cache=True)
@@ -112,11 +122,24 @@ def _backup(visits, value_sum, stops, depth, bounds, path, rewards, returns, inf
 @njit(cache=True, inline="always")
 def _backup_walk(tree, s, value, gamma):
     """BACKUP: credit the path of the walk in `s` with `value` as its leaf value."""
-    _backup(tree.visits, tree.value_sum, tree.stops, tree.depth, tree.value_bounds, s.path, s.rewards, s.returns,
-            s.info, s.counters, value, gamma)
+    _backup(
+        tree.visits,
+        tree.value_sum,
+        tree.stops,
+        tree.depth,
+        tree.value_bounds,
+        s.path,
+        s.rewards,
+        s.returns,
+        s.info,
+        s.counters,
+        value,
+        gamma,
+    )
 
 
 # --- the walk, both tree kinds -----------------------------------------------------------------------------
+
 
 @njit(cache=True, inline="always")
 def _value_scale(p, bounds):
@@ -165,6 +188,7 @@ def _uct_score(q, log_k, child_visits, c_p):
 
 
 # --- agents tree (MAMCTS): one agent's choice per level ----------------------------------------------------
+
 
 @njit(cache=True, inline="always")
 def _untried_action(children, moves, num_moves, dist, node, agent, r, c, nearest, rng):
@@ -282,8 +306,9 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
                         b = moves[r, c, j]
                         ch = children[node, b]
                         if ch != UNEXPANDED:
-                            score = _uct_score(_scaled(value_sum[ch] / visits[ch], shift, scale), log_k, visits[ch],
-                                               p.c_p)
+                            score = _uct_score(
+                                _scaled(value_sum[ch] / visits[ch], shift, scale), log_k, visits[ch], p.c_p
+                            )
                             if score > best:
                                 best, a = score, b
         last_level = lvl == m - 1
@@ -293,10 +318,23 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
         plen += 1
         if last_level:
             if nf > 0:
-                policy_actions(p.fill_policy, world, positions, active, followers, 0, nf, world.nobody, p.epsilon, rng,
-                               s.policy, actions)
-            rewards[steps] = step_reward(world.free, world.goals, world.subgoal_cells, p, st, actions, rng, ws,
-                                         s.arrived, s.hit, s.counters)
+                policy_actions(
+                    p.fill_policy,
+                    world,
+                    positions,
+                    active,
+                    followers,
+                    0,
+                    nf,
+                    world.nobody,
+                    p.epsilon,
+                    rng,
+                    s.policy,
+                    actions,
+                )
+            rewards[steps] = step_reward(
+                world.free, world.goals, world.subgoal_cells, p, st, actions, rng, ws, s.arrived, s.hit, s.counters
+            )
             steps += 1
         node = child
         if expand:
@@ -305,15 +343,18 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
     _end_walk(s.info, plen, steps, node, status)
     lvl = level[node]
     if status == EXPANDED and lvl != 0:  # COMPLETE
-        policy_actions(p.fill_policy, world, positions, active, agents, lvl, m, followers, p.epsilon, rng, s.policy,
-                       actions)
-        rewards[steps] = step_reward(world.free, world.goals, world.subgoal_cells, p, st, actions, rng, ws, s.arrived,
-                                     s.hit, s.counters)
+        policy_actions(
+            p.fill_policy, world, positions, active, agents, lvl, m, followers, p.epsilon, rng, s.policy, actions
+        )
+        rewards[steps] = step_reward(
+            world.free, world.goals, world.subgoal_cells, p, st, actions, rng, ws, s.arrived, s.hit, s.counters
+        )
         s.info[NUM_STEPS] = steps + 1
         s.info[FILLED] = 1
 
 
 # --- joint tree (Joint MCTS): one joint action per node ------------------------------------------------------
+
 
 @njit(cache=True, inline="always")
 def joint_key(actions):
@@ -415,8 +456,20 @@ def _draw_new_joint(tree, world, p, node, s, rng):
         if p.use_prior:
             _prior_actions(tree.prior, node, world, st, rng, actions)
         else:
-            policy_actions(p.fill_policy, world, st.positions, st.active, world.index, 0, n, world.nobody, p.epsilon,
-                           rng, s.policy, actions)
+            policy_actions(
+                p.fill_policy,
+                world,
+                st.positions,
+                st.active,
+                world.everyone,
+                0,
+                n,
+                world.nobody,
+                p.epsilon,
+                rng,
+                s.policy,
+                actions,
+            )
         key = joint_key(actions)
         if not _has_child(tree, node, actions, key):
             return _expand_joint(tree, node, actions, key)
@@ -456,8 +509,9 @@ def _joint_walk(tree, world, p, root, s, rng, ws):
     while step[0] < p.max_episode_steps:
         if not _any_active(active):
             break
-        allowed = _allowed_children(float(visits[node]), _joint_actions_available(num_moves, positions, active),
-                                    p.widening_k, p.widening_alpha)
+        allowed = _allowed_children(
+            float(visits[node]), _joint_actions_available(num_moves, positions, active), p.widening_k, p.widening_alpha
+        )
         nchild = 0
         if allowed < visits.shape[0]:  # else no node can have that many children: skip the count
             nchild = _count_children(first_child, next_sibling, node)
@@ -469,8 +523,9 @@ def _joint_walk(tree, world, p, root, s, rng, ws):
             child = _uct_child(visits, value_sum, first_child, next_sibling, node, p.c_p, shift, scale)
             for i in range(n):
                 actions[i] = joint_action[child, i]
-        rewards[steps] = step_reward(world.free, world.goals, world.subgoal_cells, p, st, actions, rng, ws, s.arrived,
-                                     s.hit, s.counters)
+        rewards[steps] = step_reward(
+            world.free, world.goals, world.subgoal_cells, p, st, actions, rng, ws, s.arrived, s.hit, s.counters
+        )
         steps += 1
         path[plen] = child
         plen += 1
@@ -482,6 +537,7 @@ def _joint_walk(tree, world, p, root, s, rng, ws):
 
 
 # --- one iteration, both tree kinds ------------------------------------------------------------------------
+
 
 @njit(cache=True, inline="always")
 def _walk(tree, world, p, root, s, rng, ws):
@@ -498,8 +554,20 @@ def _evaluate(world, p, s, rng, ws):
     left (0 for a walk that ended in a terminal state)."""
     if s.info[STATUS] != EXPANDED:
         return 0.0
-    return rollout_return(p.rollout_policy, world, p, s.state, p.rollout_depth - s.info[FILLED], rng, ws, s.policy,
-                          s.actions, s.arrived, s.hit, s.counters)
+    return rollout_return(
+        p.rollout_policy,
+        world,
+        p,
+        s.state,
+        p.rollout_depth - s.info[FILLED],
+        rng,
+        ws,
+        s.policy,
+        s.actions,
+        s.arrived,
+        s.hit,
+        s.counters,
+    )
 
 
 @njit(cache=True)
@@ -517,10 +585,21 @@ def run_iterations(tree, world, p, root, s, rng, ws, count):
             _agents_walk(tree, world, p, root, s, rng, ws)
         value = 0.0
         if info[STATUS] == EXPANDED:
-            value = rollout_return(p.rollout_policy, world, p, st, p.rollout_depth - info[FILLED], rng, ws, s.policy,
-                                   s.actions, s.arrived, s.hit, s.counters)
-        _backup(visits, value_sum, stops, depth, bounds, s.path, s.rewards, s.returns, info, s.counters, value,
-                p.gamma)
+            value = rollout_return(
+                p.rollout_policy,
+                world,
+                p,
+                st,
+                p.rollout_depth - info[FILLED],
+                rng,
+                ws,
+                s.policy,
+                s.actions,
+                s.arrived,
+                s.hit,
+                s.counters,
+            )
+        _backup(visits, value_sum, stops, depth, bounds, s.path, s.rewards, s.returns, info, s.counters, value, p.gamma)
 
 
 @njit(cache=True)
@@ -544,6 +623,7 @@ def backup_leaf(tree, s, value, gamma):
 
 # --- leaf batches for Python evaluators (agents tree) -----------------------------------------------------
 
+
 class Slots(NamedTuple):
     """The walks of one leaf batch, waiting for their evaluation (one row per walk)."""
 
@@ -560,9 +640,17 @@ class Slots(NamedTuple):
 
 def make_slots(size: int, capacity: int, num_agents: int) -> Slots:
     n = num_agents
-    return Slots(np.zeros((size, capacity + 1), np.int64), np.zeros((size, capacity + 2)), np.zeros((size, 5), np.int64),
-                 np.zeros((size, n, 2), np.int64), np.zeros((size, n), np.bool_), np.zeros((size, n, 2), np.int64),
-                 np.zeros(size, np.int64), np.full(size, NO_NODE, np.int64), np.zeros(1, np.int64))
+    return Slots(
+        np.zeros((size, capacity + 1), np.int64),
+        np.zeros((size, capacity + 2)),
+        np.zeros((size, 5), np.int64),
+        np.zeros((size, n, 2), np.int64),
+        np.zeros((size, n), np.bool_),
+        np.zeros((size, n, 2), np.int64),
+        np.zeros(size, np.int64),
+        np.full(size, NO_NODE, np.int64),
+        np.zeros(1, np.int64),
+    )
 
 
 @njit(cache=True)
@@ -629,12 +717,25 @@ def agents_settle(tree, s, slots, defer_value, values, priors, gamma):
             path, info = slots.path[k], slots.info[k]
             for j in range(info[PATH_LEN]):
                 tree.visits[path[j]] -= 1
-            _backup(tree.visits, tree.value_sum, tree.stops, tree.depth, tree.value_bounds, path, slots.rewards[k],
-                    s.returns, info, s.counters, values[k], gamma)
+            _backup(
+                tree.visits,
+                tree.value_sum,
+                tree.stops,
+                tree.depth,
+                tree.value_bounds,
+                path,
+                slots.rewards[k],
+                s.returns,
+                info,
+                s.counters,
+                values[k],
+                gamma,
+            )
     slots.filled[0] = 0
 
 
 # --- the decision ------------------------------------------------------------------------------------------
+
 
 @njit(cache=True)
 def agents_decide(tree, world, p, root, rng, ps, actions, decided, counts):
@@ -664,8 +765,20 @@ def agents_decide(tree, world, p, root, rng, ps, actions, decided, counts):
         decided[agent] = True
         node = best
         lvl += 1
-    policy_actions(p.fill_policy, world, root.positions, root.active, tree.agents, lvl, m, tree.followers,
-                   p.epsilon, rng, ps, actions)
+    policy_actions(
+        p.fill_policy,
+        world,
+        root.positions,
+        root.active,
+        tree.agents,
+        lvl,
+        m,
+        tree.followers,
+        p.epsilon,
+        rng,
+        ps,
+        actions,
+    )
     return node if lvl == m else NO_NODE
 
 

@@ -87,10 +87,17 @@ def reference_conflict_counts(dist: np.ndarray, positions: np.ndarray, active: n
         cells = {(r, c)}
         while active[i] and dist[i, r, c] > 0:
             d = dist[i, r, c]
-            r, c = next((r + dr, c + dc) for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1))
-                        if 0 <= r + dr < dist.shape[1] and 0 <= c + dc < dist.shape[2]
-                        and dist[i, r + dr, c + dc] == d - 1)
+            r, c = next(
+                (r + dr, c + dc)
+                for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1))
+                if 0 <= r + dr < dist.shape[1] and 0 <= c + dc < dist.shape[2] and dist[i, r + dr, c + dc] == d - 1
+            )
             cells.add((r, c))
         paths.append(cells)
-    return np.array([sum(1 for j in range(n) if j != i and active[j] and paths[i] & paths[j]) if active[i] else 0
-                     for i in range(n)], dtype=np.int64)
+    return np.array(
+        [
+            sum(1 for j in range(n) if j != i and active[j] and paths[i] & paths[j]) if active[i] else 0
+            for i in range(n)
+        ],
+        dtype=np.int64,
+    )

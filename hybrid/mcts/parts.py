@@ -16,11 +16,9 @@ agents tree gathers up to `SearchConfig.leaf_batch` states per call; the joint t
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-
-from typing import TYPE_CHECKING
 
 from envs.state import World
 from hybrid.errors import EvaluatorError
@@ -108,7 +106,7 @@ class RolloutValue:
     agent index order.
     """
 
-    def __init__(self, config: "SearchConfig", pibt_ranking: np.ndarray | None = None):
+    def __init__(self, config: SearchConfig, pibt_ranking: np.ndarray | None = None):
         self.config = config
         self.pibt_ranking = pibt_ranking
 
@@ -124,10 +122,28 @@ class RolloutValue:
         ranking = self.pibt_ranking if self.pibt_ranking is not None else batch.ranking
         ws, ps = make_workspace(rows, cols, n), make_policy_scratch(rows, cols, n, ranking)
         scratch = sim_state(np.zeros((n, 2)), np.zeros(n), np.zeros((n, 2)), 0)
-        actions, arrived, hit, counters = np.zeros(n, np.int64), np.zeros(n, np.bool_), np.zeros(n, np.bool_), np.zeros(2, np.int64)
+        actions, arrived, hit, counters = (
+            np.zeros(n, np.int64),
+            np.zeros(n, np.bool_),
+            np.zeros(n, np.bool_),
+            np.zeros(2, np.int64),
+        )
         out = np.zeros(batch.size)
         for b in range(batch.size):
             start = sim_state(batch.positions[b], batch.active[b], batch.subgoals[b], int(batch.step[b]))
-            out[b] = rollout_value(POLICIES[self.config.rollout_policy], sim_world, params, start, int(batch.budget[b]),
-                                   batch.rng, ws, ps, scratch, actions, arrived, hit, counters)
+            out[b] = rollout_value(
+                POLICIES[self.config.rollout_policy],
+                sim_world,
+                params,
+                start,
+                int(batch.budget[b]),
+                batch.rng,
+                ws,
+                ps,
+                scratch,
+                actions,
+                arrived,
+                hit,
+                counters,
+            )
         return out

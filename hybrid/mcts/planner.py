@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from envs.random import new_rng, shuffle
-from hybrid.mcts.config import NETWORK_PRESETS, SearchConfig, needs_network, preset
 from hybrid.errors import ConfigError
+from hybrid.mcts.config import NETWORK_PRESETS, SearchConfig, needs_network, preset
 from hybrid.mcts.search import SearchResult, search
 from hybrid.mcts.tree import AGENTS_TREE, NO_NODE, reroot
 from policies.base import Continuity, EpisodeTracker, read_env
@@ -57,8 +57,9 @@ class Planner:
             self._tracker.reset(state.positions)
         reuse = self.config.reuse_tree and seen == Continuity.NEXT_STEP
         tree = self._reusable_tree(state) if reuse else None
-        result = search(world, state, self.config, self._rng, subgoals=self._tracker.subgoals, tree=tree,
-                        pibt_ranking=self._ranking)
+        result = search(
+            world, state, self.config, self._rng, subgoals=self._tracker.subgoals, tree=tree, pibt_ranking=self._ranking
+        )
         self.last_result = result
         return result.action.copy()
 
@@ -70,11 +71,12 @@ class Planner:
         levels = np.concatenate([last.tree.agents, last.tree.followers])
         if last.tree.kind == AGENTS_TREE and not np.array_equal(np.flatnonzero(state.active), np.sort(levels)):
             return None  # an agent finished: the levels no longer match the active agents
-        return reroot(last.tree, last.next_root, extra_capacity=self.config.iterations,
-                      max_keep=self.config.iterations)
+        return reroot(last.tree, last.next_root, extra_capacity=self.config.iterations, max_keep=self.config.iterations)
 
     def __repr__(self) -> str:
         return f"Planner({self.name!r}, {self.config})"
+
+
 def _permutation(n: int, rng: np.ndarray) -> np.ndarray:
     """A uniformly random order of 0..n-1 drawn from the planner's generator."""
     order = np.arange(n, dtype=np.int64)
@@ -97,6 +99,7 @@ def make_planner(name: str, *, checkpoint=None, net=None, **overrides) -> Planne
 
         config = attach_network(config, name, checkpoint=checkpoint, net=net)
     elif checkpoint is not None or net is not None:
-        raise ConfigError(f"planner {name!r} takes no network (checkpoint=/net=); the presets that do: "
-                          f"{list(NETWORK_PRESETS)}")
+        raise ConfigError(
+            f"planner {name!r} takes no network (checkpoint=/net=); the presets that do: {list(NETWORK_PRESETS)}"
+        )
     return Planner(config, name=name)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from envs.grid_tables import goal_distances
+from envs.grid_tables import UNREACHABLE, goal_distances
 from envs.random import py_random_below, py_random_u64
 from envs.reference import reference_step
 from envs.state import EnvState, World
@@ -38,7 +38,7 @@ class Node:
     """One tree node; `children` maps an agent's action (agents tree) or a joint action tuple (joint tree)."""
 
     id: int
-    parent: "Node | None"
+    parent: Node | None
     action: int | tuple[int, ...] | None
     depth: int
     level: int
@@ -59,9 +59,16 @@ class Sim:
 class ReferenceSearch:
     """One decision's search, step by step; `run(iterations)` then `decide()`."""
 
-    def __init__(self, world: World, state: EnvState, config: SearchConfig, seed_state: int,
-                 subgoals: np.ndarray | None = None, agents: np.ndarray | None = None,
-                 pibt_ranking: np.ndarray | None = None):
+    def __init__(
+        self,
+        world: World,
+        state: EnvState,
+        config: SearchConfig,
+        seed_state: int,
+        subgoals: np.ndarray | None = None,
+        agents: np.ndarray | None = None,
+        pibt_ranking: np.ndarray | None = None,
+    ):
         if config.value_fn is not None or config.prior_fn is not None:
             raise ValueError("the reference covers the compiled parts only (no value_fn / prior_fn)")
         self.world, self.config = world, config
@@ -72,14 +79,19 @@ class ReferenceSearch:
         self.rng = [int(seed_state)]
         self.depth_limit = world.max_episode_steps if config.rollout_depth is None else config.rollout_depth
         positions = [(int(r), int(c)) for r, c in state.positions]
-        if subgoals is None:
-            subgoals = [reference_subgoal_of(self.dist[i], positions[i]) for i in range(self.n)]
-        self.root_state = Sim(positions, [bool(a) for a in state.active],
-                              [(int(r), int(c)) for r, c in subgoals], int(state.step))
+        cells = (
+            [reference_subgoal_of(self.dist[i], positions[i]) for i in range(self.n)] if subgoals is None else subgoals
+        )
+        self.root_state = Sim(
+            positions, [bool(a) for a in state.active], [(int(r), int(c)) for r, c in cells], int(state.step)
+        )
         self.joint = config.tree == "joint"
         if agents is None:
-            agents = (agent_order(config.agent_order, self.dist, np.asarray(state.positions), np.asarray(state.active))
-                      if not self.joint else np.flatnonzero(state.active))
+            agents = (
+                agent_order(config.agent_order, self.dist, np.asarray(state.positions), np.asarray(state.active))
+                if not self.joint
+                else np.flatnonzero(state.active)
+            )
         cap = len(agents) if self.joint or config.tree_agents is None else config.tree_agents
         self.agents = [int(a) for a in agents][:cap]
         self.followers = [int(a) for a in agents][cap:]
@@ -91,8 +103,11 @@ class ReferenceSearch:
     # --- the world --------------------------------------------------------------------------------
     def valid(self, cell: Cell) -> list[int]:
         rows, cols = self.free.shape
-        return [a for a, (dr, dc) in enumerate(_STEPS)
-                if 0 <= cell[0] + dr < rows and 0 <= cell[1] + dc < cols and self.free[cell[0] + dr, cell[1] + dc]]
+        return [
+            a
+            for a, (dr, dc) in enumerate(_STEPS)
+            if 0 <= cell[0] + dr < rows and 0 <= cell[1] + dc < cols and self.free[cell[0] + dr, cell[1] + dc]
+        ]
 
     def fill(self, name: str, sim: Sim, agents: list[int], actions: list[int]) -> None:
         """actions[i] for the listed agents: the policy's action if active, else 0 ("pibt": one plan for the
@@ -100,8 +115,15 @@ class ReferenceSearch:
         if name == "pibt" and agents:
             fixed = {i: actions[i] for i in range(self.n) if sim.active[i] and i not in agents}
             order = np.array([i for i in self.ranking if sim.active[i] and i not in fixed], dtype=np.int64)
-            plan = reference_pibt_step(self.free, self.dist, np.array(sim.positions, dtype=np.int64),
-                                       np.array(sim.active), order, self.rng, fixed)
+            plan = reference_pibt_step(
+                self.free,
+                self.dist,
+                np.array(sim.positions, dtype=np.int64),
+                np.array(sim.active),
+                order,
+                self.rng,
+                fixed,
+            )
             for i in agents:
                 actions[i] = int(plan[i]) if sim.active[i] else 0
             return
@@ -118,16 +140,25 @@ class ReferenceSearch:
         valid = self.valid(cell)
         return 0 if len(valid) == 1 else valid[py_random_below(self.rng, len(valid))]
 
-    def _dist_after(self, agent: int, cell: Cell, a: int) -> int | None:
+    def _dist_after(self, agent: int, cell: Cell, a: int) -> int:
+        """The agent's goal distance after action `a` from `cell` (UNREACHABLE off the grid)."""
         r, c = cell[0] + _STEPS[a][0], cell[1] + _STEPS[a][1]
         if 0 <= r < self.free.shape[0] and 0 <= c < self.free.shape[1]:
             return int(self.dist[agent, r, c])
-        return None
+        return UNREACHABLE
 
     def step(self, sim: Sim, actions: list[int]) -> float:
         cfg, world = self.config, self.world
-        pos, act, arrived = reference_step(self.free, world.goals, np.array(sim.positions), np.array(sim.active),
-                                           np.array(actions), world.collision, world.on_target, self.rng)
+        pos, act, arrived = reference_step(
+            self.free,
+            world.goals,
+            np.array(sim.positions),
+            np.array(sim.active),
+            np.array(actions),
+            world.collision,
+            world.on_target,
+            self.rng,
+        )
         sim.positions = [(int(r), int(c)) for r, c in pos]
         sim.active = [bool(a) for a in act]
         hits = 0
@@ -162,7 +193,7 @@ class ReferenceSearch:
     def allowed(self, visits: int, available: float) -> float:
         if self.config.widening_alpha <= 0.0:
             return available
-        return min(available, max(1, int(math.ceil(self.config.widening_k * visits ** self.config.widening_alpha))))
+        return min(available, max(1, int(math.ceil(self.config.widening_k * visits**self.config.widening_alpha))))
 
     def score(self, parent: Node, child: Node) -> float:
         q = child.value_sum / child.visits
@@ -188,8 +219,12 @@ class ReferenceSearch:
         return untried[0] if len(untried) == 1 else untried[py_random_below(self.rng, len(untried))]
 
     def iterate(self) -> None:
-        sim = Sim(list(self.root_state.positions), list(self.root_state.active), list(self.root_state.subgoals),
-                  self.root_state.step)
+        sim = Sim(
+            list(self.root_state.positions),
+            list(self.root_state.active),
+            list(self.root_state.subgoals),
+            self.root_state.step,
+        )
         node, path, rewards = self.nodes[0], [self.nodes[0]], []
         actions = [0] * self.n
         expanded = False
@@ -205,8 +240,13 @@ class ReferenceSearch:
                     if sum(a in node.children for a in valid) < self.allowed(node.visits, len(valid)):
                         a, expanded = self.pick_untried(node, agent, sim.positions[agent], valid), True
                     else:
-                        a = max(((self.score(node, node.children[b]), -j, b) for j, b in enumerate(valid)
-                                 if b in node.children))[2]
+                        a = max(
+                            (
+                                (self.score(node, node.children[b]), -j, b)
+                                for j, b in enumerate(valid)
+                                if b in node.children
+                            )
+                        )[2]
                 else:
                     a, expanded = 0, 0 not in node.children
                 actions[agent] = a
@@ -219,7 +259,7 @@ class ReferenceSearch:
                 break
         filled = 0
         if expanded and not self.joint and node.level != 0:
-            self.fill(self.config.fill_policy, sim, self.agents[node.level:] + self.followers, actions)
+            self.fill(self.config.fill_policy, sim, self.agents[node.level :] + self.followers, actions)
             rewards.append(self.step(sim, actions))
             filled = 1
         value = self.rollout(sim, self.depth_limit - filled) if expanded else 0.0
@@ -254,7 +294,7 @@ class ReferenceSearch:
         actions[:] = child.action
         return child, False
 
-    def run(self, iterations: int) -> "ReferenceSearch":
+    def run(self, iterations: int) -> ReferenceSearch:
         for _ in range(iterations):
             self.iterate()
         return self

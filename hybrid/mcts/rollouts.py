@@ -78,13 +78,15 @@ def make_policy_scratch(rows: int, cols: int, num_agents: int, ranking: np.ndarr
     """Policy arrays; `ranking` is PIBT's priority order of all agents (agent index order if None)."""
     n = num_agents
     ranking = np.arange(n, dtype=np.int64) if ranking is None else np.ascontiguousarray(ranking, dtype=np.int64)
-    return PolicyScratch(make_pibt_scratch(rows, cols, n), ranking, np.zeros(n, np.int64), np.zeros(n, np.int64),
-                         np.zeros(n, np.bool_))
+    return PolicyScratch(
+        make_pibt_scratch(rows, cols, n), ranking, np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.bool_)
+    )
 
 
 # The loops below spell the policies out instead of calling `random_action` / `astar_action` per agent: a
 # numba call that passes arrays costs ~10 ns per array in reference counting (even with inline="always"),
 # which would triple the cost of a simulated step. The tests check they agree with the one-off functions.
+
 
 @njit(cache=True, inline="always")
 def _agent_action(code, world, r, c, i, epsilon, rng):
@@ -121,8 +123,19 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
             if active[i] and not ps.fixed[i]:
                 ps.order[m] = i
                 m += 1
-        pibt_step(world.free, world.dist, world.moves, world.num_moves, positions, active, ps.order[:m], ps.fixed,
-                  rng, ps.pibt, ps.plan)
+        pibt_step(
+            world.free,
+            world.dist,
+            world.moves,
+            world.num_moves,
+            positions,
+            active,
+            ps.order[:m],
+            ps.fixed,
+            rng,
+            ps.pibt,
+            ps.plan,
+        )
         for t in range(total):
             i = agents[start + t] if t < first else extra[t - first]
             actions[i] = ps.plan[i] if active[i] else 0
@@ -157,8 +170,19 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
                     m += 1
             if m == 0:
                 break
-            pibt_step(world.free, world.dist, world.moves, world.num_moves, positions, active, ps.order[:m],
-                      world.unfixed, rng, ps.pibt, actions)
+            pibt_step(
+                world.free,
+                world.dist,
+                world.moves,
+                world.num_moves,
+                positions,
+                active,
+                ps.order[:m],
+                world.unfixed,
+                rng,
+                ps.pibt,
+                actions,
+            )
         else:  # every active agent by the same rule as policy_actions (a loop over all agents, no index lists)
             for i in range(n):
                 if not active[i]:
@@ -168,8 +192,9 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
                 actions[i] = _agent_action(code, world, positions[i, 0], positions[i, 1], i, p.epsilon, rng)
             if m == 0:
                 break
-        arrivals = step_agents(world.free, world.goals, positions, active, actions, p.collision, p.on_target,
-                               rng, ws, arrived)
+        arrivals = step_agents(
+            world.free, world.goals, positions, active, actions, p.collision, p.on_target, rng, ws, arrived
+        )
         hits = 0
         if p.r_subgoal != 0.0:
             hits = update_subgoals(world.subgoal_cells, world.goals, positions, active, subgoals, hit)

@@ -17,13 +17,29 @@ import numpy as np
 from envs.core import make_workspace
 from envs.grid_tables import goal_distances, legal_actions
 from envs.state import EnvState, World
-from hybrid.mcts.config import SearchConfig
 from hybrid.errors import ConfigError, SearchInputError
-from hybrid.mcts.kernels import (EXPANDED, FILLED, ITERATIONS, LEAF, SIM_STEPS, STATUS, Slots, agents_collect,
-                                 agents_decide, agents_settle, backup_leaf, evaluate_leaf, joint_decide, make_scratch,
-                                 make_slots, run_iterations, select_leaf)
+from hybrid.mcts.config import SearchConfig
+from hybrid.mcts.kernels import (
+    EXPANDED,
+    FILLED,
+    ITERATIONS,
+    LEAF,
+    SIM_STEPS,
+    STATUS,
+    Slots,
+    agents_collect,
+    agents_decide,
+    agents_settle,
+    backup_leaf,
+    evaluate_leaf,
+    joint_decide,
+    make_scratch,
+    make_slots,
+    run_iterations,
+    select_leaf,
+)
 from hybrid.mcts.ordering import agent_order
-from hybrid.mcts.parts import LeafBatch, checked_priors, checked_values, masked_prior
+from hybrid.mcts.parts import LeafBatch, PriorFn, checked_priors, checked_values, masked_prior
 from hybrid.mcts.sim import SimState, SimWorld, make_sim_world, sim_state
 from hybrid.mcts.tree import AGENTS_TREE, JOINT_TREE, ROOT, TREE_KINDS, Tree, make_tree
 from policies.subgoals import init_subgoals
@@ -52,9 +68,17 @@ class SearchResult:
         return self.visit_counts[self.agents]
 
 
-def search(world: World, state: EnvState, config: SearchConfig, rng: np.ndarray, *,
-           subgoals: np.ndarray | None = None, agents: np.ndarray | None = None,
-           tree: Tree | None = None, pibt_ranking: np.ndarray | None = None) -> SearchResult:
+def search(
+    world: World,
+    state: EnvState,
+    config: SearchConfig,
+    rng: np.ndarray,
+    *,
+    subgoals: np.ndarray | None = None,
+    agents: np.ndarray | None = None,
+    tree: Tree | None = None,
+    pibt_ranking: np.ndarray | None = None,
+) -> SearchResult:
     """Search from `state` of `world` and choose a joint action.
 
     rng: (1,) uint64 SplitMix64 state (envs.random.new_rng), advanced in place; the env's own
@@ -79,18 +103,26 @@ def search(world: World, state: EnvState, config: SearchConfig, rng: np.ndarray,
     root = sim_state(state.positions, state.active, subgoals, state.step)
     if tree is None:
         if agents is None:
-            agents = (agent_order(config.agent_order, dist, root.positions, root.active) if kind == AGENTS_TREE
-                      else np.flatnonzero(root.active))
+            agents = (
+                agent_order(config.agent_order, dist, root.positions, root.active)
+                if kind == AGENTS_TREE
+                else np.flatnonzero(root.active)
+            )
         agents = np.asarray(agents, dtype=np.int64)
         cap = len(agents) if kind == JOINT_TREE or config.tree_agents is None else config.tree_agents
-        tree = make_tree(kind, config.iterations + 1, n, agents[:cap], with_prior=config.prior_fn is not None,
-                         followers=agents[cap:])
+        tree = make_tree(
+            kind, config.iterations + 1, n, agents[:cap], with_prior=config.prior_fn is not None, followers=agents[cap:]
+        )
     elif tree.kind != kind:
-        raise ConfigError(f"the tree passed in is a {'joint' if tree.kind == JOINT_TREE else 'agents'} tree, "
-                          f"the config asks for {config.tree!r}")
+        raise ConfigError(
+            f"the tree passed in is a {'joint' if tree.kind == JOINT_TREE else 'agents'} tree, "
+            f"the config asks for {config.tree!r}"
+        )
     elif tree.capacity - tree.size < config.iterations:
-        raise ConfigError(f"the tree passed in has room for {tree.capacity - tree.size} nodes, "
-                          f"{config.iterations} iterations need that many")
+        raise ConfigError(
+            f"the tree passed in has room for {tree.capacity - tree.size} nodes, "
+            f"{config.iterations} iterations need that many"
+        )
     params = config.params(world)
     scratch = make_scratch(n, tree.capacity, world.free.shape[0], world.free.shape[1], pibt_ranking)
     ws = make_workspace(world.free.shape[0], world.free.shape[1], n)
@@ -98,7 +130,7 @@ def search(world: World, state: EnvState, config: SearchConfig, rng: np.ndarray,
     if np.any(root.active):
         evaluators = config.value_fn is not None or config.prior_fn is not None
         if config.prior_fn is not None and tree.visits[ROOT] == 0:
-            _set_prior(tree, ROOT, root, config, world, sim_world, rng, scratch.policy.ranking)
+            _set_prior(config.prior_fn, tree, ROOT, root, config, world, sim_world, rng, scratch.policy.ranking)
         deadline = None if config.time_budget is None else start + config.time_budget
         chunk = (1 if joint else config.leaf_batch) if evaluators else CHUNK
         slots = make_slots(config.leaf_batch, tree.capacity, n) if evaluators and not joint else None
@@ -121,9 +153,17 @@ def search(world: World, state: EnvState, config: SearchConfig, rng: np.ndarray,
         next_root = joint_decide(tree, root, action, decided, counts)
     else:
         next_root = agents_decide(tree, sim_world, params, root, rng, scratch.policy, action, decided, counts)
-    return SearchResult(action=action, decided=decided, visit_counts=counts, agents=tree.agents.copy(), tree=tree,
-                        next_root=int(next_root), iterations=int(scratch.counters[ITERATIONS]),
-                        sim_steps=int(scratch.counters[SIM_STEPS]), wall_time=time.perf_counter() - start)
+    return SearchResult(
+        action=action,
+        decided=decided,
+        visit_counts=counts,
+        agents=tree.agents.copy(),
+        tree=tree,
+        next_root=int(next_root),
+        iterations=int(scratch.counters[ITERATIONS]),
+        sim_steps=int(scratch.counters[SIM_STEPS]),
+        wall_time=time.perf_counter() - start,
+    )
 
 
 def _check_inputs(world: World, state: EnvState, rng, subgoals, agents, ranking) -> None:
@@ -155,14 +195,25 @@ def _run_agents_batch(tree, sim_world, params, root, scratch, rng, ws, count, sl
         values, priors = np.zeros(0), np.zeros((0, n, 5))
         if size:
             budget = params.rollout_depth - slots.info[:size, FILLED]
-            batch = LeafBatch(world=world, dist=sim_world.dist, positions=slots.positions[:size].copy(),
-                              active=slots.active[:size].copy(), subgoals=slots.subgoals[:size].copy(),
-                              step=slots.step[:size].copy(), rng=rng, budget=budget, prior_agents=tree.agents,
-                              ranking=scratch.policy.ranking.copy())
+            batch = LeafBatch(
+                world=world,
+                dist=sim_world.dist,
+                positions=slots.positions[:size].copy(),
+                active=slots.active[:size].copy(),
+                subgoals=slots.subgoals[:size].copy(),
+                step=slots.step[:size].copy(),
+                rng=rng,
+                budget=budget,
+                prior_agents=tree.agents,
+                ranking=scratch.policy.ranking.copy(),
+            )
             if config.prior_fn is not None:
-                priors = masked_prior(checked_priors(config.prior_fn(batch), size, n),
-                                      _valid_mask(sim_world, batch.positions), config.prior_mix,
-                                      config.prior_temperature)
+                priors = masked_prior(
+                    checked_priors(config.prior_fn(batch), size, n),
+                    _valid_mask(sim_world, batch.positions),
+                    config.prior_mix,
+                    config.prior_temperature,
+                )
             if defer:
                 values = checked_values(config.value_fn(batch), size)
         agents_settle(tree, scratch, slots, defer, values, priors, params.gamma)
@@ -177,25 +228,49 @@ def _run_joint_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, 
         select_leaf(tree, sim_world, params, root, scratch, rng, ws)
         expanded = scratch.info[STATUS] == EXPANDED
         if expanded and config.prior_fn is not None:
-            _set_prior(tree, int(scratch.info[LEAF]), scratch.state, config, world, sim_world, rng,
-                       scratch.policy.ranking)
+            _set_prior(
+                config.prior_fn,
+                tree,
+                int(scratch.info[LEAF]),
+                scratch.state,
+                config,
+                world,
+                sim_world,
+                rng,
+                scratch.policy.ranking,
+            )
         if config.value_fn is None:
             value = evaluate_leaf(sim_world, params, scratch, rng, ws)
         elif expanded:
-            batch = _batch(world, sim_world.dist, scratch.state, rng, scratch.policy.ranking,
-                           params.rollout_depth - int(scratch.info[FILLED]))
+            batch = _batch(
+                world,
+                sim_world.dist,
+                scratch.state,
+                rng,
+                scratch.policy.ranking,
+                params.rollout_depth - int(scratch.info[FILLED]),
+            )
             value = float(checked_values(config.value_fn(batch), 1)[0])
         else:
             value = 0.0
         backup_leaf(tree, scratch, value, params.gamma)
 
 
-def _batch(world: World, dist: np.ndarray, state: SimState, rng: np.ndarray, ranking: np.ndarray,
-           budget: int = 0) -> LeafBatch:
+def _batch(
+    world: World, dist: np.ndarray, state: SimState, rng: np.ndarray, ranking: np.ndarray, budget: int = 0
+) -> LeafBatch:
     """A one-state LeafBatch; `ranking` (the search's PIBT order) is copied, so no evaluator can change it."""
-    return LeafBatch(world=world, dist=dist, positions=state.positions[None].copy(), active=state.active[None].copy(),
-                     subgoals=state.subgoals[None].copy(), step=state.step.copy(), rng=rng,
-                     budget=np.array([budget], dtype=np.int64), ranking=ranking.copy())
+    return LeafBatch(
+        world=world,
+        dist=dist,
+        positions=state.positions[None].copy(),
+        active=state.active[None].copy(),
+        subgoals=state.subgoals[None].copy(),
+        step=state.step.copy(),
+        rng=rng,
+        budget=np.array([budget], dtype=np.int64),
+        ranking=ranking.copy(),
+    )
 
 
 def _valid_mask(sim_world: SimWorld, positions: np.ndarray) -> np.ndarray:
@@ -204,11 +279,19 @@ def _valid_mask(sim_world: SimWorld, positions: np.ndarray) -> np.ndarray:
     return flat.reshape(positions.shape[:-1] + (5,))
 
 
-def _set_prior(tree: Tree, node: int, state: SimState, config: SearchConfig, world: World, sim_world: SimWorld,
-               rng: np.ndarray, ranking: np.ndarray) -> None:
-    """Ask `config.prior_fn` for the node's decision state and store the masked priors of its edges."""
+def _set_prior(
+    prior_fn: PriorFn,
+    tree: Tree,
+    node: int,
+    state: SimState,
+    config: SearchConfig,
+    world: World,
+    sim_world: SimWorld,
+    rng: np.ndarray,
+    ranking: np.ndarray,
+) -> None:
+    """Ask `prior_fn` (the config's) for the node's decision state and store the masked priors of its edges."""
     n = world.num_agents
-    prior = checked_priors(config.prior_fn(_batch(world, sim_world.dist, state, rng, ranking)), 1, n)[0]
+    prior = checked_priors(prior_fn(_batch(world, sim_world.dist, state, rng, ranking)), 1, n)[0]
     prior = masked_prior(prior, _valid_mask(sim_world, state.positions), config.prior_mix, config.prior_temperature)
-    tree.prior[node * n:(node + 1) * n] = prior
-
+    tree.prior[node * n : (node + 1) * n] = prior

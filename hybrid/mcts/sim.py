@@ -31,7 +31,7 @@ class SimWorld(NamedTuple):
     num_moves: np.ndarray  # (rows, cols) int64, how many of `moves` are filled (envs.grid_tables.fill_move_table)
     closer: np.ndarray  # (n, rows, cols, 4) int64, agent's moves that decrease its goal distance, in action order
     num_closer: np.ndarray  # (n, rows, cols) int64, how many of `closer` are filled
-    index: np.ndarray  # (n,) int64, 0..n-1 (the agent list of "every agent")
+    everyone: np.ndarray  # (n,) int64, 0..n-1 (the agent list of "every agent")
     nobody: np.ndarray  # (0,) int64, the empty agent list
     unfixed: np.ndarray  # (n,) bool, all False (no agent fixed, for policies.pibt.pibt_step)
     subgoal_cells: np.ndarray  # (n, rows, cols, 2) int64, policies.subgoals.subgoal_table of `dist`
@@ -53,7 +53,7 @@ def _move_tables(free, dist, moves, num_moves, closer, num_closer):
                 num_closer[i, r, c] = k
 
 
-_CACHE: dict[int, tuple[np.ndarray, "SimWorld"]] = {}
+_CACHE: dict[int, tuple[np.ndarray, SimWorld]] = {}
 _CACHE_LIMIT = 64
 
 
@@ -70,11 +70,19 @@ def make_sim_world(free: np.ndarray, goals: np.ndarray, dist: np.ndarray) -> Sim
     n = len(goals)
     key = dist
     dist = np.ascontiguousarray(dist, dtype=np.int64)
-    world = SimWorld(np.ascontiguousarray(free, dtype=np.bool_), np.ascontiguousarray(goals, dtype=np.int64),
-                     dist, np.zeros((rows, cols, 5), np.int64), np.zeros((rows, cols), np.int64),
-                     np.zeros((n, rows, cols, 4), np.int64), np.zeros((n, rows, cols), np.int64),
-                     np.arange(n, dtype=np.int64), np.zeros(0, np.int64), np.zeros(n, np.bool_),
-                     cached_subgoal_table(key))
+    world = SimWorld(
+        np.ascontiguousarray(free, dtype=np.bool_),
+        np.ascontiguousarray(goals, dtype=np.int64),
+        dist,
+        np.zeros((rows, cols, 5), np.int64),
+        np.zeros((rows, cols), np.int64),
+        np.zeros((n, rows, cols, 4), np.int64),
+        np.zeros((n, rows, cols), np.int64),
+        np.arange(n, dtype=np.int64),
+        np.zeros(0, np.int64),
+        np.zeros(n, np.bool_),
+        cached_subgoal_table(key),
+    )
     _move_tables(world.free, world.dist, world.moves, world.num_moves, world.closer, world.num_closer)
     if not key.flags.writeable:
         if len(_CACHE) >= _CACHE_LIMIT:
@@ -121,8 +129,12 @@ class Params(NamedTuple):
 
 def sim_state(positions: np.ndarray, active: np.ndarray, subgoals: np.ndarray, step: int) -> SimState:
     """A `SimState` owning copies of the given arrays."""
-    return SimState(np.array(positions, dtype=np.int64), np.array(active, dtype=np.bool_),
-                    np.array(subgoals, dtype=np.int64), np.array([step], dtype=np.int64))
+    return SimState(
+        np.array(positions, dtype=np.int64),
+        np.array(active, dtype=np.bool_),
+        np.array(subgoals, dtype=np.int64),
+        np.array([step], dtype=np.int64),
+    )
 
 
 @njit(cache=True)
@@ -141,16 +153,16 @@ def copy_state(src, dst):
 def simulate_step(world, p, state, actions, rng, ws, arrived, hit, counters):
     """Apply `actions` (n,) to `state` in place with the env's rules; returns the paper's shaped reward
     (1/n) * (r_target * arrivals + r_subgoal * subgoal hits). counters[0] counts simulator steps."""
-    return step_reward(world.free, world.goals, world.subgoal_cells, p, state, actions, rng, ws, arrived, hit,
-                       counters)
+    return step_reward(world.free, world.goals, world.subgoal_cells, p, state, actions, rng, ws, arrived, hit, counters)
 
 
 @njit(cache=True)
 def step_reward(free, goals, subgoal_cells, p, state, actions, rng, ws, arrived, hit, counters):
     """`simulate_step` with the three `SimWorld` tables it reads passed one by one: what the search loops call
     once per joint step (numba reference-counts each array a call is handed, the 11 of a SimWorld included)."""
-    arrivals = step_agents(free, goals, state.positions, state.active, actions, p.collision, p.on_target, rng, ws,
-                           arrived)
+    arrivals = step_agents(
+        free, goals, state.positions, state.active, actions, p.collision, p.on_target, rng, ws, arrived
+    )
     hits = 0
     if p.r_subgoal != 0.0:
         hits = update_subgoals(subgoal_cells, goals, state.positions, state.active, state.subgoals, hit)

@@ -84,8 +84,14 @@ class Tree(NamedTuple):
         return out
 
 
-def make_tree(kind: int, capacity: int, num_agents: int, agents: np.ndarray, with_prior: bool = False,
-              followers: np.ndarray | None = None) -> Tree:
+def make_tree(
+    kind: int,
+    capacity: int,
+    num_agents: int,
+    agents: np.ndarray,
+    with_prior: bool = False,
+    followers: np.ndarray | None = None,
+) -> Tree:
     """An empty tree (only the root) of `capacity` nodes for `num_agents` agents; `agents` (m,) the levels,
     `followers` (k,) the active agents without a level (agents tree; none by default)."""
     n_agent = capacity if kind == AGENTS_TREE else 0
@@ -173,7 +179,7 @@ def _copy_subtree(tree, nodes, count, depth_shift, out):
                 out.children[k, a] = UNEXPANDED if c == UNEXPANDED else new_id[c]
         if out.prior.shape[0] > 0 and tree.prior.shape[0] > 0:
             n = tree.joint_action.shape[1]
-            out.prior[k * n:(k + 1) * n, :] = tree.prior[old * n:(old + 1) * n, :]
+            out.prior[k * n : (k + 1) * n, :] = tree.prior[old * n : (old + 1) * n, :]
     out.num_nodes[0] = count
     out.value_bounds[0] = lo
     out.value_bounds[1] = hi
@@ -187,8 +193,14 @@ def reroot(tree: Tree, new_root: int, extra_capacity: int, max_keep: int) -> Tre
     if count > max_keep:
         return None
     kind = tree.kind
-    out = make_tree(kind, count + extra_capacity, tree.joint_action.shape[1], tree.agents,
-                    with_prior=tree.prior.shape[0] > 0, followers=tree.followers)
+    out = make_tree(
+        kind,
+        count + extra_capacity,
+        tree.joint_action.shape[1],
+        tree.agents,
+        with_prior=tree.prior.shape[0] > 0,
+        followers=tree.followers,
+    )
     _copy_subtree(tree, scratch, count, int(tree.depth[new_root]), out)
     return out
 
@@ -230,4 +242,5 @@ def check_invariants(tree: Tree) -> None:
             actions = {tuple(tree.joint_action[c]) for c in kids}
             assert len(actions) == len(kids), f"node {p}: two children with the same joint action"
         assert tree.visits[p] == tree.stops[p] + child_visits[p], (
-            f"node {p}: {tree.visits[p]} visits, {tree.stops[p]} stops + {child_visits[p]} through children")
+            f"node {p}: {tree.visits[p]} visits, {tree.stops[p]} stops + {child_visits[p]} through children"
+        )
