@@ -93,6 +93,19 @@ def test_compiled_search_is_the_reference_with_on_target_nothing(case):
     _compare(env.world, env.get_state(), config, seed=5, ranking=None)
 
 
+@pytest.mark.parametrize(("map_index", "agents", "seed"), [(71, 5, 0), (5, 5, 352)])
+def test_compiled_search_is_the_reference_joint_pibt_ties(map_index, agents, seed):
+    """Cases hypothesis found: PIBT's rollouts give children exactly equal values, so UCT's tie-break (the
+    newest child) hangs on the last bit of a rollout return, which the reference must round as
+    `rollout_return` does ((gamma^j * R) / n)."""
+    name, overrides = CONFIGS["joint-pibt"]
+    config = hybrid.PRESETS[name].replace(iterations=40, **overrides)
+    sc = envs.load_suite("cooperative-16x16")[map_index].first(agents)
+    env = envs.MAPFEnv(sc, max_episode_steps=20)
+    env.reset(seed=seed)
+    _compare(env.world, env.get_state(), config, seed=seed, ranking=np.random.default_rng(seed).permutation(agents))
+
+
 @settings(max_examples=12, deadline=None)
 @given(st.sampled_from(list(CONFIGS)), st.integers(0, 99), st.integers(1, 8), st.integers(0, 2**31))
 def test_compiled_search_is_the_reference_on_random_cases(case, map_index, agents, seed):

@@ -148,6 +148,11 @@ class ReferenceSearch:
         return UNREACHABLE
 
     def step(self, sim: Sim, actions: list[int]) -> float:
+        """Apply `actions` to `sim`; the step reward r = (r_target * arrivals + r_subgoal * hits) / n."""
+        return self.advance(sim, actions) / self.n
+
+    def advance(self, sim: Sim, actions: list[int]) -> float:
+        """Apply `actions` to `sim`; returns r_target * arrivals + r_subgoal * hits, not yet divided by n."""
         cfg, world = self.config, self.world
         pos, act, arrived = reference_step(
             self.free,
@@ -168,7 +173,7 @@ class ReferenceSearch:
             hits = int(hit.sum())
         sim.step += 1
         self.sim_steps += 1
-        return (float(cfg.r_target) * int(arrived.sum()) + float(cfg.r_subgoal) * hits) / self.n
+        return float(cfg.r_target) * int(arrived.sum()) + float(cfg.r_subgoal) * hits
 
     def terminal(self, sim: Sim) -> bool:
         return sim.step >= self.world.max_episode_steps or not any(sim.active)
@@ -180,7 +185,9 @@ class ReferenceSearch:
                 break
             actions = [0] * self.n
             self.fill(self.config.rollout_policy, sim, list(range(self.n)), actions)
-            value += discount * self.step(sim, actions)
+            # (discount * R) / n, not discount * (R / n): the compiled rollout_return's rounding, bit for bit
+            # (the last bit decides UCT ties between children of equal value, e.g. PIBT's near-deterministic rollouts)
+            value += discount * self.advance(sim, actions) / self.n
             discount *= self.config.gamma
         if self.config.rollout_tail == "distance":
             for i in range(self.n):
