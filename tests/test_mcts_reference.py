@@ -93,12 +93,16 @@ def test_compiled_search_is_the_reference_with_on_target_nothing(case):
     _compare(env.world, env.get_state(), config, seed=5, ranking=None)
 
 
-@pytest.mark.parametrize(("map_index", "agents", "seed"), [(71, 5, 0), (5, 5, 352)])
-def test_compiled_search_is_the_reference_joint_pibt_ties(map_index, agents, seed):
-    """Cases hypothesis found: PIBT's rollouts give children exactly equal values, so UCT's tie-break (the
-    newest child) hangs on the last bit of a rollout return, which the reference must round as
-    `rollout_return` does ((gamma^j * R) / n)."""
-    name, overrides = CONFIGS["joint-pibt"]
+@pytest.mark.parametrize(
+    ("case", "map_index", "agents", "seed"),
+    [("joint-pibt", 71, 5, 0), ("joint-pibt", 5, 5, 352), ("joint-distance-tail", 63, 1, 31)],
+)
+def test_compiled_search_is_the_reference_on_ties(case, map_index, agents, seed):
+    """Cases hypothesis found: children of exactly equal value (PIBT's rollouts, a lone agent), so UCT's
+    tie-break (the newest child) hangs on the last bit of a rollout return, which the reference must round
+    as `rollout_return` does: (gamma^j * R) / n per step, and the distance tail summed, then discounted,
+    with numba's integer power."""
+    name, overrides = CONFIGS[case]
     config = hybrid.PRESETS[name].replace(iterations=40, **overrides)
     sc = envs.load_suite("cooperative-16x16")[map_index].first(agents)
     env = envs.MAPFEnv(sc, max_episode_steps=20)

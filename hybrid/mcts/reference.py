@@ -33,6 +33,18 @@ def py_random_unit(rng: list[int]) -> float:
     return float(py_random_u64(rng) >> 11) * (1.0 / 9007199254740992.0)
 
 
+def numba_int_power(base: float, exp: int) -> float:
+    """`base ** exp` for an integer exp >= 0 as numba compiles it (square and multiply, not C's pow(), which
+    rounds differently: 0.9 ** 4 is 0.6561000000000001 here and 0.6561 with pow())."""
+    result = 1.0
+    while exp:
+        if exp & 1:
+            result *= base
+        exp >>= 1
+        base *= base
+    return result
+
+
 @dataclass
 class Node:
     """One tree node; `children` maps an agent's action (agents tree) or a joint action tuple (joint tree)."""
@@ -189,11 +201,13 @@ class ReferenceSearch:
             # (the last bit decides UCT ties between children of equal value, e.g. PIBT's near-deterministic rollouts)
             value += discount * self.advance(sim, actions) / self.n
             discount *= self.config.gamma
-        if self.config.rollout_tail == "distance":
+        if self.config.rollout_tail == "distance":  # summed first, then discounted, as `distance_tail` does
+            tail = 0.0
             for i in range(self.n):
                 d = int(self.dist[i][sim.positions[i]]) if sim.active[i] else 0
                 if 0 < d and sim.step + d <= self.world.max_episode_steps:
-                    value += discount * self.config.gamma ** (d - 1) * float(self.config.r_target) / self.n
+                    tail += numba_int_power(self.config.gamma, d - 1) * float(self.config.r_target) / self.n
+            value += discount * tail
         return value
 
     # --- the tree ---------------------------------------------------------------------------------
