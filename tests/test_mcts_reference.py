@@ -93,6 +93,23 @@ def test_compiled_search_is_the_reference_with_on_target_nothing(case):
     _compare(env.world, env.get_state(), config, seed=5, ranking=None)
 
 
+@pytest.mark.parametrize(
+    ("case", "map_index", "agents", "seed"),
+    [("joint-pibt", 71, 5, 0), ("joint-pibt", 5, 5, 352), ("joint-distance-tail", 63, 1, 31)],
+)
+def test_compiled_search_is_the_reference_on_ties(case, map_index, agents, seed):
+    """Cases hypothesis found: children of exactly equal value (PIBT's rollouts, a lone agent), so UCT's
+    tie-break (the newest child) hangs on the last bit of a rollout return, which the reference must round
+    as `rollout_return` does: (gamma^j * R) / n per step, and the distance tail summed, then discounted,
+    with numba's integer power."""
+    name, overrides = CONFIGS[case]
+    config = hybrid.PRESETS[name].replace(iterations=40, **overrides)
+    sc = envs.load_suite("cooperative-16x16")[map_index].first(agents)
+    env = envs.MAPFEnv(sc, max_episode_steps=20)
+    env.reset(seed=seed)
+    _compare(env.world, env.get_state(), config, seed=seed, ranking=np.random.default_rng(seed).permutation(agents))
+
+
 @settings(max_examples=12, deadline=None)
 @given(st.sampled_from(list(CONFIGS)), st.integers(0, 99), st.integers(1, 8), st.integers(0, 2**31))
 def test_compiled_search_is_the_reference_on_random_cases(case, map_index, agents, seed):
