@@ -17,7 +17,7 @@ from envs.render import render_ansi, render_rgb
 from envs.rules import NUM_ACTIONS, collision_code, on_target_code
 from envs.scenario import Scenario
 from envs.settings import PAPER_SETTINGS, EnvSettings
-from envs.state import EnvState, World, advance, initial_state, is_solved
+from envs.state import EnvState, World, advance, checked_state, initial_state, is_solved
 
 
 class MAPFEnv(gymnasium.Env):
@@ -107,10 +107,9 @@ class MAPFEnv(gymnasium.Env):
         return self._require_state().copy()
 
     def set_state(self, state: EnvState) -> None:
-        """Restore a snapshot taken by `get_state` (of this env or one with the same scenario)."""
-        if not isinstance(state, EnvState) or state.positions.shape != (self.num_agents, 2):
-            raise ValueError(f"set_state needs an EnvState of {self.num_agents} agents from get_state()")
-        self._state = state.copy()
+        """Restore a snapshot taken by `get_state` (of this env or one with the same scenario); anything this
+        env could not have reached is refused with an `envs.state.StateError` (a ValueError) saying what."""
+        self._state = checked_state(self.world, state)
         self._finished = self._done(self._state)
 
     @property

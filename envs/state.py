@@ -8,7 +8,12 @@ import numpy as np
 from numba import njit
 
 from envs.core import Workspace, make_workspace, step_agents
+from envs.errors import EnvsError
 from envs.rules import FINISH, NOT_ARRIVED
+
+
+class StateError(EnvsError, ValueError):
+    """A state that this env could not have reached: wrong shapes or dtypes, cells off the map, broken flags."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,6 +47,60 @@ class EnvState:
 
     def copy(self) -> EnvState:
         return EnvState(self.positions.copy(), self.active.copy(), self.arrival.copy(), self.step, self.rng.copy())
+
+
+def checked_state(world: World, state: object) -> EnvState:
+    """A copy of `state` in the kernels' dtypes, or a `StateError` naming the first thing `world` could not hold.
+
+    Everything a compiled step reads is checked: array types, shapes and dtypes, the step, the generator,
+    every agent on a free cell of this map, no two active agents on one cell, and the active and arrival
+    flags as this world's on-target rule leaves them.
+    """
+    if not isinstance(state, EnvState):
+        raise StateError(f"set_state needs an EnvState (from get_state()), got {type(state).__name__}")
+    n, (rows, cols) = world.num_agents, world.free.shape
+    positions = _array(state.positions, "positions", (n, 2), "iu")
+    active = _array(state.active, "active", (n,), "b")
+    arrival = _array(state.arrival, "arrival", (n,), "iu")
+    rng = _array(state.rng, "rng", (1,), "u")
+    if rng.dtype != np.uint64:
+        raise StateError(f"state.rng must be a (1,) uint64 array, got dtype {rng.dtype}")
+    step = state.step
+    if isinstance(step, (bool, np.bool_)) or not isinstance(step, (int, np.integer)):
+        raise StateError(f"state.step must be an integer, got {step!r}")
+    if not 0 <= int(step) <= world.max_episode_steps:
+        raise StateError(f"state.step must be in 0..{world.max_episode_steps} (this env's limit), got {step}")
+    inside = (positions[:, 0] >= 0) & (positions[:, 0] < rows) & (positions[:, 1] >= 0) & (positions[:, 1] < cols)
+    if not inside.all():
+        i = int(np.flatnonzero(~inside)[0])
+        raise StateError(f"agent {i} is at {tuple(positions[i].tolist())}, off this {rows}x{cols} map")
+    blocked = ~world.free[positions[:, 0], positions[:, 1]]
+    if blocked.any():
+        i = int(np.flatnonzero(blocked)[0])
+        raise StateError(f"agent {i} is at {tuple(positions[i].tolist())}, a blocked cell of this map")
+    cells = positions[active, 0] * cols + positions[active, 1]
+    if len(np.unique(cells)) < len(cells):
+        raise StateError("two active agents share a cell")
+    if ((arrival < NOT_ARRIVED) | (arrival > int(step))).any():
+        raise StateError(f"state.arrival must hold steps in 0..{step} or {NOT_ARRIVED} (not arrived)")
+    arrived = arrival != NOT_ARRIVED
+    if (arrived & ~np.all(positions == world.goals, axis=1)).any():
+        raise StateError("an agent marked as arrived is not on its goal")
+    if world.on_target == FINISH and not np.array_equal(active, ~arrived):
+        raise StateError("with on_target='finish' exactly the agents that have not arrived are active")
+    if world.on_target != FINISH and not active.all():
+        raise StateError("with on_target='nothing' every agent stays active")
+    return EnvState(
+        positions.astype(np.int64), active.astype(np.bool_), arrival.astype(np.int64), int(step), rng.copy()
+    )
+
+
+def _array(value: object, name: str, shape: tuple[int, ...], kinds: str) -> np.ndarray:
+    """`value` if it is an ndarray of `shape` whose dtype kind is one of `kinds`, else a `StateError`."""
+    if not isinstance(value, np.ndarray) or value.shape != shape or value.dtype.kind not in kinds:
+        got = f"{value.dtype} array of shape {value.shape}" if isinstance(value, np.ndarray) else type(value).__name__
+        raise StateError(f"state.{name} must be a {shape} array of kind {kinds!r} for this env, got {got}")
+    return value
 
 
 def initial_state(world: World, starts: np.ndarray, rng: np.ndarray) -> EnvState:

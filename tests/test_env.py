@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import gymnasium
@@ -242,3 +243,77 @@ def test_random_episodes_pass_the_validator(collision):
             if term or trunc:
                 break
         validate_episode(sc.grid.free, sc.goals, sc.starts, positions, active, env.world.on_target)
+
+
+def _mid_episode(collision: str = "soft", on_target: str = "finish", index: int = 0) -> envs.MAPFEnv:
+    sc = envs.load_suite("cooperative-16x16")[index].first(6)
+    env = envs.MAPFEnv(sc, collision=collision, on_target=on_target)
+    env.reset(seed=index)
+    for a in np.random.default_rng(index).integers(0, 5, (4, 6)):
+        env.step(a)
+    return env
+
+
+def _with(state, **changes):
+    snap = state.copy()
+    for name, value in changes.items():
+        setattr(snap, name, value)
+    return snap
+
+
+@pytest.mark.parametrize("collision", ["random_priority", "priority", "soft"])
+def test_set_state_refuses_what_this_env_could_not_reach(collision):
+    env = _mid_episode(collision)
+    good = env.get_state()
+    n = env.num_agents
+    far = good.positions.copy()
+    far[0] = (-1, 3)
+    off = good.positions.copy()
+    off[1] = (3, 99)
+    wall = good.positions.copy()
+    wall[2] = tuple(np.argwhere(~env.world.free)[0])
+    cases = {
+        "EnvState": "not a state",
+        "(6, 2) array": _with(good, positions=good.positions[:-1]),
+        "kind 'iu'": _with(good, positions=good.positions.astype(float)),
+        "off this 16x16 map": _with(good, positions=far),
+        "off this": _with(good, positions=off),
+        "a blocked cell": _with(good, positions=wall),
+        "kind 'b'": _with(good, active=good.active.astype(np.int64)),
+        "uint64": _with(good, rng=good.rng.astype(np.uint32)),
+        "state.step must be in 0..64": _with(good, step=65),
+        "state.step must be an integer": _with(good, step=2.0),
+        "exactly the agents that have not arrived": _with(good, active=np.zeros(n, bool)),
+    }
+    for match, bad in cases.items():
+        with pytest.raises(envs.state.StateError, match=re.escape(match)):
+            env.set_state(bad)
+    env.set_state(good)  # and a valid one is still taken
+    assert env.get_state().positions.tolist() == good.positions.tolist()
+
+
+def test_set_state_refuses_a_state_of_another_map():
+    """A state of another map with the same agent count used to crash the soft kernel (exit 139)."""
+    maze = envs.MAPFEnv(envs.load_suite("labmaze-15x15")[0].first(6), collision="soft")
+    maze.reset(seed=0)
+    for index in range(5):
+        state = _mid_episode("soft", index=index).get_state()
+        with pytest.raises(envs.state.StateError, match="off this 15x15 map|a blocked cell|not on its goal"):
+            maze.set_state(state)
+
+
+def test_set_state_checks_the_on_target_rule_and_shared_cells():
+    env = _mid_episode("soft", on_target="nothing")
+    good = env.get_state()
+    inactive = good.active.copy()
+    inactive[0] = False
+    with pytest.raises(envs.state.StateError, match="every agent stays active"):
+        env.set_state(_with(good, active=inactive))
+    crowded = good.positions.copy()
+    crowded[1] = crowded[0]
+    with pytest.raises(envs.state.StateError, match="share a cell"):
+        env.set_state(_with(good, positions=crowded))
+    arrived = good.arrival.copy()
+    arrived[np.flatnonzero(~np.all(good.positions == env.world.goals, axis=1))[0]] = 1
+    with pytest.raises(envs.state.StateError, match="not on its goal"):
+        env.set_state(_with(good, arrival=arrived))
