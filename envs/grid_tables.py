@@ -14,10 +14,12 @@ oracle of its tests (tests/test_grid_tables.py).
 from __future__ import annotations
 
 from collections import deque
+from typing import Any
 
 import numpy as np
 from numba import njit
 
+from envs.errors import GridError
 from envs.rules import MOVES, NUM_ACTIONS
 
 UNREACHABLE = np.iinfo(np.int64).max // 4  # large enough to never be a path length, small enough to add
@@ -46,12 +48,34 @@ def _bfs_from(free, source_r, source_c, out, queue):
                 tail += 1
 
 
-@njit(cache=True)
-def distance_tables(free, sources):
-    """(k, rows, cols) int64 BFS distances from each of the k (row, col) sources (free cells), UNREACHABLE elsewhere.
+def distance_tables(free: Any, sources: Any) -> np.ndarray:
+    """(k, rows, cols) int64 BFS distances from each of the k (row, col) sources, UNREACHABLE elsewhere.
 
-    `free` is a C-contiguous (rows, cols) bool array, `sources` a C-contiguous (k, 2) int64 array.
+    `free`: a (rows, cols) bool-like map; `sources`: k (row, col) integer cells on it (any sequence or
+    array, converted). Anything else is a `GridError` before the compiled BFS sees it.
     """
+    grid = np.asarray(free)
+    if grid.ndim != 2 or grid.dtype.kind not in "biu":
+        raise GridError(
+            f"distance_tables needs a (rows, cols) bool map, got a {grid.dtype} array of shape {grid.shape}"
+        )
+    cells = np.asarray(sources)
+    if cells.size == 0:
+        cells = cells.reshape(0, 2)
+    if cells.ndim != 2 or cells.shape[1] != 2 or cells.dtype.kind not in "iu":
+        raise GridError(
+            f"distance_tables needs (k, 2) integer source cells, got a {cells.dtype} array of shape {cells.shape}"
+        )
+    rows, cols = grid.shape
+    off = (cells[:, 0] < 0) | (cells[:, 0] >= rows) | (cells[:, 1] < 0) | (cells[:, 1] >= cols)
+    if off.any():
+        raise GridError(f"source cell {tuple(cells[off][0].tolist())} is off the {rows}x{cols} map")
+    return _distance_tables(np.ascontiguousarray(grid, dtype=np.bool_), np.ascontiguousarray(cells, dtype=np.int64))
+
+
+@njit(cache=True)
+def _distance_tables(free, sources):
+    """The compiled BFS of `distance_tables`: C-contiguous (rows, cols) bool `free`, (k, 2) int64 `sources`."""
     rows, cols = free.shape
     n = sources.shape[0]
     out = np.empty((n, rows, cols), dtype=np.int64)
@@ -78,13 +102,6 @@ def reference_distance_tables(free: np.ndarray, sources: np.ndarray) -> np.ndarr
     return out
 
 
-def cell_distances(free: np.ndarray, sources: np.ndarray) -> np.ndarray:
-    """`distance_tables` for any bool-like map and (k, 2) integer cells (converted), not cached."""
-    return distance_tables(
-        np.ascontiguousarray(free, dtype=np.bool_), np.ascontiguousarray(np.reshape(sources, (-1, 2)), dtype=np.int64)
-    )
-
-
 _CACHE: dict[tuple, np.ndarray] = {}
 _CACHE_LIMIT = 64
 
@@ -96,7 +113,7 @@ def goal_distances(free: np.ndarray, goals: np.ndarray) -> np.ndarray:
     if table is None:
         if len(_CACHE) >= _CACHE_LIMIT:
             _CACHE.pop(next(iter(_CACHE)))
-        table = distance_tables(np.ascontiguousarray(free), np.ascontiguousarray(goals, dtype=np.int64))
+        table = distance_tables(free, goals)
         table.flags.writeable = False
         _CACHE[key] = table
     return table

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+import envs
 import policies
 from envs import grid_tables
 from envs.grid_tables import (
     UNREACHABLE,
-    cell_distances,
     distance_tables,
     goal_distances,
     legal_actions,
@@ -42,7 +43,7 @@ def test_distance_tables_agree_with_the_reference(case):
     dist = distance_tables(free, sources)
     assert dist.dtype == np.int64 and dist.shape == (len(sources), *free.shape)
     assert np.array_equal(dist, reference_distance_tables(free, sources))
-    assert np.array_equal(cell_distances(free.astype(np.int8), sources.astype(np.int32).tolist()), dist)
+    assert np.array_equal(distance_tables(free.astype(np.int8), sources.astype(np.int32).tolist()), dist)
     assert np.all(dist[:, ~free] == UNREACHABLE)
 
 
@@ -108,3 +109,19 @@ def test_policies_reexport_the_envs_definitions():
     assert policies.UNREACHABLE == grid_tables.UNREACHABLE
     assert policies.distance_tables is grid_tables.distance_tables
     assert policies.goal_distances is grid_tables.goal_distances
+
+
+@pytest.mark.parametrize(
+    "free, sources, match",
+    [
+        (np.ones((3, 3), bool), [[3, 0]], "off the 3x3 map"),
+        (np.ones((3, 3), bool), [[0, -1]], "off the 3x3 map"),
+        (np.ones((3, 3), bool), [[0.5, 1.0]], "integer source cells"),
+        (np.ones((3, 3), bool), [0, 1, 2], "integer source cells"),
+        (np.ones(9, bool), [[0, 0]], "bool map"),
+        (np.full((3, 3), "x"), [[0, 0]], "bool map"),
+    ],
+)
+def test_distance_tables_refuse_bad_input_before_the_kernel(free, sources, match):
+    with pytest.raises(envs.GridError, match=match):
+        distance_tables(free, sources)

@@ -23,7 +23,7 @@ import numpy as np
 from envs.errors import ScenarioError
 from envs.generators.pogema import pogema_scenario
 from envs.grid import Grid, connected_components
-from envs.grid_tables import UNREACHABLE, cell_distances
+from envs.grid_tables import UNREACHABLE, distance_tables
 from envs.scenario import Scenario
 
 COOPERATIVE_SIZE = 16
@@ -36,14 +36,14 @@ COOPERATIVE_MIN_COMPONENT = 5  # free components smaller than this, holding no a
 
 def shortest_path_lengths(scenario: Scenario) -> np.ndarray:
     """Each agent's BFS distance from start to goal on the map, agents ignored: an (n,) int64 array."""
-    dist = cell_distances(scenario.grid.free, scenario.starts)
+    dist = distance_tables(scenario.grid.free, scenario.starts)
     return dist[np.arange(scenario.num_agents), scenario.goals[:, 0], scenario.goals[:, 1]]
 
 
 def forced_cells(scenario: Scenario) -> np.ndarray:
     """(n, rows, cols) bool: True where a cell lies on every shortest path of that agent."""
     n = scenario.num_agents
-    both = cell_distances(scenario.grid.free, np.concatenate([scenario.starts, scenario.goals]))
+    both = distance_tables(scenario.grid.free, np.concatenate([scenario.starts, scenario.goals]))
     from_start, from_goal = both[:n], both[n:]
     length = from_start[np.arange(n), scenario.goals[:, 0], scenario.goals[:, 1]]  # finite: Scenario checks it
     on_path = (from_start < UNREACHABLE) & (from_start + from_goal == length[:, None, None])
