@@ -41,24 +41,19 @@ class MAPFEnv(gymnasium.Env):
     ):
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be an envs.Scenario, got {type(scenario).__name__}")
-        if int(max_episode_steps) < 1:
-            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
-        if int(obs_radius) < 0:
-            raise ValueError(f"obs_radius must be >= 0, got {obs_radius}")
+        rules = EnvSettings(collision, on_target, max_episode_steps, obs_radius)  # validates each of them
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.scenario = scenario
-        self.collision = collision
-        self.on_target = on_target
-        self.max_episode_steps = int(max_episode_steps)
-        self.obs_radius = int(obs_radius)
+        self.collision, self.on_target = rules.collision, rules.on_target
+        self.max_episode_steps, self.obs_radius = rules.max_episode_steps, rules.obs_radius
         self.render_mode = render_mode
         self.r_target = float(r_target)
         self.world = World(
             free=np.ascontiguousarray(scenario.grid.free),
             goals=np.array(scenario.goals, dtype=np.int64),
-            collision=collision_code(collision),
-            on_target=on_target_code(on_target),
+            collision=collision_code(rules.collision),
+            on_target=on_target_code(rules.on_target),
             max_episode_steps=self.max_episode_steps,
         )
         n = scenario.num_agents

@@ -44,7 +44,7 @@ def expert_episode(
     if roll_in is not None:
         roll_in.reset()
     dist = goal_distances(env.world.free, env.world.goals)
-    rows: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "extra", "legal", "action", "target")}
+    rows: dict[str, list[np.ndarray]] = {k: [] for k in DATASET_KEYS if k != "value"}  # value: at the end
     step_of_row, agent_of_row = [], []
     arrival = np.full(env.world.num_agents, -1, dtype=np.int64)  # step in which each agent reached its goal
     t, done = 0, False

@@ -219,7 +219,7 @@ def run_episode(
     active: list[np.ndarray] = []
     times: list[float] = []
     done = bool(np.all(env.state.arrival >= 0))  # every agent already on its goal: nothing to play
-    metrics = episode_metrics(env.state.arrival, 0, env.max_episode_steps)  # of an episode with no step
+    metrics: Mapping[str, float] = episode_metrics(env.state.arrival, 0, env.max_episode_steps) if done else {}
     while not done:
         tick = time.perf_counter()
         actions = agent.act(env)
@@ -230,8 +230,8 @@ def run_episode(
         if observer is not None:
             observer(env)
         done = terminated or truncated
-    if positions:
-        metrics = info["metrics"]  # the env adds them at the episode's end
+        if done:
+            metrics = info["metrics"]  # the env adds them at the episode's end
     validate_episode(env.world.free, env.world.goals, scenario.starts, positions, active, env.world.on_target)
     return EpisodeOutcome(metrics=dict(metrics), decision_times=tuple(times), wall_time=time.perf_counter() - started)
 
