@@ -39,7 +39,7 @@ from hybrid.mcts.kernels import (
     select_leaf,
 )
 from hybrid.mcts.ordering import agent_order
-from hybrid.mcts.parts import LeafBatch, PriorFn, checked_priors, checked_values, masked_prior
+from hybrid.mcts.parts import LeafBatch, checked_priors, checked_values, masked_prior
 from hybrid.mcts.sim import SimState, SimWorld, make_sim_world, sim_state
 from hybrid.mcts.tree import AGENTS_TREE, JOINT_TREE, ROOT, TREE_KINDS, Tree, make_tree
 from policies.subgoals import init_subgoals
@@ -129,8 +129,8 @@ def search(
     joint = kind == JOINT_TREE
     if np.any(root.active):
         evaluators = config.value_fn is not None or config.prior_fn is not None
-        if config.prior_fn is not None and tree.visits[ROOT] == 0:
-            _set_prior(config.prior_fn, tree, ROOT, root, config, world, sim_world, rng, scratch.policy.ranking)
+        if tree.visits[ROOT] == 0:
+            _set_prior(tree, ROOT, root, config, world, sim_world, rng, scratch.policy.ranking)
         deadline = None if config.time_budget is None else start + config.time_budget
         chunk = (1 if joint else config.leaf_batch) if evaluators else CHUNK
         slots = make_slots(config.leaf_batch, tree.capacity, n) if evaluators and not joint else None
@@ -227,17 +227,9 @@ def _run_joint_with_evaluators(tree, sim_world, params, root, scratch, rng, ws, 
     for _ in range(count):
         select_leaf(tree, sim_world, params, root, scratch, rng, ws)
         expanded = scratch.info[STATUS] == EXPANDED
-        if expanded and config.prior_fn is not None:
+        if expanded:
             _set_prior(
-                config.prior_fn,
-                tree,
-                int(scratch.info[LEAF]),
-                scratch.state,
-                config,
-                world,
-                sim_world,
-                rng,
-                scratch.policy.ranking,
+                tree, int(scratch.info[LEAF]), scratch.state, config, world, sim_world, rng, scratch.policy.ranking
             )
         if config.value_fn is None:
             value = evaluate_leaf(sim_world, params, scratch, rng, ws)
@@ -280,7 +272,6 @@ def _valid_mask(sim_world: SimWorld, positions: np.ndarray) -> np.ndarray:
 
 
 def _set_prior(
-    prior_fn: PriorFn,
     tree: Tree,
     node: int,
     state: SimState,
@@ -290,7 +281,11 @@ def _set_prior(
     rng: np.ndarray,
     ranking: np.ndarray,
 ) -> None:
-    """Ask `prior_fn` (the config's) for the node's decision state and store the masked priors of its edges."""
+    """Ask `config.prior_fn` for the node's decision state and store the masked priors of its edges (nothing
+    without a prior function)."""
+    prior_fn = config.prior_fn
+    if prior_fn is None:
+        return
     n = world.num_agents
     prior = checked_priors(prior_fn(_batch(world, sim_world.dist, state, rng, ranking)), 1, n)[0]
     prior = masked_prior(prior, _valid_mask(sim_world, state.positions), config.prior_mix, config.prior_temperature)
