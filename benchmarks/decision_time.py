@@ -3,6 +3,10 @@ decision's time compares with the raw cost of the simulator steps it made.
 
     python benchmarks/decision_time.py                     # cooperative-16x16 scenario 0, 16 agents, 1000 it.
     python benchmarks/decision_time.py --scenarios 0 1 2 --iterations 1000 --presets subgoal_mamcts
+    python benchmarks/decision_time.py --presets --no-baselines --scenarios 0 1 2 --path-rounds 5  # paths only
+
+The last table times `act(observation)` (the env's MAPF observation, how `mapf-hybrid eval` drives every
+agent) against `act(env)` for PIBT and `subgoal_mamcts_plus`, in interleaved rounds of the same episodes.
 
 Each planner first acts once on a throwaway env (that call compiles or loads the numba cache and is not
 timed, and the garbage it leaves is collected); then whole episodes (64 steps at most) of the given scenarios are played and every `act(env)`
@@ -73,29 +77,65 @@ def raw_step_seconds(env: envs.MAPFEnv, runs: int = 20000, depth: int = 10) -> f
     return best
 
 
-def time_agent(agent, scenarios: list[envs.Scenario]) -> dict:
-    """Play every scenario once with `agent`; per-decision seconds and, for planners, iterations and sim steps."""
-    warm = envs.MAPFEnv(scenarios[0])
-    warm.reset(seed=123)
-    agent.act(warm)
+def time_agent(agent, scenarios: list[envs.Scenario], observations: bool = False, kind: str | None = None) -> dict:
+    """Play every scenario once with `agent`; per-decision seconds and, for planners, iterations and sim steps.
+
+    `observations`: the agent acts from the env's MAPF observation (`act(obs)`), else from the env
+    (`act(env)`); `kind`: the env's observation type (default: "MAPF" with observations, else "default").
+    """
+    kind = kind or ("MAPF" if observations else "default")
+    warm = envs.MAPFEnv(scenarios[0], observation_type=kind)
+    obs, _ = warm.reset(seed=123)
+    agent.act(obs if observations else warm)
     gc.collect()  # compiling leaves garbage behind; do not let its collection land in a timed decision
     seconds, iterations, sim_steps = [], [], []
     for k, sc in enumerate(scenarios):
-        env = envs.MAPFEnv(sc)
-        env.reset(seed=k)
+        env = envs.MAPFEnv(sc, observation_type=kind)
+        obs, _ = env.reset(seed=k)
         agent.reset()
         while True:
+            source = obs if observations else env
             start = time.perf_counter()
-            actions = agent.act(env)
+            actions = agent.act(source)
             seconds.append(time.perf_counter() - start)
             result = getattr(agent, "last_result", None)
             if result is not None:
                 iterations.append(result.iterations)
                 sim_steps.append(result.sim_steps)
-            _, _, terminated, truncated, _ = env.step(actions)
+            obs, _, terminated, truncated, _ = env.step(actions)
             if terminated or truncated:
                 break
     return {"seconds": np.array(seconds), "iterations": np.array(iterations), "sim_steps": np.array(sim_steps)}
+
+
+PATHS = {  # column -> (act from the observation, the env's observation type)
+    "act(env), default env": (False, "default"),
+    "act(env), MAPF env": (False, "MAPF"),
+    "act(obs), MAPF env": (True, "MAPF"),
+}
+
+
+def compare_paths(names: list[str], iterations: int, scenarios: list[envs.Scenario], rounds: int) -> None:
+    """Mean decision time from the observation (`act(obs)`) against `act(env)`, interleaved round by round.
+
+    `act(env)` is timed in an env of each observation type, since producing the MAPF observation between
+    decisions (not timed) leaves the caches colder for the next decision whichever way the agent reads."""
+    print(f"\n# act(observation) against act(env): medians of {rounds} interleaved rounds, the same episodes")
+    print(
+        f"| agent | {' | '.join(f'ms/decision {c}' for c in PATHS)} | obs / env (default env) | obs / env (MAPF env) |"
+    )
+    print("|---" * (len(PATHS) + 3) + "|")
+    for name in names:
+        spec = f"{name}:iterations={iterations}" if name in hybrid.PRESETS else name
+        means: dict[str, list[float]] = {column: [] for column in PATHS}
+        for _ in range(rounds):
+            for column, (observations, kind) in PATHS.items():
+                agent = hybrid.make_agent(spec, seed=0)
+                means[column].append(time_agent(agent, scenarios, observations, kind)["seconds"].mean())
+        ms = {column: float(np.median(values)) * 1e3 for column, values in means.items()}
+        obs = np.array(means["act(obs), MAPF env"])
+        ratios = [float(np.median(obs / np.array(means[c]))) for c in ("act(env), default env", "act(env), MAPF env")]
+        print(f"| {name} | {' | '.join(f'{v:.4f}' for v in ms.values())} | {ratios[0]:.3f} | {ratios[1]:.3f} |")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -106,11 +146,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--iterations", type=int, default=1000, help="search iterations per decision")
     parser.add_argument(
         "--presets",
-        nargs="+",
+        nargs="*",
         default=[n for n in hybrid.PRESETS if n not in hybrid.NETWORK_PRESETS],
         help="MCTS presets to time (the network-guided ones need a checkpoint: see docs/guidance.md)",
     )
     parser.add_argument("--no-baselines", action="store_true", help="skip A* and PIBT")
+    parser.add_argument(
+        "--path-rounds", type=int, default=7, help="rounds of act(obs) against act(env) (0: skip that table)"
+    )
+    parser.add_argument(
+        "--path-agents", nargs="+", default=["pibt", "subgoal_mamcts_plus"], help="agents timed both ways"
+    )
     args = parser.parse_args(argv)
 
     suite = envs.load_suite(args.suite)
@@ -141,6 +187,8 @@ def main(argv: list[str] | None = None) -> None:
                 f"| {name} | {sec.mean() * 1e3:.3f} | {sec[0] * 1e3:.3f} | {np.percentile(sec, 95) * 1e3:.3f} "
                 f"| - | - | - |"
             )
+    if args.path_rounds > 0:
+        compare_paths(args.path_agents, args.iterations, scenarios, args.path_rounds)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from gymnasium import spaces
 
 from envs.core import first_invalid_action
 from envs.errors import ActionError
+from envs.mapf_observation import MAPFObserver, check_observation_type, joint_space
 from envs.metrics import episode_metrics
 from envs.observation import local_observations
 from envs.random import new_rng
@@ -23,7 +24,9 @@ from envs.state import EnvState, World, advance, checked_state, initial_state, i
 class MAPFEnv(gymnasium.Env):
     """n agents on a grid, one joint action per step; reward = (1/n) * (number of agents reaching their goal).
 
-    Observations: (n, 3, 2r+1, 2r+1) float32, POGEMA's default view per agent (obstacles, agents, target).
+    Observations (`observation_type`): "default", (n, 3, 2r+1, 2r+1) float32, POGEMA's default view per
+    agent (obstacles, agents, target); "MAPF", POGEMA's MAPF observation in joint form plus `active` and
+    `step` (`envs.mapf_observation`), which is all an agent needs to act (`agent.act(obs)`).
     `info` holds `positions` (n, 2), `active` (n,), `step`, and at episode end `metrics`.
     """
 
@@ -38,6 +41,7 @@ class MAPFEnv(gymnasium.Env):
         obs_radius: int = PAPER_SETTINGS.obs_radius,
         render_mode: str | None = None,
         r_target: float = 1.0,
+        observation_type: str = "default",
     ):
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be an envs.Scenario, got {type(scenario).__name__}")
@@ -48,6 +52,7 @@ class MAPFEnv(gymnasium.Env):
         self.collision, self.on_target = rules.collision, rules.on_target
         self.max_episode_steps, self.obs_radius = rules.max_episode_steps, rules.obs_radius
         self.render_mode = render_mode
+        self.observation_type = check_observation_type(observation_type)
         self.r_target = float(r_target)
         self.world = World(
             free=np.ascontiguousarray(scenario.grid.free),
@@ -60,7 +65,12 @@ class MAPFEnv(gymnasium.Env):
         size = 2 * self.obs_radius + 1
         self.num_agents = n
         self.action_space = spaces.MultiDiscrete(np.full(n, NUM_ACTIONS, dtype=np.int64))
-        self.observation_space = spaces.Box(0.0, 1.0, shape=(n, 3, size, size), dtype=np.float32)
+        if self.observation_type == "MAPF":
+            rows, cols = self.world.free.shape
+            self.observation_space = joint_space(n, rows, cols, self.obs_radius, self.max_episode_steps)
+            self._mapf = MAPFObserver(self.world.free, self.world.goals, scenario.starts, self.obs_radius)
+        else:
+            self.observation_space = spaces.Box(0.0, 1.0, shape=(n, 3, size, size), dtype=np.float32)
         self._ws = self.world.workspace()
         self._arrived = np.zeros(n, dtype=bool)
         self._obs = np.zeros((n, 3, size, size), dtype=np.float32)
@@ -140,10 +150,17 @@ class MAPFEnv(gymnasium.Env):
             raise ActionError(f"agent {bad}: action {acts[bad]} is outside 0..{NUM_ACTIONS - 1}")
         return acts
 
-    def _observe(self) -> np.ndarray:
+    def local_views(self) -> np.ndarray:
+        """(n, 3, 2r+1, 2r+1) float32: the "default" observation of the current state, whatever the type."""
         state = self._require_state()
         local_observations(self.world.free, self.world.goals, state.positions, state.active, self.obs_radius, self._obs)
         return self._obs.copy()
+
+    def _observe(self) -> Any:
+        if self.observation_type == "default":
+            return self.local_views()
+        state = self._require_state()
+        return self._mapf.joint(state.positions, state.active, state.step)
 
     def _info(self) -> dict[str, Any]:
         state = self._require_state()

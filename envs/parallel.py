@@ -1,5 +1,9 @@
 """`MAPFParallelEnv`: the PettingZoo ParallelEnv view of `MAPFEnv` (agents `agent_0`, ...).
 
+With `observation_type="MAPF"` each agent's observation is its slice of the joint MAPF form
+(`envs.mapf_observation.agent_view`: POGEMA's per-agent dict plus the team's `active` and `step`),
+so `agent.act_parallel(observations)` plays every agent in play.
+
 Every agent gets the team reward of the paper (shared by all agents); a finished agent is
 terminated and leaves `agents`; at the step limit everyone left is truncated.
 """
@@ -13,6 +17,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from envs.env import MAPFEnv
+from envs.mapf_observation import agent_space, agent_view
 from envs.rules import NUM_ACTIONS
 from envs.scenario import Scenario
 
@@ -28,9 +33,13 @@ class MAPFParallelEnv(ParallelEnv):
         self.possible_agents = [f"agent_{i}" for i in range(scenario.num_agents)]
         self._index = {name: i for i, name in enumerate(self.possible_agents)}
         self.agents: list[str] = []
-        self._obs_space = spaces.Box(
-            0.0, 1.0, shape=(3, 2 * self._env.obs_radius + 1, 2 * self._env.obs_radius + 1), dtype=np.float32
-        )
+        size = 2 * self._env.obs_radius + 1
+        self._obs_space: spaces.Space = spaces.Box(0.0, 1.0, shape=(3, size, size), dtype=np.float32)
+        if self._env.observation_type == "MAPF":
+            rows, cols = self._env.world.free.shape
+            self._obs_space = agent_space(
+                scenario.num_agents, rows, cols, self._env.obs_radius, self._env.max_episode_steps
+            )
         self._act_space = spaces.Discrete(NUM_ACTIONS)
 
     @property
@@ -38,7 +47,7 @@ class MAPFParallelEnv(ParallelEnv):
         """The underlying joint env (for planners: `env.world`, `env.get_state()`)."""
         return self._env
 
-    def observation_space(self, agent: str) -> spaces.Box:
+    def observation_space(self, agent: str) -> spaces.Space:
         return self._obs_space
 
     def action_space(self, agent: str) -> spaces.Discrete:
@@ -51,7 +60,7 @@ class MAPFParallelEnv(ParallelEnv):
                 space.seed(seed + i)
         self.agents = [name for name in self.possible_agents if info["active"][self._index[name]]]
         return (
-            {a: obs[self._index[a]] for a in self.agents},
+            {a: self._view(obs, self._index[a]) for a in self.agents},
             {a: self._agent_info(info, self._index[a]) for a in self.agents},
         )
 
@@ -65,7 +74,7 @@ class MAPFParallelEnv(ParallelEnv):
         obs, reward, terminated, truncated, info = self._env.step(joint)
         acting = self.agents
         done_agent = {a: not info["active"][self._index[a]] or terminated for a in acting}
-        observations = {a: obs[self._index[a]] for a in acting}
+        observations = {a: self._view(obs, self._index[a]) for a in acting}
         rewards = {a: float(reward) for a in acting}
         terminations = {a: bool(done_agent[a]) for a in acting}
         truncations = {a: bool(truncated and not done_agent[a]) for a in acting}
@@ -77,11 +86,14 @@ class MAPFParallelEnv(ParallelEnv):
         return self._env.render()
 
     def state(self) -> np.ndarray:
-        """A global view: the joint observation of every agent, stacked."""
-        return self._env._observe()
+        """A global view: every agent's "default" local view, stacked (n, 3, 2r+1, 2r+1)."""
+        return self._env.local_views()
 
     def close(self) -> None:
         self._env.close()
+
+    def _view(self, obs: Any, i: int) -> Any:
+        return agent_view(obs, i) if self._env.observation_type == "MAPF" else obs[i]
 
     @staticmethod
     def _agent_info(info: dict, i: int) -> dict:

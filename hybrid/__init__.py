@@ -2,11 +2,13 @@
 
 - `hybrid.mcts`: one compiled search over array trees, with the rollout, the leaf value and the prior
   injected, and the paper's presets (`make_planner`). See docs/planners.md.
-- `hybrid.eval`: the algorithm registry, episode runs, tables and the `mapf-hybrid` CLI. See
-  docs/evaluation.md.
+- `hybrid.eval`: the algorithm registry (`make_agent(name, seed=0, settings=None)` builds any of
+  `mapf-hybrid algos`), episode runs, tables and the `mapf-hybrid` CLI. See docs/evaluation.md and,
+  for the agents' interface, docs/agents.md.
 """
 
 from hybrid.errors import ConfigError, EvaluatorError, HybridError, SearchInputError
+from hybrid.eval.agents import algorithm_names, make_agent
 from hybrid.mcts.config import NETWORK_PRESETS, PRESETS, SearchConfig
 from hybrid.mcts.guidance import NetworkEvaluator, NetworkRollout
 from hybrid.mcts.parts import LeafBatch, PriorFn, RolloutValue, ValueFn
@@ -31,6 +33,8 @@ __all__ = [
     "SearchResult",
     "Tree",
     "ValueFn",
+    "algorithm_names",
+    "make_agent",
     "make_planner",
     "search",
 ]

@@ -32,7 +32,9 @@ from numba import njit
 from envs.grid_tables import UNREACHABLE, goal_distances
 from envs.random import new_rng, py_random_below, random_below
 from envs.rules import MOVES, NUM_ACTIONS
-from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed, read_env
+from envs.settings import EnvSettings
+from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed
+from policies.interface import AgentInput, AgentInterface
 
 NO_PATH = -1  # path length returned when A* finds no path
 NO_PARENT = -1  # parent of the start cell
@@ -251,14 +253,15 @@ def stuck_agents(active: np.ndarray, distance_now: np.ndarray, distance_two_ago:
     return active & (distance_now > 0) & (distance_now >= distance_two_ago)
 
 
-class AStarPolicy:
+class AStarPolicy(AgentInterface):
     """The paper's modified A* baseline: replan around the other agents each step, random when stuck.
 
     See the module docstring for the exact reading of the paper's rule.
     """
 
-    def __init__(self, seed: int = 0):
+    def __init__(self, seed: int = 0, settings: EnvSettings | None = None):
         self.seed = check_seed(seed)
+        self._input = AgentInput(settings)
         self._tracker = EpisodeTracker()
         self._scratch: AStarScratch | None = None
         self._dist = np.zeros((0, 0, 0), dtype=np.int64)  # (n, rows, cols) BFS distances of the current scenario
@@ -266,11 +269,12 @@ class AStarPolicy:
 
     def reset(self) -> None:
         self._tracker.clear()  # the next act() starts a new episode
+        self._input.reset()
         self._rng = new_rng(self.seed)
         self._history: list[np.ndarray] = []  # (n,) BFS distances at consecutive steps, newest last (at most 3)
 
-    def act(self, env: Any) -> np.ndarray:
-        world, state = read_env(env)
+    def act(self, source: Any) -> np.ndarray:
+        world, state = self._input.read(source)
         seen = self._tracker.observe(world, state.step)
         if seen == Continuity.NEW_EPISODE:
             self._rng = new_rng(self.seed)

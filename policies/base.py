@@ -1,8 +1,9 @@
 """What every tree-free policy shares: the `Policy` protocol, its error, and episode bookkeeping.
 
-A policy maps the env's current state to one joint action. It reads only `env.world` (the static
-arrays) and `env.get_state()` (a copy of the mutable state), never an env's private fields, so it
-also works on the simulation envs a planner drives with `set_state`.
+A policy maps what the env shows (an observation, or the env itself: `policies.interface`) to one
+joint action. From an env it reads only `env.world` (the static arrays) and `env.get_state()` (a copy
+of the mutable state), never an env's private fields, so it also works on the simulation envs a
+planner drives with `set_state`.
 
 Policies are seeded (`Policy(seed=0)`) and draw every random number from an `envs.random`
 SplitMix64 generator; `reset()` re-seeds it, so an episode's actions depend only on the seed and on
@@ -16,7 +17,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from envs.state import EnvState, World
+from envs.state import World
 
 
 class PolicyError(ValueError):
@@ -27,8 +28,8 @@ class PolicyError(ValueError):
 class Policy(Protocol):
     """A per-step action chooser with no search tree."""
 
-    def act(self, env: Any) -> np.ndarray:
-        """(n,) int64 joint action in 0..4 for the env's current state; inactive agents get 0 (wait)."""
+    def act(self, source: Any) -> np.ndarray:
+        """(n,) int64 joint action in 0..4 for the state an observation (or an env) shows; inactive agents get 0."""
         ...
 
     def reset(self) -> None:
@@ -41,18 +42,6 @@ def check_seed(seed: object) -> int:
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or int(seed) < 0:
         raise PolicyError(f"seed must be a non-negative integer, got {seed!r}")
     return int(seed)
-
-
-def read_env(env: Any) -> tuple[World, EnvState]:
-    """The env's `World` and a copy of its state, the only two things a policy may look at."""
-    world = getattr(env, "world", None)
-    get_state = getattr(env, "get_state", None)
-    if not isinstance(world, World) or not callable(get_state):
-        raise PolicyError(
-            f"act(env) needs an env with .world and .get_state() (an envs.MAPFEnv; for a "
-            f"MAPFParallelEnv pass its .env), got {type(env).__name__}"
-        )
-    return world, get_state()
 
 
 class Continuity(enum.IntEnum):

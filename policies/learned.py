@@ -9,13 +9,15 @@ import numpy as np
 import torch
 
 from envs.grid_tables import goal_distances
+from envs.settings import EnvSettings
 from envs.state import EnvState, World
-from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed, read_env
+from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed
 from policies.features import agent_features
+from policies.interface import AgentInput, AgentInterface
 from policies.network import PolicyValueNet, load_checkpoint, torch_threads
 
 
-class LearnedPolicy:
+class LearnedPolicy(AgentInterface):
     """Actions from a network: argmax of the masked logits (`greedy`) or a seeded softmax sample.
 
     Give a `checkpoint` directory or a `net`; with neither, an untrained net initialised from `seed`
@@ -28,10 +30,12 @@ class LearnedPolicy:
         net: PolicyValueNet | None = None,
         seed: int = 0,
         greedy: bool = True,
+        settings: EnvSettings | None = None,
     ):
         if checkpoint is not None and net is not None:
             raise PolicyError("give LearnedPolicy a checkpoint or a net, not both")
         self.seed = check_seed(seed)
+        self._input = AgentInput(settings)
         if checkpoint is not None:
             net = load_checkpoint(checkpoint)
         elif net is None:
@@ -50,6 +54,7 @@ class LearnedPolicy:
     def reset(self) -> None:
         self._generator = torch.Generator().manual_seed(self.seed)
         self._tracker.clear()
+        self._input.reset()
 
     def _forward(self, world: World, state: EnvState) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
         obs, extra, legal = agent_features(world, state, self.obs_radius, goal_distances(world.free, world.goals))
@@ -57,8 +62,8 @@ class LearnedPolicy:
             logits, value = self.net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
         return logits, value, legal
 
-    def act(self, env: Any) -> np.ndarray:
-        world, state = read_env(env)
+    def act(self, source: Any) -> np.ndarray:
+        world, state = self._input.read(source)
         if self._tracker.observe(world, state.step) == Continuity.NEW_EPISODE:
             self._generator = torch.Generator().manual_seed(self.seed)
         logits, _, _ = self._forward(world, state)

@@ -39,7 +39,9 @@ from numba import njit
 from envs.grid_tables import goal_distances, move_table
 from envs.random import new_rng, py_random_u64, random_u64, random_unit
 from envs.rules import MOVES, NUM_ACTIONS
-from policies.base import Continuity, EpisodeTracker, check_seed, read_env
+from envs.settings import EnvSettings
+from policies.base import Continuity, EpisodeTracker, check_seed
+from policies.interface import AgentInput, AgentInterface
 
 NOBODY = -1  # no agent in a cell / no next cell picked yet
 
@@ -288,14 +290,15 @@ def priority_order(priorities: np.ndarray, active: np.ndarray) -> np.ndarray:
     return agents[np.argsort(-priorities[agents], kind="stable")].astype(np.int64)
 
 
-class PIBTPolicy:
+class PIBTPolicy(AgentInterface):
     """PIBT as a per-step policy: priority inheritance and backtracking over the active agents.
 
     See the module docstring for priorities, tie-breaking and how the env executes the proposals.
     """
 
-    def __init__(self, seed: int = 0):
+    def __init__(self, seed: int = 0, settings: EnvSettings | None = None):
         self.seed = check_seed(seed)
+        self._input = AgentInput(settings)
         self._tracker = EpisodeTracker()
         self._scratch: PIBTScratch | None = None
         self._dist: np.ndarray | None = None  # (n, rows, cols) BFS distances of the current scenario
@@ -308,12 +311,13 @@ class PIBTPolicy:
 
     def reset(self) -> None:
         self._tracker.clear()  # the next act() starts a new episode
+        self._input.reset()
         self._rng = new_rng(self.seed)
         self._last_on_goal = np.zeros(0, dtype=np.int64)  # (n,) last step each agent stood on its goal (per episode)
         self._tie = np.zeros(0)  # (n,) float64 in [0, 1), drawn per episode
 
-    def act(self, env: Any) -> np.ndarray:
-        world, state = read_env(env)
+    def act(self, source: Any) -> np.ndarray:
+        world, state = self._input.read(source)
         if self._tracker.observe(world, state.step) == Continuity.NEW_EPISODE:
             self._start_episode(world)
         n = world.num_agents

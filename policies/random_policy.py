@@ -9,7 +9,9 @@ from numba import njit
 
 from envs.random import new_rng, py_random_below, random_below
 from envs.rules import MOVES, NUM_ACTIONS
-from policies.base import Continuity, EpisodeTracker, check_seed, read_env
+from envs.settings import EnvSettings
+from policies.base import Continuity, EpisodeTracker, check_seed
+from policies.interface import AgentInput, AgentInterface
 
 
 @njit(cache=True)
@@ -56,11 +58,12 @@ def reference_random_actions(
     return out
 
 
-class RandomPolicy:
+class RandomPolicy(AgentInterface):
     """Uniformly random actions for the active agents; with `avoid_obstacles` (default) never into a wall."""
 
-    def __init__(self, seed: int = 0, avoid_obstacles: bool = True):
+    def __init__(self, seed: int = 0, avoid_obstacles: bool = True, settings: EnvSettings | None = None):
         self.seed = check_seed(seed)
+        self._input = AgentInput(settings)
         self.avoid_obstacles = bool(avoid_obstacles)
         self._tracker = EpisodeTracker()
         self.reset()
@@ -68,9 +71,10 @@ class RandomPolicy:
     def reset(self) -> None:
         self._rng = new_rng(self.seed)
         self._tracker.clear()
+        self._input.reset()
 
-    def act(self, env: Any) -> np.ndarray:
-        world, state = read_env(env)
+    def act(self, source: Any) -> np.ndarray:
+        world, state = self._input.read(source)
         if self._tracker.observe(world, state.step) == Continuity.NEW_EPISODE:
             self._rng = new_rng(self.seed)
         out = np.zeros(world.num_agents, dtype=np.int64)

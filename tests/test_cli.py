@@ -17,7 +17,7 @@ import pytest
 from PIL import Image
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_evaluate import GreedyPolicy, tiny_suite  # noqa: E402
+from test_evaluate import GreedyPolicy, defective_env_step, tiny_suite  # noqa: E402
 
 from hybrid.eval import agents, cli, evaluate, report  # noqa: E402
 
@@ -26,7 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
-def tiny():
+def tiny(monkeypatch):
+    defective_env_step(monkeypatch)
     evaluate.register_suite("tiny", tiny_suite)
     with agents.registered("greedy", GreedyPolicy):
         yield

@@ -57,7 +57,8 @@ def tiny_suite() -> list[envs.Scenario]:
 
 
 class GreedyPolicy:
-    """A stand-in policy: each active agent steps to a neighbour closer to its goal (BFS), ties broken by the seed."""
+    """A stand-in plugin that reads the MAPF observation itself (as a user's would): each active agent steps
+    to a neighbour closer to its goal (BFS), ties broken by the seed."""
 
     def __init__(self, seed: int = 0, patience: int = 0):
         self.seed = seed
@@ -67,41 +68,62 @@ class GreedyPolicy:
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.seed)
 
-    def act(self, env) -> np.ndarray:
+    def act(self, obs) -> np.ndarray:
         from policies import goal_distances
 
-        world, state = env.world, env.get_state()
-        dist = goal_distances(world.free, world.goals)
-        rows, cols = world.free.shape
-        out = np.zeros(len(state.positions), dtype=np.int64)
-        for i, (r, c) in enumerate(state.positions):
-            if not state.active[i]:
+        r = obs["obstacles"].shape[-1] // 2
+        padded = obs["global_obstacles"]
+        free = padded[r : padded.shape[0] - r, r : padded.shape[1] - r] == 0
+        positions, goals = obs["global_xy"] - r, obs["global_target_xy"] - r
+        dist = goal_distances(free, goals)
+        rows, cols = free.shape
+        out = np.zeros(len(positions), dtype=np.int64)
+        for i, (row, col) in enumerate(positions):
+            if not obs["active"][i]:
                 continue
             best = [
                 a
                 for a in range(1, 5)
-                if 0 <= r + envs.MOVES[a][0] < rows
-                and 0 <= c + envs.MOVES[a][1] < cols
-                and dist[i, r + envs.MOVES[a][0], c + envs.MOVES[a][1]] < dist[i, r, c]
+                if 0 <= row + envs.MOVES[a][0] < rows
+                and 0 <= col + envs.MOVES[a][1] < cols
+                and dist[i, row + envs.MOVES[a][0], col + envs.MOVES[a][1]] < dist[i, row, col]
             ]
             out[i] = best[int(self.rng.integers(len(best)))] if best else 0
         return out
 
 
-class TeleportingPolicy(GreedyPolicy):
-    """Breaks the rules: moves agent 0 two cells at once behind the env's back."""
+_ENV_DEFECT = {"armed": False}  # set by TeleportingPolicy, read by the patched env step of the `tiny` fixture
 
-    def act(self, env) -> np.ndarray:
-        state = env.get_state()
-        if state.step == 2:
+
+class TeleportingPolicy(GreedyPolicy):
+    """Stands in for an env defect (an agent acting from observations cannot break the rules): at step 2 it
+    arms the `tiny` fixture's patched env step, which then moves agent 0 two cells at once."""
+
+    def act(self, obs) -> np.ndarray:
+        _ENV_DEFECT["armed"] = int(obs["step"][0]) == 2
+        return super().act(obs)
+
+
+def defective_env_step(monkeypatch) -> None:
+    """Patch the env's step so that, once armed by TeleportingPolicy, it moves agent 0 to (2, 2)."""
+    import envs.env
+
+    real = envs.env.advance
+
+    def advance(world, state, actions, ws, arrived):
+        out = real(world, state, actions, ws, arrived)
+        if _ENV_DEFECT["armed"]:
+            _ENV_DEFECT["armed"] = False
             state.positions[0] = (2, 2)
-            env.set_state(state)
-        return super().act(env)
+        return out
+
+    monkeypatch.setattr(envs.env, "advance", advance)
 
 
 @pytest.fixture
-def tiny():
-    """Suite "tiny" and algorithm "greedy" registered for the test (inherited by forked workers)."""
+def tiny(monkeypatch):
+    """Suite "tiny" and algorithms "greedy" and "teleport" registered for the test (inherited by forked workers)."""
+    defective_env_step(monkeypatch)
     evaluate.register_suite("tiny", tiny_suite)
     with agents.registered("greedy", GreedyPolicy), agents.registered("teleport", TeleportingPolicy):
         yield tiny_suite()
@@ -369,7 +391,12 @@ def test_make_agent_overrides_and_errors():
 
     with agents.registered("probe", factory):
         agents.make_agent("probe:patience=3", seed=5, extra=True)
-        assert built == [(5, {"patience": 3, "extra": True})]
+        assert built == [(5, {"patience": 3, "extra": True, "settings": None})]  # **kw takes settings too
+        rules = EnvSettings(collision="soft")
+        agents.make_agent("probe", seed=1, settings=rules)
+        assert built[-1] == (1, {"settings": rules})
+        with pytest.raises(agents.AlgorithmError, match="settings must be an envs.EnvSettings"):
+            agents.make_agent("probe", seed=1, settings={"collision": "soft"})
         with pytest.raises(agents.AlgorithmError, match="already registered"):
             agents.register("probe", factory)
     assert "probe" not in agents.ALGORITHMS

@@ -116,7 +116,7 @@ def _episode(name, checkpoint, seed, agents=6, steps=10):
     sc = _scenario(agents)
     env = envs.MAPFEnv(sc, max_episode_steps=steps)
     env.reset(seed=0)
-    planner = hybrid.make_planner(name, checkpoint=checkpoint, iterations=50, seed=seed)
+    planner = hybrid.make_planner(name, checkpoint=checkpoint, iterations=50, seed=seed, settings=env.settings)
     positions, active, visits = [], [], []
     while True:
         actions = planner.act(env)

@@ -137,7 +137,7 @@ def test_planner_plays_legal_reproducible_valid_episodes(name):
     def run(seed):
         env = envs.MAPFEnv(sc, max_episode_steps=24)
         env.reset(seed=0)
-        planner = hybrid.make_planner(name, iterations=150, seed=seed)
+        planner = hybrid.make_planner(name, iterations=150, seed=seed, settings=env.settings)
         trees = []
 
         def check(env, actions):
@@ -177,7 +177,7 @@ def test_planners_follow_the_envs_rules(collision, on_target):
     for name in PRESET_NAMES:
         env = envs.MAPFEnv(sc, collision=collision, on_target=on_target, max_episode_steps=12)
         env.reset(seed=1)
-        planner = hybrid.make_planner(name, iterations=60)
+        planner = hybrid.make_planner(name, iterations=60, settings=env.settings)
         positions, active, _ = _play(planner, env, check=lambda e, a, p=planner: check_invariants(p.last_result.tree))
         validate_episode(env.world.free, env.world.goals, sc.starts, positions, active, on_target=env.world.on_target)
 

@@ -89,7 +89,7 @@ def test_compiled_search_is_the_reference_with_on_target_nothing(case):
     env = envs.MAPFEnv(sc, on_target="nothing", max_episode_steps=10)
     env.reset(seed=2)
     for _ in range(3):  # a few steps in, so that some agents may stand on their goals
-        env.step(hybrid.make_planner("subgoal_mamcts", iterations=30).act(env))
+        env.step(hybrid.make_planner("subgoal_mamcts", iterations=30, settings=env.settings).act(env))
     _compare(env.world, env.get_state(), config, seed=5, ranking=None)
 
 

@@ -251,8 +251,14 @@ def test_corrupt_weights_are_refused(checkpoint):
 # --- LearnedPolicy -----------------------------------------------------------------------------
 
 
-def run_episode(scenario, policy, on_target="finish", env_seed=0, max_steps=24):
-    env = envs.MAPFEnv(scenario, on_target=on_target, max_episode_steps=max_steps)
+def rules(on_target="finish", max_steps=24):
+    """The env rules a policy is built for; `run_episode` plays an env of the same rules."""
+    return envs.EnvSettings(on_target=on_target, max_episode_steps=max_steps)
+
+
+def run_episode(scenario, policy, env_seed=0):
+    """Play one episode in an env of the rules the policy was built for (`policy.settings`)."""
+    env = envs.MAPFEnv(scenario, **policy.settings.env_kwargs())
     env.reset(seed=env_seed)
     actions, positions, active = [], [], []
     done = False
@@ -277,20 +283,22 @@ def run_episode(scenario, policy, on_target="finish", env_seed=0, max_steps=24):
 @pytest.mark.parametrize("on_target", ["finish", "nothing"])
 def test_learned_policy_episodes_pass_the_validator(greedy, on_target):
     sc = envs.pogema_scenario(size=12, density=0.3, num_agents=8, seed=2)
-    _, positions, active = run_episode(sc, policies.LearnedPolicy(seed=1, greedy=greedy), on_target)
+    _, positions, active = run_episode(sc, policies.LearnedPolicy(seed=1, greedy=greedy, settings=rules(on_target)))
     validate_episode(sc.grid.free, sc.goals, sc.starts, positions, active, on_target_code(on_target))
 
 
 def test_learned_policy_is_deterministic_under_a_seed(tmp_path):
     sc = envs.pogema_scenario(size=12, density=0.3, num_agents=8, seed=3)
-    first = run_episode(sc, policies.LearnedPolicy(seed=5, greedy=False))[0]
-    policy = policies.LearnedPolicy(seed=5, greedy=False)
+    first = run_episode(sc, policies.LearnedPolicy(seed=5, greedy=False, settings=rules()))[0]
+    policy = policies.LearnedPolicy(seed=5, greedy=False, settings=rules())
     run_episode(sc, policy)  # a previous episode must not change the next one
     assert all(np.array_equal(x, y) for x, y in zip(first, run_episode(sc, policy)[0]))
-    other = run_episode(sc, policies.LearnedPolicy(seed=6, greedy=False))[0]
+    other = run_episode(sc, policies.LearnedPolicy(seed=6, greedy=False, settings=rules()))[0]
     assert not all(np.array_equal(x, y) for x, y in zip(first, other))
     save_checkpoint(tmp_path / "ck", policies.LearnedPolicy(seed=5).net)
-    from_file = run_episode(sc, policies.LearnedPolicy(checkpoint=tmp_path / "ck", seed=5, greedy=False))[0]
+    from_file = run_episode(
+        sc, policies.LearnedPolicy(checkpoint=tmp_path / "ck", seed=5, greedy=False, settings=rules())
+    )[0]
     assert all(np.array_equal(x, y) for x, y in zip(first, from_file))
 
 

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 import envs
 import policies
 from envs.grid_tables import move_table, reference_distance_tables
+from envs.mapf_observation import ObservationError
 from envs.random import new_rng
 from envs.rules import MOVES, on_target_code
 from envs.validate import validate_episode
@@ -26,6 +27,7 @@ from policies.astar import (
     reference_astar_actions,
     stuck_agents,
 )
+from policies.interface import RulesError
 from policies.pibt import make_pibt_scratch, pibt_step, priority_order, reference_pibt_step
 from policies.random_policy import random_actions, reference_random_actions
 from tests.conftest import random_scenario
@@ -35,9 +37,15 @@ COLLISIONS = ["random_priority", "priority", "soft"]
 PROPERTY = settings(max_examples=150, deadline=None)
 
 
-def run_episode(scenario, policy, collision="random_priority", on_target="finish", env_seed=0, max_steps=64):
-    """Play one episode; returns the actions, positions and active flags after each step, and the metrics."""
-    env = envs.MAPFEnv(scenario, collision=collision, on_target=on_target, max_episode_steps=max_steps)
+def rules(collision="random_priority", on_target="finish", max_steps=64):
+    """The env rules a policy is built for (`settings=`); `run_episode` plays an env of the same rules."""
+    return envs.EnvSettings(collision=collision, on_target=on_target, max_episode_steps=max_steps)
+
+
+def run_episode(scenario, policy, env_seed=0):
+    """Play one episode in an env of the rules the policy was built for (`policy.settings`); returns the
+    actions, positions and active flags after each step, and the metrics."""
+    env = envs.MAPFEnv(scenario, **policy.settings.env_kwargs())
     env.reset(seed=env_seed)
     actions, positions, active = [], [], []
     while True:
@@ -226,9 +234,8 @@ def test_policies_return_legal_actions_and_pass_the_validator(policy_class):
         sc = random_scenario(rng, int(rng.integers(3, 9)), int(rng.integers(3, 9)), 0.25, int(rng.integers(1, 7)))
         for collision in COLLISIONS:
             for on_target in ("finish", "nothing"):
-                _, positions, active, _ = run_episode(
-                    sc, policy_class(seed=k), collision, on_target, env_seed=k, max_steps=24
-                )
+                policy = policy_class(seed=k, settings=rules(collision, on_target, max_steps=24))
+                _, positions, active, _ = run_episode(sc, policy, env_seed=k)
                 validate_episode(sc.grid.free, sc.goals, sc.starts, positions, active, on_target_code(on_target))
 
 
@@ -236,7 +243,7 @@ def test_policies_return_legal_actions_and_pass_the_validator(policy_class):
 @pytest.mark.parametrize("collision", COLLISIONS)
 def test_validator_passes_on_16_agent_episodes(policy_class, collision):
     sc = envs.pogema_scenario(size=16, density=0.3, num_agents=16, seed=1)
-    _, positions, active, _ = run_episode(sc, policy_class(seed=0), collision)
+    _, positions, active, _ = run_episode(sc, policy_class(seed=0, settings=rules(collision)))
     validate_episode(sc.grid.free, sc.goals, sc.starts, positions, active)
 
 
@@ -251,8 +258,8 @@ def test_same_seed_same_episode(policy_class):
 
 def test_different_seeds_differ():
     sc = envs.pogema_scenario(size=12, density=0.3, num_agents=8, seed=3)
-    a = run_episode(sc, policies.RandomPolicy(seed=1), max_steps=8)[0]
-    b = run_episode(sc, policies.RandomPolicy(seed=2), max_steps=8)[0]
+    a = run_episode(sc, policies.RandomPolicy(seed=1, settings=rules(max_steps=8)))[0]
+    b = run_episode(sc, policies.RandomPolicy(seed=2, settings=rules(max_steps=8)))[0]
     assert any(not np.array_equal(x, y) for x, y in zip(a, b))
 
 
@@ -262,7 +269,11 @@ def test_new_episode_is_detected(policy_class):
     sc = envs.pogema_scenario(size=12, density=0.3, num_agents=8, seed=3)
     other = envs.pogema_scenario(size=10, density=0.2, num_agents=5, seed=4)
     policy = policy_class(seed=3)
-    run_episode(sc, policy, env_seed=0, max_steps=10)
+    env = envs.MAPFEnv(sc)
+    env.reset(seed=0)
+    for _ in range(10):  # an episode left unfinished
+        *_, terminated, truncated, _ = env.step(policy.act(env))
+        assert not (terminated or truncated)
     again = run_episode(sc, policy, env_seed=1)[0]
     assert all(np.array_equal(x, y) for x, y in zip(again, run_episode(sc, policy_class(seed=3), env_seed=1)[0]))
     # a switch of scenario in the middle of an episode (not at step 0) also starts afresh
@@ -311,8 +322,30 @@ def test_bad_input_is_rejected():
     for bad in (-1, 1.5, "0", True):
         with pytest.raises(policies.PolicyError, match="seed"):
             policies.AStarPolicy(seed=bad)
-    with pytest.raises(policies.PolicyError, match="world"):
+    with pytest.raises(ObservationError, match=r"expected a MAPF observation .* or an env, got object"):
         policies.PIBTPolicy().act(object())
+    sc = envs.pogema_scenario(size=8, density=0.2, num_agents=3, seed=0)
+    parallel = envs.MAPFParallelEnv(sc)
+    parallel.reset(seed=0)
+    with pytest.raises(policies.PolicyError, match=r"world.*act_parallel.*got MAPFParallelEnv"):
+        policies.PIBTPolicy().act(parallel)
+    env = envs.MAPFEnv(sc)
+    view, _ = env.reset(seed=0)  # the "default" observation: local views only
+    with pytest.raises(ObservationError, match=r"^got an array of shape \(3, 3, 11, 11\)"):
+        policies.PIBTPolicy().act(view)
+
+
+@pytest.mark.parametrize("policy_class", POLICIES)
+def test_an_env_of_other_rules_is_refused(policy_class):
+    """An agent plans for the rules it was built for: an env that plays others is refused, naming both."""
+    sc = envs.pogema_scenario(size=8, density=0.2, num_agents=3, seed=0)
+    env = envs.MAPFEnv(sc)  # random_priority
+    env.reset(seed=0)
+    policy = policy_class(settings=envs.EnvSettings(collision="soft"))
+    both = r"plans for EnvSettings\(collision='soft'.* but the env plays EnvSettings\(collision='random_priority'"
+    with pytest.raises(RulesError, match=both + r".*build it with settings=env.settings"):
+        policy.act(env)
+    assert policy_class(settings=env.settings).act(env).shape == (3,)
 
 
 # --- hand-made cases with a known answer ------------------------------------------------------
@@ -335,7 +368,7 @@ def test_astar_alone_walks_a_maze_along_a_shortest_path(collision):
     length = int(reference_distance_tables(grid.free, np.array([goal]))[0][start])
     assert length > 20
     sc = envs.Scenario(grid, [start], [goal])
-    _, positions, _, metrics = run_episode(sc, policies.AStarPolicy(seed=0), collision)
+    _, positions, _, metrics = run_episode(sc, policies.AStarPolicy(seed=0, settings=rules(collision)))
     assert metrics["CSR"] == 1.0 and metrics["makespan"] == length and len(positions) == length
 
 
@@ -343,7 +376,7 @@ def test_astar_takes_random_actions_when_stuck():
     """Head-on in a one-cell-wide corridor plain A* would push forever; the paper's rule makes agents back off."""
     sc = envs.Scenario(envs.Grid.from_string("......."), [(0, 1), (0, 5)], [(0, 6), (0, 0)])
     dist = reference_distance_tables(sc.grid.free, sc.goals)
-    _, positions, _, _ = run_episode(sc, policies.AStarPolicy(seed=0), "priority", max_steps=30)
+    _, positions, _, _ = run_episode(sc, policies.AStarPolicy(seed=0, settings=rules("priority", max_steps=30)))
     previous = sc.starts
     backed_off = False
     for pos in positions:
@@ -360,7 +393,7 @@ SIDING = ".#####.\n......."  # a corridor with a one-cell pocket above each end
 def test_pibt_swaps_two_agents_through_a_siding(collision):
     sc = envs.Scenario(envs.Grid.from_string(SIDING), [(1, 0), (1, 6)], [(1, 6), (1, 0)])
     for seed in range(8):
-        *_, metrics = run_episode(sc, policies.PIBTPolicy(seed=seed), collision, env_seed=seed)
+        *_, metrics = run_episode(sc, policies.PIBTPolicy(seed=seed, settings=rules(collision)), env_seed=seed)
         assert metrics["CSR"] == 1.0 and metrics["makespan"] <= 24, (seed, metrics)
 
 
@@ -370,7 +403,7 @@ def test_pibt_moves_execute_exactly_under_soft_collisions():
         sc = envs.pogema_scenario(size=16, density=0.3, num_agents=16, seed=2)
         env = envs.MAPFEnv(sc, collision="soft", on_target=on_target)
         env.reset(seed=0)
-        policy = policies.PIBTPolicy(seed=0)
+        policy = policies.PIBTPolicy(seed=0, settings=env.settings)
         for _ in range(40):
             before = env.get_state()
             a = policy.act(env)

@@ -31,12 +31,12 @@ class ExpertConfig:
     mcts_checkpoint: str | None = None
     roll_in: str | None = None
 
-    def make_expert(self) -> Policy:
-        """The expert, seeded with `seed`."""
+    def make_expert(self, settings: EnvSettings) -> Policy:
+        """The expert, seeded with `seed`, for the episodes' rules `settings`."""
         if self.expert == "pibt":
             from policies import PIBTPolicy
 
-            return PIBTPolicy(seed=self.seed)
+            return PIBTPolicy(seed=self.seed, settings=settings)
         import hybrid  # optional and slow: only for the mcts expert
 
         overrides: dict[str, Any] = {"seed": self.seed}
@@ -44,15 +44,15 @@ class ExpertConfig:
             overrides["iterations"] = self.mcts_iterations
         if self.mcts_checkpoint is not None:
             overrides["checkpoint"] = self.mcts_checkpoint
-        return hybrid.make_planner(self.mcts_preset, **overrides)
+        return hybrid.make_planner(self.mcts_preset, settings=settings, **overrides)
 
-    def make_roll_in(self) -> Policy | None:
+    def make_roll_in(self, settings: EnvSettings) -> Policy | None:
         """The roll-in agent that moves the agents while the expert labels the states, or None (the expert moves)."""
         if self.roll_in is None:
             return None
         from hybrid.eval.agents import make_agent  # the registry of `mapf-hybrid eval`'s algorithm specs
 
-        return make_agent(self.roll_in, seed=self.seed)
+        return make_agent(self.roll_in, seed=self.seed, settings=settings)
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,8 @@ def _start_worker(config: DataConfig) -> None:
 def _play_in_worker(spec: ScenarioSpec) -> Rows:
     config: DataConfig = _WORKER["config"]
     if "expert" not in _WORKER:  # built in the first task, not the initializer: an error there reaches the parent
-        _WORKER.update(expert=config.players.make_expert(), roll_in=config.players.make_roll_in())
+        players, settings = config.players, config.settings
+        _WORKER.update(expert=players.make_expert(settings), roll_in=players.make_roll_in(settings))
     return expert_episode(spec, _WORKER["expert"], config.settings, config.gamma, _WORKER["roll_in"])[0]
 
 
@@ -103,7 +104,7 @@ def play_all(specs: list[ScenarioSpec], config: DataConfig, label: str) -> list[
         desc=f"{label} ({config.players.expert})", unit="scenario", total=len(specs), disable=config.quiet
     )
     if config.workers <= 1:
-        expert, roll_in = config.players.make_expert(), config.players.make_roll_in()
+        expert, roll_in = config.players.make_expert(config.settings), config.players.make_roll_in(config.settings)
         return [
             expert_episode(spec, expert, config.settings, config.gamma, roll_in)[0] for spec in progress(specs, **bar)
         ]

@@ -408,10 +408,10 @@ def check_expert_flags(args: argparse.Namespace) -> None:
 def check_players_build(args: argparse.Namespace) -> None:
     """Build the expert and the roll-in once, so that a bad override or checkpoint is a one-line usage error
     before any play (building a net in the parent is safe for the forked workers; tests/test_guidance.py)."""
-    players = expert_config(args)
+    players, settings = expert_config(args), env_settings(args, args.radius)
     try:
-        players.make_expert()
-        players.make_roll_in()
+        players.make_expert(settings)
+        players.make_roll_in(settings)
     except ValueError as exc:  # hybrid's ConfigError / AlgorithmError, policies' CheckpointError
         raise UsageError(str(exc)) from None
 

@@ -30,7 +30,7 @@ import shlex
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, cast
 
@@ -180,8 +180,9 @@ def make_env(config: TrainingEnv, seed_start: int) -> SingleAgentMAPFEnv:
     """The single-agent view with `config`'s scenario distribution, seeds from `seed_start`."""
     from policies import PIBTPolicy, RandomPolicy
 
-    others = PIBTPolicy(seed=config.seed) if config.others == "pibt" else RandomPolicy(seed=config.seed)
     r, s = config.ranges, config.settings
+    scripted = PIBTPolicy if config.others == "pibt" else RandomPolicy
+    others = scripted(seed=config.seed, settings=replace(s, on_target="finish"))
     return SingleAgentMAPFEnv(
         others=others,
         size=(r.min_size, r.max_size),

@@ -248,7 +248,12 @@ class RoundPlan:
         import hybrid
 
         return hybrid.make_planner(
-            self.preset, net=net, iterations=self.iterations, seed=self.seed * 1000 + r, gamma=self.gamma
+            self.preset,
+            net=net,
+            iterations=self.iterations,
+            seed=self.seed * 1000 + r,
+            gamma=self.gamma,
+            settings=self.settings,
         )
 
     def record(self, r: int) -> dict[str, Any]:

@@ -42,7 +42,7 @@ from envs.generators import pogema_scenario
 from envs.grid_tables import UNREACHABLE, goal_distances
 from envs.rules import NUM_ACTIONS
 from envs.scenario import Scenario
-from envs.settings import PAPER_SETTINGS
+from envs.settings import PAPER_SETTINGS, EnvSettings
 from envs.suites import TRAINING_SEED_START, check_training_seeds
 from policies import PIBTPolicy
 from policies.features import NUM_EXTRA, agent_features
@@ -105,7 +105,7 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         self.shaping = float(shaping)
         self.render_mode = render_mode
         if others is None:
-            others = PIBTPolicy(seed=0)
+            others = PIBTPolicy(seed=0, settings=self.settings)
         if not (callable(getattr(others, "act", None)) and callable(getattr(others, "reset", None))):
             raise TypeError(f"others must be a policy with act(env) and reset(), got {type(others).__name__}")
         self.others = others
@@ -123,6 +123,11 @@ class SingleAgentMAPFEnv(gymnasium.Env):
         self._scenario_seed: int | None = None
         self._dist = np.zeros((0, 0, 0), dtype=np.int64)  # (n, rows, cols) goal distances of the current scenario
         self._done = True
+
+    @property
+    def settings(self) -> EnvSettings:
+        """The rules of the joint env the agents play in (what `others` must be built for)."""
+        return EnvSettings(self.collision, "finish", self.max_episode_steps, self.obs_radius)
 
     # --- Gymnasium API -----------------------------------------------------------------------------
     def reset(

@@ -1,22 +1,26 @@
 """The algorithm registry: every name `mapf-hybrid eval --algos` accepts, and how to build each one.
 
-An *agent* is anything with `act(env) -> (n,) int64` and `reset()`: the tree-free policies of
-`policies` ("random", "astar", "pibt", and "learned", the network alone) and every MCTS preset of `hybrid` (built with
-`hybrid.make_planner(name, seed=seed, **overrides)`). The compiled planners are imported only when the
-registry is first read, so `mapf-hybrid --help` starts fast.
+An *agent* is anything with `act(observation) -> (n,) int64` and `reset()`: the tree-free policies of
+`policies` ("random", "astar", "pibt", and "learned", the network alone) and every MCTS preset of `hybrid`
+(built with `hybrid.make_planner(name, seed=seed, settings=settings, **overrides)`). Each is built for
+the rules it plans for (`settings`, an `envs.EnvSettings`; the env defaults when left out), and also
+takes `act(env)`, `predict` (Stable-Baselines3) and `act_parallel` (PettingZoo): docs/agents.md. The
+compiled planners are imported only when the registry is first read, so `mapf-hybrid --help` starts fast.
 
 A spec string `name:key=value,key=value` builds `name` with overrides, so an ablation is one
 command: `subgoal_mamcts_plus:iterations=200,reuse_tree=false`. Values are read as bool
 (`true`/`false`), `none`, int, float, or else kept as text. The full string is the row label.
 
 Tests and plugins add algorithms with `register(name, factory)` (see `registered` for a scoped
-version); a factory is called as `factory(seed=seed, **overrides)`.
+version); a factory is called as `factory(seed=seed, settings=settings, **overrides)`, without
+`settings` if it takes no such argument.
 """
 
 from __future__ import annotations
 
 import contextlib
 import importlib
+import inspect
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -24,6 +28,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from envs.settings import EnvSettings
 from hybrid.errors import HybridError
 
 # Tree-free policies: registry name -> class name in the `policies` package.
@@ -38,14 +43,14 @@ class AlgorithmError(HybridError, ValueError):
 
 @runtime_checkable
 class Agent(Protocol):
-    """What the evaluation runner drives: one joint action per call, a fresh start per episode."""
+    """What the evaluation runner drives: one joint action per observation, a fresh start per episode."""
 
-    def act(self, env: Any) -> np.ndarray: ...
+    def act(self, source: Any) -> np.ndarray: ...
 
     def reset(self) -> None: ...
 
 
-AgentFactory = Callable[..., Agent]  # called as factory(seed=seed, **overrides)
+AgentFactory = Callable[..., Agent]  # called as factory(seed=seed, settings=settings, **overrides)
 
 
 @dataclass(frozen=True)
@@ -223,8 +228,9 @@ def check_name(name: str) -> None:
         raise AlgorithmError(f"unknown algorithm {name!r}; valid: {', '.join(names)}")
 
 
-def make_agent(name: str, seed: int, **overrides: Any) -> Agent:
-    """Build algorithm `name` (a plain name or a `name:key=value,...` spec) seeded with `seed`.
+def make_agent(name: str, seed: int = 0, settings: EnvSettings | None = None, **overrides: Any) -> Agent:
+    """Build algorithm `name` (a plain name or a `name:key=value,...` spec) seeded with `seed`, for the
+    rules `settings` (an `envs.EnvSettings`, e.g. `env.settings`; None: the env defaults).
 
     Keyword `overrides` are merged over the spec's. Errors from the algorithm's own constructor
     about its arguments (TypeError, ValueError) come back as `AlgorithmError` naming the spec.
@@ -232,6 +238,10 @@ def make_agent(name: str, seed: int, **overrides: Any) -> Agent:
     spec = parse_spec(name)
     kwargs = {**spec.overrides, **overrides}
     factory = ALGORITHMS[spec.name]
+    if settings is not None and not isinstance(settings, EnvSettings):
+        raise AlgorithmError(f"settings must be an envs.EnvSettings (e.g. env.settings), got {type(settings).__name__}")
+    if _takes_settings(factory):  # a plugin's factory without `settings` plans for whatever it is shown
+        kwargs["settings"] = settings
     try:
         agent = factory(seed=int(seed), **kwargs)
     except AlgorithmError:
@@ -239,5 +249,13 @@ def make_agent(name: str, seed: int, **overrides: Any) -> Agent:
     except (TypeError, ValueError) as exc:
         raise AlgorithmError(f"cannot build {spec.label!r}: {exc}") from exc
     if not (callable(getattr(agent, "act", None)) and callable(getattr(agent, "reset", None))):
-        raise AlgorithmError(f"{spec.label!r} built a {type(agent).__name__}, which lacks act(env) and reset()")
+        raise AlgorithmError(f"{spec.label!r} built a {type(agent).__name__}, which lacks act() and reset()")
     return agent
+
+
+def _takes_settings(factory: AgentFactory) -> bool:
+    try:
+        parameters = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return True
+    return any(p.name == "settings" or p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters)

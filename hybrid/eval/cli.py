@@ -186,7 +186,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     )
     plan.check(scenarios)
     for label in algos:  # bad overrides fail here, in one line, before any episode runs
-        make_agent(label, seed=0)
+        make_agent(label, seed=0, settings=plan.env)
     compare = args.compare_paper
     if compare is None:
         compare = paper_table(args.suite) is not None and plan.env == PAPER_SETTINGS
@@ -284,7 +284,7 @@ def _run_render(args: argparse.Namespace) -> int:
     scenario = scenario.first(k)
     env = _settings(args)
     seed = episode_seed(args.seed, args.map, k)
-    agent = make_agent(args.algo, seed=seed)
+    agent = make_agent(args.algo, seed=seed, settings=env)
     frames: list[np.ndarray] = []
 
     def grab(e) -> None:

@@ -199,9 +199,10 @@ class EpisodeOutcome:
 def run_episode(
     scenario: Any, agent: Agent, env_kwargs: Mapping[str, Any], seed: int, observer: Callable[[Any], None] | None = None
 ) -> EpisodeOutcome:
-    """Play `scenario` with `agent` to the end in `envs.MAPFEnv(scenario, **env_kwargs)` reset with `seed`.
+    """Play `scenario` with `agent` to the end in `envs.MAPFEnv(scenario, observation_type="MAPF", **env_kwargs)`
+    reset with `seed`, the agent acting from the observations alone.
 
-    Each `agent.act(env)` is timed with `time.perf_counter`. The recorded positions are checked
+    Each `agent.act(observation)` is timed with `time.perf_counter`. The recorded positions are checked
     with `envs.validate.validate_episode`; a broken rule raises `envs.validate.InvalidSolution`.
     `observer(env)` (rendering) is called after the reset and after every step.
     """
@@ -210,8 +211,8 @@ def run_episode(
     from envs.validate import validate_episode
 
     started = time.perf_counter()
-    env = envs.MAPFEnv(scenario, **env_kwargs)
-    _, info = env.reset(seed=int(seed))
+    env = envs.MAPFEnv(scenario, observation_type="MAPF", **env_kwargs)
+    observation, info = env.reset(seed=int(seed))
     agent.reset()
     if observer is not None:
         observer(env)
@@ -222,9 +223,9 @@ def run_episode(
     metrics: Mapping[str, float] = episode_metrics(env.state.arrival, 0, env.max_episode_steps) if done else {}
     while not done:
         tick = time.perf_counter()
-        actions = agent.act(env)
+        actions = agent.act(observation)
         times.append(time.perf_counter() - tick)
-        _, _, terminated, truncated, info = env.step(actions)
+        observation, _, terminated, truncated, info = env.step(actions)
         positions.append(info["positions"])
         active.append(info["active"])
         if observer is not None:
@@ -286,7 +287,7 @@ class _Task:
 _WARMED: set[str] = set()  # algorithm labels this process has already warmed up
 
 
-def warm_up(label: str, scenario: Any, env_kwargs: Mapping[str, Any], seed: int) -> None:
+def warm_up(label: str, scenario: Any, env: EnvSettings, seed: int) -> None:
     """One untimed `act` of a throwaway agent on a throwaway env, once per label and process.
 
     Numba compiles (or loads from its cache) a kernel on its first call; without this the first
@@ -297,12 +298,12 @@ def warm_up(label: str, scenario: Any, env_kwargs: Mapping[str, Any], seed: int)
 
     if label in _WARMED:
         return
-    env = envs.MAPFEnv(scenario, **env_kwargs)
-    env.reset(seed=int(seed))
-    if not bool(np.all(env.state.arrival >= 0)):
-        agent = make_agent(label, seed=seed)
+    play = envs.MAPFEnv(scenario, observation_type="MAPF", **env.env_kwargs())
+    observation, _ = play.reset(seed=int(seed))
+    if not bool(np.all(play.state.arrival >= 0)):
+        agent = make_agent(label, seed=seed, settings=env)
         agent.reset()
-        agent.act(env)
+        agent.act(observation)
     _WARMED.add(label)
 
 
@@ -313,8 +314,8 @@ def _run_task(task: _Task) -> dict[str, Any]:
     ep = task.episode
     where = f"episode map={ep.map} agents={ep.agents} algo={ep.algo!r} seed={ep.seed}"
     try:
-        warm_up(ep.algo, task.scenario, task.env.env_kwargs(), ep.seed)
-        agent = make_agent(ep.algo, seed=ep.seed)
+        warm_up(ep.algo, task.scenario, task.env, ep.seed)
+        agent = make_agent(ep.algo, seed=ep.seed, settings=task.env)
         outcome = run_episode(task.scenario, agent, task.env.env_kwargs(), ep.seed)
     except InvalidSolution as exc:
         raise EpisodeFailed(f"{where} is invalid: {exc}") from None

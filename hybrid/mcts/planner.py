@@ -14,36 +14,40 @@ from __future__ import annotations
 import numpy as np
 
 from envs.random import new_rng, shuffle
+from envs.settings import EnvSettings
 from hybrid.errors import ConfigError
 from hybrid.mcts.config import NETWORK_PRESETS, SearchConfig, needs_network, preset
 from hybrid.mcts.search import SearchResult, search
 from hybrid.mcts.tree import AGENTS_TREE, NO_NODE, reroot
-from policies.base import Continuity, EpisodeTracker, read_env
+from policies.base import Continuity, EpisodeTracker
+from policies.interface import AgentInput, AgentInterface
 from policies.subgoals import SubgoalTracker
 
 
-class Planner:
-    """MCTS planner: `act(env)` returns one joint action (n,) int64 for the env's current state."""
+class Planner(AgentInterface):
+    """MCTS planner: `act(observation)` (or `act(env)`) returns one joint action (n,) int64 for the current state."""
 
-    def __init__(self, config: SearchConfig, name: str = "custom"):
+    def __init__(self, config: SearchConfig, name: str = "custom", settings: EnvSettings | None = None):
         if not isinstance(config, SearchConfig):
             raise TypeError(f"config must be a hybrid.SearchConfig, got {type(config).__name__}")
         self.config = config
         self.name = name
+        self._input = AgentInput(settings)
         self._episodes = EpisodeTracker()
         self.reset()
 
     def reset(self) -> None:
         """Forget everything: generator back to the seed, no tracker, no tree, no last result."""
         self._episodes.clear()
+        self._input.reset()
         self._rng = new_rng(self.config.seed)
         self._tracker: SubgoalTracker | None = None
         self._ranking: np.ndarray | None = None
         self.last_result: SearchResult | None = None
 
-    def act(self, env) -> np.ndarray:
-        """The joint action for `env`'s current state (read through `env.world` and `env.get_state()`)."""
-        world, state = read_env(env)
+    def act(self, source) -> np.ndarray:
+        """The joint action for the state an observation shows (or an env's current state)."""
+        world, state = self._input.read(source)
         seen = self._episodes.observe(world, state.step)
         if seen == Continuity.NEW_EPISODE or self._tracker is None:
             self._rng = new_rng(self.config.seed)  # an episode depends on the seed only, as the policies' do
@@ -84,7 +88,7 @@ def _permutation(n: int, rng: np.ndarray) -> np.ndarray:
     return order
 
 
-def make_planner(name: str, *, checkpoint=None, net=None, **overrides) -> Planner:
+def make_planner(name: str, *, checkpoint=None, net=None, settings: EnvSettings | None = None, **overrides) -> Planner:
     """The preset `name` (a key of `hybrid.PRESETS`) with `overrides` (any `SearchConfig` field); unknown
     names raise a ConfigError listing the valid ones.
 
@@ -102,4 +106,4 @@ def make_planner(name: str, *, checkpoint=None, net=None, **overrides) -> Planne
         raise ConfigError(
             f"planner {name!r} takes no network (checkpoint=/net=); the presets that do: {list(NETWORK_PRESETS)}"
         )
-    return Planner(config, name=name)
+    return Planner(config, name=name, settings=settings)

@@ -1,0 +1,254 @@
+"""The gym-style agent interface every policy and planner shares: what it reads at a decision, and the
+shapes other loops call it in.
+
+An agent is built for one set of rules (`envs.EnvSettings`: collision rule, on-target mode, step
+limit, obs radius) and then acts from what the env observes:
+
+- `act(observation)` with a `MAPFEnv(..., observation_type="MAPF")` observation, POGEMA's own list of
+  per-agent dicts, or one agent's view; `act(env)` stays as a shortcut and gives the same actions;
+- `predict(observation, state, episode_start, deterministic)`: Stable-Baselines3's shape;
+- `act_parallel(observations)`: PettingZoo's shape, `{agent name: observation}` to `{name: action}`.
+
+`AgentInput` turns any of them into the `World` and `EnvState` the planners compute on. It refuses an
+env of other rules than the agent's, an observation of another obs radius, and, in the middle of an
+episode (step > 0), an observation of another map, other goals or another team size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from envs.mapf_observation import MAPFObservation, ObservationError, Scene, SceneReader
+from envs.rules import NOT_ARRIVED, collision_code, on_target_code
+from envs.settings import PAPER_SETTINGS, EnvSettings
+from envs.state import EnvState, World
+from policies.base import PolicyError
+
+
+class RulesError(PolicyError):
+    """An agent was asked to act in an env whose rules differ from those it was built for."""
+
+
+def check_settings(settings: object) -> EnvSettings:
+    """`settings` if it is an `EnvSettings` (None: the env defaults, `PAPER_SETTINGS`), else a `PolicyError`."""
+    if settings is None:
+        return PAPER_SETTINGS
+    if not isinstance(settings, EnvSettings):
+        raise PolicyError(f"settings must be an envs.EnvSettings (e.g. env.settings), got {type(settings).__name__}")
+    return settings
+
+
+class AgentInput:
+    """Reads an agent's input (an env or an observation) as `(World, EnvState)` for the agent's rules.
+
+    From an observation, the `World` object stays the same while the map and goals do, so the agents'
+    per-scenario caches keep working; the state's `arrival` and `rng` are not observed (no agent reads
+    them). POGEMA's list carries no step counter: the step is counted, and a new episode is assumed when
+    the map or the goals change, the step limit is reached, or an agent moved more than one cell or came
+    back onto the grid (call `reset()` between episodes to be sure).
+    """
+
+    def __init__(self, settings: EnvSettings | None):
+        self.settings = check_settings(settings)
+        s = self.settings
+        self._rules = (collision_code(s.collision), on_target_code(s.on_target), s.max_episode_steps)
+        self._reader = SceneReader(s.obs_radius, s.on_target == "finish")
+        self._world: World | None = None  # the world of the last observation
+        self._env_world: World | None = None  # the last env world whose rules were checked
+        self._arrival, self._rng = np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.uint64)  # not observed
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the episode: the next observation starts a new one."""
+        self._last: Scene | None = None
+        self._step = -1
+
+    def read(self, source: Any) -> tuple[World, EnvState]:
+        """The world and the state `source` (an env with `.world` and `.get_state()`, or an observation) shows."""
+        if type(source) is MAPFObservation:  # the common case first: what MAPFEnv issued, unchanged
+            scene = source.checked_scene(self._reader.radius)
+            world = self._world
+            if (
+                scene is not None
+                and scene.step is not None
+                and world is not None
+                and scene.free is world.free
+                and scene.goals is world.goals
+            ):
+                step = scene.step
+                if step > world.max_episode_steps:
+                    raise ObservationError(f"step {step} is past the step limit {world.max_episode_steps}")
+                self._last, self._step = scene, step
+                return world, EnvState(scene.positions, scene.active, self._arrival, step, self._rng)
+        world = getattr(source, "world", None)
+        if isinstance(world, World) and callable(getattr(source, "get_state", None)):
+            if world is not self._env_world:
+                self._check_env(source, world)
+            return world, source.get_state()
+        if any(hasattr(source, name) for name in ("world", "get_state", "possible_agents")):
+            raise PolicyError(
+                f"act needs an observation or an env with .world and .get_state() (an envs.MAPFEnv; for a "
+                f"MAPFParallelEnv pass its .env or use act_parallel), got {type(source).__name__}"
+            )
+        return self._read_observation(source)
+
+    def _check_env(self, env: Any, world: World) -> None:
+        s = self.settings
+        theirs = (world.collision, world.on_target, world.max_episode_steps)
+        radius = getattr(env, "obs_radius", s.obs_radius)
+        if theirs != self._rules or radius != s.obs_radius:
+            other = getattr(env, "settings", None)
+            got = other if isinstance(other, EnvSettings) else f"rule codes {theirs}, obs_radius {radius}"
+            raise RulesError(f"this agent plans for {s} but the env plays {got}; build it with settings=env.settings")
+        self._env_world = world
+
+    def _read_observation(self, observation: Any) -> tuple[World, EnvState]:
+        scene = self._reader.read(observation)
+        world = self._world
+        same = world is not None and scene.free is world.free and scene.goals is world.goals
+        if not same:  # a new World even for an equal map, so that the identity checks above hit from now on
+            same = world is not None and _same_scene(world, scene)
+            moved_on = scene.step is not None and scene.step > 0 and self._last is not None
+            if moved_on and not same and world is not None:
+                raise ObservationError(
+                    f"the observation at step {scene.step} is of {_differs(world, scene)} than the one before it "
+                    f"(an observation of another env? call agent.reset() between episodes)"
+                )
+            world = self._world = World(scene.free, scene.goals, *self._rules)
+            self._arrival = np.full(len(scene.goals), NOT_ARRIVED, dtype=np.int64)
+        assert world is not None
+        step = self._count(scene, same) if scene.step is None else scene.step
+        if step > world.max_episode_steps:
+            raise ObservationError(f"step {step} is past the step limit {world.max_episode_steps}")
+        self._last, self._step = scene, step
+        return world, EnvState(scene.positions, scene.active, self._arrival, step, self._rng)
+
+    def _count(self, scene: Scene, same_world: bool) -> int:
+        """The step of a stepless observation: the last one plus 1, or 0 where a new episode must have begun."""
+        last = self._last
+        if not same_world or last is None or self._step + 1 >= self.settings.max_episode_steps:
+            return 0
+        moved = np.abs(scene.positions - last.positions).sum(axis=1)
+        if (moved > 1).any() or (scene.active & ~last.active).any():
+            return 0
+        return self._step + 1
+
+
+def _same_scene(world: World, scene: Scene) -> bool:
+    return (
+        world.free.shape == scene.free.shape
+        and world.goals.shape == scene.goals.shape
+        and np.array_equal(world.free, scene.free)
+        and np.array_equal(world.goals, scene.goals)
+    )
+
+
+def _differs(world: World, scene: Scene) -> str:
+    if len(world.goals) != len(scene.goals):
+        return f"{len(scene.goals)} agents, not {len(world.goals)},"
+    if world.free.shape != scene.free.shape or not np.array_equal(world.free, scene.free):
+        return f"another map ({scene.free.shape[0]}x{scene.free.shape[1]})"
+    return "other goals"
+
+
+class AgentInterface:
+    """`predict` (Stable-Baselines3) and `act_parallel` (PettingZoo) on top of an agent's `act` and `reset`.
+
+    Subclasses set `self._input = AgentInput(settings)` and read every input through it.
+    """
+
+    _input: AgentInput
+
+    def act(self, source: Any) -> np.ndarray:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    @property
+    def settings(self) -> EnvSettings:
+        """The rules this agent plans for."""
+        return self._input.settings
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """Stable-Baselines3's shape: `(actions, None)`; `episode_start` True resets the agent.
+
+        Takes one observation, or a batch of one from a VecEnv (then the actions come back as (1, n)).
+        An agent keeps one episode's memory, so it drives one env: a batch of more is refused.
+        `deterministic` changes nothing: the actions are those the agent's seed decides.
+        """
+        batched = _batch_size(observation)
+        if batched is not None:
+            if batched != 1:
+                raise PolicyError(f"one agent drives one env; got a batch of {batched} observations (use n_envs=1)")
+            observation = {key: value[0] for key, value in observation.items()}
+        if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
+            self.reset()
+        actions = self.act(observation)
+        return (actions[None] if batched is not None else actions), None
+
+    def act_parallel(self, observations: Mapping[str, Any]) -> dict[str, int]:
+        """PettingZoo's shape: `{"agent_i": observation}` of the agents in play to `{"agent_i": action}`.
+
+        The observations are `MAPFParallelEnv(..., observation_type="MAPF")`'s (each carries the team's
+        `active` flags, so the agents that left are known); an agent absent from the dict waits.
+        """
+        if not isinstance(observations, Mapping) or not observations:
+            raise ObservationError(
+                f"act_parallel needs a non-empty dict of per-agent observations, got {type(observations).__name__}"
+            )
+        index = {name: _agent_index(name) for name in observations}
+        views = list(observations.values())
+        if not all(isinstance(view, Mapping) and "active" in view for view in views):
+            raise ObservationError("act_parallel reads MAPFParallelEnv(..., observation_type='MAPF') observations")
+        first = views[0]
+        n = len(first["active"])
+        if max(index.values()) >= n:
+            raise ObservationError(f"agent names {sorted(index)} do not fit a team of {n}")
+        joint = self._joint_from(first, n)
+        for name, view in observations.items():
+            joint["global_xy"][index[name]] = view["global_xy"]
+            joint["global_target_xy"][index[name]] = view["global_target_xy"]
+        actions = self.act(joint)
+        return {name: int(actions[i]) for name, i in index.items()}
+
+    def _joint_from(self, first: Mapping[str, Any], n: int) -> dict[str, Any]:
+        """A joint observation to fill in: the agents absent from the dict keep the cells they were last seen
+        on in this episode (or, never seen, the first agent's goal: they are off the grid and matter to no one)."""
+        known = getattr(self, "_parallel_cells", None)
+        target = np.asarray(first["global_target_xy"], dtype=np.int64)
+        if known is None or len(known[0]) != n or int(np.asarray(first["step"]).reshape(-1)[0]) == 0:
+            known = (np.tile(target, (n, 1)), np.tile(target, (n, 1)))
+        joint = {
+            "global_obstacles": first["global_obstacles"],
+            "global_xy": known[0].copy(),
+            "global_target_xy": known[1].copy(),
+            "active": np.asarray(first["active"], dtype=np.bool_),
+            "step": first["step"],
+        }
+        self._parallel_cells = (joint["global_xy"], joint["global_target_xy"])
+        return joint
+
+
+def _agent_index(name: object) -> int:
+    prefix, _, number = str(name).rpartition("_")
+    if prefix != "agent" or not number.isdigit():
+        raise ObservationError(f"act_parallel reads MAPFParallelEnv's agent names 'agent_<i>', got {name!r}")
+    return int(number)
+
+
+def _batch_size(observation: Any) -> int | None:
+    """The leading batch size of a VecEnv's dict of stacked observations, or None for a single one."""
+    if not isinstance(observation, Mapping) or "global_obstacles" not in observation:
+        return None
+    obstacles = np.asarray(observation["global_obstacles"])
+    return int(obstacles.shape[0]) if obstacles.ndim == 3 else None
