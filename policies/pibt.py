@@ -284,6 +284,22 @@ def pibt_proposals(free: np.ndarray, dist: np.ndarray, positions: np.ndarray, ac
     return out
 
 
+class ElapsedPriorities:
+    """PIBT's priorities over an episode: the steps since each agent last stood on its goal, plus a tie-break
+    in [0, 1) drawn once per episode, so an agent that waits long rises and one on its goal yields."""
+
+    def __init__(self, num_agents: int, rng: np.ndarray):
+        self.last_on_goal = np.zeros(num_agents, dtype=np.int64)  # the last step each agent stood on its goal
+        self.tie = np.array([random_unit(rng) for _ in range(num_agents)], dtype=np.float64)
+
+    def update(self, positions: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
+        """The (n,) float64 priorities at `step`, after noting who stands on their goal now."""
+        on_goal = np.all(positions == goals, axis=1)
+        self.last_on_goal[on_goal] = step
+        self.last_on_goal = np.minimum(self.last_on_goal, step)  # a restored earlier snapshot
+        return (step - self.last_on_goal) + self.tie
+
+
 def priority_order(priorities: np.ndarray, active: np.ndarray) -> np.ndarray:
     """Active agents from the highest priority down (ties, which the tie-breaks make unlikely, by index)."""
     agents = np.flatnonzero(active)
@@ -313,18 +329,14 @@ class PIBTPolicy(AgentInterface):
         self._tracker.clear()  # the next act() starts a new episode
         self._input.reset()
         self._rng = new_rng(self.seed)
-        self._last_on_goal = np.zeros(0, dtype=np.int64)  # (n,) last step each agent stood on its goal (per episode)
-        self._tie = np.zeros(0)  # (n,) float64 in [0, 1), drawn per episode
+        self._priorities = ElapsedPriorities(0, self._rng)
 
     def act(self, source: Any) -> np.ndarray:
         world, state = self._input.read(source)
         if self._tracker.observe(world, state.step) == Continuity.NEW_EPISODE:
             self._start_episode(world)
         n = world.num_agents
-        on_goal = np.all(state.positions == world.goals, axis=1)
-        self._last_on_goal[on_goal] = state.step
-        self._last_on_goal = np.minimum(self._last_on_goal, state.step)  # a restored earlier snapshot
-        priorities = (state.step - self._last_on_goal) + self._tie
+        priorities = self._priorities.update(state.positions, world.goals, state.step)
         order = priority_order(priorities, state.active)
         out = np.zeros(n, dtype=np.int64)
         pibt_step(
@@ -355,5 +367,4 @@ class PIBTPolicy(AgentInterface):
             or self._scratch.occupied_now.shape[0] != rows * cols
         ):
             self._scratch = make_pibt_scratch(rows, cols, n)
-        self._last_on_goal = np.zeros(n, dtype=np.int64)
-        self._tie = np.array([random_unit(self._rng) for _ in range(n)], dtype=np.float64)
+        self._priorities = ElapsedPriorities(n, self._rng)

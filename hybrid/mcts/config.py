@@ -27,6 +27,7 @@ from policies.shipped import DAGGER_NAME
 EXPAND_ORDERS = ("random", "heuristic")
 FIRST_PLAY = ("zero", "parent")
 ROLLOUT_TAILS = (None, "distance")
+PIBT_PRIORITIES = ("random", "elapsed")
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,13 @@ class SearchConfig:
     prior_temperature: float = 1.0  # with a prior: each row raised to 1 / T and renormalised first (T < 1 sharpens)
     first_play: str = "zero"  # agents tree with a prior (PUCT): an unvisited edge's value, "zero" (AlphaZero's;
     #                           0 is the lowest normalised value) | "parent" (its node's mean: first-play urgency)
+    default_check_runs: int = 0  # after the search, compare its joint action with the fill policy's own over
+    #                              this many paired rollouts (hybrid.mcts.safety) and keep the policy's unless
+    #                              the search's is better: a search never worse than its default; 0: off
+    pibt_priorities: str = "random"  # the "pibt" policy's priority order in a search: "random" (a permutation
+    #                                  drawn at the episode's first decision) | "elapsed" (PIBT's own, as
+    #                                  policies.PIBTPolicy: steps since each agent was last on its goal, at each
+    #                                  decision; agents on their goals yield, which classic MAPF needs)
 
     def __post_init__(self) -> None:
         _choice("tree", self.tree, tuple(TREE_KINDS))
@@ -73,8 +81,10 @@ class SearchConfig:
         _choice("expand_order", self.expand_order, EXPAND_ORDERS)
         _choice("first_play", self.first_play, FIRST_PLAY)
         _choice("rollout_tail", self.rollout_tail, ROLLOUT_TAILS)
+        _choice("pibt_priorities", self.pibt_priorities, PIBT_PRIORITIES)
         _integer("iterations", self.iterations, 1)
         _integer("leaf_batch", self.leaf_batch, 1)
+        _integer("default_check_runs", self.default_check_runs, 0)
         if self.tree == "joint" and self.leaf_batch != 1:
             raise ConfigError(
                 f"leaf_batch must be 1 with tree='joint' (it evaluates one state at a time), got {self.leaf_batch}"
@@ -214,6 +224,11 @@ PRESETS: Mapping[str, SearchConfig] = MappingProxyType(
         # nn_prior_mamcts made for 200 iterations: the DAgger net, a flatter prior and the distance tail
         # (docs/guidance.md, "The targets": level with subgoal_mamcts_plus at 1000 on labmaze, ahead on
         # cooperative, over 15 seeds)
+        # classic MAPF (agents stay on their goals, POGEMA's benchmark): PIBT's own priorities in the rollouts, the
+        # distance tail, and PIBT's joint action kept unless paired rollouts value the tree's higher (docs/benchmark.md)
+        "classic_mamcts": PLUS.replace(
+            iterations=200, pibt_priorities="elapsed", rollout_tail="distance", default_check_runs=16
+        ),
         "dagger_mamcts": PLUS.replace(
             prior_fn=NetworkSlot("dagger_mamcts", PRIOR, checkpoint=DAGGER_NAME),
             leaf_batch=16,

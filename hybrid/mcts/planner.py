@@ -21,6 +21,7 @@ from hybrid.mcts.search import SearchResult, search
 from hybrid.mcts.tree import AGENTS_TREE, NO_NODE, reroot
 from policies.base import Continuity, EpisodeTracker
 from policies.interface import AgentInput, AgentInterface
+from policies.pibt import ElapsedPriorities, priority_order
 from policies.subgoals import SubgoalTracker
 
 
@@ -43,6 +44,7 @@ class Planner(AgentInterface):
         self._rng = new_rng(self.config.seed)
         self._tracker: SubgoalTracker | None = None
         self._ranking: np.ndarray | None = None
+        self._priorities: ElapsedPriorities | None = None
         self.last_result: SearchResult | None = None
 
     def act(self, source) -> np.ndarray:
@@ -53,12 +55,19 @@ class Planner(AgentInterface):
             self._rng = new_rng(self.config.seed)  # an episode depends on the seed only, as the policies' do
             self._tracker = SubgoalTracker(world.free, world.goals)
             self._tracker.reset(state.positions)
-            self._ranking = _permutation(world.num_agents, self._rng)
+            self._priorities = None
+            if self.config.pibt_priorities == "elapsed":
+                self._priorities = ElapsedPriorities(world.num_agents, self._rng)
+            else:
+                self._ranking = _permutation(world.num_agents, self._rng)
             self.last_result = None
         elif seen == Continuity.NEXT_STEP:
             self._tracker.update(state.positions, state.active)
         elif seen == Continuity.JUMP:
             self._tracker.reset(state.positions)
+        if self._priorities is not None:  # pibt_priorities "elapsed": PIBT's priorities now, for the whole search
+            everyone = np.ones(world.num_agents, dtype=np.bool_)
+            self._ranking = priority_order(self._priorities.update(state.positions, world.goals, state.step), everyone)
         reuse = self.config.reuse_tree and seen == Continuity.NEXT_STEP
         tree = self._reusable_tree(state) if reuse else None
         result = search(

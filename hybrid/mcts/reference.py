@@ -18,6 +18,7 @@ import numpy as np
 from envs.grid_tables import UNREACHABLE, goal_distances
 from envs.random import py_random_below, py_random_u64
 from envs.reference import reference_step
+from envs.rules import NOTHING
 from envs.state import EnvState, World
 from hybrid.mcts.config import SearchConfig
 from hybrid.mcts.ordering import agent_order
@@ -160,11 +161,13 @@ class ReferenceSearch:
         return UNREACHABLE
 
     def step(self, sim: Sim, actions: list[int]) -> float:
-        """Apply `actions` to `sim`; the step reward r = (r_target * arrivals + r_subgoal * hits) / n."""
+        """Apply `actions` to `sim`; the step reward r = (goal reward + r_subgoal * hits) / n."""
         return self.advance(sim, actions) / self.n
 
     def advance(self, sim: Sim, actions: list[int]) -> float:
-        """Apply `actions` to `sim`; returns r_target * arrivals + r_subgoal * hits, not yet divided by n."""
+        """Apply `actions` to `sim`; returns the goal reward + r_subgoal * hits, not yet divided by n: the goal
+        reward is r_target per arrival, or under on_target "nothing" (1 - gamma) * r_target per agent standing
+        on its goal (`hybrid.mcts.sim.goal_reward`)."""
         cfg, world = self.config, self.world
         pos, act, arrived = reference_step(
             self.free,
@@ -185,6 +188,9 @@ class ReferenceSearch:
             hits = int(hit.sum())
         sim.step += 1
         self.sim_steps += 1
+        if world.on_target == NOTHING:
+            on_goal = sum(1 for i, cell in enumerate(sim.positions) if cell == tuple(world.goals[i]))
+            return (1.0 - float(cfg.gamma)) * float(cfg.r_target) * on_goal + float(cfg.r_subgoal) * hits
         return float(cfg.r_target) * int(arrived.sum()) + float(cfg.r_subgoal) * hits
 
     def terminal(self, sim: Sim) -> bool:
@@ -207,6 +213,8 @@ class ReferenceSearch:
                 d = int(self.dist[i][sim.positions[i]]) if sim.active[i] else 0
                 if 0 < d and sim.step + d <= self.world.max_episode_steps:
                     tail += numba_int_power(self.config.gamma, d - 1) * float(self.config.r_target) / self.n
+                elif d == 0 and sim.active[i] and self.world.on_target == NOTHING:  # on its goal, and it stays
+                    tail += float(self.config.r_target) / self.n
             value += discount * tail
         return value
 

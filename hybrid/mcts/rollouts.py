@@ -33,7 +33,8 @@ from numba import njit
 
 from envs.core import step_agents
 from envs.random import random_below, random_unit
-from hybrid.mcts.sim import copy_state
+from envs.rules import NOTHING
+from hybrid.mcts.sim import copy_state, goal_reward
 from policies.pibt import PIBTScratch, make_pibt_scratch, pibt_step
 from policies.subgoals import update_subgoals
 
@@ -199,7 +200,7 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
         if p.r_subgoal != 0.0:
             hits = update_subgoals(world.subgoal_cells, world.goals, positions, active, subgoals, hit)
         done += 1
-        value += discount * (p.r_target * arrivals + p.r_subgoal * hits) / p.num_agents
+        value += discount * (goal_reward(world.goals, positions, arrivals, p) + p.r_subgoal * hits) / p.num_agents
         discount *= p.gamma
     state.step[0] += done
     counters[0] += done
@@ -211,13 +212,16 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
 @njit(cache=True)
 def distance_tail(dist, positions, active, step, p):
     """The goal rewards still to come, discounted from `step` on, if every active agent walked its shortest
-    path unhindered (`SearchConfig.rollout_tail="distance"`); only arrivals within the episode count."""
+    path unhindered and then stayed (`SearchConfig.rollout_tail="distance"`); only arrivals within the
+    episode count. Under on_target "nothing" an agent already on its goal is worth r_target (it stays)."""
     value = 0.0
     for i in range(active.shape[0]):
         if active[i]:
             d = dist[i, positions[i, 0], positions[i, 1]]
             if 0 < d and step + d <= p.max_episode_steps:
                 value += p.gamma ** (d - 1) * p.r_target / p.num_agents
+            elif d == 0 and p.on_target == NOTHING:
+                value += p.r_target / p.num_agents
     return value
 
 

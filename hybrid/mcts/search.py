@@ -40,8 +40,10 @@ from hybrid.mcts.kernels import (
 )
 from hybrid.mcts.ordering import agent_order
 from hybrid.mcts.parts import LeafBatch, checked_priors, checked_values, masked_prior
+from hybrid.mcts.rollouts import POLICIES
+from hybrid.mcts.safety import paired_values, policy_joint_action
 from hybrid.mcts.sim import SimState, SimWorld, make_sim_world, sim_state
-from hybrid.mcts.tree import AGENTS_TREE, JOINT_TREE, ROOT, TREE_KINDS, Tree, make_tree
+from hybrid.mcts.tree import AGENTS_TREE, JOINT_TREE, NO_NODE, ROOT, TREE_KINDS, Tree, make_tree
 from policies.subgoals import init_subgoals
 
 CHUNK = 64  # iterations between two looks at the clock when a time budget is set
@@ -61,6 +63,7 @@ class SearchResult:
     iterations: int  # iterations done in this decision
     sim_steps: int  # simulator joint steps made in this decision (tree walks, fill steps, rollouts)
     wall_time: float  # seconds spent in `search`
+    kept_default: bool = False  # `default_check_runs`: the fill policy's joint action was kept over the tree's
 
     @property
     def level_visits(self) -> np.ndarray:
@@ -153,6 +156,11 @@ def search(
         next_root = joint_decide(tree, root, action, decided, counts)
     else:
         next_root = agents_decide(tree, sim_world, params, root, rng, scratch.policy, action, decided, counts)
+    kept = False
+    if config.default_check_runs and np.any(root.active):
+        kept = _keep_default_unless_beaten(action, config, sim_world, params, root, rng, scratch, ws)
+        if kept:
+            next_root, decided[:] = NO_NODE, False
     return SearchResult(
         action=action,
         decided=decided,
@@ -163,7 +171,40 @@ def search(
         iterations=int(scratch.counters[ITERATIONS]),
         sim_steps=int(scratch.counters[SIM_STEPS]),
         wall_time=time.perf_counter() - start,
+        kept_default=kept,
     )
+
+
+def _keep_default_unless_beaten(action, config, sim_world, params, root, rng, scratch, ws) -> bool:
+    """Replace `action` in place by the fill policy's joint action at the root unless paired rollouts
+    (`config.default_check_runs` of them) value the search's higher; True if the default was kept."""
+    n = action.shape[0]
+    default = np.zeros(n, dtype=np.int64)
+    policy_joint_action(POLICIES[config.fill_policy], sim_world, root, params.epsilon, rng, scratch.policy, default)
+    if np.array_equal(default, action):
+        return False
+    state = sim_state(root.positions, root.active, root.subgoals, int(root.step[0]))
+    flags = np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_)
+    values = paired_values(
+        POLICIES[config.rollout_policy],
+        sim_world,
+        params,
+        root,
+        np.stack([action, default]),
+        config.default_check_runs,
+        params.rollout_depth,
+        rng,
+        ws,
+        scratch.policy,
+        state,
+        np.zeros(n, dtype=np.int64),
+        *flags,
+        scratch.counters,
+    )
+    if values[0] > values[1]:
+        return False
+    action[:] = default
+    return True
 
 
 def _check_inputs(world: World, state: EnvState, rng, subgoals, agents, ranking) -> None:

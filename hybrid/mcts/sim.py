@@ -17,7 +17,7 @@ from numba import njit
 
 from envs.core import step_agents
 from envs.grid_tables import fill_move_table
-from envs.rules import MOVES
+from envs.rules import MOVES, NOTHING
 from policies.subgoals import cached_subgoal_table, update_subgoals
 
 
@@ -149,10 +149,26 @@ def copy_state(src, dst):
     dst.step[0] = src.step[0]
 
 
+@njit(cache=True, inline="always")
+def goal_reward(goals, positions, arrivals, p):
+    """The goal part of a step's reward, times n: r_target per arrival when agents leave at their goal (the
+    paper's); when they stay (on_target "nothing", classic MAPF), (1 - gamma) * r_target per agent standing
+    on its goal after the step, so that arriving for good at step t is worth gamma^t * r_target, as with
+    "finish", while stepping off a goal costs and coming back earns nothing extra (no bouncing)."""
+    if p.on_target != NOTHING:
+        return p.r_target * arrivals
+    on_goal = 0
+    for i in range(goals.shape[0]):
+        if positions[i, 0] == goals[i, 0] and positions[i, 1] == goals[i, 1]:
+            on_goal += 1
+    return (1.0 - p.gamma) * p.r_target * on_goal
+
+
 @njit(cache=True)
 def simulate_step(world, p, state, actions, rng, ws, arrived, hit, counters):
-    """Apply `actions` (n,) to `state` in place with the env's rules; returns the paper's shaped reward
-    (1/n) * (r_target * arrivals + r_subgoal * subgoal hits). counters[0] counts simulator steps."""
+    """Apply `actions` (n,) to `state` in place with the env's rules; returns the shaped reward
+    (1/n) * (goal_reward + r_subgoal * subgoal hits), the paper's eq. 2 under "finish".
+    counters[0] counts simulator steps."""
     return step_reward(world.free, world.goals, world.subgoal_cells, p, state, actions, rng, ws, arrived, hit, counters)
 
 
@@ -168,4 +184,4 @@ def step_reward(free, goals, subgoal_cells, p, state, actions, rng, ws, arrived,
         hits = update_subgoals(subgoal_cells, goals, state.positions, state.active, state.subgoals, hit)
     state.step[0] += 1
     counters[0] += 1
-    return (p.r_target * arrivals + p.r_subgoal * hits) / p.num_agents
+    return (goal_reward(goals, state.positions, arrivals, p) + p.r_subgoal * hits) / p.num_agents
