@@ -33,6 +33,7 @@ from gymnasium import spaces
 from numba import njit
 
 from envs.errors import EnvsError
+from envs.observation import occupancy
 
 OBSERVATION_TYPES = ("default", "MAPF")
 POGEMA_KEYS = ("obstacles", "agents", "xy", "target_xy", "global_obstacles", "global_xy", "global_target_xy")
@@ -72,21 +73,15 @@ def padded_obstacles(free: np.ndarray, radius: int) -> np.ndarray:
 @njit(cache=True)
 def mapf_windows(padded, positions, active, radius, obstacles, agents):
     """Fill `obstacles` and `agents` (n, 2r+1, 2r+1) float32: each agent's window of the padded map and
-    of the active agents' cells (positions in the map's own coordinates)."""
-    n = positions.shape[0]
+    of the active agents' cells (positions in the map's own coordinates); linear in the agents."""
     size = 2 * radius + 1
-    agents[:] = 0.0
-    for i in range(n):
+    occupied = occupancy(positions, active, padded.shape[0] - 2 * radius, padded.shape[1] - 2 * radius, radius)
+    for i in range(positions.shape[0]):
         r0, c0 = positions[i, 0], positions[i, 1]  # the window's corner in the padded frame
         for dr in range(size):
             for dc in range(size):
                 obstacles[i, dr, dc] = padded[r0 + dr, c0 + dc]
-        for j in range(n):
-            if active[j]:
-                dr = positions[j, 0] - r0 + radius
-                dc = positions[j, 1] - c0 + radius
-                if 0 <= dr < size and 0 <= dc < size:
-                    agents[i, dr, dc] = 1.0
+                agents[i, dr, dc] = 1.0 if occupied[r0 + dr, c0 + dc] else 0.0
 
 
 def reference_mapf_windows(

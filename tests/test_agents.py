@@ -7,10 +7,19 @@ import gymnasium
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import envs
 import hybrid
-from envs.mapf_observation import ObservationError, agent_view, pogema_list
+from envs.mapf_observation import (
+    ObservationError,
+    agent_view,
+    mapf_windows,
+    padded_obstacles,
+    pogema_list,
+    reference_mapf_windows,
+)
 from envs.settings import EnvSettings
 from policies.base import PolicyError
 from policies.interface import RulesError
@@ -152,6 +161,23 @@ def test_mapf_observation_contents():
         assert np.array_equal(obs["obstacles"][i], window) and obs["agents"][i, r, r] == 1.0
     view = agent_view(obs, 2)
     assert view["global_xy"].shape == (2,) and view["active"].shape == (4,)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), radius=st.integers(0, 4), agents=st.integers(1, 4))
+def test_mapf_windows_agree_with_the_reference(seed, radius, agents):
+    from conftest import random_scenario
+
+    rng = np.random.default_rng(seed)
+    sc = random_scenario(rng, int(rng.integers(2, 9)), int(rng.integers(2, 9)), 0.2, agents)
+    padded = padded_obstacles(sc.grid.free, radius)
+    positions = np.asarray(sc.starts, dtype=np.int64)
+    active = rng.random(len(positions)) < 0.7
+    size = 2 * radius + 1
+    obstacles, windows = (np.zeros((len(positions), size, size), np.float32) for _ in range(2))
+    mapf_windows(padded, positions, active, radius, obstacles, windows)
+    expected = reference_mapf_windows(padded, positions, active, radius)
+    assert np.array_equal(obstacles, expected[0]) and np.array_equal(windows, expected[1])
 
 
 def test_parallel_env_mapf_observations_pass_the_api_test():
