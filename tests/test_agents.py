@@ -302,3 +302,17 @@ def test_predict_refuses_a_batch_of_several_envs():
     one = {key: value[None] for key, value in obs.items()}
     actions, _ = agent.predict(one, episode_start=np.array([True]))
     assert actions.shape == (1, 4)
+
+
+@pytest.mark.parametrize("name", ALGORITHMS)
+def test_every_agent_pickles_and_deep_copies_mid_episode(name):
+    import copy
+    import pickle
+
+    env = envs.MAPFEnv(scenario(agents=5), observation_type="MAPF")
+    obs, _ = env.reset(seed=0)
+    agent = hybrid.make_agent(spec(name, 16), seed=2)
+    obs, *_ = env.step(agent.act(obs))
+    copies = [pickle.loads(pickle.dumps(agent)), copy.deepcopy(agent)]
+    expected = agent.act(obs)
+    assert all(np.array_equal(other.act(obs), expected) for other in copies)

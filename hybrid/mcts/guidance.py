@@ -61,7 +61,7 @@ class NetworkEvaluator:
         threads: int | None = 1,
         prior_only: bool = False,
     ):
-        torch, network = _learn_modules()
+        _, network = _learn_modules()
         if (net is None) == (checkpoint is None):
             raise ConfigError(
                 "a NetworkEvaluator needs exactly one of net= (a policies.PolicyValueNet) "
@@ -73,7 +73,6 @@ class NetworkEvaluator:
             net = network.load_checkpoint(checkpoint)
         if not isinstance(net, network.PolicyValueNet):
             raise ConfigError(f"net must be a policies.PolicyValueNet, got {type(net).__name__}")
-        self._torch, self._network = torch, network
         self.net = net.eval()
         self.r_target = float(r_target)
         self.radius = int(net.config.obs_radius)
@@ -98,8 +97,8 @@ class NetworkEvaluator:
         if self.prior_only and batch.prior_agents is not None:
             rows = (np.arange(size)[:, None] * n + np.asarray(batch.prior_agents)[None, :]).reshape(-1)
             obs, extra, legal = obs[rows], extra[rows], legal[rows]
-        torch = self._torch
-        with self._network.torch_threads(self.threads), torch.inference_mode():
+        torch, network = _learn_modules()  # imported once; not kept on the evaluator, which must pickle
+        with network.torch_threads(self.threads), torch.inference_mode():
             logits, value = self.net(torch.from_numpy(obs), torch.from_numpy(extra), torch.from_numpy(legal))
             probs = torch.softmax(logits.double(), dim=1).numpy()
             values = value.double().numpy()
@@ -113,6 +112,9 @@ class NetworkEvaluator:
         values = self.r_target / n * np.where(active, per_agent, 0.0).sum(axis=1)
         self._last = (batch, (priors, values))
         return priors, values
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_last": None}  # the cached batch is the search's, not the evaluator's
 
     def prior(self, batch: LeafBatch) -> np.ndarray:
         """PriorFn: (B, n, 5) action distributions."""
