@@ -423,6 +423,95 @@ def test_ctrl_c_saves_lines_exits_130_and_resumes(tmp_path, workers):
     assert log.read_text().startswith(saved) and log.read_text().count("\n") == 6
 
 
+# --- SIGKILL --------------------------------------------------------------------------------------
+
+
+def _eval_argv(script: Path, out: Path, workers: int) -> list[str]:
+    return [PYTHON, str(script), "eval", "--suite", "tiny", "--agents", "2", "4", "--algos", "slow", "--maps",
+            "3", "--out", str(out), "--workers", str(workers), "--no-progress"]  # fmt: skip
+
+
+def _children(pid: int) -> list[int]:
+    """The live processes whose parent is `pid` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _start_slow_eval(tmp_path: Path, workers: int) -> tuple[subprocess.Popen, list[str], Path]:
+    script = tmp_path / "run.py"
+    script.write_text(INTERRUPT_SCRIPT.format(tests=str(Path(__file__).resolve().parent)))
+    argv = _eval_argv(script, tmp_path / "out", workers)
+    log = tmp_path / "out" / "episodes.jsonl"
+    proc = subprocess.Popen(
+        argv, env={**os.environ, "SLOW": "0.3"}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (log.exists() and log.read_text().count("\n") >= 1):
+        time.sleep(0.02)
+    return proc, argv, log
+
+
+def _table(records_path: Path) -> list[tuple]:
+    from hybrid.eval.evaluate import read_episodes
+
+    rows = [
+        {k: v for k, v in r.items() if k not in ("decision_time", "wall_time")} for r in read_episodes(records_path)
+    ]
+    return sorted(tuple(sorted(r.items(), key=lambda kv: kv[0])) for r in rows)
+
+
+@pytest.mark.slow
+def test_sigkill_of_the_parent_takes_the_workers_and_the_lock_with_it(tmp_path):
+    proc, argv, log = _start_slow_eval(tmp_path, workers=2)
+    assert len(_children(proc.pid)) >= 2  # the parent and its two workers are running
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    deadline = time.monotonic() + 10
+    while _group_alive(proc.pid) and time.monotonic() < deadline:  # the workers die with their parent
+        time.sleep(0.05)
+    assert not _group_alive(proc.pid), "workers outlived their killed parent"
+    done = subprocess.run(argv, env={**os.environ, "SLOW": "0"}, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr  # no "being written by another run": the lock died too
+    clean = subprocess.run(
+        [*argv[:-4], str(tmp_path / "clean"), *argv[-3:]], env={**os.environ, "SLOW": "0"}, capture_output=True,
+        text=True, timeout=120,
+    )  # fmt: skip
+    assert clean.returncode == 0, clean.stderr
+    assert _table(log) == _table(tmp_path / "clean" / "episodes.jsonl")
+
+
+@pytest.mark.slow
+def test_sigkill_of_a_worker_is_one_line_and_resumes(tmp_path):
+    proc, argv, log = _start_slow_eval(tmp_path, workers=2)
+    workers = _children(proc.pid)
+    assert workers
+    os.kill(workers[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err
+    assert "a worker process died" in err and "rerun the same command to resume" in err and "Traceback" not in err
+    kept = log.read_text()
+    assert kept.count("\n") >= 1
+    done = subprocess.run(argv, env={**os.environ, "SLOW": "0"}, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert log.read_text().startswith(kept) and log.read_text().count("\n") == 6
+
+
 # --- the docs -----------------------------------------------------------------------------------
 
 DOC = ROOT / "docs" / "evaluation.md"

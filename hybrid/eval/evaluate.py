@@ -25,6 +25,7 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -394,6 +395,10 @@ class EpisodeLog:
     def close(self) -> None:
         self._file.close()
 
+    def fileno(self) -> int:
+        """The descriptor that holds the lock (workers close their inherited copy)."""
+        return self._file.fileno()
+
     def __enter__(self) -> EpisodeLog:
         return self
 
@@ -416,26 +421,42 @@ def _check_settings(records: Iterable[Mapping[str, Any]], env: EnvSettings, path
 # --- running a plan -----------------------------------------------------------------------------
 
 
-def _worker_signals() -> None:
-    """Workers leave Ctrl-C to the parent (which stops them) and die on SIGTERM as usual."""
+_PR_SET_PDEATHSIG = 1  # Linux prctl option: the signal a process gets when its parent dies
+
+
+def _worker_start(parent: int, log_fd: int) -> None:
+    """In each worker: leave Ctrl-C to the parent (which stops them), die on SIGTERM as usual, die with the
+    parent (Linux: PR_SET_PDEATHSIG; elsewhere the check below at least catches a parent already gone), and
+    drop the inherited descriptor of the locked episodes.jsonl, so the lock dies with the parent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent:  # the parent died before the line above took effect
+        os._exit(1)
+    with contextlib.suppress(OSError):
+        os.close(log_fd)
 
 
 class _Pool:
     """Runs tasks in the parent (workers=1) or in forked worker processes, yielding records as they finish."""
 
-    def __init__(self, tasks: Sequence[_Task], workers: int):
+    def __init__(self, tasks: Sequence[_Task], workers: int, log_fd: int):
         self._tasks = tasks
         self._executor: ProcessPoolExecutor | None = None
         if workers > 1 and len(tasks) > 1:
             self._executor = ProcessPoolExecutor(
                 max_workers=min(workers, len(tasks)),
                 mp_context=multiprocessing.get_context("fork"),
-                initializer=_worker_signals,
+                initializer=_worker_start,
+                initargs=(os.getpid(), log_fd),
             )
             # Submitted in plan order; the fork context starts every worker at the first submit.
-            self._pending: set[Future] = {self._executor.submit(_run_task, t) for t in tasks}
+            self._episodes: dict[Future, Episode] = {self._executor.submit(_run_task, t): t.episode for t in tasks}
+            self._pending: set[Future] = set(self._episodes)
 
     def results(self) -> Iterator[dict[str, Any]]:
         if self._executor is None:
@@ -444,8 +465,18 @@ class _Pool:
             return
         while self._pending:
             finished, self._pending = wait(self._pending, return_when=FIRST_COMPLETED)
-            for future in finished:
+            lost = None  # the episodes a dead worker took with it: every finished one is yielded first
+            for future in sorted(finished, key=lambda f: self._episodes[f].key):
+                if isinstance(future.exception(), BrokenProcessPool):
+                    lost = lost or self._episodes[future]
+                    continue
                 yield future.result()
+            if lost is not None:
+                raise EpisodeFailed(
+                    f"a worker process died (killed, or out of memory) while episodes were running, among them "
+                    f"map={lost.map} agents={lost.agents} algo={lost.algo!r} seed={lost.seed}; the finished "
+                    f"episodes are kept: rerun the same command to resume"
+                )
 
     def __enter__(self) -> _Pool:
         return self
@@ -510,7 +541,7 @@ def run_evaluation(
         try:
             with (
                 _sigterm_as_interrupt(),
-                _Pool(tasks, workers) as pool,
+                _Pool(tasks, workers, log.fileno()) as pool,
                 _progress_bar(len(wanted), skipped, progress) as bar,
             ):
                 if isr:
