@@ -4,9 +4,21 @@ Prints, for 16 agents on a 16x16 POGEMA map (density 0.3) with random actions:
   (a) agent-steps per second of the compiled core in a long rollout (envs.core.random_rollout),
   (b) joint steps per second of MAPFEnv.step, observations included (resets counted),
   (c) joint steps per second of a pure-Python loop over envs.reference.reference_step,
+  (d) the per-step cost of each observation type: joint steps per second of MAPFEnv.step with
+      observation_type="default" and with "MAPF" (POGEMA's MAPF observation, what agents act from),
+      both playing the same 4096 random joint actions from reset(seed=0), so the same states, resets
+      counted, best of 3 rounds run interleaved (default, MAPF, default, MAPF, ...), on 16 agents /
+      16x16, 64 agents / 32x32 and 256 agents / 64x64 maps (pogema_scenario(size=, density=0.3,
+      num_agents=, seed=0)); beside them, as the baseline measured in the same run, the compiled
+      core's joint steps per second on the same scenario (the rollout of (a), random_priority), and
+      "MAPF / default", MAPF's time per step over default's,
 and numba's first-call time with a cold and a warm on-disk cache (each in a fresh interpreter).
 
     python benchmarks/env_throughput.py [--agents 16] [--size 16] [--seconds 2]
+        [--obs-scenarios AGENTS:SIZE ...] [--obs-seconds 1] [--obs-rounds 3]
+
+`--obs-scenarios` defaults to 16:16 64:32 256:64 (none given: skip (d)). The default run takes about
+45 seconds on a 2-core machine.
 """
 
 from __future__ import annotations
@@ -22,9 +34,10 @@ import numpy as np
 
 import envs
 from envs.core import random_rollout
+from envs.mapf_observation import OBSERVATION_TYPES
 from envs.random import new_rng, py_random_below
 from envs.reference import reference_step
-from envs.rules import COLLISION_RULES, NOTHING
+from envs.rules import COLLISION_RULES, NOTHING, RANDOM_PRIORITY
 
 _FIRST_CALL = """
 import time
@@ -85,6 +98,44 @@ def env_rate(sc: envs.Scenario, seconds: float) -> float:
     return count / elapsed
 
 
+def observation_rates(sc: envs.Scenario, seconds: float, rounds: int) -> dict[str, float]:
+    """Best-of-`rounds` joint steps per second of MAPFEnv.step for each observation type, interleaved.
+
+    Every timed unit resets the env with seed 0 and plays the same 4096 random joint actions (a reset
+    whenever an episode ends, counted in the time), so both types play the same states."""
+    actions = np.random.default_rng(0).integers(0, 5, (4096, sc.num_agents))
+    made = {kind: envs.MAPFEnv(sc, observation_type=kind) for kind in OBSERVATION_TYPES}
+
+    def runner(env: envs.MAPFEnv):
+        def run() -> int:
+            env.reset(seed=0)
+            for a in actions:
+                *_, term, trunc, _ = env.step(a)
+                if term or trunc:
+                    env.reset()
+            return len(actions)
+
+        return run
+
+    runs = {kind: runner(env) for kind, env in made.items()}
+    for run in runs.values():
+        run()  # compile or load the numba cache
+    best = dict.fromkeys(runs, 0.0)
+    for _ in range(rounds):
+        for kind, run in runs.items():
+            count, elapsed = _timed(run, seconds)
+            best[kind] = max(best[kind], count / elapsed)
+    return best
+
+
+def parse_obs_scenario(text: str) -> tuple[int, int]:
+    """`AGENTS:SIZE` -> (agents, size)."""
+    agents, sep, size = text.partition(":")
+    if not sep or not agents.isdigit() or not size.isdigit():
+        raise argparse.ArgumentTypeError(f"expected AGENTS:SIZE (e.g. 64:32), got {text!r}")
+    return int(agents), int(size)
+
+
 def reference_rate(sc: envs.Scenario, seconds: float) -> float:
     env = envs.MAPFEnv(sc)
     w = env.world
@@ -118,6 +169,16 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=16, help="map side (default 16)")
     parser.add_argument("--density", type=float, default=0.3, help="obstacle density (default 0.3)")
     parser.add_argument("--seconds", type=float, default=2.0, help="time per measurement (default 2)")
+    parser.add_argument(
+        "--obs-scenarios",
+        type=parse_obs_scenario,
+        nargs="*",
+        default=[(16, 16), (64, 32), (256, 64)],
+        metavar="AGENTS:SIZE",
+        help="scenarios of the observation-type table (d) (default 16:16 64:32 256:64; none: skip it)",
+    )
+    parser.add_argument("--obs-seconds", type=float, default=1.0, help="time per measurement in (d) (default 1)")
+    parser.add_argument("--obs-rounds", type=int, default=3, help="interleaved rounds in (d), best kept (default 3)")
     args = parser.parse_args()
     sc = envs.pogema_scenario(size=args.size, density=args.density, num_agents=args.agents, seed=0)
     print(f"scenario: {sc}")
@@ -134,6 +195,24 @@ def main() -> None:
         f"(c) pure-Python reference loop:     {ref_steps:10,.0f} joint steps/s  "
         f"(env is {env_steps / ref_steps:.1f}x faster, with observations)"
     )
+    if args.obs_scenarios:
+        print(
+            f"(d) MAPFEnv.step by observation type, joint steps/s (best of {args.obs_rounds}, interleaved, "
+            f"same actions, resets counted); the compiled core on the same scenario as the baseline:"
+        )
+        print(
+            "| agents | map | core (random_priority) | default | MAPF | us/step default | us/step MAPF | MAPF / default |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        for agents, size in args.obs_scenarios:
+            osc = envs.pogema_scenario(size=size, density=args.density, num_agents=agents, seed=0)
+            core = core_rate(osc, RANDOM_PRIORITY, args.obs_seconds) / agents
+            rates = observation_rates(osc, args.obs_seconds, args.obs_rounds)
+            default, mapf = rates["default"], rates["MAPF"]
+            print(
+                f"| {agents} | {size}x{size} | {core:,.0f} | {default:,.0f} | {mapf:,.0f} | {1e6 / default:.1f} | "
+                f"{1e6 / mapf:.1f} | {default / mapf:.2f} |"
+            )
     for cold in (True, False):
         imp, first = first_call_seconds(cold)
         print(

@@ -4,8 +4,8 @@ shapes other loops call it in.
 An agent is built for one set of rules (`envs.EnvSettings`: collision rule, on-target mode, step
 limit, obs radius) and then acts from what the env observes:
 
-- `act(observation)` with a `MAPFEnv(..., observation_type="MAPF")` observation, POGEMA's own list of
-  per-agent dicts, or one agent's view; `act(env)` stays as a shortcut and gives the same actions;
+- `act(observation)` with a `MAPFEnv(..., observation_type="MAPF")` observation or POGEMA's own list of
+  per-agent dicts; `act(env)` stays as a shortcut and gives the same actions;
 - `predict(observation, state, episode_start, deterministic)`: Stable-Baselines3's shape;
 - `act_parallel(observations)`: PettingZoo's shape, `{agent name: observation}` to `{name: action}`.
 
@@ -197,10 +197,12 @@ class AgentInterface:
         return (actions[None] if batched is not None else actions), None
 
     def act_parallel(self, observations: Mapping[str, Any]) -> dict[str, int]:
-        """PettingZoo's shape: `{"agent_i": observation}` of the agents in play to `{"agent_i": action}`.
+        """PettingZoo's shape: `{"agent_i": observation}` to `{"agent_i": action}` for the agents still in play.
 
         The observations are `MAPFParallelEnv(..., observation_type="MAPF")`'s (each carries the team's
-        `active` flags, so the agents that left are known); an agent absent from the dict waits.
+        `active` flags, so the agents that left are known); an agent absent from the dict waits, and one the
+        dict still holds but that has left (PettingZoo returns the last observation of an agent that just
+        finished) gets no action, so the dict `step` returns can be passed straight back.
         """
         if not isinstance(observations, Mapping) or not observations:
             raise ObservationError(
@@ -219,7 +221,8 @@ class AgentInterface:
             joint["global_xy"][index[name]] = view["global_xy"]
             joint["global_target_xy"][index[name]] = view["global_target_xy"]
         actions = self.act(joint)
-        return {name: int(actions[i]) for name, i in index.items()}
+        active = joint["active"]
+        return {name: int(actions[i]) for name, i in index.items() if active[i]}
 
     def _joint_from(self, first: Mapping[str, Any], n: int) -> dict[str, Any]:
         """A joint observation to fill in: the agents absent from the dict keep the cells they were last seen

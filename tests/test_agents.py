@@ -225,17 +225,21 @@ def test_stable_baselines3_evaluate_policy_runs_an_agent():
 @pytest.mark.parametrize("name", ALGORITHMS)
 @pytest.mark.parametrize("on_target", ["finish", "nothing"])
 def test_act_parallel_drives_the_pettingzoo_env(name, on_target):
-    settings = EnvSettings(on_target=on_target, max_episode_steps=10)
+    settings = EnvSettings(on_target=on_target, max_episode_steps=24)  # long enough for agents to leave
     sc = scenario(agents=5)
     reference = play_env(hybrid.make_agent(spec(name, 16), seed=2, settings=settings), sc, settings, seed=3)
     agent = hybrid.make_agent(spec(name, 16), seed=2, settings=settings)
     env = envs.MAPFParallelEnv(sc, observation_type="MAPF", **settings.env_kwargs())
     observations, infos = env.reset(seed=3)
     positions = []
-    while env.agents:
-        observations, _, _, _, infos = env.step(agent.act_parallel(observations))
+    left = False
+    while env.agents:  # the dict step returns goes straight back, as a PettingZoo loop writes it
+        observations, _, terminations, _, infos = env.step(agent.act_parallel(observations))
         positions.append(env.env.state.positions.copy())
+        left |= bool(env.agents) and any(terminations.values())
     assert len(positions) == len(reference) and all(np.array_equal(a, b) for a, b in zip(positions, reference))
+    if name == "pibt" and on_target == "finish":
+        assert left  # the case where the dict holds an agent that has just left
 
 
 # --- bad input ----------------------------------------------------------------------------------------

@@ -137,6 +137,7 @@ COOP = ["eval", "--suite", "cooperative-16x16", "--no-progress"]
         (COOP + ["--algos", "random", "--collision", "bump"], "argument --collision: invalid choice: 'bump'"),
         (COOP + ["--algos", "random:bogus=1"], "cannot build 'random:bogus=1'"),
         (COOP + ["--algos", "random:bogus"], "is not key=value"),
+        (COOP + ["--algos", "mamcts:iterations=1000000000000"], "iterations=1000000000000 reserves a tree of"),
         (
             ["render", "--suite", "cooperative-16x16", "--algo", "random", "--out", "{tmp}/x.mp4"],
             "--out must end in .gif or .png",

@@ -18,7 +18,7 @@ from envs.validate import validate_episode
 from hybrid.errors import ConfigError, EvaluatorError, SearchInputError
 from hybrid.mcts.config import FIELD_NAMES
 from hybrid.mcts.parts import LeafBatch, RolloutValue, masked_prior
-from hybrid.mcts.search import CHUNK, search
+from hybrid.mcts.search import FIRST_CHUNK, GROW_FROM, search
 from hybrid.mcts.tree import check_invariants
 
 PRESET_NAMES = ["joint_mcts", "mamcts", "subgoal_mamcts", "subgoal_mamcts_plus"]
@@ -224,8 +224,25 @@ def test_time_budget_stops_early():
     env.reset(seed=0)
     planner = hybrid.make_planner("mamcts", iterations=5000, time_budget=1e-6)
     _legal(env, planner.act(env))
-    assert planner.last_result.iterations == CHUNK
+    assert planner.last_result.iterations == FIRST_CHUNK
     check_invariants(planner.last_result.tree)
+
+
+def test_time_budget_bounds_the_tree_and_grows_it_as_needed():
+    env = envs.MAPFEnv(_scenario(8, index=0))
+    env.reset(seed=0)
+    huge = hybrid.make_planner("mamcts", iterations=10**9, time_budget=0.02)  # reserving 10**9 nodes: ~100 GB
+    _legal(env, huge.act(env))
+    assert huge.last_result.tree.capacity <= 2 * max(GROW_FROM, huge.last_result.iterations + 1)
+    check_invariants(huge.last_result.tree)
+    grown = hybrid.make_planner("mamcts", iterations=3 * GROW_FROM, time_budget=60.0, seed=4)
+    fixed = hybrid.make_planner("mamcts", iterations=3 * GROW_FROM, seed=4)
+    a, b = grown.act(env), fixed.act(env)  # the same search, its tree grown twice on the way
+    assert grown.last_result.tree.capacity == fixed.last_result.tree.capacity == 3 * GROW_FROM + 1
+    assert np.array_equal(a, b) and grown.last_result.iterations == 3 * GROW_FROM
+    size = grown.last_result.tree.size
+    assert np.array_equal(grown.last_result.tree.visits[:size], fixed.last_result.tree.visits[:size])
+    check_invariants(grown.last_result.tree)
 
 
 @pytest.mark.parametrize("name", ["joint_mcts", "subgoal_mamcts_plus"])

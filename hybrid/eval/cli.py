@@ -185,8 +185,14 @@ def _run_eval(args: argparse.Namespace) -> int:
         env=_settings(args),
     )
     plan.check(scenarios)
-    for label in algos:  # bad overrides fail here, in one line, before any episode runs
-        make_agent(label, seed=0, settings=plan.env)
+    for label in algos:  # bad overrides and impossible sizes fail here, in one line, before any episode runs
+        agent = make_agent(label, seed=0, settings=plan.env)
+        check_memory = getattr(agent, "check_memory", None)
+        if check_memory is not None:
+            try:
+                check_memory(max(plan.agents))
+            except ValueError as exc:
+                raise UsageError(f"{label}: {exc}") from None
     compare = args.compare_paper
     if compare is None:
         compare = paper_table(args.suite) is not None and plan.env == PAPER_SETTINGS

@@ -17,8 +17,8 @@ from envs.random import new_rng, shuffle
 from envs.settings import EnvSettings
 from hybrid.errors import ConfigError
 from hybrid.mcts.config import NETWORK_PRESETS, SearchConfig, needs_network, preset
-from hybrid.mcts.search import SearchResult, search
-from hybrid.mcts.tree import AGENTS_TREE, NO_NODE, reroot
+from hybrid.mcts.search import SearchResult, check_tree_memory, search
+from hybrid.mcts.tree import AGENTS_TREE, NO_NODE, TREE_KINDS, reroot
 from policies.base import Continuity, EpisodeTracker
 from policies.interface import AgentInput, AgentInterface
 from policies.pibt import ElapsedPriorities, priority_order
@@ -75,6 +75,10 @@ class Planner(AgentInterface):
         )
         self.last_result = result
         return result.action.copy()
+
+    def check_memory(self, num_agents: int) -> None:
+        """A ConfigError now if a decision for `num_agents` agents would reserve more tree than this machine holds."""
+        check_tree_memory(self.config, TREE_KINDS[self.config.tree], num_agents, num_agents)
 
     def _reusable_tree(self, state):
         """The last tree rerooted at the chosen joint action's node, when that is still meaningful."""

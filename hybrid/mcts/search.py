@@ -43,10 +43,23 @@ from hybrid.mcts.parts import LeafBatch, checked_priors, checked_values, masked_
 from hybrid.mcts.rollouts import POLICIES
 from hybrid.mcts.safety import paired_values, policy_joint_action
 from hybrid.mcts.sim import SimState, SimWorld, make_sim_world, sim_state
-from hybrid.mcts.tree import AGENTS_TREE, JOINT_TREE, NO_NODE, ROOT, TREE_KINDS, Tree, make_tree
+from hybrid.mcts.tree import (
+    AGENTS_TREE,
+    JOINT_TREE,
+    NO_NODE,
+    ROOT,
+    TREE_KINDS,
+    Tree,
+    grow_tree,
+    make_tree,
+    physical_memory,
+    tree_nbytes,
+)
 from policies.subgoals import init_subgoals
 
-CHUNK = 64  # iterations between two looks at the clock when a time budget is set
+FIRST_CHUNK = 8  # with a time budget: iterations before the first look at the clock
+CLOCK_SHARE = 0.02  # then chunks sized to take about this share of the budget (the overshoot it allows)
+GROW_FROM = 1024  # with a time budget: the first tree's capacity (nodes); it doubles when full
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,15 +126,17 @@ def search(
             )
         agents = np.asarray(agents, dtype=np.int64)
         cap = len(agents) if kind == JOINT_TREE or config.tree_agents is None else config.tree_agents
+        capacity = config.iterations + 1 if config.time_budget is None else min(config.iterations + 1, GROW_FROM)
+        check_tree_memory(config, kind, len(agents), n)
         tree = make_tree(
-            kind, config.iterations + 1, n, agents[:cap], with_prior=config.prior_fn is not None, followers=agents[cap:]
+            kind, capacity, n, agents[:cap], with_prior=config.prior_fn is not None, followers=agents[cap:]
         )
     elif tree.kind != kind:
         raise ConfigError(
             f"the tree passed in is a {'joint' if tree.kind == JOINT_TREE else 'agents'} tree, "
             f"the config asks for {config.tree!r}"
         )
-    elif tree.capacity - tree.size < config.iterations:
+    elif tree.capacity - tree.size < config.iterations and config.time_budget is None:
         raise ConfigError(
             f"the tree passed in has room for {tree.capacity - tree.size} nodes, "
             f"{config.iterations} iterations need that many"
@@ -135,11 +150,17 @@ def search(
         if tree.visits[ROOT] == 0:
             _set_prior(tree, ROOT, root, config, world, sim_world, rng, scratch.policy.ranking)
         deadline = None if config.time_budget is None else start + config.time_budget
-        chunk = (1 if joint else config.leaf_batch) if evaluators else CHUNK
+        chunk = (1 if joint else config.leaf_batch) if evaluators else FIRST_CHUNK
         slots = make_slots(config.leaf_batch, tree.capacity, n) if evaluators and not joint else None
         done = 0
         while done < config.iterations:
             count = config.iterations - done if deadline is None else min(chunk, config.iterations - done)
+            if tree.capacity - tree.size < count:  # a time budget's tree: grow it (each iteration adds <= 1 node)
+                needed = max(2 * tree.capacity, tree.size + count)
+                tree = grow_tree(tree, min(needed, tree.size + config.iterations - done))
+                scratch = _regrown_scratch(scratch, n, tree.capacity, world)
+                slots = make_slots(config.leaf_batch, tree.capacity, n) if slots is not None else None
+            tick = time.perf_counter()
             if slots is not None:
                 count = _run_agents_batch(tree, sim_world, params, root, scratch, rng, ws, count, slots, config, world)
             elif evaluators:
@@ -147,8 +168,14 @@ def search(
             else:
                 run_iterations(tree, sim_world, params, root, scratch, rng, ws, count)
             done += count
-            if deadline is not None and time.perf_counter() >= deadline:
-                break
+            if deadline is not None:
+                now = time.perf_counter()
+                if now >= deadline:
+                    break
+                if not evaluators:  # the next chunk: a small share of the budget, and never past the deadline
+                    per_iteration = max((now - tick) / count, 1e-9)
+                    share = min(CLOCK_SHARE * (deadline - start), deadline - now)
+                    chunk = max(1, int(share / per_iteration))
     action = np.zeros(n, dtype=np.int64)
     decided = np.zeros(n, dtype=np.bool_)
     counts = np.zeros((n, 5), dtype=np.int64)
@@ -173,6 +200,29 @@ def search(
         wall_time=time.perf_counter() - start,
         kept_default=kept,
     )
+
+
+def check_tree_memory(config: SearchConfig, kind: int, levels: int, num_agents: int) -> None:
+    """A ConfigError if the tree this config reserves up front (iterations + 1 nodes without a time budget)
+    would not fit in this machine's memory: refused before the search, not a MemoryError in the middle."""
+    if config.time_budget is not None:
+        return  # the tree grows with the iterations the budget allows
+    need = tree_nbytes(kind, config.iterations + 1, num_agents, config.prior_fn is not None)
+    have = physical_memory()
+    if have is not None and need > have // 2:
+        raise ConfigError(
+            f"iterations={config.iterations} reserves a tree of {need / 2**30:.1f} GiB for {num_agents} agents, more "
+            f"than half of this machine's {have / 2**30:.1f} GiB; use fewer iterations or set time_budget "
+            f"(the tree then grows only as far as the budget gets)"
+        )
+
+
+def _regrown_scratch(old, num_agents: int, capacity: int, world: World):
+    """Scratch for a grown tree, carrying the counters and the "pibt" ranking over."""
+    rows, cols = world.free.shape
+    new = make_scratch(num_agents, capacity, rows, cols, old.policy.ranking)
+    new.counters[:] = old.counters
+    return new
 
 
 def _keep_default_unless_beaten(action, config, sim_world, params, root, rng, scratch, ws) -> bool:

@@ -2,7 +2,8 @@
 
 Node 0 is the root; the node created in iteration i is node `num_nodes` at that moment, so a tree
 of capacity N = iterations + 1 (plus the nodes kept from the previous decision, see `reroot`) never
-runs out and memory is known up front. A node is a decision point:
+runs out and memory is known up front; under a time budget the search starts smaller and grows the
+tree as it needs (`grow_tree`), so memory follows the iterations the budget allows. A node is a decision point:
 
 - agents tree (MAMCTS): at a node of `level` k, agent `agents[k]` chooses one of its 5 actions; the
   edge to the child is `children[node, action]`; after the last level the `followers` (active agents
@@ -183,6 +184,46 @@ def _copy_subtree(tree, nodes, count, depth_shift, out):
     out.num_nodes[0] = count
     out.value_bounds[0] = lo
     out.value_bounds[1] = hi
+
+
+def tree_nbytes(kind: int, capacity: int, num_agents: int, with_prior: bool) -> int:
+    """Bytes `make_tree` would allocate (what a search reserves up front without a time budget)."""
+    per_node = 7 * 8  # visits, value_sum, stops, parent, action, depth, level
+    per_node += 5 * 8 if kind == AGENTS_TREE else 3 * 8 + num_agents  # children / siblings, key, joint action
+    per_node += num_agents * 5 * 8 if with_prior else 0
+    return capacity * per_node
+
+
+def physical_memory() -> int | None:
+    """Bytes of memory this machine has, or None where the OS does not say."""
+    import os
+
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def grow_tree(tree: Tree, capacity: int) -> Tree:
+    """The same tree in arrays of `capacity` nodes (>= its size): what a search under a time budget grows
+    into, instead of reserving room for every iteration it may never reach."""
+    if capacity < tree.size:
+        raise ValueError(f"cannot shrink a tree of {tree.size} nodes to {capacity}")
+    n = tree.joint_action.shape[1]
+    out = make_tree(tree.kind, capacity, n, tree.agents, with_prior=tree.prior.shape[0] > 0, followers=tree.followers)
+    size = tree.size
+    for name in ("visits", "value_sum", "stops", "parent", "action", "depth", "level"):
+        getattr(out, name)[:size] = getattr(tree, name)[:size]
+    if tree.kind == AGENTS_TREE:
+        out.children[:size] = tree.children[:size]
+    else:
+        for name in ("first_child", "next_sibling", "joint_action", "joint_key"):
+            getattr(out, name)[:size] = getattr(tree, name)[:size]
+    if tree.prior.shape[0] > 0:
+        out.prior[: size * n] = tree.prior[: size * n]
+    out.num_nodes[:] = tree.num_nodes
+    out.value_bounds[:] = tree.value_bounds
+    return out
 
 
 def reroot(tree: Tree, new_root: int, extra_capacity: int, max_keep: int) -> Tree | None:
