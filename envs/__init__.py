@@ -4,6 +4,7 @@
 """
 
 import gymnasium
+from gymnasium.envs.registration import WrapperSpec
 
 from envs.env import MAPFEnv
 from envs.errors import ActionError, EnvsError, GridError, ScenarioError
@@ -38,5 +39,9 @@ __all__ = [
     "pogema_scenario",
 ]
 
-if "MAPF-v0" not in gymnasium.registry:
-    gymnasium.register(id="MAPF-v0", entry_point="envs.env:MAPFEnv")
+if "MAPF-v0" not in gymnasium.registry:  # EpisodeEndMetrics: metrics also when make's TimeLimit ends an episode
+    gymnasium.register(
+        id="MAPF-v0",
+        entry_point="envs.env:MAPFEnv",
+        additional_wrappers=(WrapperSpec("EpisodeEndMetrics", "envs.wrappers:EpisodeEndMetrics", {}),),
+    )

@@ -317,3 +317,18 @@ def test_set_state_checks_the_on_target_rule_and_shared_cells():
     arrived[np.flatnonzero(~np.all(good.positions == env.world.goals, axis=1))[0]] = 1
     with pytest.raises(envs.state.StateError, match="not on its goal"):
         env.set_state(_with(good, arrival=arrived))
+
+
+@pytest.mark.parametrize("limit, ends_at", [(3, 3), (200, 64)])
+def test_gymnasium_make_step_limit_and_the_envs_agree(limit, ends_at):
+    import gymnasium
+
+    sc = envs.load_suite("cooperative-16x16")[0]
+    env = gymnasium.make("MAPF-v0", scenario=sc, max_episode_steps=limit)  # a TimeLimit of `limit` steps
+    env.reset(seed=0)
+    steps, done = 0, False
+    while not done:
+        *_, terminated, truncated, info = env.step(np.zeros(16, dtype=np.int64))
+        steps, done = steps + 1, terminated or truncated
+    assert steps == ends_at and info["metrics"]["steps"] == ends_at  # whichever limit is smaller ends it
+    assert info["metrics"]["ISR"] == 0.0 and info["metrics"]["makespan"] == ends_at
