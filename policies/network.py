@@ -215,7 +215,10 @@ def load_checkpoint(path: str | Path) -> PolicyValueNet:
                 f"{path / WEIGHTS_FILE}: tensor {key!r} has shape {tuple(state[key].shape)}, "
                 f"but the architecture in {CONFIG_FILE} needs {tuple(tensor.shape)}"
             )
-    with torch_threads():
+    with torch_threads():  # one thread, as everywhere in the parent: forked workers must not inherit a pool
+        for key, tensor in state.items():
+            if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+                raise CheckpointError(f"{path / WEIGHTS_FILE}: tensor {key!r} holds nan or inf values")
         net.load_state_dict(state)
     net.eval()
     return net

@@ -97,6 +97,13 @@ def test_resume_continues_epochs(run, tmp_path):
         ["--expert", "astar"],
         ["--min-size", "12", "--max-size", "10"],
         ["--resume"],
+        ["--lr", "nan"],
+        ["--lr", "inf"],
+        ["--value-weight", "nan"],
+        ["--value-weight", "-1"],
+        ["--gamma", "nan"],
+        ["--min-density", "nan"],
+        ["--labmaze-fraction", "1.5"],
     ],
 )
 def test_bad_flags_one_line_exit_2(flags, tmp_path, capsys):
@@ -269,3 +276,23 @@ def test_add_dataset_refuses_bad_files(case, run, tmp_path, capsys):
         }[case]
         in err
     )
+
+
+def test_a_non_finite_loss_stops_training_in_one_line_and_keeps_the_checkpoints(tmp_path, capsys, monkeypatch):
+    import train.supervised as supervised
+
+    out = tmp_path / "run"
+    flags = ["--out", str(out), "--scenarios", "3", "--max-size", "10", "--threads", "1", "--quiet"]
+    assert imitate.main([*flags, "--epochs", "1"]) == 0
+    first = (out / "epoch_0001" / "model.pt").read_bytes()
+    real = supervised.batch_losses
+
+    def diverged(*args, **kwargs):  # as a diverging run would: the loss turns nan
+        loss, *rest = real(*args, **kwargs)
+        return (loss * float("nan"), *rest)
+
+    monkeypatch.setattr(supervised, "batch_losses", diverged)
+    assert imitate.main([*flags, "--epochs", "2", "--resume"]) == 1
+    err = capsys.readouterr().err
+    assert "the loss became nan" in err and "training stopped" in err and "Traceback" not in err
+    assert (out / "epoch_0001" / "model.pt").read_bytes() == first and not (out / "epoch_0002").exists()

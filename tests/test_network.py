@@ -248,6 +248,14 @@ def test_corrupt_weights_are_refused(checkpoint):
         load_checkpoint(checkpoint)
 
 
+def test_non_finite_weights_are_refused(checkpoint):
+    state = torch.load(checkpoint / "model.pt", weights_only=True)
+    state["value_head.bias"][0] = float("nan")
+    torch.save(state, checkpoint / "model.pt")
+    with pytest.raises(CheckpointError, match="'value_head.bias' holds nan or inf values"):
+        load_checkpoint(checkpoint)
+
+
 # --- LearnedPolicy -----------------------------------------------------------------------------
 
 

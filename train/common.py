@@ -5,13 +5,14 @@ suites', and `main`'s error handling."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable, Iterable
 from typing import NoReturn, TypeVar
 
 from envs.settings import EnvSettings
 from envs.suites import TRAINING_SEED_START, SeedOverlapError, check_training_seeds
-from train.run import EXIT_INTERRUPTED
+from train.run import EXIT_INTERRUPTED, NonFiniteLoss
 from train.scenarios import ScenarioRanges
 
 SEED_START = TRAINING_SEED_START
@@ -30,16 +31,33 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def positive(kind: Callable[[str], T]) -> Callable[[str], T]:
-    """An argparse type: `kind(text)`, refused unless > 0."""
+    """An argparse type: `kind(text)`, refused unless finite and > 0."""
+    return bounded(kind, low=0.0, low_open=True)
+
+
+def bounded(
+    kind: Callable[[str], T], low: float = -math.inf, high: float = math.inf, *, low_open: bool = False
+) -> Callable[[str], T]:
+    """An argparse type: `kind(text)`, refused unless finite (no nan, no inf) and within [low, high]
+    ((low, high] with `low_open`)."""
 
     def parse(text: str) -> T:
         value = kind(text)
-        if value <= 0:
-            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        number = float(value)
+        if not math.isfinite(number):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+        if number < low or number > high or (low_open and number == low):
+            lo = "(" if low_open else "["
+            raise argparse.ArgumentTypeError(f"must be in {lo}{low:g}, {high:g}], got {text}")
         return value
 
     parse.__name__ = kind.__name__
     return parse
+
+
+FRACTION = bounded(float, 0.0, 1.0)  # a share or a density: finite, in [0, 1]
+DISCOUNT = bounded(float, 0.0, 1.0)  # a discount: finite, in [0, 1]
+FINITE = bounded(float)  # any finite float
 
 
 def check_seeds_clear_of_suites(seeds: Iterable[int]) -> None:
@@ -55,8 +73,8 @@ def add_scenario_flags(group: argparse._ArgumentGroup) -> None:
     defaults = ScenarioRanges()
     group.add_argument("--min-size", type=int, default=defaults.min_size)
     group.add_argument("--max-size", type=int, default=defaults.max_size)
-    group.add_argument("--min-density", type=float, default=defaults.min_density)
-    group.add_argument("--max-density", type=float, default=defaults.max_density)
+    group.add_argument("--min-density", type=FRACTION, default=defaults.min_density)
+    group.add_argument("--max-density", type=FRACTION, default=defaults.max_density)
     group.add_argument("--min-agents", type=int, default=defaults.min_agents)
     group.add_argument("--max-agents", type=int, default=defaults.max_agents, help="also capped at size*size/8")
 
@@ -108,7 +126,8 @@ def run_main(
     body: Callable[[argparse.Namespace], int],
 ) -> int:
     """Parse `argv`, `check` the flags, run `body(args)`; a UsageError (or a seed in the suites' ranges) exits 2
-    in one line, Ctrl-C before `body` catches it exits 130 (nothing worth saving yet)."""
+    in one line, a non-finite loss exits 1 in one line (the last good checkpoint stays the newest), Ctrl-C
+    before `body` catches it exits 130 (nothing worth saving yet)."""
     args = parser.parse_args(argv)
     try:
         check(args)
@@ -117,6 +136,12 @@ def run_main(
         parser.error(str(exc))
     except SeedOverlapError as exc:
         parser.error(f"{exc} (--seed-start)")
+    except NonFiniteLoss as exc:
+        print(
+            f"{parser.prog}: error: {exc}; training stopped, the checkpoints written before it are kept",
+            file=sys.stderr,
+        )
+        return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -45,10 +45,13 @@ import numpy as np
 
 from envs.settings import GAMMA, PAPER_SETTINGS
 from train.common import (
+    DISCOUNT,
+    FRACTION,
     SEED_START,
     OneLineParser,
     UsageError,
     add_scenario_flags,
+    bounded,
     check_gamma_and_radius,
     check_scenario_flags,
     check_seeds_clear_of_suites,
@@ -334,7 +337,7 @@ def build_parser() -> OneLineParser:
     add_scenario_flags(d)
     d.add_argument(
         "--labmaze-fraction",
-        type=float,
+        type=FRACTION,
         default=0.0,
         help="share of the scenarios that are 15x15 labmaze mazes (the labmaze suite's kind, other seeds)",
     )
@@ -348,7 +351,7 @@ def build_parser() -> OneLineParser:
         "--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit"
     )
     d.add_argument("--collision", default=PAPER_SETTINGS.collision, help="the env's collision rule")
-    d.add_argument("--gamma", type=float, default=GAMMA, help="discount of the value target")
+    d.add_argument("--gamma", type=DISCOUNT, default=GAMMA, help="discount of the value target")
     t = p.add_argument_group("training")
     t.add_argument(
         "--radius", type=int, default=PAPER_SETTINGS.obs_radius, help="observation radius (NetConfig.obs_radius)"
@@ -365,7 +368,7 @@ def build_parser() -> OneLineParser:
     t.add_argument("--epochs", type=positive(int), default=10, help="epochs to run (more epochs with --resume)")
     t.add_argument("--batch-size", type=positive(int), default=256)
     t.add_argument("--lr", type=positive(float), default=1e-3, help="Adam learning rate")
-    t.add_argument("--value-weight", type=float, default=1.0, help="weight of the value MSE in the loss")
+    t.add_argument("--value-weight", type=bounded(float, 0.0), default=1.0, help="weight of the value MSE in the loss")
     t.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     return p
 

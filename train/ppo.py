@@ -52,11 +52,15 @@ from envs.rules import COLLISION_RULES
 from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
 from policies.network import ILLEGAL_LOGIT, NetConfig, PolicyValueNet
 from train.common import (
+    DISCOUNT,
+    FINITE,
+    FRACTION,
     SEED_START,
     OneLineParser,
     UsageError,
     add_scenario_flags,
     argv_of,
+    bounded,
     check_scenario_flags,
     check_seeds_clear_of_suites,
     env_settings,
@@ -454,7 +458,7 @@ def build_parser() -> OneLineParser:
     )
     e.add_argument(
         "--shaping",
-        type=float,
+        type=FINITE,
         default=0.0,
         help="reward shaping * (BFS distance before - after) per step, added to the arrival reward",
     )
@@ -464,9 +468,9 @@ def build_parser() -> OneLineParser:
     t.add_argument("--batch-size", type=positive(int), default=64)
     t.add_argument("--n-epochs", type=positive(int), default=4, help="passes over each rollout")
     t.add_argument("--lr", type=positive(float), default=3e-4, help="Adam learning rate")
-    t.add_argument("--gamma", type=float, default=GAMMA, help="discount (0.9 as train.imitate's value target)")
-    t.add_argument("--gae-lambda", type=float, default=0.95)
-    t.add_argument("--ent-coef", type=float, default=0.01, help="entropy bonus")
+    t.add_argument("--gamma", type=DISCOUNT, default=GAMMA, help="discount (0.9 as train.imitate's value target)")
+    t.add_argument("--gae-lambda", type=FRACTION, default=0.95)
+    t.add_argument("--ent-coef", type=bounded(float, 0.0), default=0.01, help="entropy bonus")
     t.add_argument("--clip-range", type=positive(float), default=0.2)
     t.add_argument("--threads", type=positive(int), default=1, help="torch CPU threads")
     return p

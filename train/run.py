@@ -26,6 +26,10 @@ OPTIMIZER_FILE = "optimizer.pt"  # the Adam state beside a checkpoint, for resum
 LOG_FILE = "log.csv"
 
 
+class NonFiniteLoss(ArithmeticError):
+    """The training loss became nan or inf (a bad hyperparameter or diverging weights): stop, keep what was saved."""
+
+
 def command_line() -> str:
     """This process's command line, as the checkpoints' metadata records it."""
     return shlex.join([sys.executable] + sys.argv)

@@ -45,9 +45,11 @@ import numpy as np
 
 from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
 from train.common import (
+    DISCOUNT,
     OneLineParser,
     UsageError,
     add_scenario_flags,
+    bounded,
     check_gamma_and_radius,
     check_scenario_flags,
     check_seeds_clear_of_suites,
@@ -468,7 +470,7 @@ def build_parser() -> OneLineParser:
         "--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit"
     )
     e.add_argument("--collision", default=PAPER_SETTINGS.collision, help="the env's collision rule")
-    e.add_argument("--gamma", type=float, default=GAMMA, help="discount of the value target and of the search")
+    e.add_argument("--gamma", type=DISCOUNT, default=GAMMA, help="discount of the value target and of the search")
     t = p.add_argument_group("training")
     t.add_argument("--epochs", type=positive(int), default=5, help="epochs per round")
     t.add_argument("--window", type=positive(int), default=2, help="train on the datasets of the last WINDOW rounds")
@@ -480,7 +482,7 @@ def build_parser() -> OneLineParser:
     )
     t.add_argument("--batch-size", type=positive(int), default=256)
     t.add_argument("--lr", type=positive(float), default=1e-3, help="Adam learning rate")
-    t.add_argument("--value-weight", type=float, default=1.0, help="weight of the value MSE in the loss")
+    t.add_argument("--value-weight", type=bounded(float, 0.0), default=1.0, help="weight of the value MSE in the loss")
     t.add_argument(
         "--threads", type=int, default=2, help="torch CPU threads for training (the search's forward passes use one)"
     )

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from train.data import Rows
+from train.run import NonFiniteLoss
 
 if TYPE_CHECKING:
     import torch
@@ -66,6 +67,8 @@ def train_epoch(
     for lo in range(0, size, batch_size):
         idx = order[lo : lo + batch_size]
         loss, policy_loss, value_loss, correct = batch_losses(net, tensors, idx, value_weight)
+        if not bool(torch.isfinite(loss)):
+            raise NonFiniteLoss(f"the loss became {loss.item()} in minibatch {lo // batch_size + 1} of the epoch")
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
