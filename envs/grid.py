@@ -1,4 +1,11 @@
-"""Grids: 4-connected maps of free and blocked cells, in POGEMA's text form and MovingAI's `.map` form."""
+"""Grids: 4-connected maps of free and blocked cells, in POGEMA's text form and MovingAI's `.map` form.
+
+POGEMA 1.4's text form (`GridConfig.str_map_to_list`) has, besides `.` (free) and `#` (blocked), three
+more free cells that restrict where its placement may put agents: `@` a possible start only, `$` a
+possible goal only, `!` neither. A map with any of them lists its possible starts (`.` and `@`) and
+possible goals (`.` and `$`) row by row; a map with none has no lists, and then any free cell may be
+either (`Grid.possible_starts` / `possible_goals` are None).
+"""
 
 from __future__ import annotations
 
@@ -6,19 +13,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from envs.errors import GridError
 
-FREE_CHAR = "."
+FREE_CHAR = "."  # free: a possible start and a possible goal
 BLOCKED_CHAR = "#"
+START_ONLY_CHAR = "@"  # free, a possible start only (POGEMA's special cells)
+GOAL_ONLY_CHAR = "$"  # free, a possible goal only
+NEITHER_CHAR = "!"  # free, neither a possible start nor a possible goal
+SPECIAL_CHARS = frozenset(START_ONLY_CHAR + GOAL_ONLY_CHAR + NEITHER_CHAR)
 # MovingAI: '.', 'G' and 'S' are passable; '@', 'O', 'T' (trees) and 'W' (water) are not.
 _MOVINGAI_FREE = frozenset(".GS")
 _MOVINGAI_BLOCKED = frozenset("@OTW")
-_TEXT_FREE = frozenset(".")
-_TEXT_BLOCKED = frozenset("#@")
+_TEXT_FREE = frozenset(FREE_CHAR) | SPECIAL_CHARS
+_TEXT_BLOCKED = frozenset(BLOCKED_CHAR)
 
 
 def _parse_rows(rows: list[str], free_chars: frozenset, blocked_chars: frozenset, source: str) -> np.ndarray:
+    """The (rows, cols) free mask of the rows of a map text; `GridError` on ragged rows or an unknown character."""
     if not rows:
         raise GridError(f"{source}: the map is empty (no rows)")
     width = len(rows[0])
@@ -33,18 +46,64 @@ def _parse_rows(rows: list[str], free_chars: frozenset, blocked_chars: frozenset
                 free[r, c] = True
             elif ch not in blocked_chars:
                 allowed = "".join(sorted(free_chars | blocked_chars))
+                hint = (
+                    " (POGEMA's agent and target letters are not map cells here: give the starts and goals to "
+                    "envs.Scenario)"
+                    if ch.isascii() and ch.isalpha() and free_chars == _TEXT_FREE
+                    else ""
+                )
                 raise GridError(
-                    f"{source}: unknown character {ch!r} at row {r}, column {c}; expected one of {allowed!r}"
+                    f"{source}: unknown character {ch!r} at row {r}, column {c}; expected one of {allowed!r}{hint}"
                 )
     return free
 
 
+def _possible_cells(rows: list[str], allowed: str) -> np.ndarray:
+    """The (row, col) cells, row by row, whose character is one of `allowed`, as an (n, 2) int64 array."""
+    cells = [(r, c) for r, line in enumerate(rows) for c, ch in enumerate(line) if ch in allowed]
+    return np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+
+
+def _checked_cells(cells: object, free: np.ndarray, what: str) -> np.ndarray | None:
+    """`cells` as a read-only (n, 2) int64 array of distinct free cells, or None; `GridError` if it is not."""
+    if cells is None:
+        return None
+    try:
+        arr = np.array(cells, dtype=np.int64, copy=True)
+    except (TypeError, ValueError):
+        raise GridError(f"{what} must be a sequence of (row, col) pairs of integers") from None
+    if arr.size == 0:
+        arr = arr.reshape(0, 2)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise GridError(f"{what} must be a sequence of (row, col) pairs, got an array of shape {arr.shape}")
+    rows, cols = free.shape
+    seen: set[tuple[int, int]] = set()
+    for r, c in arr.tolist():
+        if not (0 <= r < rows and 0 <= c < cols):
+            raise GridError(f"{what}: cell ({r}, {c}) is off the {rows}x{cols} grid")
+        if not free[r, c]:
+            raise GridError(f"{what}: cell ({r}, {c}) is blocked")
+        if (r, c) in seen:
+            raise GridError(f"{what}: cell ({r}, {c}) is listed twice")
+        seen.add((r, c))
+    arr.flags.writeable = False
+    return arr
+
+
 @dataclass(frozen=True, eq=False)
 class Grid:
-    """A rows x cols map; `free[r, c]` is True where an agent may stand. Immutable once built."""
+    """A rows x cols map; `free[r, c]` is True where an agent may stand. Immutable once built.
+
+    `possible_starts` / `possible_goals`: where POGEMA's placement may put starts and goals, as
+    (n, 2) int64 arrays of distinct free cells in the order POGEMA lists them (row by row from the
+    map text), or None (any free cell, the default placement). They come from the special cells of
+    the text form (`@`, `$`, `!`); see `envs.generators.pogema` for how placement uses them.
+    """
 
     free: np.ndarray  # (rows, cols) bool, read-only
     name: str = field(default="", compare=False)
+    possible_starts: np.ndarray | None = None  # (n, 2) int64, read-only; None: unrestricted
+    possible_goals: np.ndarray | None = None  # (m, 2) int64, read-only; None: unrestricted
 
     def __post_init__(self) -> None:
         arr = np.asarray(self.free)
@@ -53,15 +112,29 @@ class Grid:
         arr = np.array(arr, dtype=bool, copy=True)
         arr.flags.writeable = False
         object.__setattr__(self, "free", arr)
+        starts = _checked_cells(self.possible_starts, arr, "possible_starts")
+        goals = _checked_cells(self.possible_goals, arr, "possible_goals")
+        if (starts is None) != (goals is None):
+            raise GridError("give both possible_starts and possible_goals, or neither (POGEMA lists both)")
+        object.__setattr__(self, "possible_starts", starts)
+        object.__setattr__(self, "possible_goals", goals)
 
     @classmethod
     def from_string(cls, text: str, name: str = "") -> Grid:
-        """Parse POGEMA's text form: `.` free, `#` blocked (`@` also read as blocked), one line per row.
+        """Parse POGEMA's text form, one line per row: `.` free, `#` blocked, and the special free cells
+        `@` (a possible start only), `$` (a possible goal only) and `!` (neither).
 
+        With any special cell the grid lists its possible starts (`.` and `@`) and goals (`.` and `$`)
+        row by row, as POGEMA 1.4's `GridConfig.str_map_to_list` does; without one both are None.
         Blank lines and surrounding whitespace on each line are ignored.
         """
         rows = [line.strip() for line in text.strip().splitlines() if line.strip()]
-        return cls(_parse_rows(rows, _TEXT_FREE, _TEXT_BLOCKED, name or "map text"), name=name)
+        free = _parse_rows(rows, _TEXT_FREE, _TEXT_BLOCKED, name or "map text")
+        if not any(ch in SPECIAL_CHARS for line in rows for ch in line):
+            return cls(free, name=name)
+        starts = _possible_cells(rows, FREE_CHAR + START_ONLY_CHAR)
+        goals = _possible_cells(rows, FREE_CHAR + GOAL_ONLY_CHAR)
+        return cls(free, name=name, possible_starts=starts, possible_goals=goals)
 
     @classmethod
     def from_movingai(cls, path: str | Path) -> Grid:
@@ -97,8 +170,27 @@ class Grid:
         return cls(np.asarray(obstacles) == 0, name=name)
 
     def to_string(self) -> str:
-        """POGEMA's text form; `Grid.from_string(g.to_string())` equals `g`."""
-        return "\n".join("".join(FREE_CHAR if f else BLOCKED_CHAR for f in row) for row in self.free)
+        """POGEMA's text form; `Grid.from_string(g.to_string())` equals `g` for a grid read from text.
+
+        Without possible cells: `.` and `#` only. With them, each free cell is written `.` (a possible
+        start and goal), `@` (start only), `$` (goal only) or `!` (neither).
+        """
+        if self.possible_starts is None or self.possible_goals is None:
+            return "\n".join("".join(FREE_CHAR if f else BLOCKED_CHAR for f in row) for row in self.free)
+        chars = np.where(self.free, NEITHER_CHAR, BLOCKED_CHAR).astype("<U1")
+        is_start = np.zeros(self.shape, dtype=bool)
+        is_goal = np.zeros(self.shape, dtype=bool)
+        is_start[tuple(self.possible_starts.T)] = True
+        is_goal[tuple(self.possible_goals.T)] = True
+        chars[is_start & is_goal] = FREE_CHAR
+        chars[is_start & ~is_goal] = START_ONLY_CHAR
+        chars[~is_start & is_goal] = GOAL_ONLY_CHAR
+        return "\n".join("".join(row) for row in chars)
+
+    @property
+    def has_possible_cells(self) -> bool:
+        """Whether the map restricts starts and goals to lists of cells (POGEMA's `@`, `$`, `!`)."""
+        return self.possible_starts is not None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -129,18 +221,68 @@ class Grid:
             isinstance(other, Grid)
             and self.free.shape == other.free.shape
             and bool(np.array_equal(self.free, other.free))
+            and _same_cells(self.possible_starts, other.possible_starts)
+            and _same_cells(self.possible_goals, other.possible_goals)
         )
 
     def __hash__(self) -> int:
-        return hash((self.free.shape, self.free.tobytes()))
+        if self.possible_starts is None or self.possible_goals is None:
+            return hash((self.free.shape, self.free.tobytes()))
+        return hash(
+            (self.free.shape, self.free.tobytes(), self.possible_starts.tobytes(), self.possible_goals.tobytes())
+        )
 
     def __repr__(self) -> str:
         label = f" {self.name!r}" if self.name else ""
-        return f"Grid{label}({self.rows}x{self.cols}, {self.num_free} free)"
+        cells = ""
+        if self.possible_starts is not None and self.possible_goals is not None:
+            cells = f", {len(self.possible_starts)} possible starts, {len(self.possible_goals)} possible goals"
+        return f"Grid{label}({self.rows}x{self.cols}, {self.num_free} free{cells})"
+
+
+def _same_cells(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return a.shape == b.shape and bool(np.array_equal(a, b))
 
 
 def connected_components(free: np.ndarray) -> np.ndarray:
-    """4-connected component labels of the True cells of `free`, numbered in row-major order of first cell."""
+    """4-connected component labels of the True cells of `free`, numbered in row-major order of first cell.
+
+    Compiled (`_label_components`); `reference_connected_components` is its plain-Python twin.
+    """
+    grid = np.ascontiguousarray(free, dtype=bool)
+    labels = np.full(grid.shape, -1, dtype=np.int64)
+    _label_components(grid, labels, np.empty(grid.size, dtype=np.int64))
+    return labels
+
+
+@njit(cache=True)
+def _label_components(free, labels, stack):
+    """Fill `labels` (rows, cols) int64, all -1 on entry: scan row-major, flood each new component with the next label."""
+    rows, cols = free.shape
+    current = 0
+    for r0 in range(rows):
+        for c0 in range(cols):
+            if not free[r0, c0] or labels[r0, c0] >= 0:
+                continue
+            labels[r0, c0] = current
+            stack[0] = r0 * cols + c0
+            top = 1
+            while top > 0:
+                top -= 1
+                r, c = stack[top] // cols, stack[top] % cols
+                for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                    nr, nc = r + dr, c + dc
+                    if 0 <= nr < rows and 0 <= nc < cols and free[nr, nc] and labels[nr, nc] < 0:
+                        labels[nr, nc] = current
+                        stack[top] = nr * cols + nc
+                        top += 1
+            current += 1
+
+
+def reference_connected_components(free: np.ndarray) -> np.ndarray:
+    """Plain-Python twin of `connected_components` (the oracle of its tests)."""
     rows, cols = free.shape
     labels = np.full((rows, cols), -1, dtype=np.int64)
     current = 0

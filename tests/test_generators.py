@@ -24,6 +24,7 @@ from envs.generators import (
     grid_from_labmaze_text,
     max_placeable_agents,
     pogema_placement,
+    pogema_possible_placement,
     pogema_scenario,
     shortest_path_lengths,
 )
@@ -109,6 +110,70 @@ def test_fewer_agents_are_the_first_agents_of_a_larger_run(free: np.ndarray, k: 
 def test_first_k_of_a_pogema_scenario_is_pogemas_k_agent_scenario() -> None:
     for seed in range(10):
         assert pogema_scenario(num_agents=4, seed=seed) == pogema_scenario(num_agents=16, seed=seed).first(4)
+
+
+# --- POGEMA: placement from possible starts and goals (the map's '@', '$', '!') ----------------
+
+
+def _pogema_possible_positions(starts: list, goals: list, num_agents: int, seed: int) -> tuple[list, list]:
+    """POGEMA 1.4's generate_from_possible_positions as it reads: shuffle both lists in place, take the first n."""
+    starts, goals = list(starts), list(goals)
+    rng = np.random.default_rng(seed)
+    rng.shuffle(starts)
+    rng.shuffle(goals)
+    return starts[:num_agents], goals[:num_agents]
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    cells=st.lists(st.tuples(st.integers(0, 9), st.integers(0, 9)), min_size=1, max_size=60, unique=True),
+    split=st.data(),
+    seed=st.integers(0, 2**32),
+)
+def test_possible_placement_is_pogemas_two_shuffles(cells: list, split: st.DataObject, seed: int) -> None:
+    starts = split.draw(st.lists(st.sampled_from(cells), min_size=1, unique=True))
+    goals = split.draw(st.lists(st.sampled_from(cells), min_size=1, unique=True))
+    n = split.draw(st.integers(1, min(len(starts), len(goals))))
+    assert pogema_possible_placement(np.array(starts), np.array(goals), n, seed) == _pogema_possible_positions(
+        starts, goals, n, seed
+    )
+    # the shuffles do not depend on n: fewer agents are the first agents of a larger run
+    more = pogema_possible_placement(np.array(starts), np.array(goals), min(len(starts), len(goals)), seed)
+    assert pogema_possible_placement(np.array(starts), np.array(goals), n, seed) == (more[0][:n], more[1][:n])
+
+
+def test_pogema_scenario_places_from_the_maps_possible_cells() -> None:
+    grid = envs.Grid.from_string("@@@@@\n!!!!!\n$$$$$\n####!\n.....")
+    for seed in range(20):
+        sc = pogema_scenario(grid=grid, num_agents=5, seed=seed)
+        expected = _pogema_possible_positions(
+            [(0, c) for c in range(5)] + [(4, c) for c in range(5)],
+            [(2, c) for c in range(5)] + [(4, c) for c in range(5)],
+            5,
+            seed,
+        )
+        assert (sc.starts.tolist(), sc.goals.tolist()) == tuple([list(cell) for cell in part] for part in expected)
+        assert all(r in (0, 4) for r in sc.starts[:, 0]) and all(r in (2, 4) for r in sc.goals[:, 0])
+
+
+def test_possible_placement_refuses_like_pogema() -> None:
+    grid = envs.Grid.from_string("@@!\n$..")  # 4 possible starts, 3 possible goals
+    assert pogema_scenario(grid=grid, num_agents=3, seed=1).num_agents == 3
+    with pytest.raises(ScenarioError, match="4 possible starts and 3 possible goals"):
+        pogema_scenario(grid=grid, num_agents=4, seed=1)
+    with pytest.raises(ScenarioError, match="is unreachable from start"):  # POGEMA ignores components
+        pogema_scenario(grid=envs.Grid.from_string("$#@\n.#."), num_agents=2, seed=0)
+
+
+def test_an_empty_possible_list_falls_back_to_the_component_placement() -> None:
+    # POGEMA uses the lists only when both are non-empty: a map of '@' and '!' places as if all were '.'
+    grid = envs.Grid.from_string("@@!\n!@@")
+    assert grid.possible_goals.size == 0
+    plain = envs.Grid.from_string("...\n...")
+    for seed in range(5):
+        ours = pogema_scenario(grid=grid, num_agents=3, seed=seed)
+        ref = pogema_scenario(grid=plain, num_agents=3, seed=seed)
+        assert (ours.starts.tolist(), ours.goals.tolist()) == (ref.starts.tolist(), ref.goals.tolist())
 
 
 # --- POGEMA: placement properties ---------------------------------------------------------------

@@ -117,3 +117,78 @@ def test_first_k_and_dict_round_trip():
     assert envs.Scenario.from_dict(sc.to_dict()) == sc
     with pytest.raises(envs.ScenarioError, match=r"1 <= k <= 3, got 4"):
         sc.first(4)
+
+
+# --- POGEMA's special cells ---------------------------------------------------------------------
+
+SPECIAL = ".@$!\n#..@\n$#!."
+
+
+def test_special_cells_are_free_and_list_possible_starts_and_goals():
+    grid = envs.Grid.from_string(SPECIAL)
+    assert grid.free.tolist() == [[True] * 4, [False, True, True, True], [True, False, True, True]]
+    # POGEMA 1.4's str_map_to_list: '.' and '@' may be starts, '.' and '$' goals, row by row; '!' neither
+    assert grid.possible_starts.tolist() == [[0, 0], [0, 1], [1, 1], [1, 2], [1, 3], [2, 3]]
+    assert grid.possible_goals.tolist() == [[0, 0], [0, 2], [1, 1], [1, 2], [2, 0], [2, 3]]
+    assert grid.has_possible_cells
+    assert grid.possible_starts.dtype == np.int64 and not grid.possible_starts.flags.writeable
+    assert grid.to_string() == SPECIAL and envs.Grid.from_string(grid.to_string()) == grid
+    assert "6 possible starts, 6 possible goals" in repr(grid)
+
+
+def test_a_map_without_special_cells_has_no_lists_and_is_unchanged():
+    grid = envs.Grid.from_string(MAP)
+    assert grid.possible_starts is None and grid.possible_goals is None and not grid.has_possible_cells
+    assert grid == envs.Grid(grid.free) and hash(grid) == hash(envs.Grid(grid.free))
+    assert grid.to_string() == MAP
+
+
+def test_possible_cells_take_part_in_equality():
+    plain = envs.Grid.from_string("....\n....")
+    restricted = envs.Grid.from_string("@..$\n....")
+    assert np.array_equal(plain.free, restricted.free) and plain != restricted
+    assert envs.Grid.from_string("@..$\n....") == restricted
+    assert hash(envs.Grid.from_string("@..$\n....")) == hash(restricted)
+    assert restricted != envs.Grid.from_string("$..@\n....")
+
+
+@given(st.integers(1, 6), st.integers(1, 6), st.data())
+def test_any_special_map_round_trips_through_text(rows, cols, data):
+    text = "\n".join(
+        "".join(data.draw(st.lists(st.sampled_from(".#@$!"), min_size=cols, max_size=cols))) for _ in range(rows)
+    )
+    grid = envs.Grid.from_string(text)
+    special = any(ch in "@$!" for ch in text)
+    assert grid.has_possible_cells == special
+    assert grid.to_string() == (text if special else text.replace("@", ".").replace("$", ".").replace("!", "."))
+    assert envs.Grid.from_string(grid.to_string()) == grid
+
+
+@pytest.mark.parametrize(
+    "starts, goals, message",
+    [
+        ([(0, 0)], None, "both possible_starts and possible_goals"),
+        ([(0, 5)], [(0, 0)], r"possible_starts: cell \(0, 5\) is off the 2x2 grid"),
+        ([(0, 0)], [(1, 1)], r"possible_goals: cell \(1, 1\) is blocked"),
+        ([(0, 0), (0, 0)], [(0, 1)], r"possible_starts: cell \(0, 0\) is listed twice"),
+        ([[0, 0, 0]], [(0, 1)], "pairs"),
+    ],
+)
+def test_bad_possible_cells_are_refused(starts, goals, message):
+    free = np.array([[True, True], [True, False]])
+    with pytest.raises(envs.GridError, match=message):
+        envs.Grid(free, possible_starts=starts, possible_goals=goals)
+
+
+def test_pogema_letters_are_refused_with_a_hint():
+    with pytest.raises(envs.GridError, match="unknown character 'a' at row 0, column 1.*letters"):
+        envs.Grid.from_string(".a.\n.A.")
+
+
+@given(st.integers(1, 12), st.integers(1, 12), st.data())
+def test_compiled_components_equal_the_reference(rows, cols, data):
+    from envs.grid import connected_components, reference_connected_components
+
+    cells = data.draw(st.lists(st.booleans(), min_size=rows * cols, max_size=rows * cols))
+    free = np.array(cells, dtype=bool).reshape(rows, cols)
+    assert np.array_equal(connected_components(free), reference_connected_components(free))

@@ -10,7 +10,14 @@ from envs.generators.cooperative import (
     shortest_path_lengths,
 )
 from envs.generators.labmaze_maps import PAPER_MAZE_PARAMS, grid_from_labmaze_text, labmaze_grid, labmaze_scenario
-from envs.generators.pogema import max_placeable_agents, pogema_obstacles, pogema_placement, pogema_scenario
+from envs.generators.pogema import (
+    max_placeable_agents,
+    pogema_grid_placement,
+    pogema_obstacles,
+    pogema_placement,
+    pogema_possible_placement,
+    pogema_scenario,
+)
 
 __all__ = [
     "PAPER_MAZE_PARAMS",
@@ -23,8 +30,10 @@ __all__ = [
     "labmaze_grid",
     "labmaze_scenario",
     "max_placeable_agents",
+    "pogema_grid_placement",
     "pogema_obstacles",
     "pogema_placement",
+    "pogema_possible_placement",
     "pogema_scenario",
     "rank_cooperative",
     "shortest_path_lengths",

@@ -14,6 +14,17 @@ So start and goal always share a component, and placement fails exactly when the
 fewer than `num_agents` agents (`sum(size // 2)`): POGEMA then retries 10 times, which changes
 nothing for a fixed seed, and raises `OverflowError`; we raise `ScenarioError` instead.
 
+A map whose text has POGEMA's special cells (`@` start only, `$` goal only, `!` neither; see
+`envs.grid`) lists its possible starts and goals, and POGEMA places from those lists instead
+(`generator.generate_from_possible_positions`): one `default_rng(seed)` shuffles the list of
+possible starts, then the list of possible goals, and agent i gets the i-th of each. Components are
+not looked at, so a start and a goal may lie apart (our `Scenario` then refuses the unreachable goal),
+and one agent's start may be another's goal, or its own. With fewer possible starts or goals than
+agents POGEMA raises `OverflowError`; so do we, as `ScenarioError`. If either list is empty POGEMA
+falls back to the component placement above, and so do we.
+
+In both placements the first k agents of an n-agent run are exactly the k-agent run.
+
 POGEMA's `x` is our row and its `y` our column; its artificial border (padding of width
 `obs_radius` around the map, drawn from a third generator) is not part of the map and is left out.
 """
@@ -119,6 +130,40 @@ def pogema_placement(
     return starts, goals  # type: ignore[return-value]
 
 
+def pogema_possible_placement(
+    possible_starts: np.ndarray, possible_goals: np.ndarray, num_agents: int, seed: int
+) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """POGEMA's placement from lists of possible starts and goals (`generate_from_possible_positions`).
+
+    `default_rng(seed)` shuffles the starts, then the goals; agent i gets the i-th of each. Raises
+    `ScenarioError` where POGEMA raises `OverflowError` (a list shorter than `num_agents`).
+    """
+    num_agents = _check_int(num_agents, "num_agents", 1)
+    seed = _check_int(seed, "seed", 0, MAX_SEED)
+    starts_pool = [(int(r), int(c)) for r, c in np.asarray(possible_starts).reshape(-1, 2)]
+    goals_pool = [(int(r), int(c)) for r, c in np.asarray(possible_goals).reshape(-1, 2)]
+    if len(starts_pool) < num_agents or len(goals_pool) < num_agents:
+        raise ScenarioError(
+            f"cannot place {num_agents} agents: the map has {len(starts_pool)} possible starts and "
+            f"{len(goals_pool)} possible goals (POGEMA raises OverflowError here); lower num_agents"
+        )
+    rng = np.random.default_rng(seed)
+    # As in pogema_placement: a permutation of indices draws what shuffling the list would.
+    start_order = rng.permutation(len(starts_pool))[:num_agents].tolist()
+    goal_order = rng.permutation(len(goals_pool))[:num_agents].tolist()
+    return [starts_pool[i] for i in start_order], [goals_pool[i] for i in goal_order]
+
+
+def pogema_grid_placement(
+    grid: Grid, num_agents: int, seed: int
+) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """POGEMA's placement on `grid`: from its possible cells when it lists both (non-empty), else by components."""
+    starts, goals = grid.possible_starts, grid.possible_goals
+    if starts is not None and goals is not None and len(starts) and len(goals):
+        return pogema_possible_placement(starts, goals, num_agents, seed)
+    return pogema_placement(grid.free, num_agents, seed)
+
+
 def pogema_scenario(
     *,
     size: int | None = None,
@@ -132,9 +177,11 @@ def pogema_scenario(
 
     Without `grid`: a random `size` x `size` map at obstacle `density` (defaults 16 and 0.3, the paper's
     cooperative setting) and POGEMA's placement, both from `seed`. With `grid`: POGEMA's placement on
-    that map, as `GridConfig(map=grid, num_agents=, seed=)` does (`size` and `density` must then be
-    left out). Agent order is POGEMA's. Raises `ScenarioError` on bad arguments or when the agents
-    do not fit (POGEMA's `OverflowError`).
+    that map, as `GridConfig(map=grid.to_string(), num_agents=, seed=)` does (`size` and `density`
+    must then be left out): from the grid's possible starts and goals where its text had POGEMA's
+    special cells (`@`, `$`, `!`), else over its free components. Agent order is POGEMA's. Raises
+    `ScenarioError` on bad arguments or when the agents do not fit (POGEMA's `OverflowError`), and
+    when a restricted placement puts a goal out of its start's reach.
     """
     num_agents = _check_int(num_agents, "num_agents", 1)
     seed = _check_int(seed, "seed", 0, MAX_SEED)
@@ -145,7 +192,7 @@ def pogema_scenario(
             )
         if not isinstance(grid, Grid):
             raise ScenarioError(f"grid must be an envs.Grid, got {type(grid).__name__}")
-        starts, goals = pogema_placement(grid.free, num_agents, seed)
+        starts, goals = pogema_grid_placement(grid, num_agents, seed)
         label = name if name is not None else f"{grid.name or 'map'} (pogema placement, seed {seed})"
         return Scenario(grid, np.asarray(starts, dtype=np.int64), np.asarray(goals, dtype=np.int64), name=label)
     size = DEFAULT_SIZE if size is None else size
