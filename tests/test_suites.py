@@ -17,7 +17,7 @@ from envs.generators import bottleneck_pairs, cooperative_scenario, shortest_pat
 from envs.generators.cooperative import COOPERATIVE_SEEDS, cooperative_candidate
 from envs.grid import connected_components
 from envs.grid_tables import UNREACHABLE
-from envs.suites import COOPERATIVE, LABMAZE, SUITE_NAMES, SuiteError, load_suite
+from envs.suites import COOPERATIVE, LABMAZE, PAPER_SUITE_NAMES, SUITE_NAMES, SuiteError, load_suite
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "suites.md"
 SHAPES = {COOPERATIVE: (16, 16), LABMAZE: (15, 15)}
@@ -29,14 +29,27 @@ def _file(name: str) -> dict:
 
 
 def test_names_are_exported() -> None:
-    assert envs.SUITE_NAMES == SUITE_NAMES == ("cooperative-16x16", "labmaze-15x15")
+    assert PAPER_SUITE_NAMES == ("cooperative-16x16", "labmaze-15x15")
+    assert (
+        envs.SUITE_NAMES
+        == SUITE_NAMES
+        == PAPER_SUITE_NAMES
+        + (
+            "pogema-random",
+            "pogema-mazes",
+            "pogema-warehouse",
+            "pogema-movingai",
+            "pogema-puzzles",
+        )
+    )
     assert envs.load_suite is load_suite
 
 
-@pytest.mark.parametrize("name", SUITE_NAMES)
+@pytest.mark.parametrize("name", PAPER_SUITE_NAMES)
 def test_suite_is_100_valid_scenarios_of_16_agents(name: str) -> None:
     suite = load_suite(name)
     assert isinstance(suite, envs.Suite) and len(suite) == 100 and suite.name == name
+    assert suite.settings == envs.PAPER_SETTINGS and suite.agent_counts == (4, 8, 16) and suite.placement == "first"
     assert len(set(suite.seeds)) == 100 and all(seed in SEED_RANGES[name] for seed in suite.seeds)
     for index, (sc, seed) in enumerate(zip(suite, suite.seeds)):
         assert isinstance(sc, envs.Scenario) and sc.num_agents == 16
@@ -46,9 +59,10 @@ def test_suite_is_100_valid_scenarios_of_16_agents(name: str) -> None:
         assert ((0 < lengths) & (lengths < UNREACHABLE)).all()
         for k in (4, 8, 16):
             assert sc.first(k).num_agents == k
+            assert suite.instance(index, k) == sc.first(k) and suite.instance(index, k).name == sc.name
 
 
-@pytest.mark.parametrize("name", SUITE_NAMES)
+@pytest.mark.parametrize("name", PAPER_SUITE_NAMES)
 def test_no_small_empty_component_is_left(name: str) -> None:
     min_size = 5 if name == COOPERATIVE else 4
     for sc in load_suite(name):
@@ -84,7 +98,9 @@ def test_cooperative_scores_are_the_top_of_the_ranking() -> None:
 
 
 def test_unknown_suite_lists_the_known_ones() -> None:
-    with pytest.raises(SuiteError, match=r"unknown suite 'random-8x8'; known suites: cooperative-16x16, labmaze-15x15"):
+    with pytest.raises(
+        SuiteError, match=r"unknown suite 'random-8x8'; known suites: cooperative-16x16, labmaze-15x15, pogema-random"
+    ):
         load_suite("random-8x8")
 
 
@@ -100,6 +116,7 @@ def test_suite_is_an_immutable_sequence() -> None:
     suite = load_suite(COOPERATIVE)
     head = suite[:3]
     assert isinstance(head, envs.Suite) and len(head) == 3 and head.seeds == suite.seeds[:3]
+    assert (head.settings, head.agent_counts, head.placement) == (suite.settings, suite.agent_counts, "first")
     assert list(head) == list(suite.scenarios[:3])
     with pytest.raises(AttributeError):
         suite.name = "other"  # type: ignore[misc]
@@ -155,12 +172,24 @@ def test_cli_rejects_unknown_suite(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit):
         suites.main(["regenerate", "--suite", "nope"])
     assert "invalid choice: 'nope'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # the benchmark's suites are imported, not built from seeds
+        suites.main(["regenerate", "--suite", "pogema-random"])
+    with pytest.raises(SuiteError, match="only the paper's suites are built from seeds"):
+        suites.regenerate("pogema-random")
+
+
+def test_cli_lists_every_suite(capsys: pytest.CaptureFixture[str]) -> None:
+    assert suites.main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "cooperative-16x16: 100 scenarios, 4 8 16 agents, 16x16; POGEMA 1.4.0 random maps" in out
+    assert "pogema-warehouse: 128 scenarios, 32 64 96 128 160 192 agents, 33x46; the 33x46 warehouse" in out
+    assert "pogema-random: 128 scenarios, 8 16 24 32 48 64 agents, 17x17 to 21x21" in out
 
 
 # --- statistics and docs ------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", SUITE_NAMES)
+@pytest.mark.parametrize("name", PAPER_SUITE_NAMES)
 def test_stats_in_file_match_the_scenarios(name: str) -> None:
     assert _file(name)["stats"] == suites.suite_stats(list(load_suite(name)))
 
@@ -175,7 +204,7 @@ def test_mean_path_lengths_fit_the_papers_episode_lengths() -> None:
 
 def test_docs_report_the_files_statistics_and_seeds() -> None:
     text = DOCS.read_text()
-    for name in SUITE_NAMES:
+    for name in PAPER_SUITE_NAMES:
         stats = _file(name)["stats"]["mean_shortest_path"]
         row = re.search(rf"^\| `{re.escape(name)}` \|(.*)$", text, flags=re.MULTILINE)
         assert row, f"docs/suites.md has no table row for {name}"

@@ -1,11 +1,15 @@
-"""The paper's two evaluation suites, shipped as JSON files in `envs/data/`, and the command that rebuilds them.
+"""The evaluation suites: the paper's two, shipped as JSON files in `envs/data/` with the command that
+rebuilds them, and the POGEMA benchmark's five classic-MAPF sets (`envs.suites.pogema_benchmark`).
 
 - `cooperative-16x16`: the 100 POGEMA random maps (16x16, density 0.3, 16 agents, seeds 0..1999)
   whose agents are most forced together (`envs.generators.cooperative`), small empty components filled;
 - `labmaze-15x15`: 100 labmaze mazes (seeds 0..99, the paper's parameters) with POGEMA's placement of
-  16 agents (placement seed = maze seed).
+  16 agents (placement seed = maze seed);
+- `pogema-random`, `pogema-mazes`, `pogema-warehouse`, `pogema-movingai`, `pogema-puzzles`: the
+  benchmark's maps, agent counts, seeds and rules (soft collisions, agents stay on their goals).
 
-Rebuild (bit for bit) with `python -m envs.suites regenerate [--suite NAME] [--out DIR] [--check]`.
+Rebuild the paper's (bit for bit) with `python -m envs.suites regenerate [--suite NAME] [--out DIR] [--check]`;
+re-import the benchmark's with `python -m envs.suites import-pogema-benchmark --repo DIR [--check]`.
 See docs/suites.md.
 """
 
@@ -15,11 +19,10 @@ import argparse
 import functools
 import importlib.metadata
 import json
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, overload
+from typing import Any
 
 import numpy as np
 
@@ -28,10 +31,20 @@ from envs.generators import cooperative as coop
 from envs.generators import labmaze_maps
 from envs.grid import Grid
 from envs.scenario import Scenario
+from envs.settings import PAPER_SETTINGS
+from envs.suites import pogema_benchmark
+from envs.suites.suite import FIRST_AGENTS as FIRST_AGENTS  # re-exported: the suite machinery's public names
+from envs.suites.suite import POGEMA_PLACEMENT as POGEMA_PLACEMENT
+from envs.suites.suite import Suite, SuiteError
+from envs.suites.suite import suite_agent_counts as suite_agent_counts
+from envs.suites.suite import suite_instance as suite_instance
+from envs.suites.suite import suite_settings as suite_settings
 
 COOPERATIVE = "cooperative-16x16"
 LABMAZE = "labmaze-15x15"
-SUITE_NAMES: tuple[str, ...] = (COOPERATIVE, LABMAZE)
+PAPER_SUITE_NAMES: tuple[str, ...] = (COOPERATIVE, LABMAZE)  # built from seeds here: `regenerate` rebuilds them
+BENCHMARK_SUITE_NAMES: tuple[str, ...] = pogema_benchmark.SUITE_NAMES  # copied from the POGEMA benchmark
+SUITE_NAMES: tuple[str, ...] = PAPER_SUITE_NAMES + BENCHMARK_SUITE_NAMES
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 GENERATED_ON = "2026-12-12"
 FORMAT_VERSION = 1
@@ -39,14 +52,11 @@ SUITE_SIZE = 100
 SUITE_AGENTS = 16
 LABMAZE_SEEDS = range(0, 100)  # maze seeds, also the placement seeds
 STATS_AGENTS = (4, 8, 16)  # the paper's agent counts: suite statistics are over the first k agents
+PAPER_AGENT_COUNTS = STATS_AGENTS  # the paper's suites are evaluated at these counts (each map's first k agents)
 # The generator seeds each suite's maps were chosen from: training must never draw a scenario from them.
 SUITE_SEEDS: Mapping[str, range] = MappingProxyType({COOPERATIVE: coop.COOPERATIVE_SEEDS, LABMAZE: LABMAZE_SEEDS})
 FIRST_TRAINING_SEED = max(r.stop for r in SUITE_SEEDS.values())  # the smallest seed clear of every suite
 TRAINING_SEED_START = 1_000_000  # the training scripts' default first scenario seed, well clear of the suites
-
-
-class SuiteError(EnvsError, ValueError):
-    """An unknown suite name, or a suite file that is malformed or does not match its suite."""
 
 
 class SeedOverlapError(EnvsError, ValueError):
@@ -74,36 +84,12 @@ def _first_seed_in(seeds: Iterable[int], used: range) -> int | None:
     return int(clash[0]) if clash.size else None
 
 
-@dataclass(frozen=True)
-class Suite(Sequence[Scenario]):
-    """An immutable sequence of scenarios with the seeds they were made from and the file's metadata."""
-
-    name: str
-    scenarios: tuple[Scenario, ...]
-    seeds: tuple[int, ...]
-    info: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
-
-    @overload
-    def __getitem__(self, index: int) -> Scenario: ...
-
-    @overload
-    def __getitem__(self, index: slice) -> Suite: ...
-
-    def __getitem__(self, index: int | slice) -> Scenario | Suite:
-        if isinstance(index, slice):
-            return Suite(self.name, self.scenarios[index], self.seeds[index], self.info)
-        return self.scenarios[index]
-
-    def __len__(self) -> int:
-        return len(self.scenarios)
-
-    def __iter__(self) -> Iterator[Scenario]:
-        return iter(self.scenarios)
-
-
 def suite_path(name: str, data_dir: str | Path | None = None) -> Path:
-    """Where the file of suite `name` lives (in `data_dir`, default the package's `envs/data/`)."""
+    """Where the file of suite `name` lives (in `data_dir`, default the package's `envs/data/`, or
+    `envs/data/pogema-benchmark/` for a benchmark suite)."""
     _check_name(name)
+    if name in BENCHMARK_SUITE_NAMES:
+        return pogema_benchmark.set_path(name, data_dir)
     return Path(data_dir if data_dir is not None else DATA_DIR) / f"{name}.json"
 
 
@@ -118,7 +104,15 @@ def entry_name(suite: str, index: int, seed: int) -> str:
 
 
 def load_suite(name: str, data_dir: str | Path | None = None) -> Suite:
-    """The 100 scenarios of suite `name` (one of `SUITE_NAMES`), read from its JSON file."""
+    """Suite `name` (one of `SUITE_NAMES`), read from its JSON file.
+
+    A paper suite: 100 scenarios of 16 agents, played at their first 4, 8 or 16 agents. A benchmark
+    suite: one scenario per benchmark (map, seed), at the set's largest agent count; its instances for
+    the other counts are `suite.instance(m, k)` (see `envs.suites.pogema_benchmark`).
+    """
+    _check_name(name)
+    if name in BENCHMARK_SUITE_NAMES:
+        return pogema_benchmark.load_benchmark_suite(name, data_dir)
     path = suite_path(name, data_dir).resolve()
     try:
         stamp = path.stat().st_mtime_ns
@@ -149,7 +143,7 @@ def _load_cached(path: str, name: str, stamp: int) -> Suite:
         scenarios.append(Scenario(grid, entry["starts"], entry["goals"], name=entry["name"]))
         seeds.append(int(entry["seed"]))
     info = MappingProxyType({k: v for k, v in data.items() if k != "scenarios"})
-    return Suite(name, tuple(scenarios), tuple(seeds), info)
+    return Suite(name, tuple(scenarios), tuple(seeds), info, settings=PAPER_SETTINGS, agent_counts=PAPER_AGENT_COUNTS)
 
 
 # --- building -----------------------------------------------------------------------------------
@@ -282,9 +276,19 @@ def dumps_suite(document: Mapping[str, Any]) -> str:
 
 
 def regenerate(name: str, progress: bool = False) -> str:
-    """The exact file text of suite `name`, built from scratch."""
-    _check_name(name)
+    """The exact file text of paper suite `name`, built from scratch."""
+    if name not in BUILDERS:
+        raise SuiteError(f"only the paper's suites are built from seeds ({', '.join(BUILDERS)}), not {name!r}")
     return dumps_suite(BUILDERS[name](progress=progress))
+
+
+def describe_shapes(scenarios: Sequence[Scenario]) -> str:
+    """`16x16` when every map has that shape, else the smallest and largest: `17x17 to 21x21`."""
+    shapes = sorted({sc.grid.shape for sc in scenarios})
+    if len(shapes) == 1:
+        return f"{shapes[0][0]}x{shapes[0][1]}"
+    (r0, c0), (r1, c1) = shapes[0], shapes[-1]
+    return f"{r0}x{c0} to {r1}x{c1}"
 
 
 # --- command line -------------------------------------------------------------------------------
@@ -302,9 +306,9 @@ def _parser() -> argparse.ArgumentParser:
     regen.add_argument(
         "--suite",
         action="append",
-        choices=SUITE_NAMES,
+        choices=PAPER_SUITE_NAMES,
         metavar="NAME",
-        help=f"a suite to rebuild (repeatable; default: all of {', '.join(SUITE_NAMES)})",
+        help=f"a suite to rebuild (repeatable; default: all of {', '.join(PAPER_SUITE_NAMES)})",
     )
     regen.add_argument(
         "--out",
@@ -317,6 +321,27 @@ def _parser() -> argparse.ArgumentParser:
         "--check", action="store_true", help="write nothing; exit 1 if a file in --out differs from a fresh build"
     )
     regen.add_argument("--quiet", action="store_true", help="no progress bars")
+    bench = commands.add_parser(
+        "import-pogema-benchmark",
+        help="copy the POGEMA benchmark's classic-MAPF maps and recorded results into envs/data/pogema-benchmark/",
+        description="Read the maps, configs and LaCAM/SCRIMP results of the POGEMA benchmark at commit "
+        f"{pogema_benchmark.COMMIT[:7]} and write the benchmark suites' files and recorded-results.json.",
+    )
+    bench.add_argument(
+        "--repo",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help=f"a checkout of {pogema_benchmark.REPOSITORY}, or its git directory (read at the commit with git show)",
+    )
+    bench.add_argument(
+        "--out",
+        type=Path,
+        default=pogema_benchmark.DATA_DIR,
+        metavar="DIR",
+        help="folder to write into (default: the package's envs/data/pogema-benchmark/)",
+    )
+    bench.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file in --out differs")
     commands.add_parser("list", help="print the known suites and their sizes")
     return parser
 
@@ -326,13 +351,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "list":
         for name in SUITE_NAMES:
             suite = load_suite(name)
+            counts = " ".join(str(k) for k in suite.agent_counts)
             print(
-                f"{name}: {len(suite)} scenarios, {suite[0].num_agents} agents, "
-                f"{suite[0].grid.rows}x{suite[0].grid.cols}; {suite.info.get('description', '')}"
+                f"{name}: {len(suite)} scenarios, {counts} agents, {describe_shapes(suite)}; "
+                f"{suite.info.get('description', '')}"
             )
         return 0
+    if args.command == "import-pogema-benchmark":
+        return pogema_benchmark.import_benchmark(args.repo, args.out, check=args.check)
     status = 0
-    for name in args.suite or SUITE_NAMES:
+    for name in args.suite or PAPER_SUITE_NAMES:
         text = regenerate(name, progress=not args.quiet)
         path = suite_path(name, args.out)
         if args.check:

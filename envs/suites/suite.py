@@ -1,0 +1,111 @@
+"""`Suite`: an immutable sequence of scenarios with the seeds they were made from, their rules and agent counts."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, overload
+
+from envs.errors import EnvsError, ScenarioError
+from envs.generators.pogema import pogema_scenario
+from envs.scenario import Scenario
+from envs.settings import PAPER_SETTINGS, EnvSettings
+
+FIRST_AGENTS = "first"  # instance(m, k) = suite[m].first(k): the paper's 4-, 8- and 16-agent variants
+POGEMA_PLACEMENT = "pogema"  # instance(m, k) = POGEMA's own placement of k agents on map m with seeds[m]
+PLACEMENTS = (FIRST_AGENTS, POGEMA_PLACEMENT)
+
+
+class SuiteError(EnvsError, ValueError):
+    """An unknown suite name, or a suite file that is malformed or does not match its suite."""
+
+
+@dataclass(frozen=True)
+class Suite(Sequence[Scenario]):
+    """An immutable sequence of scenarios (one per map) with the seeds they were made from and the file's metadata.
+
+    - `settings`: the rules the suite is played under by default (the paper's for the paper's suites,
+      POGEMA's classic MAPF for the benchmark's); `mapf-hybrid eval` uses them unless told otherwise.
+    - `agent_counts`: the agent counts the suite is evaluated at (`eval`'s default `--agents`).
+    - `placement`: how `instance(m, k)` makes the k-agent instance of map m: `"first"` keeps the first
+      k agents of `suite[m]`; `"pogema"` places k agents with POGEMA's placement and the map's seed,
+      as the benchmark does for each agent count (`suite[m]` is then the instance of the largest count).
+    - `map_names`: each map's name in its source (the benchmark's map names), or empty.
+    """
+
+    name: str
+    scenarios: tuple[Scenario, ...]
+    seeds: tuple[int, ...]
+    info: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    settings: EnvSettings = PAPER_SETTINGS
+    agent_counts: tuple[int, ...] = ()
+    placement: str = FIRST_AGENTS
+    map_names: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.placement not in PLACEMENTS:
+            raise SuiteError(f"placement must be one of {PLACEMENTS}, got {self.placement!r}")
+        if len(self.seeds) != len(self.scenarios) or (self.map_names and len(self.map_names) != len(self.scenarios)):
+            raise SuiteError(
+                f"suite {self.name!r}: {len(self.scenarios)} scenarios, {len(self.seeds)} seeds and "
+                f"{len(self.map_names)} map names do not match"
+            )
+
+    @overload
+    def __getitem__(self, index: int) -> Scenario: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> Suite: ...
+
+    def __getitem__(self, index: int | slice) -> Scenario | Suite:
+        if isinstance(index, slice):
+            return dataclasses.replace(
+                self,
+                scenarios=self.scenarios[index],
+                seeds=self.seeds[index],
+                map_names=self.map_names[index] if self.map_names else (),
+            )
+        return self.scenarios[index]
+
+    def __len__(self) -> int:
+        return len(self.scenarios)
+
+    def __iter__(self) -> Iterator[Scenario]:
+        return iter(self.scenarios)
+
+    def instance(self, index: int, num_agents: int) -> Scenario:
+        """The `num_agents`-agent instance of map `index` (see `placement`); what evaluation plays."""
+        scenario = self.scenarios[index]
+        if not 1 <= num_agents <= scenario.num_agents:
+            raise ScenarioError(
+                f"suite {self.name!r} map {index}: num_agents must be in 1..{scenario.num_agents}, got {num_agents}"
+            )
+        if self.placement == FIRST_AGENTS:
+            return scenario.first(num_agents)
+        return pogema_scenario(
+            grid=scenario.grid, num_agents=num_agents, seed=self.seeds[index], name=instance_name(scenario, num_agents)
+        )
+
+
+def instance_name(scenario: Scenario, num_agents: int) -> str:
+    """The name of a benchmark instance: its map's scenario name and the agent count."""
+    return f"{scenario.name}, {num_agents} agents"
+
+
+def suite_instance(scenarios: Sequence[Scenario], index: int, num_agents: int) -> Scenario:
+    """`scenarios.instance(index, num_agents)` for a `Suite`, `scenarios[index].first(num_agents)` for any other sequence."""
+    if isinstance(scenarios, Suite):
+        return scenarios.instance(index, num_agents)
+    return scenarios[index].first(num_agents)
+
+
+def suite_settings(scenarios: Sequence[Scenario]) -> EnvSettings:
+    """The rules a suite is played under by default: a `Suite`'s `settings`, the paper's for any other sequence."""
+    return scenarios.settings if isinstance(scenarios, Suite) else PAPER_SETTINGS
+
+
+def suite_agent_counts(scenarios: Sequence[Scenario], fallback: Sequence[int] = (4, 8, 16)) -> tuple[int, ...]:
+    """A suite's agent counts (`Suite.agent_counts`), else `fallback` (the paper's 4, 8, 16)."""
+    counts = scenarios.agent_counts if isinstance(scenarios, Suite) else ()
+    return tuple(counts) or tuple(fallback)
