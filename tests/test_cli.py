@@ -16,6 +16,8 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
+import envs
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_evaluate import GreedyPolicy, defective_env_step, tiny_suite  # noqa: E402
 
@@ -344,10 +346,59 @@ def test_suites_and_algos(capsys, tiny):
     assert code == 0
     assert "cooperative-16x16: 100 maps, 16x16, 16 agents per map; the paper's Table 1" in out
     assert "labmaze-15x15: 100 maps, 15x15" in out and "tiny: 3 maps, 5x5, 4 agents per map" in out
+    assert (
+        "pogema-random: 128 maps, 17x17 to 21x21, agent counts 8 16 24 32 48 64 (each its own instance); "
+        "soft collisions, on_target nothing, 128 steps" in out
+    )
+    for name in ("pogema-mazes", "pogema-warehouse", "pogema-puzzles"):
+        assert f"{name}: " in out
+    assert "pogema-movingai: 128 maps, 64x64, agent counts 64 128 192 256 (each its own instance); " in out
+    assert "256 steps" in out
     code, out, _ = run_cli(capsys, "algos")
     assert code == 0
     names = [line.split(":")[0] for line in out.splitlines()]
     assert names[:3] == ["random", "astar", "pibt"] and "subgoal_mamcts" in names and "greedy" in names
+
+
+def _records(folder: Path) -> list[dict]:
+    return evaluate.read_episodes(folder / evaluate.EPISODES_FILE)
+
+
+def test_eval_on_a_benchmark_suite_plays_its_rules_and_counts(capsys, tmp_path):
+    argv = ["eval", "--suite", "pogema-puzzles", "--algos", "pibt", "--maps", 2, "--no-progress"]
+    code, out, err = run_cli(capsys, *argv, "--out", tmp_path / "a")
+    assert code == 0, err
+    records = _records(tmp_path / "a")
+    assert sorted({r["agents"] for r in records}) == [2, 3, 4] and len(records) == 6
+    assert {(r["collision"], r["on_target"], r["max_steps"]) for r in records} == {("soft", "nothing", 128)}
+    assert "soft, on_target=nothing, 128 steps" in " ".join(out.split())
+    suite = envs.load_suite("pogema-puzzles")
+    names = {(r["map"], r["agents"]): r["scenario"] for r in records}
+    assert names[(1, 3)] == suite.instance(1, 3).name == "pogema-puzzles/001 puzzle-01 (seed 0), 3 agents"
+    # a flag given overrides the suite's rule, the others stay the suite's
+    code, _, err = run_cli(
+        capsys, *argv, "--agents", 4, "--collision", "priority", "--max-steps", 20, "--out", tmp_path / "b"
+    )
+    assert code == 0, err
+    assert {(r["agents"], r["collision"], r["on_target"], r["max_steps"]) for r in _records(tmp_path / "b")} == {
+        (4, "priority", "nothing", 20)
+    }
+
+
+def test_eval_on_a_paper_suite_keeps_the_papers_rules_and_counts(capsys, tmp_path):
+    argv = ["eval", "--suite", "cooperative-16x16", "--algos", "random", "--maps", 1, "--no-progress"]
+    code, _, err = run_cli(capsys, *argv, "--out", tmp_path)
+    assert code == 0, err
+    records = _records(tmp_path)
+    assert sorted(r["agents"] for r in records) == [4, 8, 16]
+    assert {(r["collision"], r["on_target"], r["max_steps"]) for r in records} == {("random_priority", "finish", 64)}
+
+
+def test_render_a_benchmark_instance(capsys, tmp_path):
+    argv = ["render", "--suite", "pogema-puzzles", "--map", 1, "--agents", 3, "--algo", "pibt", "--scale", 1]
+    code, out, err = run_cli(capsys, *argv, "--out", tmp_path / "p.png")
+    assert code == 0, err
+    assert out.startswith("pogema-puzzles map 1, 3 agents, pibt") and (tmp_path / "p.png").exists()
 
 
 # --- Ctrl-C -------------------------------------------------------------------------------------

@@ -68,27 +68,29 @@ def _integer(text: str) -> int:
 
 def _add_env_flags(parser: argparse.ArgumentParser) -> None:
     from envs.rules import COLLISION_RULES, ON_TARGET_MODES
-    from envs.settings import PAPER_SETTINGS
 
     parser.add_argument(
         "--collision",
-        default=PAPER_SETTINGS.collision,
+        default=None,
         choices=list(COLLISION_RULES),
         help="conflict rule: random_priority (the paper's: a random contender wins), priority "
-        "(agent index order, POGEMA's default), soft (classic MAPF). Default: %(default)s",
+        "(agent index order, POGEMA's default), soft (classic MAPF). Default: the suite's "
+        "(random_priority for the paper's suites, soft for the pogema-* ones)",
     )
     parser.add_argument(
         "--on-target",
-        default=PAPER_SETTINGS.on_target,
+        default=None,
         choices=list(ON_TARGET_MODES),
-        help="finish: an agent leaves the grid at its goal (the paper's); nothing: it stays. Default: %(default)s",
+        help="finish: an agent leaves the grid at its goal (the paper's); nothing: it stays (classic MAPF). "
+        "Default: the suite's (finish for the paper's suites, nothing for the pogema-* ones)",
     )
     parser.add_argument(
         "--max-steps",
         type=_positive,
-        default=PAPER_SETTINGS.max_episode_steps,
+        default=None,
         metavar="K",
-        help="episode length limit K_max in joint steps (default: %(default)s, the paper's)",
+        help="episode length limit K_max in joint steps. Default: the suite's (64 for the paper's "
+        "suites, the benchmark's 128 or 256 for the pogema-* ones)",
     )
     parser.add_argument(
         "--seed",
@@ -107,15 +109,18 @@ def _configure_eval(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--suite",
         required=True,
-        help="the benchmark suite (see `mapf-hybrid suites`): cooperative-16x16 (Table 1) or labmaze-15x15 (Table 2)",
+        help="the benchmark suite (see `mapf-hybrid suites`): cooperative-16x16 (Table 1), labmaze-15x15 "
+        "(Table 2), or the POGEMA benchmark's pogema-random, -mazes, -warehouse, -movingai, -puzzles",
     )
     parser.add_argument(
         "--agents",
         type=_positive,
         nargs="+",
-        default=[4, 8, 16],
+        default=None,
         metavar="K",
-        help="agent counts; each episode keeps a map's first K agents (default: 4 8 16)",
+        help="agent counts (default: the suite's: 4 8 16 for the paper's suites, where an episode keeps a "
+        "map's first K agents; the benchmark's counts for the pogema-* ones, where each K is the "
+        "benchmark's own K-agent instance of the map)",
     )
     parser.add_argument(
         "--algos",
@@ -158,15 +163,21 @@ def _configure_eval(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _settings(args: argparse.Namespace) -> EnvSettings:
-    """The env settings of the --collision, --on-target and --max-steps flags."""
-    from envs.settings import EnvSettings
+def _settings(args: argparse.Namespace, defaults: EnvSettings) -> EnvSettings:
+    """The env settings of the --collision, --on-target and --max-steps flags; a flag not given keeps the suite's."""
+    import dataclasses
 
-    return EnvSettings(collision=args.collision, on_target=args.on_target, max_episode_steps=args.max_steps)
+    given = {
+        "collision": args.collision,
+        "on_target": args.on_target,
+        "max_episode_steps": args.max_steps,
+    }
+    return dataclasses.replace(defaults, **{k: v for k, v in given.items() if v is not None})
 
 
 def _run_eval(args: argparse.Namespace) -> int:
     from envs.settings import PAPER_SETTINGS
+    from envs.suites import suite_agent_counts, suite_settings
     from hybrid.eval import report as rep
     from hybrid.eval.agents import make_agent
     from hybrid.eval.evaluate import EvalPlan, EvaluationInterrupted, load_named_suite, run_evaluation
@@ -176,13 +187,14 @@ def _run_eval(args: argparse.Namespace) -> int:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
     scenarios = load_named_suite(args.suite)
     algos = tuple(dict.fromkeys(a.strip() for a in args.algos))
+    agent_counts = args.agents if args.agents is not None else suite_agent_counts(scenarios)
     plan = EvalPlan(
         suite=args.suite,
         maps=args.maps if args.maps is not None else len(scenarios),
-        agents=tuple(dict.fromkeys(args.agents)),
+        agents=tuple(dict.fromkeys(agent_counts)),
         algos=algos,
         seed=args.seed,
-        env=_settings(args),
+        env=_settings(args, suite_settings(scenarios)),
     )
     plan.check(scenarios)
     for label in algos:  # bad overrides fail here, in one line, before any episode runs
@@ -242,7 +254,11 @@ def _configure_render(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", required=True, help="the suite (see `mapf-hybrid suites`)")
     parser.add_argument("--map", type=_non_negative, default=0, metavar="M", help="map index (default: 0)")
     parser.add_argument(
-        "--agents", type=_positive, default=None, metavar="K", help="keep the map's first K agents (default: all)"
+        "--agents",
+        type=_positive,
+        default=None,
+        metavar="K",
+        help="agents: the map's first K (the paper's suites) or its K-agent instance (pogema-*) (default: all)",
     )
     parser.add_argument(
         "--algo", required=True, metavar="ALGO", help="the algorithm, NAME or NAME:key=value,... as in `eval --algos`"
@@ -268,6 +284,7 @@ def _run_render(args: argparse.Namespace) -> int:
     import numpy as np
     from PIL import Image
 
+    from envs.suites import suite_instance, suite_settings
     from hybrid.eval.agents import make_agent
     from hybrid.eval.evaluate import EvaluationError, episode_seed, load_named_suite, run_episode
 
@@ -281,8 +298,8 @@ def _run_render(args: argparse.Namespace) -> int:
     k = args.agents if args.agents is not None else scenario.num_agents
     if k > scenario.num_agents:
         raise EvaluationError(f"--agents {k} is out of range: map {args.map} has {scenario.num_agents} agents")
-    scenario = scenario.first(k)
-    env = _settings(args)
+    scenario = suite_instance(scenarios, args.map, k)
+    env = _settings(args, suite_settings(scenarios))
     seed = episode_seed(args.seed, args.map, k)
     agent = make_agent(args.algo, seed=seed, settings=env)
     frames: list[np.ndarray] = []
@@ -319,18 +336,26 @@ def _configure_nothing(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_suites(args: argparse.Namespace) -> int:
+    from envs.settings import PAPER_SETTINGS
+    from envs.suites import Suite, describe_shapes, suite_settings
     from hybrid.eval.evaluate import load_named_suite, suite_names
     from hybrid.eval.paper_tables import paper_table
 
     for name in suite_names():
         scenarios = load_named_suite(name)
-        first = scenarios[0]
         table = paper_table(name)
         extra = f"; the paper's Table {table.number}" if table else ""
-        print(
-            f"{name}: {len(scenarios)} maps, {first.grid.rows}x{first.grid.cols}, "
-            f"{min(sc.num_agents for sc in scenarios)} agents per map{extra}"
-        )
+        settings = suite_settings(scenarios)
+        if settings != PAPER_SETTINGS:
+            extra += (
+                f"; {settings.collision} collisions, on_target {settings.on_target}, {settings.max_episode_steps} steps"
+            )
+        if isinstance(scenarios, Suite) and scenarios.placement != "first":
+            counts = " ".join(str(k) for k in scenarios.agent_counts)
+            agents = f"agent counts {counts} (each its own instance)"
+        else:
+            agents = f"{min(sc.num_agents for sc in scenarios)} agents per map"
+        print(f"{name}: {len(scenarios)} maps, {describe_shapes(scenarios)}, {agents}{extra}")
     return 0
 
 

@@ -2,7 +2,9 @@
 
 An evaluation is a plan: a suite, its first `maps` maps, agent counts, algorithm labels (see
 `hybrid.eval.agents`), a base seed and the env settings. Episode (map m, k agents, algorithm a) plays
-`suite[m].first(k)` with env and agent both seeded by `episode_seed(base, m, k)`, so every
+`suite.instance(m, k)` (`suite[m].first(k)` for the paper's suites and any plain sequence; the
+benchmark's own k-agent instance for the pogema-* suites, `envs.suites.suite_instance`) with env and
+agent both seeded by `episode_seed(base, m, k)`, so every
 algorithm meets the same collision draws' seed on the same (m, k), and the same plan gives the
 same results whatever the number of workers.
 
@@ -32,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from envs.settings import EnvSettings
+from envs.suites import suite_instance
 from hybrid.errors import HybridError
 from hybrid.eval.agents import Agent, AlgorithmError, make_agent, parse_spec
 
@@ -504,7 +507,7 @@ def run_evaluation(
             done.setdefault(record_key(record), record)
         todo = [ep for ep in wanted if ep.key not in done]
         skipped = len(wanted) - len(todo)
-        tasks = [_Task(ep, scenarios[ep.map].first(ep.agents), plan.env) for ep in todo]
+        tasks = [_Task(ep, suite_instance(scenarios, ep.map, ep.agents), plan.env) for ep in todo]
         isr = [done[ep.key]["ISR"] for ep in wanted if ep.key in done]
         ran = 0
         try:
