@@ -1,4 +1,5 @@
-"""Per-step action choosers with no search tree: random, the paper's A* baseline, PIBT; re-exports envs.grid_tables' BFS distance tables.
+"""Action choosers with no search tree: random, the paper's A* baseline, PIBT, and LaCAM (a whole plan, searched
+once and played step by step); re-exports envs.grid_tables' BFS distance tables.
 
 Every policy follows `Policy`: `act(env)` gives the (n,) int64 joint action for the env's current
 state (reading only `env.world` and `env.get_state()`), `reset()` clears per-episode memory.
@@ -7,11 +8,14 @@ state (reading only `env.world` and `env.get_state()`), `reset()` clears per-epi
 from envs.grid_tables import UNREACHABLE, distance_tables, goal_distances  # grid facts, defined in envs
 from policies.astar import AStarPolicy
 from policies.base import Policy, PolicyError
+from policies.lacam import LaCAMPolicy, LaCAMResult, lacam_search
 from policies.pibt import PIBTPolicy
 from policies.random_policy import RandomPolicy
 
 __all__ = [
     "AStarPolicy",
+    "LaCAMPolicy",
+    "LaCAMResult",
     "PIBTPolicy",
     "Policy",
     "PolicyError",
@@ -19,6 +23,7 @@ __all__ = [
     "UNREACHABLE",
     "distance_tables",
     "goal_distances",
+    "lacam_search",
 ]
 
 # Other modules' exports follow (one import line each, extending __all__).

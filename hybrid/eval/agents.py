@@ -1,7 +1,7 @@
 """The algorithm registry: every name `mapf-hybrid eval --algos` accepts, and how to build each one.
 
 An *agent* is anything with `act(observation) -> (n,) int64` and `reset()`: the tree-free policies of
-`policies` ("random", "astar", "pibt", and "learned", the network alone) and every MCTS preset of `hybrid`
+`policies` ("random", "astar", "pibt", "lacam", and "learned", the network alone) and every MCTS preset of `hybrid`
 (built with `hybrid.make_planner(name, seed=seed, settings=settings, **overrides)`). Each is built for
 the rules it plans for (`settings`, an `envs.EnvSettings`; the env defaults when left out), and also
 takes `act(env)`, `predict` (Stable-Baselines3) and `act_parallel` (PettingZoo): docs/agents.md. The
@@ -33,7 +33,13 @@ from hybrid.errors import HybridError
 
 # Tree-free policies: registry name -> class name in the `policies` package.
 POLICY_CLASSES: Mapping[str, str] = MappingProxyType(
-    {"random": "RandomPolicy", "astar": "AStarPolicy", "pibt": "PIBTPolicy", "learned": "LearnedPolicy"}
+    {
+        "random": "RandomPolicy",
+        "astar": "AStarPolicy",
+        "pibt": "PIBTPolicy",
+        "lacam": "LaCAMPolicy",
+        "learned": "LearnedPolicy",
+    }
 )
 
 

@@ -1,0 +1,302 @@
+"""LaCAM (policies.lacam): the kernel against its plain-Python twin, plans against the validator and a brute-force
+search over joint states, LaCAM*'s costs against Dijkstra's, the plan played under every rule, the agent."""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import envs
+import hybrid
+from envs.random import new_rng
+from envs.rules import FINISH, NOTHING
+from envs.validate import validate_episode
+from policies import LaCAMPolicy, PolicyError, lacam_search
+from policies.lacam import GONE
+from policies.lacam_reference import reference_lacam
+from tests.conftest import random_scenario
+from tests.test_policies import situations
+
+RULES = ("random_priority", "priority", "soft")
+
+
+# --- an independent oracle: the joint-state graph of a tiny instance ---------------------------------
+
+
+def joint_graph(free, goals, starts, finish, rotations):
+    """Root, goal test, and successors with their sum-of-loss costs of the classic MAPF joint-state graph."""
+    rows, cols = free.shape
+    goal = [int(r) * cols + int(c) for r, c in goals]
+
+    def moves(cell):
+        r, c = divmod(cell, cols)
+        out = [cell]
+        for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            if 0 <= r + dr < rows and 0 <= c + dc < cols and free[r + dr, c + dc]:
+                out.append((r + dr) * cols + c + dc)
+        return out
+
+    def successors(config):
+        occupant = {cell: i for i, cell in enumerate(config) if cell != GONE}
+        for nxt in itertools.product(*[[GONE] if cell == GONE else moves(cell) for cell in config]):
+            on = [cell for cell in nxt if cell != GONE]
+            if len(set(on)) < len(on):
+                continue
+            follows = {i: occupant[b] for i, b in enumerate(nxt) if b != GONE and b in occupant and occupant[b] != i}
+            if any(follows.get(j) == i for i, j in follows.items()):
+                continue  # a swap
+            if not rotations and any(_cycle(follows, i) for i in follows):
+                continue
+            cost = sum(
+                1 for i in range(len(config)) if config[i] != GONE and (config[i] != goal[i] or nxt[i] != goal[i])
+            )
+            yield (tuple(GONE if finish and nxt[i] == goal[i] else nxt[i] for i in range(len(nxt))), cost)
+
+    root = tuple(
+        GONE if finish and (int(r) * cols + int(c)) == goal[i] else int(r) * cols + int(c)
+        for i, (r, c) in enumerate(starts)
+    )
+    done = lambda config: all(cell == GONE or cell == goal[i] for i, cell in enumerate(config))  # noqa: E731
+    return root, done, successors
+
+
+def _cycle(follows, start):
+    seen, i = set(), start
+    while i in follows and i not in seen:
+        seen.add(i)
+        i = follows[i]
+    return i == start and i in seen
+
+
+def optimal_cost(free, goals, starts, finish=False, rotations=True):
+    """Least sum of loss to the goal configuration (Dijkstra), None when unreachable, and the states seen."""
+    root, done, successors = joint_graph(free, goals, starts, finish, rotations)
+    best = {root: 0}
+    heap = [(0, root)]
+    while heap:
+        cost, config = heapq.heappop(heap)
+        if cost > best[config]:
+            continue
+        if done(config):
+            return cost, len(best)
+        for nxt, step in successors(config):
+            if cost + step < best.get(nxt, 1 << 60):
+                best[nxt] = cost + step
+                heapq.heappush(heap, (cost + step, nxt))
+    return None, len(best)
+
+
+def plan_steps(result):
+    """The plan as validate_episode reads it: positions and active flags after each step."""
+    return list(result.positions[1:]), list(result.active[1:])
+
+
+def check_plan(free, goals, starts, result, finish):
+    on_target = FINISH if finish else NOTHING
+    positions, active = plan_steps(result)
+    validate_episode(free, goals, starts, positions, active, on_target)
+    assert np.array_equal(result.positions[0], starts)
+    if result.solved:
+        last = result.cells[-1]
+        cols = free.shape[1]
+        assert all(c == GONE or c == g for c, g in zip(last, goals[:, 0] * cols + goals[:, 1]))
+
+
+# --- the kernel and its twin ---------------------------------------------------------------------------
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    situations(max_side=6, max_agents=6), st.booleans(), st.booleans(), st.booleans(), st.integers(1, 400), st.data()
+)
+def test_the_kernel_agrees_with_the_reference(situation, finish, anytime, rotations, node_limit, data):
+    free, starts, goals, active, seed = situation
+    priority = np.array(data.draw(st.lists(st.integers(0, 5), min_size=len(goals), max_size=len(goals))))
+    options = dict(finish=finish, anytime=anytime, rotations=rotations, node_limit=node_limit, priority=priority)
+    rng = new_rng(seed)
+    got = lacam_search(free, goals, starts, active, rng=rng, **options)
+    ref = reference_lacam(free, goals, starts, active, seed=seed, **options)
+    fields = ("status", "solved", "nodes", "iterations", "cost")
+    assert [getattr(got, f) for f in fields] == [getattr(ref, f) for f in fields]
+    assert np.array_equal(got.cells, ref.cells)
+    assert int(rng[0]) == ref.rng  # draw for draw
+    if active.all() and got.status != "unreachable":
+        check_plan(free, goals, starts, got, finish)
+
+
+# --- plans: valid, complete, LaCAM* optimal ---------------------------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(situations(max_side=4, max_agents=3), st.booleans(), st.booleans())
+def test_complete_and_anytime_optimal_on_tiny_instances(situation, finish, rotations):
+    """Solved exactly when the joint-state graph has a path to the goals; LaCAM* exhausts it to the least cost."""
+    free, starts, goals, _, seed = situation
+    best, states = optimal_cost(free, goals, starts, finish, rotations)
+    limit = 10 * states + 10
+    plain = lacam_search(free, goals, starts, finish=finish, rotations=rotations, rng=seed, node_limit=limit)
+    assert plain.solved == (best is not None), (plain.status, best)
+    if best is None:
+        assert plain.status in ("no_solution", "unreachable")
+    else:
+        check_plan(free, goals, starts, plain, finish)
+        assert plain.cost >= best
+    star = lacam_search(
+        free, goals, starts, finish=finish, rotations=rotations, rng=seed, anytime=True, node_limit=limit
+    )
+    if best is not None:
+        assert star.status == "optimal" and star.cost == best and star.first_cost >= best
+        check_plan(free, goals, starts, star, finish)
+
+
+@pytest.mark.parametrize("finish", [False, True])
+def test_plans_on_random_maps_are_valid_and_solved(finish):
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        side = int(rng.integers(6, 9))
+        sc = random_scenario(rng, side, side, 0.2, int(rng.integers(2, 7)))
+        result = lacam_search(
+            sc.grid.free, sc.goals, sc.starts, finish=finish, rng=int(rng.integers(100)), node_limit=5000
+        )
+        assert result.solved, result.status
+        check_plan(sc.grid.free, sc.goals, sc.starts, result, finish)
+
+
+def test_a_siding_lets_one_agent_step_aside_and_a_corridor_is_refused():
+    middle = envs.Grid.from_string("###.###\n.......").free
+    goals, starts = np.array([[1, 6], [1, 0]]), np.array([[1, 0], [1, 6]])
+    result = lacam_search(middle, goals, starts, rng=0)
+    assert result.solved and result.status == "solved"
+    check_plan(middle, goals, starts, result, False)
+    ends = envs.Grid.from_string(".#####.\n.......").free  # the pockets are beside the goals: the one who steps
+    assert lacam_search(ends, goals, starts, rng=0).status == "no_solution"  # aside is shut in, unless it
+    leaving = lacam_search(ends, goals, starts, rng=0, finish=True)  # leaves the grid at its goal
+    assert leaving.solved
+    check_plan(ends, goals, starts, leaving, True)
+    assert (
+        optimal_cost(ends, goals, starts)[0] is None and optimal_cost(ends, goals, starts, finish=True)[0] is not None
+    )
+    corridor = envs.Grid.from_string(".....").free
+    stuck = lacam_search(corridor, [[0, 4], [0, 0]], [[0, 0], [0, 4]], rng=0)
+    assert not stuck.solved and stuck.status == "no_solution" and stuck.length >= 0
+    walled = envs.Grid.from_string("..#..").free
+    assert lacam_search(walled, [[0, 4]], [[0, 0]]).status == "unreachable"
+
+
+def test_same_seed_same_plan_and_budgets_stop_the_search():
+    sc = envs.pogema_scenario(size=32, density=0.2, num_agents=64, seed=0)
+    args = (sc.grid.free, sc.goals, sc.starts)
+    first, again = lacam_search(*args, rng=3), lacam_search(*args, rng=3)
+    assert first.solved and np.array_equal(first.cells, again.cells) and first.nodes == again.nodes
+    check_plan(*args, first, False)
+    capped = lacam_search(*args, rng=3, node_limit=5)
+    assert capped.status == "node_limit" and not capped.solved and capped.nodes == 5
+    check_plan(*args, capped, False)  # the path to the configuration nearest the goals
+    timed = lacam_search(*args, rng=3, time_budget=1e-9)
+    assert timed.status == "time_budget" and not timed.solved
+    star = lacam_search(*args, rng=3, anytime=True, node_limit=first.nodes * 20)
+    assert star.solved and star.cost <= star.first_cost == first.cost
+    check_plan(*args, star, False)
+
+
+def test_bad_budgets_are_refused():
+    free = envs.Grid.from_string("...").free
+    for kwargs in ({"node_limit": 0}, {"node_limit": 2.5}, {"time_budget": -1.0}, {"time_budget": True}):
+        with pytest.raises(PolicyError):
+            lacam_search(free, [[0, 2]], [[0, 0]], **kwargs)
+    with pytest.raises(PolicyError):
+        LaCAMPolicy(node_limit=0)
+    with pytest.raises(PolicyError, match="share a cell"):
+        lacam_search(free, [[0, 2], [0, 1]], [[0, 0], [0, 0]])
+
+
+# --- the agent in the env --------------------------------------------------------------------------------
+
+
+def play(sc, agent, env_seed=0):
+    """One episode; the positions and active flags after each step (validated) and the metrics."""
+    env = envs.MAPFEnv(sc, **agent.settings.env_kwargs())
+    env.reset(seed=env_seed)
+    positions, active = [], []
+    while True:
+        _, _, terminated, truncated, info = env.step(agent.act(env))
+        positions.append(info["positions"])
+        active.append(info["active"])
+        if terminated or truncated:
+            validate_episode(sc.grid.free, sc.goals, sc.starts, positions, active, env.world.on_target)
+            return info["metrics"]
+
+
+@pytest.mark.parametrize("collision", RULES)
+@pytest.mark.parametrize("on_target", ["nothing", "finish"])
+def test_one_plan_solves_easy_episodes_under_every_rule(collision, on_target):
+    """Played in lockstep (soft) or by the agents' own clocks (the others): the first plan is played to its end."""
+    rules = envs.EnvSettings(collision=collision, on_target=on_target, max_episode_steps=128)
+    for seed in range(4):
+        sc = envs.pogema_scenario(size=16, density=0.2, num_agents=12, seed=seed)
+        agent = LaCAMPolicy(seed=0, settings=rules)
+        metrics = play(sc, agent)
+        assert metrics["CSR"] == 1.0 and agent.plans == 1 and agent.last_plan_info["solved"]
+        if collision == "soft":
+            assert metrics["makespan"] == agent.last_plan_info["length"]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10**6), st.sampled_from(RULES), st.sampled_from(["nothing", "finish"]))
+def test_plans_are_played_to_the_goals_on_random_maps(seed, collision, on_target):
+    rng = np.random.default_rng(seed)
+    side = int(rng.integers(5, 9))
+    sc = random_scenario(rng, side, side, 0.25, int(rng.integers(2, 9)))
+    finish, rotations = on_target == "finish", collision == "soft"
+    plan = lacam_search(sc.grid.free, sc.goals, sc.starts, finish=finish, rotations=rotations, rng=0, node_limit=5000)
+    rules = envs.EnvSettings(collision=collision, on_target=on_target, max_episode_steps=max(8, 4 * plan.length))
+    agent = LaCAMPolicy(seed=0, settings=rules, node_limit=5000)
+    metrics = play(sc, agent, env_seed=seed)
+    if plan.solved:
+        assert metrics["CSR"] == 1.0 and agent.plans == 1
+
+
+def test_a_state_the_plan_cannot_explain_is_planned_again():
+    rules = envs.EnvSettings(collision="soft", on_target="nothing", max_episode_steps=64)
+    sc = envs.pogema_scenario(size=16, density=0.2, num_agents=8, seed=1)
+    env = envs.MAPFEnv(sc, **rules.env_kwargs())
+    env.reset(seed=0)
+    agent = LaCAMPolicy(seed=0, settings=rules)
+    for _ in range(3):
+        env.step(agent.act(env))
+    assert agent.plans == 1 and np.array_equal(agent.act(env), agent.act(env))  # asked twice: same answer
+    state = env.get_state()
+    env.reset(seed=0)
+    env.step(np.zeros(8, dtype=np.int64))  # step 1 again, everyone on the start
+    agent.act(env)
+    assert agent.plans == 2 and agent.last_plan_info["step"] == 1
+    env.set_state(state)
+    assert play_on(env, agent)["CSR"] == 1.0
+
+
+def play_on(env, agent):
+    while True:
+        *_, terminated, truncated, info = env.step(agent.act(env))
+        if terminated or truncated:
+            return info["metrics"]
+
+
+def test_without_a_solution_the_agent_falls_back_to_pibt():
+    rules = envs.EnvSettings(collision="soft", on_target="nothing", max_episode_steps=96)
+    sc = envs.pogema_scenario(size=16, density=0.2, num_agents=24, seed=2)
+    agent = LaCAMPolicy(seed=0, settings=rules, node_limit=3)
+    metrics = play(sc, agent)
+    assert agent.plans == 1 and agent.last_plan_info["status"] == "node_limit"
+    assert agent.last_plan_info["fallback"] == "pibt" and metrics["ISR"] > 0.5
+
+
+def test_the_registry_builds_lacam_with_overrides():
+    rules = envs.EnvSettings(collision="soft", on_target="nothing")
+    agent = hybrid.make_agent("lacam:node_limit=500,anytime=true,time_budget=none", seed=1, settings=rules)
+    assert isinstance(agent, LaCAMPolicy) and agent.node_limit == 500 and agent.anytime and agent.time_budget is None
+    assert agent.settings == rules
