@@ -269,3 +269,18 @@ def test_add_dataset_refuses_bad_files(case, run, tmp_path, capsys):
         }[case]
         in err
     )
+
+
+def test_lacam_labels_a_dataset(tmp_path):
+    """--expert lacam: policies.LaCAMPolicy plays and labels; its labels are legal moves and the meta says so."""
+    from envs.settings import EnvSettings
+    from policies import LaCAMPolicy
+    from train.experts import ExpertConfig
+
+    assert isinstance(ExpertConfig(expert="lacam").make_expert(EnvSettings()), LaCAMPolicy)
+    out = tmp_path / "lacam"
+    assert imitate.main(["--out", str(out), *TINY, "--epochs", "1", "--expert", "lacam", "--collision", "soft"]) == 0
+    with np.load(out / "dataset.npz") as data:
+        assert json.loads(str(data["meta"]))["expert"] == "lacam"
+        assert np.all(data["legal"][np.arange(len(data["action"])), data["action"]])
+        assert (data["value"] > 0).mean() > 0.9  # LaCAM brings (nearly) every agent home

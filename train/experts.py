@@ -1,4 +1,4 @@
-"""train.imitate's players and its dataset: the expert (PIBT or a hybrid planner) and the optional DAgger
+"""train.imitate's players and its dataset: the expert (PIBT, LaCAM or a hybrid planner) and the optional DAgger
 roll-in agent named by an `ExpertConfig`, their episodes on many scenarios in worker processes, and the
 saved dataset with its metadata."""
 
@@ -16,12 +16,13 @@ from train.scenarios import ScenarioSpec
 if TYPE_CHECKING:
     from policies.base import Policy
 
-EXPERTS = ("pibt", "mcts")
+EXPERTS = ("pibt", "lacam", "mcts")
 
 
 @dataclass(frozen=True)
 class ExpertConfig:
-    """Who labels the states (`expert`: "pibt" or "mcts", a hybrid preset with optional iterations and
+    """Who labels the states (`expert`: "pibt", "lacam" (`policies.LaCAMPolicy`: a whole plan, played step by
+    step, searched again where the roll-in leaves it) or "mcts", a hybrid preset with optional iterations and
     checkpoint overrides) and who moves (`roll_in`: an algorithm spec of `mapf-hybrid eval`, or the expert)."""
 
     expert: str = "pibt"
@@ -37,6 +38,10 @@ class ExpertConfig:
             from policies import PIBTPolicy
 
             return PIBTPolicy(seed=self.seed, settings=settings)
+        if self.expert == "lacam":
+            from policies import LaCAMPolicy
+
+            return LaCAMPolicy(seed=self.seed, settings=settings)
         import hybrid  # optional and slow: only for the mcts expert
 
         overrides: dict[str, Any] = {"seed": self.seed}

@@ -8,12 +8,12 @@ Dataset. Scenario i (i = 0 .. --scenarios - 1) is `envs.pogema_scenario(size=, d
 seed=--seed-start + i)`; its size (8..20), density (0.1..0.35) and agent count (2..16, at most one agent
 per 8 cells) are drawn from a generator seeded with --seed. The seeds start at 1,000,000 and must stay
 clear of the evaluation suites' (POGEMA seeds 0..1999, labmaze seeds 0..99; `docs/suites.md`): a
---seed-start below 2000 is refused. The expert ("pibt": `policies.PIBTPolicy`; "mcts": the planner
+--seed-start below 2000 is refused. The expert ("pibt": `policies.PIBTPolicy`; "lacam": `policies.LaCAMPolicy`; "mcts": the planner
 --mcts-preset of `hybrid`, default "subgoal_mamcts_plus", whose root visit counts give a soft target)
 plays one episode per scenario (in --workers processes; the rows do not depend on how many; with
 --roll-in ALGO that algorithm moves the agents and the expert only labels the states, DAgger); for every
 active agent at every step we record `policies.features.agent_features`, the expert's action, its
-target distribution (one-hot for pibt, normalised visits for mcts) and the agent's own discounted arrival
+target distribution (one-hot for pibt and lacam, normalised visits for mcts) and the agent's own discounted arrival
 reward gamma^k (k: steps until the step in which it reaches its goal; 0 if it never does; gamma 0.9), so
 that (1/n) * the sum over the active agents is the team's discounted return. The dataset is saved as a
 compressed .npz (OUT/dataset.npz, or --dataset PATH) and reused when that file exists. --add-dataset PATH
@@ -299,8 +299,9 @@ def build_parser() -> OneLineParser:
         "--expert",
         choices=EXPERTS,
         default=DEFAULT_PLAYERS.expert,
-        help="pibt: policies.PIBTPolicy (fast, one-hot targets); mcts: a hybrid planner (--mcts-preset; "
-        "slow, root visit distributions as soft targets)",
+        help="pibt: policies.PIBTPolicy (fast, one-hot targets); lacam: policies.LaCAMPolicy (a conflict-free "
+        "plan to every goal, one-hot targets); mcts: a hybrid planner (--mcts-preset; slow, root visit "
+        "distributions as soft targets)",
     )
     d.add_argument(
         "--mcts-preset",
