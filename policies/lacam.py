@@ -97,6 +97,7 @@ class SearchParams(NamedTuple):
     finish: bool  # an agent leaves the grid when it steps onto its goal
     anytime: bool  # LaCAM*: go on after the first solution
     rotations: bool  # cycles of agents moving into each other's cells are allowed (the soft rule runs them)
+    swap: bool  # PIBT's swap technique (LaCAM*'s paper) for agents that must pass each other in corridors
     node_limit: int  # most nodes (configurations) the search may create
 
 
@@ -142,6 +143,7 @@ class SearchScratch(NamedTuple):
     tie: np.ndarray  # (5,) uint64, the tie-break draws of the candidates being sorted
     stack: np.ndarray  # (n,) int64, PIBT's agents whose pick is under way
     next_k: np.ndarray  # (n,) int64, index of the next candidate of each agent on the stack
+    partner: np.ndarray  # (n,) int64, the agent each agent on the stack swaps with, or NOBODY
     cells: np.ndarray  # (5,) int64, the shuffled cells of a new constraint level
 
 
@@ -223,6 +225,7 @@ def make_scratch(num_agents: int, cells: int) -> SearchScratch:
         tie=np.zeros(5, dtype=np.uint64),
         stack=np.zeros(num_agents, dtype=np.int64),
         next_k=np.zeros(num_agents, dtype=np.int64),
+        partner=np.zeros(num_agents, dtype=np.int64),
         cells=np.zeros(5, dtype=np.int64),
     )
 
@@ -447,11 +450,109 @@ def _closes_cycle(here_of, scratch, stamp, agent, other):
     return False
 
 
+@njit(cache=True, inline="always")
+def _open_ways(world, scratch, stamp, cell, came_from):
+    """How many ways lead on from `cell` (its neighbours but `came_from` and dead ends held by an agent on its
+    goal), and the last of them."""
+    count, last = 0, NOBODY
+    for k in range(1, world.num_targets[cell]):
+        u = world.targets[cell, k]
+        if u == came_from:
+            continue
+        j = _occupant(scratch, u, stamp)
+        if world.num_targets[u] == 2 and j != NOBODY and world.goals[j] == u:
+            continue
+        count += 1
+        last = u
+    return count, last
+
+
 @njit(cache=True)
-def _pibt(world, here_of, scratch, stamp, rng, rotations, root):
+def _swap_required(world, scratch, stamp, pusher, puller, pusher_cell, puller_cell):
+    """Must `pusher` (towards its goal, through puller's cell) and `puller` (the other way) swap: walking the
+    corridor ahead of the pusher finds no side way before a dead end, and both want to pass the other."""
+    for _ in range(world.num_targets.shape[0]):
+        if world.dist[pusher, puller_cell] >= world.dist[pusher, pusher_cell]:
+            break
+        count, ahead = _open_ways(world, scratch, stamp, puller_cell, pusher_cell)
+        if count >= 2:
+            return False  # the puller can step aside there
+        if count <= 0:
+            break
+        pusher_cell, puller_cell = puller_cell, ahead
+    d = world.dist
+    return d[puller, pusher_cell] < d[puller, puller_cell] and (
+        d[pusher, pusher_cell] == 0 or d[pusher, puller_cell] < d[pusher, pusher_cell]
+    )
+
+
+@njit(cache=True)
+def _swap_possible(world, scratch, stamp, pusher_cell, puller_cell):
+    """Is there a side way along the corridor from puller_cell away from pusher_cell, where the two can swap?"""
+    origin = pusher_cell
+    for _ in range(world.num_targets.shape[0]):
+        if puller_cell == origin:
+            return False
+        count, ahead = _open_ways(world, scratch, stamp, puller_cell, pusher_cell)
+        if count >= 2:
+            return True
+        if count <= 0:
+            return False
+        pusher_cell, puller_cell = puller_cell, ahead
+    return False
+
+
+@njit(cache=True)
+def _swap_partner(world, here_of, scratch, stamp, agent):
+    """The agent `agent` must swap with (LaCAM*'s swap technique), or NOBODY: the undecided occupant of its best
+    candidate when the two face each other in a corridor; or, clearing the way, a neighbour that needs to get
+    past it."""
+    here = np.int64(here_of[agent])
+    best = scratch.candidates[agent, 0]
+    other = _occupant(scratch, best, stamp)
+    if (
+        other != NOBODY
+        and other != agent
+        and scratch.next_cell[other] == UNSET
+        and _swap_required(world, scratch, stamp, agent, other, here, best)
+        and _swap_possible(world, scratch, stamp, best, here)
+    ):
+        return other
+    if best != here:
+        for k in range(1, world.num_targets[here]):
+            u = world.targets[here, k]
+            other = _occupant(scratch, u, stamp)
+            if (
+                other != NOBODY
+                and u != best
+                and _swap_required(world, scratch, stamp, other, agent, here, best)
+                and _swap_possible(world, scratch, stamp, best, here)
+            ):
+                return other
+    return NOBODY
+
+
+@njit(cache=True, inline="always")
+def _pull(here_of, scratch, stamp, rotations, agent):
+    """The swap: `agent` took its first candidate; its partner, undecided, follows it into its cell."""
+    partner = scratch.partner[agent]
+    if partner == NOBODY or scratch.next_cell[partner] != UNSET:
+        return
+    here = np.int64(here_of[agent])
+    if _claimed_by(scratch, here, stamp) != NOBODY:
+        return
+    if not rotations and _closes_cycle(here_of, scratch, stamp, partner, agent):
+        return
+    _claim(scratch, here, partner, stamp)
+
+
+@njit(cache=True)
+def _pibt(world, here_of, scratch, stamp, rng, params, root):
     """PIBT's pick for `root` and those it pushes (explicit stack, as in `policies.pibt.pibt_step`); here_of is
-    the node's configuration. Without `rotations` no pick may close a cycle of agents each moving into the
-    next one's cell. False if `root` found no cell (then it stays, on a cell someone else claimed)."""
+    the node's configuration. Without `params.rotations` no pick may close a cycle of agents each moving into
+    the next one's cell; with `params.swap`, an agent that must swap with another in a corridor backs away
+    and pulls it along (`_swap_partner`). False if `root` found no cell (then it stays, on a cell someone else
+    claimed)."""
     cand, tie, stack, next_k, picked = scratch.candidates, scratch.tie, scratch.stack, scratch.next_k, scratch.next_cell
     top = 0
     stack[0] = root
@@ -479,7 +580,16 @@ def _pibt(world, here_of, scratch, stamp, rng, rotations, root):
                 tie[k] = key_t
             next_k[agent] = 0
             fresh = False
+            scratch.partner[agent] = NOBODY
+            if params.swap:
+                partner = _swap_partner(world, here_of, scratch, stamp, agent)
+                scratch.partner[agent] = partner
+                if partner != NOBODY:  # back away: the candidates from the worst up
+                    for j in range(count // 2):
+                        cand[agent, j], cand[agent, count - 1 - j] = cand[agent, count - 1 - j], cand[agent, j]
         if child == 1:  # the occupant it displaced found a cell: so has this agent
+            if next_k[agent] == 0:
+                _pull(here_of, scratch, stamp, params.rotations, agent)
             top -= 1
             continue
         if child == 0:  # the occupant could not move: try the next candidate
@@ -496,7 +606,7 @@ def _pibt(world, here_of, scratch, stamp, rng, rotations, root):
             if other != NOBODY and picked[other] == here:  # swap conflict
                 next_k[agent] += 1
                 continue
-            if not rotations and other != agent and _closes_cycle(here_of, scratch, stamp, agent, other):
+            if not params.rotations and other != agent and _closes_cycle(here_of, scratch, stamp, agent, other):
                 next_k[agent] += 1
                 continue
             _claim(scratch, cell, agent, stamp)
@@ -512,6 +622,8 @@ def _pibt(world, here_of, scratch, stamp, rng, rotations, root):
             continue
         if done:
             child = 1
+            if next_k[agent] == 0:
+                _pull(here_of, scratch, stamp, params.rotations, agent)
         else:  # no cell: it stays
             _claim(scratch, here, agent, stamp)
             child = 0
@@ -554,7 +666,7 @@ def _generate(world, tree, scratch, rng, node, constraint, params):
         c = tree.c_parent[c]
     for q in range(counts[ORDER_SIZE]):
         agent = scratch.order[q]
-        if picked[agent] == UNSET and not _pibt(world, here_of, scratch, stamp, rng, params.rotations, agent):
+        if picked[agent] == UNSET and not _pibt(world, here_of, scratch, stamp, rng, params, agent):
             return False
     if params.finish:
         for i in range(n):
@@ -786,6 +898,7 @@ def lacam_search(
     time_budget: float | None = None,
     anytime: bool = False,
     rotations: bool = True,
+    swap: bool = True,
     priority: np.ndarray | None = None,
     dist: np.ndarray | None = None,
 ) -> LaCAMResult:
@@ -795,7 +908,8 @@ def lacam_search(
     `active` (n,) marks the agents on the grid (default all); with `finish` an agent leaves the grid when it
     steps onto its goal (on_target="finish"). `rng`: a seed or a (1,) uint64 `envs.random` generator,
     advanced in place. `rotations=False` plans without rotations (cycles of three or more agents each moving
-    into the next one's cell), which the sequential collision rules never execute. Stops at `node_limit` configurations or after `time_budget` seconds. `priority` (n,)
+    into the next one's cell), which the sequential collision rules never execute. `swap=False` leaves out
+    PIBT's swap technique (plain LaCAM's generator). Stops at `node_limit` configurations or after `time_budget` seconds. `priority` (n,)
     non-negative ints: the agents' priorities at the root (default 0: the order of the distances to the goals;
     an agent that replans mid-episode passes how long each agent has been away from its goal, so that PIBT's
     order goes on where it was). `dist` is `goal_distances(free, goals)` when the caller has it.
@@ -832,7 +946,7 @@ def lacam_search(
     if root_priority.shape != (n,) or (root_priority < 0).any():
         raise PolicyError(f"priority must be {n} non-negative integers")
     start_search(world, tree, cells.astype(np.int32), root_priority)
-    params = SearchParams(bool(finish), bool(anytime), bool(rotations), node_limit)
+    params = SearchParams(bool(finish), bool(anytime), bool(rotations), bool(swap), node_limit)
     status = int(_search(world, tree, scratch, generator, params, 0))  # compiles (or loads) it before the clock runs
     clock = time.perf_counter()
     while status in (RUNNING, NEED_ROOM):
@@ -886,7 +1000,9 @@ class LaCAMPolicy(AgentInterface):
 
     `last_plan_info` describes the last search (status, solved, nodes, iterations, seconds, cost, length, the
     step it planned at, and `fallback`: None, or "pibt" once the agent plays PIBT); `plans` counts the
-    searches of this episode.
+    searches of this episode. `time_budget` (seconds, or None) and `node_limit` bound each search; `anytime`
+    runs LaCAM* (the search goes on improving the plan's sum of loss until the budget ends); `swap=False`
+    leaves PIBT's swap technique out of the generator.
     """
 
     def __init__(
@@ -896,10 +1012,12 @@ class LaCAMPolicy(AgentInterface):
         time_budget: float | None = 10.0,
         node_limit: int = 100_000,
         anytime: bool = False,
+        swap: bool = True,
     ):
         self.seed = check_seed(seed)
         self.node_limit, self.time_budget = check_budget(node_limit, time_budget)
         self.anytime = bool(anytime)
+        self.swap = bool(swap)
         self._input = AgentInput(settings)
         self._tracker = EpisodeTracker()
         self._pibt = PIBTPolicy(seed=seed, settings=self._input.settings)
@@ -966,6 +1084,7 @@ class LaCAMPolicy(AgentInterface):
             time_budget=self.time_budget,
             anytime=self.anytime,
             rotations=world.collision == SOFT,
+            swap=self.swap,
             priority=state.step - self._last_on_goal,
             dist=self._dist,
         )

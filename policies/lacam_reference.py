@@ -56,9 +56,10 @@ def reference_lacam(
     node_limit: int = 100_000,
     anytime: bool = False,
     rotations: bool = True,
+    swap: bool = True,
     priority: np.ndarray | None = None,
 ) -> ReferenceResult:
-    """`lacam_search(free, goals, positions, active, finish=, rng=seed, node_limit=, anytime=, rotations=,
+    """`lacam_search(free, goals, positions, active, finish=, rng=seed, node_limit=, anytime=, rotations=, swap=,
     priority=)` step by step."""
     free = np.asarray(free, dtype=bool)
     rows, cols = free.shape
@@ -155,8 +156,73 @@ def reference_lacam(
             keyed = [(dist[i][cell], py_random_u64(rng), cell) for cell in targets(here[i])]
             return [cell for _, _, cell in sorted(keyed)]
 
+        def open_ways(cell: int, came_from: int) -> tuple[int, int | None]:
+            """Neighbours of `cell` but `came_from` and dead ends held by an agent on its goal; the last of them."""
+            count, last = 0, None
+            for u in targets(cell)[1:]:
+                j = occupant.get(u)
+                if u == came_from or (len(targets(u)) == 2 and j is not None and goal[j] == u):
+                    continue
+                count, last = count + 1, u
+            return count, last
+
+        def swap_required(pusher: int, puller: int, pusher_cell: int, puller_cell: int) -> bool:
+            for _ in range(rows * cols):
+                if dist[pusher][puller_cell] >= dist[pusher][pusher_cell]:
+                    break
+                count, ahead = open_ways(puller_cell, pusher_cell)
+                if count >= 2:
+                    return False
+                if count <= 0 or ahead is None:
+                    break
+                pusher_cell, puller_cell = puller_cell, ahead
+            return dist[puller][pusher_cell] < dist[puller][puller_cell] and (
+                dist[pusher][pusher_cell] == 0 or dist[pusher][puller_cell] < dist[pusher][pusher_cell]
+            )
+
+        def swap_possible(pusher_cell: int, puller_cell: int) -> bool:
+            origin = pusher_cell
+            for _ in range(rows * cols):
+                if puller_cell == origin:
+                    return False
+                count, ahead = open_ways(puller_cell, pusher_cell)
+                if count >= 2:
+                    return True
+                if count <= 0 or ahead is None:
+                    return False
+                pusher_cell, puller_cell = puller_cell, ahead
+            return False
+
+        def swap_partner(i: int, best: int) -> int | None:
+            """Who agent i must swap with: the undecided occupant of its best cell, facing it in a corridor, or a
+            neighbour that needs to get past it."""
+            other = occupant.get(best)
+            if other is not None and other != i and other not in picked:
+                if swap_required(i, other, here[i], best) and swap_possible(best, here[i]):
+                    return other
+            if best != here[i]:
+                for u in targets(here[i])[1:]:
+                    other = occupant.get(u)
+                    if other is not None and u != best:
+                        if swap_required(other, i, here[i], best) and swap_possible(best, here[i]):
+                            return other
+            return None
+
+        def pull(i: int, partner: int | None) -> None:
+            """i took its first cell: its swap partner, if undecided, follows it into its cell."""
+            if partner is None or partner in picked or here[i] in claimed:
+                return
+            if not rotations and closes_cycle(partner, i):
+                return
+            picked[partner] = here[i]
+            claimed[here[i]] = partner
+
         def pick(i: int) -> bool:
-            for cell in candidates(i):
+            cells = candidates(i)
+            partner = swap_partner(i, cells[0]) if swap else None
+            if partner is not None:
+                cells.reverse()  # back away, pulling the partner along
+            for k, cell in enumerate(cells):
                 if cell in claimed:
                     continue
                 other = occupant.get(cell)
@@ -168,6 +234,8 @@ def reference_lacam(
                 claimed[cell] = i
                 if other is not None and other != i and other not in picked and not pick(other):
                     continue
+                if k == 0:
+                    pull(i, partner)
                 return True
             picked[i] = here[i]
             claimed[here[i]] = i

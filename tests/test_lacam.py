@@ -8,7 +8,7 @@ import itertools
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import envs
@@ -110,14 +110,15 @@ def check_plan(free, goals, starts, result, finish):
 # --- the kernel and its twin ---------------------------------------------------------------------------
 
 
-@settings(max_examples=200, deadline=None)
-@given(
-    situations(max_side=6, max_agents=6), st.booleans(), st.booleans(), st.booleans(), st.integers(1, 400), st.data()
-)
-def test_the_kernel_agrees_with_the_reference(situation, finish, anytime, rotations, node_limit, data):
+SWITCHES = st.fixed_dictionaries({key: st.booleans() for key in ("finish", "anytime", "rotations", "swap")})
+
+
+@settings(max_examples=250, deadline=None)
+@given(situations(max_side=6, max_agents=8), SWITCHES, st.integers(1, 400), st.data())
+def test_the_kernel_agrees_with_the_reference(situation, switches, node_limit, data):
     free, starts, goals, active, seed = situation
     priority = np.array(data.draw(st.lists(st.integers(0, 5), min_size=len(goals), max_size=len(goals))))
-    options = dict(finish=finish, anytime=anytime, rotations=rotations, node_limit=node_limit, priority=priority)
+    options = dict(node_limit=node_limit, priority=priority, **switches)
     rng = new_rng(seed)
     got = lacam_search(free, goals, starts, active, rng=rng, **options)
     ref = reference_lacam(free, goals, starts, active, seed=seed, **options)
@@ -126,29 +127,28 @@ def test_the_kernel_agrees_with_the_reference(situation, finish, anytime, rotati
     assert np.array_equal(got.cells, ref.cells)
     assert int(rng[0]) == ref.rng  # draw for draw
     if active.all() and got.status != "unreachable":
-        check_plan(free, goals, starts, got, finish)
+        check_plan(free, goals, starts, got, switches["finish"])
 
 
 # --- plans: valid, complete, LaCAM* optimal ---------------------------------------------------------------
 
 
-@settings(max_examples=60, deadline=None)
-@given(situations(max_side=4, max_agents=3), st.booleans(), st.booleans())
-def test_complete_and_anytime_optimal_on_tiny_instances(situation, finish, rotations):
+@settings(max_examples=80, deadline=None)
+@given(situations(max_side=4, max_agents=3), st.booleans(), st.booleans(), st.booleans())
+def test_complete_and_anytime_optimal_on_tiny_instances(situation, finish, rotations, swap):
     """Solved exactly when the joint-state graph has a path to the goals; LaCAM* exhausts it to the least cost."""
     free, starts, goals, _, seed = situation
     best, states = optimal_cost(free, goals, starts, finish, rotations)
     limit = 10 * states + 10
-    plain = lacam_search(free, goals, starts, finish=finish, rotations=rotations, rng=seed, node_limit=limit)
+    options = dict(finish=finish, rotations=rotations, swap=swap, rng=seed, node_limit=limit)
+    plain = lacam_search(free, goals, starts, **options)
     assert plain.solved == (best is not None), (plain.status, best)
     if best is None:
         assert plain.status in ("no_solution", "unreachable")
     else:
         check_plan(free, goals, starts, plain, finish)
         assert plain.cost >= best
-    star = lacam_search(
-        free, goals, starts, finish=finish, rotations=rotations, rng=seed, anytime=True, node_limit=limit
-    )
+    star = lacam_search(free, goals, starts, anytime=True, **options)
     if best is not None:
         assert star.status == "optimal" and star.cost == best and star.first_cost >= best
         check_plan(free, goals, starts, star, finish)
@@ -252,6 +252,7 @@ def test_plans_are_played_to_the_goals_on_random_maps(seed, collision, on_target
     rng = np.random.default_rng(seed)
     side = int(rng.integers(5, 9))
     sc = random_scenario(rng, side, side, 0.25, int(rng.integers(2, 9)))
+    assume(not np.array_equal(sc.starts, sc.goals))  # else the episode is over at reset
     finish, rotations = on_target == "finish", collision == "soft"
     plan = lacam_search(sc.grid.free, sc.goals, sc.starts, finish=finish, rotations=rotations, rng=0, node_limit=5000)
     rules = envs.EnvSettings(collision=collision, on_target=on_target, max_episode_steps=max(8, 4 * plan.length))
