@@ -21,16 +21,21 @@ The search, over configurations (one cell per agent):
   free neighbours, shuffled), at the back. So the tree is breadth-first and grows only as the search asks.
 - **Configuration generator.** PIBT (`_pibt`, the same priority inheritance with backtracking as
   `policies.pibt.pibt_step`, on flat cells) moves the unconstrained agents around the constrained ones, in
-  the node's priority order; candidates sorted by distance to the goal, ties by one 64-bit draw each. It
-  fails (no successor from this constraint) when constraints conflict or an agent finds no cell.
+  the node's priority order; candidates sorted by distance to the goal, ties by one 64-bit draw each. With
+  the swap technique of LaCAM*'s paper (`_swap_partner`), an agent that faces another in a corridor where
+  they must pass each other backs away and pulls the other along until there is room to swap. Without
+  `rotations` no cycle of agents may move into each other's cells. It fails (no successor from this
+  constraint) when constraints conflict or an agent finds no cell.
 - **Iteration.** Look at the top node: at the goal, stop (LaCAM*: record it and go on); with no
   constraint left, pop it; else take its next constraint, grow the constraint tree one level, generate a
   configuration; a new one becomes a node on top of the stack, a known one goes on top again (LaCAM*: it
   also becomes a neighbour, and cheaper costs spread through the neighbours, Dijkstra-style, `_rewire`).
   LaCAM* prunes nodes whose cost plus heuristic cannot beat the best solution and stops when the stack
-  is empty (the cost is then optimal) or the budget ends.
-- **Priorities.** At the root 0 for everyone, ties by the distance from the start (farther first), then
-  by index; a child's agent gets its parent's priority + 1 unless it stands on its goal (then 0).
+  is empty (the cost is then optimal) or the budget ends. As lacam3 does, it also jumps: a known
+  configuration sends it back to the root instead with chance RANDOM_RESTART, and once a solution is
+  known a random node of the stack goes on top with chance RANDOM_TOP per iteration.
+- **Priorities.** At the root 0 for everyone (or the caller's `priority`), ties by the distance from the
+  start (farther first), then by index; a child's agent gets its parent's priority + 1 unless it stands on its goal (then 0).
 
 Every array lives in a `SearchTree` (growable: the compiled `_search` returns `NEED_ROOM` at an iteration
 boundary, the Python side doubles what is short and calls again), so the search also stops between two
@@ -42,14 +47,14 @@ iterations to check the clock (`time_budget`). Everything random comes from one 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
 
 from envs.grid_tables import UNREACHABLE, goal_distances
-from envs.random import new_rng, random_u64, shuffle
+from envs.random import new_rng, random_below, random_u64, random_unit, shuffle
 from envs.rules import FINISH, MOVES, SOFT
 from envs.settings import EnvSettings
 from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed
@@ -75,6 +80,8 @@ NODE_LIMIT = 4  # a new node was needed but `node_limit` nodes exist
 NODES, CONSTRAINTS, EDGES, OPEN_SIZE, GOAL, BEST, ITERATIONS, ORDER_NODE, ORDER_SIZE, STAMP, FIRST_COST = range(11)
 NUM_COUNTS = 11
 
+RANDOM_TOP = 0.01  # LaCAM*, once a solution is known: chance per iteration that a random node goes on top
+RANDOM_RESTART = 0.1  # LaCAM*: chance that a known configuration sends the search back to the root instead
 CHUNK = 256  # iterations per compiled call between two looks at the clock
 _HASH_START = np.uint64(0x9E3779B97F4A7C15)
 _HASH_MULT = np.uint64(0x100000001B3)
@@ -724,8 +731,11 @@ def _iterate(world, tree, scratch, rng, params):
     if size == 0:
         return EXHAUSTED
     counts[ITERATIONS] += 1
-    node = tree.open[size - 1]
     goal = counts[GOAL]
+    if goal != NO_NODE and random_unit(rng) < RANDOM_TOP:  # LaCAM*: now and then a random node goes on top
+        k = random_below(rng, size)
+        tree.open[k], tree.open[size - 1] = tree.open[size - 1], tree.open[k]
+    node = tree.open[size - 1]
     if goal != NO_NODE and tree.cost[node] + tree.heuristic[node] >= tree.cost[goal]:
         counts[OPEN_SIZE] = size - 1  # LaCAM*: cannot beat the solution
         return RUNNING
@@ -765,6 +775,8 @@ def _iterate(world, tree, scratch, rng, params):
             if not params.finish:
                 _connect(tree, known, node)
             _rewire(world, tree, node)
+            if random_unit(rng) < RANDOM_RESTART:  # LaCAM*: now and then back to the root instead
+                known = 0
         _push(tree, known)
         return RUNNING
     if counts[NODES] >= params.node_limit:
@@ -844,7 +856,6 @@ class LaCAMResult:
     cost: int  # sum of loss of the plan
     first_cost: int  # LaCAM*: sum of loss of the first solution found (-1 without one)
     seconds: float
-    info: dict[str, Any] = field(default_factory=dict)
 
     @property
     def length(self) -> int:

@@ -16,6 +16,7 @@ import numpy as np
 
 from envs.grid_tables import UNREACHABLE, reference_distance_tables
 from envs.random import new_rng, py_random_below, py_random_u64
+from policies.lacam import RANDOM_RESTART, RANDOM_TOP
 
 GONE = -1
 
@@ -78,6 +79,10 @@ def reference_lacam(
     if any(cell != GONE and dist[i][cell] >= UNREACHABLE for i, cell in enumerate(root)):
         return ReferenceResult(np.array([root], dtype=np.int64), False, "unreachable", 0, 0, 0, rng[0])
     root_priority = [0] * n if priority is None else [int(p) for p in priority]
+
+    def unit() -> float:
+        """envs.random.random_unit"""
+        return (py_random_u64(rng) >> 11) * (1.0 / 9007199254740992.0)
 
     def targets(cell: int) -> list[int]:
         """Own cell first, then the free neighbours up, down, left, right."""
@@ -276,6 +281,9 @@ def reference_lacam(
             status = "optimal" if found is not None else "no_solution"
             break
         iterations += 1
+        if found is not None and unit() < RANDOM_TOP:
+            j = py_random_below(rng, len(stack))
+            stack[j], stack[-1] = stack[-1], stack[j]
         k = stack[-1]
         node = nodes[k]
         if found is not None and node.cost + node.heuristic >= nodes[found].cost:
@@ -309,6 +317,8 @@ def reference_lacam(
                 if not finish:
                     connect(known, k)
                 rewire(k, found)
+                if unit() < RANDOM_RESTART:
+                    known = 0
             stack.append(known)
             continue
         if len(nodes) >= node_limit:
