@@ -301,3 +301,14 @@ def test_the_registry_builds_lacam_with_overrides():
     agent = hybrid.make_agent("lacam:node_limit=500,anytime=true,time_budget=none", seed=1, settings=rules)
     assert isinstance(agent, LaCAMPolicy) and agent.node_limit == 500 and agent.anytime and agent.time_budget is None
     assert agent.settings == rules
+
+
+@pytest.mark.parametrize("collision, on_target", [("soft", "nothing"), ("random_priority", "finish")])
+def test_the_benchmark_random_set_is_solved(collision, on_target):
+    """POGEMA's random maps, 32x32 at density 0.2 with 64 agents (the benchmark records LaCAM's CSR 1.00 there):
+    every one of seeds 0..9 solved with one plan."""
+    rules = envs.EnvSettings(collision=collision, on_target=on_target, max_episode_steps=256)
+    for seed in range(10):
+        sc = envs.pogema_scenario(size=32, density=0.2, num_agents=64, seed=seed)
+        agent = LaCAMPolicy(seed=0, settings=rules)
+        assert play(sc, agent)["CSR"] == 1.0 and agent.plans == 1, seed
