@@ -296,3 +296,18 @@ def test_a_non_finite_loss_stops_training_in_one_line_and_keeps_the_checkpoints(
     err = capsys.readouterr().err
     assert "the loss became nan" in err and "training stopped" in err and "Traceback" not in err
     assert (out / "epoch_0001" / "model.pt").read_bytes() == first and not (out / "epoch_0002").exists()
+
+
+def test_lacam_labels_a_dataset(tmp_path):
+    """--expert lacam: policies.LaCAMPolicy plays and labels; its labels are legal moves and the meta says so."""
+    from envs.settings import EnvSettings
+    from policies import LaCAMPolicy
+    from train.experts import ExpertConfig
+
+    assert isinstance(ExpertConfig(expert="lacam").make_expert(EnvSettings()), LaCAMPolicy)
+    out = tmp_path / "lacam"
+    assert imitate.main(["--out", str(out), *TINY, "--epochs", "1", "--expert", "lacam", "--collision", "soft"]) == 0
+    with np.load(out / "dataset.npz") as data:
+        assert json.loads(str(data["meta"]))["expert"] == "lacam"
+        assert np.all(data["legal"][np.arange(len(data["action"])), data["action"]])
+        assert (data["value"] > 0).mean() > 0.9  # LaCAM brings (nearly) every agent home
