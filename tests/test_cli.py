@@ -122,6 +122,12 @@ def test_python_dash_m_and_console_script():
 COOP = ["eval", "--suite", "cooperative-16x16", "--no-progress"]
 
 
+def test_an_empty_out_is_refused(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(capsys, *COOP, "--algos", "random", "--maps", "1", "--agents", "4", "--out", "")
+    assert code == 2 and "argument --out: must name a folder" in err and not list(tmp_path.iterdir())
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [

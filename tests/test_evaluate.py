@@ -418,3 +418,69 @@ def test_mcts_presets_run_through_the_registry(tiny, tmp_path):
     two = run_evaluation(plan(maps=2, agents=(3,), algos=algos), tmp_path / "two", workers=2, progress=False)
     assert [strip_timings(r) for r in one.records] == [strip_timings(r) for r in two.records]
     assert one.records[1]["overrides"] == {"iterations": 20, "reuse_tree": False}
+
+
+# --- records that do not belong ------------------------------------------------------------------
+
+
+def _finished_run(tmp_path):
+    run_evaluation(plan(algos=("greedy",), maps=1, agents=(2,)), tmp_path, workers=1, progress=False)
+    path = tmp_path / "episodes.jsonl"
+    return path, [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def _rewrite(path, records):
+    path.write_text("".join(json.dumps(r) + "\n" for r in records))
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda rs: rs + [rs[0]], "a second record of episode"),
+        (lambda rs: [{**rs[0], "version": "0.0.1"}], "written by mapf-hybrid '0.0.1'"),
+        (lambda rs: [{**rs[0], "format": 99}], "record format 99"),
+        (lambda rs: [{**rs[0], "algo_name": "pibt"}], "algo_name 'pibt' is not that of its algo 'greedy'"),
+        (lambda rs: [{**rs[0], "scenario": "elsewhere"}], "the record's is 'elsewhere'"),
+    ],
+)
+def test_resume_refuses_records_of_another_run(tiny, tmp_path, change, message):
+    path, records = _finished_run(tmp_path)
+    _rewrite(path, change(records))
+    with pytest.raises(EvaluationError, match=message) as caught:
+        run_evaluation(plan(algos=("greedy",), maps=1, agents=(2,)), tmp_path, workers=1, progress=False)
+    assert "episodes.jsonl:" in str(caught.value) and "--skip-foreign" in str(caught.value)
+    run = run_evaluation(
+        plan(algos=("greedy",), maps=1, agents=(2,)), tmp_path, workers=1, progress=False, skip_foreign=True
+    )
+    assert run.foreign == 1 and len(run.records) == 1
+
+
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        (b'{"suite": "tiny"}', "not an episode record"),
+        (b"\xff\xfe not utf-8", "not a JSON line"),
+        (b"[" * 100_000 + b"]" * 100_000, "not a JSON line"),
+    ],
+)
+def test_broken_lines_are_named_by_file_and_line(tiny, tmp_path, line, message):
+    path, records = _finished_run(tmp_path)
+    path.write_bytes(line + b"\n" + path.read_bytes())
+    with pytest.raises(EvaluationError, match=f"episodes.jsonl:1: {message}"):
+        read_episodes(path)
+
+
+def test_a_field_of_the_wrong_type_is_named(tiny, tmp_path):
+    path, records = _finished_run(tmp_path)
+    _rewrite(path, [{**records[0], "ISR": "0.5"}])
+    with pytest.raises(EvaluationError, match="episodes.jsonl:1: field 'ISR' is '0.5'"):
+        read_episodes(path)
+    _rewrite(path, [{**records[0], "ISR": float("nan")}])
+    with pytest.raises(EvaluationError, match="field 'ISR' is nan, not a finite"):
+        read_episodes(path)
+
+
+def test_an_unwritable_log_is_one_line(tiny, tmp_path):
+    (tmp_path / "episodes.jsonl").mkdir()
+    with pytest.raises(EvaluationError, match="episodes.jsonl: cannot write it"):
+        run_evaluation(plan(algos=("greedy",), maps=1, agents=(2,)), tmp_path, workers=1, progress=False)

@@ -66,6 +66,12 @@ def _integer(text: str) -> int:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
 
 
+def _folder(text: str) -> Path:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must name a folder, got an empty string")
+    return Path(text)
+
+
 def _add_env_flags(parser: argparse.ArgumentParser) -> None:
     from envs.rules import COLLISION_RULES, ON_TARGET_MODES
 
@@ -144,11 +150,18 @@ def _configure_eval(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--out",
-        type=Path,
+        type=_folder,
         required=True,
         metavar="DIR",
         help="output folder: episodes.jsonl (one line per finished episode; rerunning with the "
         "same DIR skips those), results.csv, results.md, results.png",
+    )
+    parser.add_argument(
+        "--skip-foreign",
+        action="store_true",
+        help="resume past records of DIR/episodes.jsonl that do not belong to this run (a second record of "
+        "an episode, another version or format, another scenario), leaving them out and saying how many; "
+        "without it such records stop the run",
     )
     _add_env_flags(parser)
     parser.add_argument(
@@ -214,13 +227,20 @@ def _run_eval(args: argparse.Namespace) -> int:
 
     try:
         run = run_evaluation(
-            plan, args.out, scenarios=scenarios, workers=args.workers, progress=False if args.no_progress else None
+            plan,
+            args.out,
+            scenarios=scenarios,
+            workers=args.workers,
+            progress=False if args.no_progress else None,
+            skip_foreign=args.skip_foreign,
         )
     except EvaluationInterrupted as exc:
         print(f"\n{PROG} eval: {exc}; rerun the same command to resume:\n  {args.command_line}", file=sys.stderr)
         return EXIT_INTERRUPTED
     if run.skipped:
         print(f"resumed: {run.skipped} of {len(run.records)} episodes were already in {run.path}", file=sys.stderr)
+    if run.foreign:
+        print(f"left out {run.foreign} record(s) of {run.path} that do not belong to this run", file=sys.stderr)
     report = rep.build_report(
         run.records, suite=plan.suite, maps=plan.maps, seed=plan.seed, paper=paper, command=args.command_line
     )

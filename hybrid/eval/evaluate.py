@@ -30,6 +30,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -333,13 +334,26 @@ def _run_task(task: _Task) -> dict[str, Any]:
 # --- the log ------------------------------------------------------------------------------------
 
 
-def read_episodes(path: str | Path) -> list[dict[str, Any]]:
-    """The records of an episodes.jsonl file (or of its gzip, episodes.jsonl.gz, as kept under archive/); a
-    truncated (unparsable, unterminated) last line is skipped."""
+_FIELD_TYPES: Mapping[str, tuple[type, ...]] = MappingProxyType(
+    {
+        "suite": (str,), "map": (int,), "agents": (int,), "algo": (str,), "seed": (int,), "CSR": (int, float),
+        "ISR": (int, float), "EL": (int, float), "makespan": (int,), "SoC": (int,), "steps": (int,),
+        "decision_time": (dict,), "wall_time": (int, float),
+    }
+)  # fmt: skip
+
+
+def read_episode_lines(path: str | Path) -> list[tuple[int, dict[str, Any]]]:
+    """(line number, record) of every record of an episodes.jsonl file (or of its gzip, episodes.jsonl.gz, as
+    kept under archive/), each checked for the fields and types a record has; a truncated (unparsable,
+    unterminated) last line is skipped. Anything else wrong is an EvaluationError naming the file and line."""
     path = Path(path)
     if not path.exists():
         return []
-    data = gzip.decompress(path.read_bytes()) if path.suffix == ".gz" else path.read_bytes()
+    try:
+        data = gzip.decompress(path.read_bytes()) if path.suffix == ".gz" else path.read_bytes()
+    except (OSError, EOFError) as exc:  # a folder, no permission, a broken gzip
+        raise EvaluationError(f"{path}: cannot read it ({type(exc).__name__}: {exc})") from None
     lines = data.split(b"\n")
     records = []
     for lineno, line in enumerate(lines, start=1):
@@ -347,15 +361,56 @@ def read_episodes(path: str | Path) -> list[dict[str, Any]]:
             continue
         try:
             record = json.loads(line)
-        except json.JSONDecodeError:
+        except (ValueError, RecursionError):  # JSONDecodeError, invalid UTF-8, nesting too deep
             if lineno == len(lines):  # the unterminated tail a crash can leave
                 continue
             raise EvaluationError(f"{path}:{lineno}: not a JSON line; fix or remove it to resume") from None
         missing = [k for k in REQUIRED_FIELDS if not isinstance(record, dict) or k not in record]
         if missing:
             raise EvaluationError(f"{path}:{lineno}: not an episode record (missing {', '.join(missing)})")
-        records.append(record)
+        for key, kinds in _FIELD_TYPES.items():
+            value = record[key]
+            bad = isinstance(value, bool) or not isinstance(value, kinds)
+            if bad or (isinstance(value, float) and not np.isfinite(value)):
+                names = " or ".join(k.__name__ for k in kinds)
+                raise EvaluationError(f"{path}:{lineno}: field {key!r} is {value!r}, not a finite {names}")
+        records.append((lineno, record))
     return records
+
+
+def read_episodes(path: str | Path) -> list[dict[str, Any]]:
+    """The records of an episodes.jsonl file (`read_episode_lines` without the line numbers)."""
+    return [record for _, record in read_episode_lines(path)]
+
+
+def foreign_records(
+    lines: Sequence[tuple[int, Mapping[str, Any]]], plan: EvalPlan, scenarios: Sequence[Any]
+) -> list[tuple[int, str]]:
+    """(line, why) for every record of an episodes.jsonl this run cannot resume from: a second record of one
+    episode, another record format or package version, an `algo_name` that is not its spec's, or (for this
+    plan's episodes) a scenario name that is not the suite's map's."""
+    out: list[tuple[int, str]] = []
+    first: dict[tuple, int] = {}
+    version = package_version()
+    wanted = {ep.key for ep in plan.episodes()}
+    for lineno, record in lines:
+        key = record_key(record)
+        if key in first:
+            out.append((lineno, f"a second record of episode {key} (the first is on line {first[key]})"))
+            continue
+        first[key] = lineno
+        name = getattr(scenarios[record["map"]], "name", "") if key in wanted else None
+        if record.get("format") != RECORD_FORMAT:
+            out.append((lineno, f"record format {record.get('format')!r}, this version writes {RECORD_FORMAT}"))
+        elif record.get("version") != version:
+            out.append((lineno, f"written by mapf-hybrid {record.get('version')!r}, this is {version}"))
+        elif "algo_name" in record and record["algo_name"] != record["algo"].partition(":")[0].strip():
+            out.append((lineno, f"algo_name {record['algo_name']!r} is not that of its algo {record['algo']!r}"))
+        elif name is not None and record.get("scenario", "") != name:
+            out.append(
+                (lineno, f"map {record['map']} is scenario {name!r}, the record's is {record.get('scenario')!r}")
+            )
+    return out
 
 
 class EpisodeLog:
@@ -363,8 +418,11 @@ class EpisodeLog:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "a+b")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "a+b")
+        except OSError as exc:  # a folder where the file should be, no permission, a read-only disk
+            raise EvaluationError(f"{self.path}: cannot write it ({type(exc).__name__}: {exc.strerror})") from None
         try:
             fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -373,7 +431,8 @@ class EpisodeLog:
                 f"{self.path} is being written by another run; wait for it or use another --out"
             ) from None
         self._drop_partial_tail()
-        self.records = read_episodes(self.path)
+        self.lines = read_episode_lines(self.path)
+        self.records = [record for _, record in self.lines]
 
     def _drop_partial_tail(self) -> None:
         self._file.seek(0)
@@ -509,6 +568,7 @@ class EvalRun:
     ran: int
     skipped: int
     path: Path
+    foreign: int = 0  # records of the file left out of this run (`skip_foreign`)
 
 
 def run_evaluation(
@@ -517,11 +577,14 @@ def run_evaluation(
     scenarios: Sequence[Any] | None = None,
     workers: int = 1,
     progress: bool | None = None,
+    skip_foreign: bool = False,
 ) -> EvalRun:
     """Run every episode of `plan` not already in `out_dir/episodes.jsonl`, appending each record as it ends.
 
     `scenarios` defaults to `load_named_suite(plan.suite)`. `progress`: a tqdm bar (None: only on a
-    terminal). Ctrl-C raises `EvaluationInterrupted` once the finished lines are safely written.
+    terminal). Ctrl-C raises `EvaluationInterrupted` once the finished lines are safely written. Records
+    this run cannot resume from (`foreign_records`) are refused with an EvaluationError naming the first,
+    or with `skip_foreign` left out of the run (and counted in `EvalRun.foreign`; the file keeps them).
     """
     if workers < 1:
         raise EvaluationError(f"workers must be >= 1, got {workers}")
@@ -532,9 +595,18 @@ def run_evaluation(
         raise EvaluationError(f"--out {out_dir} exists and is not a folder")
     wanted = plan.episodes()
     with EpisodeLog(out_dir / EPISODES_FILE) as log:
-        _check_settings(log.records, plan.env, log.path)
+        foreign = foreign_records(log.lines, plan, scenarios)
+        if foreign and not skip_foreign:
+            lineno, why = foreign[0]
+            raise EvaluationError(
+                f"{log.path}:{lineno}: {why}; {len(foreign)} record(s) do not belong to this run: use another "
+                f"--out, or --skip-foreign to leave them out"
+            )
+        left_out = {lineno for lineno, _ in foreign}
+        kept = [record for lineno, record in log.lines if lineno not in left_out]
+        _check_settings(kept, plan.env, log.path)
         done: dict[tuple, dict[str, Any]] = {}
-        for record in log.records:
+        for record in kept:
             done.setdefault(record_key(record), record)
         todo = [ep for ep in wanted if ep.key not in done]
         skipped = len(wanted) - len(todo)
@@ -559,7 +631,7 @@ def run_evaluation(
         except KeyboardInterrupt:
             raise EvaluationInterrupted(skipped + ran, len(wanted), log.path) from None
     records = tuple(done[ep.key] for ep in wanted)
-    return EvalRun(plan=plan, records=records, ran=ran, skipped=skipped, path=log.path)
+    return EvalRun(plan=plan, records=records, ran=ran, skipped=skipped, path=log.path, foreign=len(foreign))
 
 
 @contextlib.contextmanager
