@@ -311,3 +311,62 @@ def test_lacam_labels_a_dataset(tmp_path):
         assert json.loads(str(data["meta"]))["expert"] == "lacam"
         assert np.all(data["legal"][np.arange(len(data["action"])), data["action"]])
         assert (data["value"] > 0).mean() > 0.9  # LaCAM brings (nearly) every agent home
+
+
+# --- interruption and resume ------------------------------------------------------------------------
+
+
+def _weights(folder):
+    import torch
+
+    return {k: v.clone() for k, v in torch.load(folder / "model.pt", weights_only=True).items()}
+
+
+def _same(a, b):
+    import torch
+
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("every", [1, 3])
+def test_ctrl_c_mid_epoch_saves_only_finished_epochs_and_resumes_to_the_same_weights(tmp_path, monkeypatch, every):
+    import train.imitate as imitate_module
+    from train import supervised
+
+    base = [*TINY, "--threads", "1", "--checkpoint-every", str(every)]
+    clean = tmp_path / "clean"  # uninterrupted, a checkpoint after every epoch (the weights do not depend on it)
+    assert imitate.main(["--out", str(clean), *TINY, "--threads", "1", "--checkpoint-every", "1", "--epochs", "4"]) == 0
+    real, calls = supervised.train_epoch, []
+
+    def interrupted_in_epoch_3(net, optimizer, tensors, **kw):
+        calls.append(1)
+        if len(calls) == 3:  # one minibatch into epoch 3, as a Ctrl-C would land
+            real(net, optimizer, {k: v[: kw["batch_size"]] for k, v in tensors.items()}, **kw)
+            raise KeyboardInterrupt
+        return real(net, optimizer, tensors, **kw)
+
+    out = tmp_path / "cut"
+    monkeypatch.setattr(imitate_module, "train_epoch", interrupted_in_epoch_3)
+    assert imitate.main(["--out", str(out), *base, "--epochs", "4"]) == 130
+    monkeypatch.setattr(imitate_module, "train_epoch", real)
+    expected = ["epoch_0002"] if every == 3 else ["epoch_0001", "epoch_0002"]  # every 3: the unsaved epoch 2
+    assert sorted(p.name for p in out.glob("epoch_*")) == expected
+    assert _same(_weights(out / "epoch_0002"), _weights(clean / "epoch_0002"))
+    assert imitate.main(["--out", str(out), *base, "--epochs", "2", "--resume"]) == 0
+    assert _same(_weights(out / "epoch_0004"), _weights(clean / "epoch_0004"))
+    assert [r.split(",")[0] for r in (out / "log.csv").read_text().splitlines()[1:]] == ["1", "2", "3", "4"]
+
+
+def test_resume_drops_log_rows_its_checkpoints_do_not_hold_and_passes_over_a_corrupt_newest(tmp_path, capsys):
+    out = tmp_path / "run"
+    base = ["--out", str(out), *TINY, "--threads", "1", "--checkpoint-every", "1"]
+    assert imitate.main([*base, "--epochs", "2"]) == 0
+    with open(out / "log.csv", "a") as log:  # killed after logging epoch 3, before its checkpoint
+        log.write("3" + ",0" * 9 + "\n")
+    (out / "epoch_0002" / "model.pt").write_bytes(b"garbage")  # and a corrupt newest checkpoint
+    assert imitate.main([*base, "--epochs", "1", "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: passing over" in err and "epoch_0002" in err and "Traceback" not in err
+    rows = [r.split(",")[0] for r in (out / "log.csv").read_text().splitlines()[1:]]
+    assert rows == ["1", "2"]  # resumed from epoch 1: its epoch 2 replaces both stale rows
+    assert (out / "epoch_0002" / "model.pt").read_bytes() != b"garbage"

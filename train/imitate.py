@@ -31,6 +31,7 @@ checkpoint (OUT/epoch_NNNN holding the completed epoch count) and exits with sta
 from __future__ import annotations
 
 import argparse
+import copy
 import re
 import sys
 import time
@@ -68,6 +69,7 @@ from train.run import (
     command_line,
     interrupted,
     latest_checkpoint,
+    latest_loadable,
     progress,
     save_with_optimizer,
     set_torch_threads,
@@ -139,8 +141,17 @@ def train(args: argparse.Namespace) -> int:
             0,
         )
     else:
-        net, start_epoch = load_checkpoint(last[0]), last[1]
-    optimizer = adam(net, args.lr, None if last is None else last[0])
+
+        def load(path: Path) -> tuple[PolicyValueNet, Any]:
+            net = load_checkpoint(path)
+            return net, adam(net, args.lr, path)
+
+        found = latest_loadable(out, CHECKPOINT_PATTERN, load)
+        if found is None:
+            raise UsageError(f"--resume: no epoch_NNNN checkpoint in {out} loads (see the warnings above)")
+        _, start_epoch, (net, optimizer) = found
+    if last is None:
+        optimizer = adam(net, args.lr)
     net.train()
     base_meta = checkpoint_meta(args, dataset_path, added, data, meta)
 
@@ -148,10 +159,11 @@ def train(args: argparse.Namespace) -> int:
         return save_with_optimizer(out / f"epoch_{epoch:04d}", net, optimizer, {**base_meta, "epoch": epoch})
 
     writer = tensorboard_writer(out, args.logdir)
-    epoch = start_epoch
     end = start_epoch + args.epochs
+    saved = start_epoch  # the newest checkpoint on disk
+    unsaved: tuple[int, dict, dict] | None = None  # the last finished epoch's state, when no checkpoint holds it
     try:
-        with CsvLog(out / "log.csv", CSV_COLUMNS, append=args.resume) as log:
+        with CsvLog(out / "log.csv", CSV_COLUMNS, append=args.resume, keep_upto=start_epoch) as log:
             bar = progress(range(start_epoch, end), desc="train", unit="epoch", disable=args.quiet)
             for epoch in bar:
                 began = time.perf_counter()
@@ -187,9 +199,15 @@ def train(args: argparse.Namespace) -> int:
                 done = epoch + 1
                 if done % args.checkpoint_every == 0 or done == end:
                     checkpoint(done)
-            epoch = end
-    except KeyboardInterrupt:  # `epoch` epochs completed (weights may be part-way into the next)
-        return interrupted(f"interrupted: saved {checkpoint(epoch)}")
+                    saved, unsaved = done, None
+                else:
+                    unsaved = (done, copy.deepcopy(net.state_dict()), copy.deepcopy(optimizer.state_dict()))
+    except KeyboardInterrupt:  # the weights may be part-way into an epoch: only finished epochs are saved
+        if unsaved is not None:
+            net.load_state_dict(unsaved[1])
+            optimizer.load_state_dict(unsaved[2])
+            return interrupted(f"interrupted: saved {checkpoint(unsaved[0])}, the last finished epoch")
+        return interrupted(f"interrupted: {out / f'epoch_{saved:04d}'} holds the last finished epoch")
     finally:
         writer.close()
     if not args.quiet:

@@ -10,7 +10,7 @@ import csv
 import re
 import shlex
 import sys
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
@@ -49,10 +49,14 @@ def tensorboard_writer(out: Path, logdir: str | None) -> SummaryWriter:
 
 class CsvLog:
     """A CSV file with fixed columns, one flushed row per `write`: new with its header, or appended to when
-    `append` (a resumed run) and the file exists."""
+    `append` (a resumed run) and the file exists. With `keep_upto` the rows whose first column is a number
+    above it are dropped first: the rows a killed run wrote for epochs its checkpoints do not hold, which the
+    resumed run writes again."""
 
-    def __init__(self, path: Path, columns: Sequence[str], append: bool) -> None:
+    def __init__(self, path: Path, columns: Sequence[str], append: bool, keep_upto: int | None = None) -> None:
         new = not (append and path.is_file())
+        if not new and keep_upto is not None:
+            _drop_rows_after(path, keep_upto)
         self.file = open(path, "w" if new else "a", newline="")
         self.writer = csv.DictWriter(self.file, list(columns), extrasaction="ignore")
         if new:
@@ -76,6 +80,15 @@ class CsvLog:
         self.close()
 
 
+def _drop_rows_after(path: Path, last: int) -> None:
+    with open(path, newline="") as file:
+        rows = list(csv.reader(file))
+    keep = rows[:1] + [r for r in rows[1:] if not (r and r[0].isdigit() and int(r[0]) > last)]
+    if len(keep) != len(rows):
+        with open(path, "w", newline="") as file:
+            csv.writer(file).writerows(keep)
+
+
 def numbered_dirs(out: Path, pattern: re.Pattern[str], needs: Iterable[str] = ()) -> list[tuple[int, Path]]:
     """The folders of `out` whose name matches `pattern` (its group 1: the number) and that hold every file
     in `needs`, as (number, path), ascending."""
@@ -97,6 +110,22 @@ def latest_checkpoint(out: Path, pattern: re.Pattern[str], needs: Iterable[str] 
     return path, number
 
 
+def latest_loadable(
+    out: Path, pattern: re.Pattern[str], load: Callable[[Path], Any], needs: Iterable[str] = ()
+) -> tuple[Path, int, Any] | None:
+    """(path, number, load(path)) of the newest checkpoint folder that loads, or None; each newer folder that
+    does not (empty, or corrupt: `load` raises a ValueError) is passed over with a warning on stderr."""
+    for number, path in reversed(numbered_dirs(out, pattern)):
+        missing = [name for name in needs if not (path / name).is_file()]
+        try:
+            if missing:
+                raise ValueError(f"missing {', '.join(missing)}")
+            return path, number, load(path)
+        except ValueError as exc:
+            print(f"warning: passing over {path}: {exc}", file=sys.stderr)
+    return None
+
+
 def save_with_optimizer(
     path: Path, net: PolicyValueNet, optimizer: torch.optim.Optimizer, extra_meta: dict[str, Any]
 ) -> Path:
@@ -114,9 +143,16 @@ def adam(net: PolicyValueNet, lr: float, checkpoint: Path | None = None) -> torc
     """Adam over `net`'s parameters, with the state saved beside `checkpoint` when there is one (resume)."""
     import torch
 
+    from policies.network import CheckpointError
+
     optimizer = torch.optim.Adam(net.parameters(), lr=lr)
     if checkpoint is not None and (checkpoint / OPTIMIZER_FILE).is_file():
-        optimizer.load_state_dict(torch.load(checkpoint / OPTIMIZER_FILE, weights_only=True))
+        try:
+            optimizer.load_state_dict(torch.load(checkpoint / OPTIMIZER_FILE, weights_only=True))
+        except Exception as exc:  # torch raises many types for a corrupt or foreign file
+            raise CheckpointError(
+                f"{checkpoint / OPTIMIZER_FILE} is not this net's optimizer state ({type(exc).__name__})"
+            ) from None
     return optimizer
 
 
