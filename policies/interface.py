@@ -21,10 +21,11 @@ from typing import Any
 
 import numpy as np
 
+from envs.env import MAPFEnv
 from envs.mapf_observation import MAPFObservation, ObservationError, Scene, SceneReader
 from envs.rules import NOT_ARRIVED, collision_code, on_target_code
 from envs.settings import PAPER_SETTINGS, EnvSettings
-from envs.state import EnvState, World
+from envs.state import EnvState, World, check_cells
 from policies.base import PolicyError
 
 
@@ -58,6 +59,7 @@ class AgentInput:
         self._reader = SceneReader(s.obs_radius, s.on_target == "finish")
         self._world: World | None = None  # the world of the last observation
         self._env_world: World | None = None  # the last env world whose rules were checked
+        self._trusted_env = False  # that env is a MAPFEnv (its states are checked when set)
         self._arrival, self._rng = np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.uint64)  # not observed
         self.reset()
 
@@ -87,7 +89,14 @@ class AgentInput:
         if isinstance(world, World) and callable(getattr(source, "get_state", None)):
             if world is not self._env_world:
                 self._check_env(source, world)
-            return world, source.get_state()
+            state = source.get_state()
+            if not self._trusted_env:  # not a MAPFEnv, whose states are checked when set: check its cells here
+                if not isinstance(state, EnvState):
+                    raise PolicyError(
+                        f"{type(source).__name__}.get_state() gave a {type(state).__name__}, not an EnvState"
+                    )
+                check_cells(world, state.positions)
+            return world, state
         if any(hasattr(source, name) for name in ("world", "get_state", "possible_agents")):
             raise PolicyError(
                 f"act needs an observation or an env with .world and .get_state() (an envs.MAPFEnv; for a "
@@ -103,7 +112,9 @@ class AgentInput:
             other = getattr(env, "settings", None)
             got = other if isinstance(other, EnvSettings) else f"rule codes {theirs}, obs_radius {radius}"
             raise RulesError(f"this agent plans for {s} but the env plays {got}; build it with settings=env.settings")
+        check_cells(world, world.goals)
         self._env_world = world
+        self._trusted_env = isinstance(env, MAPFEnv)
 
     def _read_observation(self, observation: Any) -> tuple[World, EnvState]:
         scene = self._reader.read(observation)

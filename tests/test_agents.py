@@ -320,3 +320,20 @@ def test_every_agent_pickles_and_deep_copies_mid_episode(name):
     copies = [pickle.loads(pickle.dumps(agent)), copy.deepcopy(agent)]
     expected = agent.act(obs)
     assert all(np.array_equal(other.act(obs), expected) for other in copies)
+
+
+def test_a_state_from_outside_an_env_is_checked_before_any_kernel():
+    import types
+
+    from envs.state import StateError
+
+    env = envs.MAPFEnv(scenario(agents=4))
+    env.reset(seed=0)
+    state = env.get_state()
+    state.positions[0] = (-5, 99)  # a kernel indexing with this would read or write out of bounds
+    duck = types.SimpleNamespace(world=env.world, get_state=lambda: state, obs_radius=5)
+    for name in ALGORITHMS:
+        with pytest.raises(StateError, match=r"agent 0's position \(-5, 99\) is not a free cell"):
+            hybrid.make_agent(spec(name, 8)).act(duck)
+    with pytest.raises(hybrid.SearchInputError, match="not a free cell"):
+        hybrid.search(env.world, state, hybrid.SearchConfig(iterations=4), envs.random.new_rng(0))

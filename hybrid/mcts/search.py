@@ -16,7 +16,7 @@ import numpy as np
 
 from envs.core import make_workspace
 from envs.grid_tables import goal_distances, legal_actions
-from envs.state import EnvState, World
+from envs.state import EnvState, StateError, World, check_cells
 from hybrid.errors import ConfigError, SearchInputError
 from hybrid.mcts.config import SearchConfig
 from hybrid.mcts.kernels import (
@@ -262,6 +262,10 @@ def _check_inputs(world: World, state: EnvState, rng, subgoals, agents, ranking)
     n = world.num_agents
     if not isinstance(state, EnvState) or np.shape(state.positions) != (n, 2) or np.shape(state.active) != (n,):
         raise SearchInputError(f"state must be an envs.EnvState of {n} agents (env.get_state())")
+    try:
+        check_cells(world, state.positions)
+    except StateError as exc:
+        raise SearchInputError(str(exc)) from None
     if not isinstance(rng, np.ndarray) or rng.shape != (1,) or rng.dtype != np.uint64:
         raise SearchInputError("rng must be a (1,) uint64 array from envs.random.new_rng(seed)")
     if subgoals is not None and np.shape(subgoals) != (n, 2):
