@@ -35,7 +35,7 @@ from envs.settings import PAPER_SETTINGS
 from envs.suites import pogema_benchmark
 from envs.suites.suite import FIRST_AGENTS as FIRST_AGENTS  # re-exported: the suite machinery's public names
 from envs.suites.suite import POGEMA_PLACEMENT as POGEMA_PLACEMENT
-from envs.suites.suite import Suite, SuiteError
+from envs.suites.suite import Suite, SuiteError, write_or_check
 from envs.suites.suite import suite_agent_counts as suite_agent_counts
 from envs.suites.suite import suite_instance as suite_instance
 from envs.suites.suite import suite_settings as suite_settings
@@ -359,16 +359,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.command == "import-pogema-benchmark":
         return pogema_benchmark.import_benchmark(args.repo, args.out, check=args.check)
-    status = 0
-    for name in args.suite or PAPER_SUITE_NAMES:
-        text = regenerate(name, progress=not args.quiet)
-        path = suite_path(name, args.out)
-        if args.check:
-            same = path.exists() and path.read_text() == text
-            print(f"{path}: {'matches a fresh build' if same else 'DIFFERS from a fresh build'}")
-            status = status or (0 if same else 1)
-        else:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(text)
-            print(f"wrote {path} ({len(text)} bytes)")
-    return status
+    texts = {
+        suite_path(name, args.out): regenerate(name, progress=not args.quiet)
+        for name in args.suite or PAPER_SUITE_NAMES
+    }
+    return write_or_check(texts, args.check, "a fresh build")

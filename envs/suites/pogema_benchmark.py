@@ -29,7 +29,7 @@ from typing import Any
 from envs.generators.pogema import pogema_scenario
 from envs.grid import Grid
 from envs.settings import EnvSettings
-from envs.suites.suite import POGEMA_PLACEMENT, Suite, SuiteError
+from envs.suites.suite import POGEMA_PLACEMENT, Suite, SuiteError, write_or_check
 
 REPOSITORY = "Cognitive-AI-Systems/pogema-benchmark"
 COMMIT = "c5dd4fd55499de9fefec4d2033f4c027aece86fd"  # 2025-06-23, "Merge pull request #4"
@@ -450,14 +450,4 @@ def import_benchmark(repo: str | Path, out_dir: str | Path | None = None, check:
     out = Path(out_dir) if out_dir is not None else DATA_DIR
     texts = {set_path(name, out): dumps_set(build_set_document(source, name)) for name in SETS}
     texts[out / RESULTS_FILE] = dumps_results(build_results_document(source))
-    status = 0
-    for path, text in texts.items():
-        if check:
-            same = path.exists() and path.read_text() == text
-            print(f"{path}: {'matches the benchmark' if same else 'DIFFERS from the benchmark'}")
-            status = status or (0 if same else 1)
-        else:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(text)
-            print(f"wrote {path} ({len(text)} bytes)")
-    return status
+    return write_or_check(texts, check, "the benchmark")

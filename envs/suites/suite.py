@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, overload
 
 from envs.errors import EnvsError, ScenarioError
@@ -109,3 +110,19 @@ def suite_agent_counts(scenarios: Sequence[Scenario], fallback: Sequence[int] = 
     """A suite's agent counts (`Suite.agent_counts`), else `fallback` (the paper's 4, 8, 16)."""
     counts = scenarios.agent_counts if isinstance(scenarios, Suite) else ()
     return tuple(counts) or tuple(fallback)
+
+
+def write_or_check(texts: Mapping[Path, str], check: bool, source: str) -> int:
+    """Write each text to its path (saying so), or with `check` compare them with what is there; returns the
+    exit status (1 if a checked file differs). `source` names where the texts came from, for the messages."""
+    status = 0
+    for path, text in texts.items():
+        if check:
+            same = path.exists() and path.read_text() == text
+            print(f"{path}: {'matches' if same else 'DIFFERS from'} {source}")
+            status = status or (0 if same else 1)
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text)
+            print(f"wrote {path} ({len(text)} bytes)")
+    return status
