@@ -30,6 +30,16 @@ _TEXT_FREE = frozenset(FREE_CHAR) | SPECIAL_CHARS
 _TEXT_BLOCKED = frozenset(BLOCKED_CHAR)
 
 
+def read_text(path: Path, error: type[Exception]) -> str:
+    """The UTF-8 text of `path`, or `error` in one line (missing, unreadable, not UTF-8)."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read it ({exc.strerror or type(exc).__name__})") from None
+
+
 def _parse_rows(rows: list[str], free_chars: frozenset, blocked_chars: frozenset, source: str) -> np.ndarray:
     """The (rows, cols) free mask of the rows of a map text; `GridError` on ragged rows or an unknown character."""
     if not rows:
@@ -106,9 +116,16 @@ class Grid:
     possible_goals: np.ndarray | None = None  # (m, 2) int64, read-only; None: unrestricted
 
     def __post_init__(self) -> None:
-        arr = np.asarray(self.free)
+        try:
+            arr = np.asarray(self.free)
+        except (TypeError, ValueError):
+            raise GridError("a grid needs a 2-D array of cells (True = free)") from None
         if arr.ndim != 2 or arr.size == 0:
             raise GridError(f"a grid needs a non-empty 2-D array of cells, got shape {arr.shape}")
+        if arr.dtype.kind not in "biuf" or (arr.dtype.kind != "b" and not np.isin(arr, (0, 1)).all()):
+            raise GridError(
+                f"a grid's cells must be bool (True = free) or 0/1, got {arr.dtype}; for map text use Grid.from_string"
+            )
         arr = np.array(arr, dtype=bool, copy=True)
         arr.flags.writeable = False
         object.__setattr__(self, "free", arr)
@@ -128,6 +145,8 @@ class Grid:
         row by row, as POGEMA 1.4's `GridConfig.str_map_to_list` does; without one both are None.
         Blank lines and surrounding whitespace on each line are ignored.
         """
+        if not isinstance(text, str):
+            raise GridError(f"map text must be a str (one line per row), got {type(text).__name__}")
         rows = [line.strip() for line in text.strip().splitlines() if line.strip()]
         free = _parse_rows(rows, _TEXT_FREE, _TEXT_BLOCKED, name or "map text")
         if not any(ch in SPECIAL_CHARS for line in rows for ch in line):
@@ -140,7 +159,7 @@ class Grid:
     def from_movingai(cls, path: str | Path) -> Grid:
         """Load a MovingAI `.map` file (header `type`, `height`, `width`, then `map`)."""
         path = Path(path)
-        lines = path.read_text().splitlines()
+        lines = read_text(path, GridError).splitlines()
         header: dict[str, str] = {}
         body_start = None
         for i, line in enumerate(lines):

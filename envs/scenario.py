@@ -9,19 +9,25 @@ from pathlib import Path
 import numpy as np
 
 from envs.errors import ScenarioError
-from envs.grid import Grid
+from envs.grid import Grid, read_text
 
 
 def _as_cells(cells: Sequence[Sequence[int]] | np.ndarray, what: str) -> np.ndarray:
+    """`cells` as a fresh (n, 2) int64 array (never the caller's own), or a ScenarioError: integers only
+    (an integral float is accepted, 0.7 is not truncated to 0), within int64."""
     try:
-        arr = np.asarray(cells, dtype=np.int64)
-    except (TypeError, ValueError):
+        raw = np.array(cells)
+    except (TypeError, ValueError, OverflowError):
         raise ScenarioError(f"{what} must be a sequence of (row, col) pairs of integers") from None
-    if arr.size == 0:
-        arr = arr.reshape(0, 2)
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise ScenarioError(f"{what} must be a sequence of (row, col) pairs, got an array of shape {arr.shape}")
-    return arr
+    if raw.size == 0:
+        raw = raw.reshape(0, 2)
+    if raw.ndim != 2 or raw.shape[1] != 2:
+        raise ScenarioError(f"{what} must be a sequence of (row, col) pairs, got an array of shape {raw.shape}")
+    if raw.dtype.kind == "f" and raw.size and not (np.isfinite(raw).all() and (raw == np.round(raw)).all()):
+        raise ScenarioError(f"{what} must be integer cells, got {raw[~(raw == np.round(raw)).all(axis=1)][0].tolist()}")
+    if raw.dtype.kind not in "iuf" or (raw.size and np.abs(raw).max() >= 2**62):
+        raise ScenarioError(f"{what} must be (row, col) pairs of integers, got {raw.dtype} values")
+    return raw.astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,8 +90,12 @@ class Scenario:
         """
         grid = Grid.from_movingai(map_path)
         scen_path = Path(scen_path)
+        if num_agents is not None and (
+            isinstance(num_agents, bool) or not isinstance(num_agents, int) or num_agents < 1
+        ):
+            raise ScenarioError(f"num_agents must be None or an integer >= 1, got {num_agents!r}")
         starts, goals = [], []
-        for lineno, line in enumerate(scen_path.read_text().splitlines(), start=1):
+        for lineno, line in enumerate(read_text(scen_path, ScenarioError).splitlines(), start=1):
             parts = line.split()
             if not parts or parts[0].lower() == "version":
                 continue
@@ -95,6 +105,10 @@ class Scenario:
                 width, height, sx, sy, gx, gy = (int(p) for p in parts[2:8])
             except ValueError:
                 raise ScenarioError(f"{scen_path}:{lineno}: non-integer size or coordinates: {line!r}") from None
+            if Path(parts[1]).name != Path(map_path).name:
+                raise ScenarioError(
+                    f"{scen_path}:{lineno}: the scenario names map {parts[1]!r}, not {Path(map_path).name!r}"
+                )
             if (height, width) != grid.shape:
                 raise ScenarioError(
                     f"{scen_path}:{lineno}: scenario is for a {height}x{width} map, {map_path} is {grid.rows}x{grid.cols}"
@@ -118,7 +132,16 @@ class Scenario:
 
     @classmethod
     def from_dict(cls, data: dict) -> Scenario:
-        return cls(Grid.from_string(data["map"]), data["starts"], data["goals"], name=data.get("name", ""))
+        """The scenario of `to_dict`'s form; anything else is a ScenarioError or GridError naming what is wrong."""
+        if not isinstance(data, dict):
+            raise ScenarioError(f"a scenario dict is a mapping with map, starts, goals; got {type(data).__name__}")
+        missing = [key for key in ("map", "starts", "goals") if key not in data]
+        if missing:
+            raise ScenarioError(f"the scenario dict lacks {', '.join(missing)}")
+        name = data.get("name", "")
+        if not isinstance(name, str):
+            raise ScenarioError(f"the scenario's name must be a str, got {type(name).__name__}")
+        return cls(Grid.from_string(data["map"]), data["starts"], data["goals"], name=name)
 
     def __eq__(self, other: object) -> bool:
         return (

@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
+
 from envs.rules import collision_code, on_target_code
 
 GAMMA = 0.9  # the paper's discount per joint step: planners' returns and the networks' value targets
@@ -27,10 +29,10 @@ class EnvSettings:
     def __post_init__(self) -> None:
         collision_code(self.collision)
         on_target_code(self.on_target)
-        if isinstance(self.max_episode_steps, bool) or int(self.max_episode_steps) < 1:
-            raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
-        if isinstance(self.obs_radius, bool) or int(self.obs_radius) < 0:
-            raise ValueError(f"obs_radius must be >= 0, got {self.obs_radius}")
+        for name, low in (("max_episode_steps", 1), ("obs_radius", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")  # 1.7, "10", 2.5: refused
         object.__setattr__(self, "max_episode_steps", int(self.max_episode_steps))
         object.__setattr__(self, "obs_radius", int(self.obs_radius))
 

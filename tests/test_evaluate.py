@@ -189,8 +189,11 @@ def test_plan_check_errors(tiny, kw, match):
     [
         (dict(collision="bumper"), "unknown collision rule 'bumper'"),
         (dict(on_target="vanish"), "unknown on_target mode 'vanish'"),
-        (dict(max_episode_steps=0), "max_episode_steps must be >= 1"),
-        (dict(obs_radius=-1), "obs_radius must be >= 0"),
+        (dict(max_episode_steps=0), "max_episode_steps must be an integer >= 1"),
+        (dict(obs_radius=-1), "obs_radius must be an integer >= 0"),
+        (dict(max_episode_steps=1.7), "max_episode_steps must be an integer >= 1, got 1.7"),
+        (dict(max_episode_steps="10"), "max_episode_steps must be an integer >= 1, got '10'"),
+        (dict(obs_radius=2.5), "obs_radius must be an integer >= 0, got 2.5"),
     ],
 )
 def test_env_settings_refuse_bad_values(kw, match):

@@ -192,3 +192,79 @@ def test_compiled_components_equal_the_reference(rows, cols, data):
     cells = data.draw(st.lists(st.booleans(), min_size=rows * cols, max_size=rows * cols))
     free = np.array(cells, dtype=bool).reshape(rows, cols)
     assert np.array_equal(connected_components(free), reference_connected_components(free))
+
+
+# --- bad input to the parsers: one-line errors of the documented types (issue 11, items 8 and 9) -----------
+
+
+def test_parser_inputs_that_used_to_crash_or_pass_silently(tmp_path):
+    grid = envs.Grid.from_string("...\n...")
+    with pytest.raises(envs.GridError, match="map text must be a str"):
+        envs.Grid.from_string(None)
+    with pytest.raises(envs.GridError, match="must be bool .* or 0/1, got <U1"):
+        envs.Grid(np.array([["#", "."]]))  # was read as all free
+    with pytest.raises(envs.ScenarioError, match="must be integer cells"):
+        envs.Scenario(grid, [(0.7, 1.2)], [(1, 1)])  # was truncated to (0, 1)
+    with pytest.raises(envs.ScenarioError, match="pairs of integers"):
+        envs.Scenario(grid, [(0, 2**63)], [(1, 1)])  # was an OverflowError
+    with pytest.raises(envs.ScenarioError, match="pairs of integers"):
+        envs.Scenario(grid, [("0", "1")], [(1, 1)])
+    mine = np.array([[0, 0]])
+    envs.Scenario(grid, mine, [(1, 1)])
+    mine[0, 0] = 1  # the caller's array stays the caller's (it was made read-only)
+    (tmp_path / "m.map").write_bytes(b"type octile\nheight 1\nwidth 2\nmap\n.\xff\n")
+    with pytest.raises(envs.GridError, match="not UTF-8"):
+        envs.Grid.from_movingai(tmp_path / "m.map")
+    (tmp_path / "m.map").write_text("type octile\nheight 1\nwidth 3\nmap\n...\n")
+    (tmp_path / "m.scen").write_text("version 1\n0\tother.map\t3\t1\t0\t0\t2\t0\t2\n")
+    with pytest.raises(envs.ScenarioError, match="names map 'other.map', not 'm.map'"):
+        envs.Scenario.from_movingai(tmp_path / "m.map", tmp_path / "m.scen")
+    for bad in (0, -1, "2", True):
+        with pytest.raises(envs.ScenarioError, match="num_agents must be None or an integer >= 1"):
+            envs.Scenario.from_movingai(tmp_path / "m.map", tmp_path / "m.scen", num_agents=bad)
+    for data, message in [
+        ({"starts": [], "goals": []}, "lacks map"),
+        ([1, 2], "a mapping"),
+        ({"map": 5, "starts": [[0, 0]], "goals": [[0, 1]]}, "map text must be a str"),
+        ({"map": "..", "starts": [[0, 0]], "goals": [[0, 1]], "name": 3}, "name must be a str"),
+    ]:
+        with pytest.raises((envs.ScenarioError, envs.GridError), match=message):
+            envs.Scenario.from_dict(data)
+
+
+@given(st.text(alphabet=".#@$!x \n\t", max_size=60))
+def test_fuzz_map_text_only_raises_grid_errors(text):
+    try:
+        envs.Grid.from_string(text)
+    except envs.GridError:
+        pass
+
+
+_JSON = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats() | st.text(alphabet=".#@ab\n", max_size=12),
+    lambda inner: (
+        st.lists(inner, max_size=4)
+        | st.dictionaries(st.sampled_from(["map", "starts", "goals", "name", "x"]), inner, max_size=5)
+    ),
+    max_leaves=20,
+)
+
+
+@given(_JSON)
+def test_fuzz_scenario_dicts_only_raise_envs_errors(data):
+    try:
+        envs.Scenario.from_dict(data)
+    except envs.EnvsError:
+        pass
+
+
+@given(
+    st.dictionaries(st.sampled_from(["map", "starts", "goals", "name"]), _JSON, max_size=4).map(
+        lambda d: {"map": "...\n.#.\n...", "starts": [[0, 0]], "goals": [[2, 2]], **d}
+    )
+)
+def test_fuzz_scenario_fields_only_raise_envs_errors(data):
+    try:
+        envs.Scenario.from_dict(data)
+    except envs.EnvsError:
+        pass
