@@ -38,9 +38,13 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, malformed, or does not match the code's architecture or features."""
 
 
+MAX_LAYER = 4096  # the widest layer a NetConfig may ask for
+MAX_RADIUS = 32  # the largest observation radius
+
+
 @dataclass(frozen=True)
 class NetConfig:
-    """Everything that fixes the network's shapes and the features it expects."""
+    """Everything that fixes the network's shapes and the features it expects (sizes bounded: MAX_LAYER, MAX_RADIUS)."""
 
     obs_radius: int = PAPER_SETTINGS.obs_radius  # the env's obs_radius; the view is (2r+1) x (2r+1)
     obs_channels: int = OBS_CHANNELS
@@ -51,16 +55,23 @@ class NetConfig:
     features_version: int = FEATURES_VERSION
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "conv_channels", tuple(int(c) for c in self.conv_channels))
-        if len(self.conv_channels) != 2:
-            raise ValueError(f"conv_channels must hold 2 sizes, got {self.conv_channels}")
-        for name in ("obs_channels", "extra_features", "extra_hidden", "hidden"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if int(self.obs_radius) < 0 or min(self.conv_channels) < 1:
-            raise ValueError(
-                f"need obs_radius >= 0 and conv_channels >= 1, got {self.obs_radius}, {self.conv_channels}"
-            )
+        channels = self.conv_channels
+        if not isinstance(channels, (tuple, list)) or len(channels) != 2:
+            raise ValueError(f"conv_channels must hold 2 sizes, got {channels!r}")
+        object.__setattr__(self, "conv_channels", tuple(channels))
+        # integers only ("5" and 5.0 are refused), bounded before anything is allocated: a config read from a
+        # file must not be able to ask for gigabytes (hidden=2e6 would be ~9.5 GB of weights)
+        sizes = {"obs_channels": self.obs_channels, "extra_features": self.extra_features,
+                 "extra_hidden": self.extra_hidden, "hidden": self.hidden,
+                 "conv_channels[0]": channels[0], "conv_channels[1]": channels[1]}  # fmt: skip
+        for name, value in {"obs_radius": self.obs_radius, "features_version": self.features_version, **sizes}.items():
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+        for name, value in sizes.items():
+            if not 1 <= value <= MAX_LAYER:
+                raise ValueError(f"{name} must be in 1..{MAX_LAYER}, got {value}")
+        if not 0 <= self.obs_radius <= MAX_RADIUS:
+            raise ValueError(f"obs_radius must be in 0..{MAX_RADIUS}, got {self.obs_radius}")
 
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)

@@ -248,6 +248,22 @@ def test_corrupt_weights_are_refused(checkpoint):
         load_checkpoint(checkpoint)
 
 
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"hidden": 2_000_000}, r"hidden must be in 1..4096, got 2000000"),  # was ~9.5 GB allocated first
+        ({"hidden": 2e6}, "hidden must be an integer, got 2000000.0"),
+        ({"obs_radius": "5"}, "obs_radius must be an integer, got '5'"),
+        ({"obs_radius": 5.0}, "obs_radius must be an integer, got 5.0"),
+        ({"conv_channels": [16]}, "conv_channels must hold 2 sizes"),
+    ],
+)
+def test_sizes_and_types_read_from_model_json_are_checked_before_building(checkpoint, change, message):
+    edit_json(checkpoint, lambda m: m["config"].update(change))
+    with pytest.raises(CheckpointError, match=message):
+        load_checkpoint(checkpoint)
+
+
 def test_non_finite_weights_are_refused(checkpoint):
     state = torch.load(checkpoint / "model.pt", weights_only=True)
     state["value_head.bias"][0] = float("nan")
