@@ -158,6 +158,10 @@ def test_an_empty_out_is_refused(capsys, tmp_path, monkeypatch):
             ["render", "--suite", "cooperative-16x16", "--algo", "random", "--agents", "17", "--out", "{tmp}/x.gif"],
             "--agents 17 is out of range",
         ),
+        (
+            ["render", "--suite", "cooperative-16x16", "--algo", "random", "--scale", "100000", "--out", "{tmp}/x.gif"],
+            "use a smaller --scale",
+        ),
     ],
 )
 def test_usage_errors_are_one_line_exit_2(capsys, tmp_path, argv, message):

@@ -104,6 +104,8 @@ def test_resume_continues_epochs(run, tmp_path):
         ["--gamma", "nan"],
         ["--min-density", "nan"],
         ["--labmaze-fraction", "1.5"],
+        ["--min-size", "1", "--max-size", "1"],
+        ["--min-density", "0.9", "--max-density", "0.95", "--scenarios", "2", "--quiet"],
     ],
 )
 def test_bad_flags_one_line_exit_2(flags, tmp_path, capsys):

@@ -10,6 +10,7 @@ import sys
 from collections.abc import Callable, Iterable
 from typing import NoReturn, TypeVar
 
+from envs.errors import EnvsError
 from envs.settings import EnvSettings
 from envs.suites import TRAINING_SEED_START, SeedOverlapError, check_training_seeds
 from train.run import EXIT_INTERRUPTED, NonFiniteLoss
@@ -79,7 +80,7 @@ def add_scenario_flags(group: argparse._ArgumentGroup) -> None:
     group.add_argument("--max-agents", type=int, default=defaults.max_agents, help="also capped at size*size/8")
 
 
-def check_scenario_flags(args: argparse.Namespace, min_size: int = 1) -> None:
+def check_scenario_flags(args: argparse.Namespace, min_size: int = 2) -> None:
     """UsageError for a negative --seed or an empty size, density or agent range."""
     if args.seed < 0:
         raise UsageError(f"--seed must be >= 0, got {args.seed}")
@@ -136,6 +137,8 @@ def run_main(
         parser.error(str(exc))
     except SeedOverlapError as exc:
         parser.error(f"{exc} (--seed-start)")
+    except EnvsError as exc:  # e.g. the scenario flags ask for agents a generated map cannot hold
+        parser.error(f"{exc} (check the scenario flags)")
     except NonFiniteLoss as exc:
         print(
             f"{parser.prog}: error: {exc}; training stopped, the checkpoints written before it are kept",

@@ -66,6 +66,9 @@ def _integer(text: str) -> int:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
 
 
+MAX_FRAME_BYTES = 64 * 2**20  # the largest render frame (RGB bytes) --scale may ask for
+
+
 def _folder(text: str) -> Path:
     if not text.strip():
         raise argparse.ArgumentTypeError("must name a folder, got an empty string")
@@ -325,6 +328,13 @@ def _run_render(args: argparse.Namespace) -> int:
     if k > scenario.num_agents:
         raise EvaluationError(f"--agents {k} is out of range: map {args.map} has {scenario.num_agents} agents")
     scenario = suite_instance(scenarios, args.map, k)
+    side = 16 * args.scale  # pixels per cell (envs.render draws 16)
+    frame = scenario.grid.rows * side * scenario.grid.cols * side * 3
+    if frame > MAX_FRAME_BYTES:
+        raise UsageError(
+            f"--scale {args.scale} makes {scenario.grid.cols * side}x{scenario.grid.rows * side} frames "
+            f"({frame / 2**20:,.0f} MiB each, at most {MAX_FRAME_BYTES // 2**20} MiB); use a smaller --scale"
+        )
     env = _settings(args, suite_settings(scenarios))
     seed = episode_seed(args.seed, args.map, k)
     agent = make_agent(args.algo, seed=seed, settings=env)
