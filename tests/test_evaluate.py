@@ -6,6 +6,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import envs
 from envs.settings import EnvSettings
@@ -487,3 +489,14 @@ def test_an_unwritable_log_is_one_line(tiny, tmp_path):
     (tmp_path / "episodes.jsonl").mkdir()
     with pytest.raises(EvaluationError, match="episodes.jsonl: cannot write it"):
         run_evaluation(plan(algos=("greedy",), maps=1, agents=(2,)), tmp_path, workers=1, progress=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.binary(max_size=200) | st.text(max_size=200).map(str.encode))
+def test_fuzz_episode_lines_only_raise_evaluation_errors(tmp_path_factory, line):
+    path = tmp_path_factory.mktemp("fuzz") / "episodes.jsonl"
+    path.write_bytes(line + b"\n" + line)
+    try:
+        read_episodes(path)
+    except EvaluationError:
+        pass

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import envs
@@ -232,6 +232,7 @@ def test_parser_inputs_that_used_to_crash_or_pass_silently(tmp_path):
             envs.Scenario.from_dict(data)
 
 
+@settings(deadline=None)  # the first example compiles (or loads) numba kernels
 @given(st.text(alphabet=".#@$!x \n\t", max_size=60))
 def test_fuzz_map_text_only_raises_grid_errors(text):
     try:
@@ -250,6 +251,7 @@ _JSON = st.recursive(
 )
 
 
+@settings(deadline=None)  # the first example compiles (or loads) numba kernels
 @given(_JSON)
 def test_fuzz_scenario_dicts_only_raise_envs_errors(data):
     try:
@@ -258,6 +260,7 @@ def test_fuzz_scenario_dicts_only_raise_envs_errors(data):
         pass
 
 
+@settings(deadline=None)  # the first example compiles (or loads) numba kernels
 @given(
     st.dictionaries(st.sampled_from(["map", "starts", "goals", "name"]), _JSON, max_size=4).map(
         lambda d: {"map": "...\n.#.\n...", "starts": [[0, 0]], "goals": [[2, 2]], **d}
@@ -268,3 +271,17 @@ def test_fuzz_scenario_fields_only_raise_envs_errors(data):
         envs.Scenario.from_dict(data)
     except envs.EnvsError:
         pass
+
+
+@settings(deadline=None)  # the first example compiles (or loads) numba kernels
+@given(st.binary(max_size=120), st.binary(max_size=120))
+def test_fuzz_movingai_files_only_raise_envs_errors(tmp_path_factory, map_bytes, scen_bytes):
+    folder = tmp_path_factory.mktemp("fuzz")
+    header = b"type octile\nheight 2\nwidth 3\nmap\n"
+    for body in (map_bytes, header + map_bytes):
+        (folder / "m.map").write_bytes(body)
+        (folder / "m.scen").write_bytes(b"version 1\n" + scen_bytes)
+        try:
+            envs.Scenario.from_movingai(folder / "m.map", folder / "m.scen")
+        except envs.EnvsError:
+            pass
