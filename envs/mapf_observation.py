@@ -34,6 +34,7 @@ from numba import njit
 
 from envs.errors import EnvsError
 from envs.observation import occupancy
+from envs.state import first_off_map
 
 OBSERVATION_TYPES = ("default", "MAPF")
 POGEMA_KEYS = ("obstacles", "agents", "xy", "target_xy", "global_obstacles", "global_xy", "global_target_xy")
@@ -359,11 +360,8 @@ class SceneReader:
             )
         padded_goals = padded_goals.astype(np.int64)
         goals = padded_goals - self.radius
-        rows, cols = free.shape
-        ok = (goals[:, 0] >= 0) & (goals[:, 0] < rows) & (goals[:, 1] >= 0) & (goals[:, 1] < cols)
-        ok[ok] = free[goals[ok, 0], goals[ok, 1]]
-        if not ok.all():
-            i = int(np.flatnonzero(~ok)[0])
+        i = first_off_map(free, goals)
+        if i >= 0:
             raise ObservationError(
                 f"agent {i}'s goal {tuple(padded_goals[i].tolist())} (padded) is not a free cell of this map"
             )

@@ -49,23 +49,31 @@ class EnvState:
         return EnvState(self.positions.copy(), self.active.copy(), self.arrival.copy(), self.step, self.rng.copy())
 
 
-def check_cells(world: World, positions: np.ndarray) -> None:
-    """A `StateError` unless `world`'s map is a 2-D bool array, its goals and `positions` (n, 2) integer cells on
-    its free cells: what every compiled kernel indexes with, checked where a state comes from outside an env."""
+def first_off_map(free: np.ndarray, cells: np.ndarray) -> int:
+    """The index of the first of `cells` (m, 2) integers that is off the map `free` or blocked, or -1."""
+    rows, cols = free.shape
+    ok = (cells[:, 0] >= 0) & (cells[:, 0] < rows) & (cells[:, 1] >= 0) & (cells[:, 1] < cols)
+    ok[ok] = free[cells[ok, 0], cells[ok, 1]]
+    return -1 if ok.all() else int(np.flatnonzero(~ok)[0])
+
+
+def check_cells(world: World, positions: np.ndarray | None = None) -> None:
+    """A `StateError` unless `world`'s map is a 2-D bool array, its goals and `positions` (n, 2; None: the
+    goals only) integer cells on its free cells: what every compiled kernel indexes with, checked where a
+    state comes from outside an env."""
     free = world.free
     if not isinstance(free, np.ndarray) or free.ndim != 2 or free.dtype != np.bool_ or free.size == 0:
         raise StateError(f"world.free must be a 2-D bool array, got {getattr(free, 'dtype', type(free).__name__)}")
     rows, cols = free.shape
-    for name, cells in (("goal", world.goals), ("position", positions)):
+    checked = [("goal", world.goals)] + ([] if positions is None else [("position", positions)])
+    for name, cells in checked:
         cells = np.asarray(cells)
         if cells.shape != (world.num_agents, 2) or cells.dtype.kind not in "iu":
             raise StateError(
                 f"the {name}s must be ({world.num_agents}, 2) integer cells, got {cells.dtype} {cells.shape}"
             )
-        ok = (cells[:, 0] >= 0) & (cells[:, 0] < rows) & (cells[:, 1] >= 0) & (cells[:, 1] < cols)
-        ok[ok] = free[cells[ok, 0], cells[ok, 1]]
-        if not ok.all():
-            i = int(np.flatnonzero(~ok)[0])
+        i = first_off_map(free, cells)
+        if i >= 0:
             raise StateError(
                 f"agent {i}'s {name} {tuple(cells[i].tolist())} is not a free cell of this {rows}x{cols} map"
             )

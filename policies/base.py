@@ -71,7 +71,7 @@ class EpisodeTracker:
 
     def observe(self, world: World, step: int) -> Continuity:
         """Record `(world, step)` and say how it follows the previous observation."""
-        same_world = self._world is not None and (world is self._world or _same_scenario(world, self._world))
+        same_world = self._world is not None and (world is self._world or same_scenario(world, self._world))
         previous = self._step
         self._world, self._step = world, int(step)
         if not same_world or step == 0:
@@ -83,7 +83,9 @@ class EpisodeTracker:
         return Continuity.JUMP
 
 
-def _same_scenario(a: World, b: World) -> bool:
+def same_scenario(a: Any, b: Any) -> bool:
+    """Whether `a` and `b` (each a `World`, an observation's `Scene`, anything with `free` and `goals`) hold
+    the same map and goals."""
     return (
         a.free.shape == b.free.shape
         and a.goals.shape == b.goals.shape

@@ -26,7 +26,7 @@ from envs.mapf_observation import MAPFObservation, ObservationError, Scene, Scen
 from envs.rules import NOT_ARRIVED, collision_code, on_target_code
 from envs.settings import PAPER_SETTINGS, EnvSettings
 from envs.state import EnvState, World, check_cells
-from policies.base import PolicyError
+from policies.base import PolicyError, same_scenario
 
 
 class RulesError(PolicyError):
@@ -80,11 +80,7 @@ class AgentInput:
                 and scene.free is world.free
                 and scene.goals is world.goals
             ):
-                step = scene.step
-                if step > world.max_episode_steps:
-                    raise ObservationError(f"step {step} is past the step limit {world.max_episode_steps}")
-                self._last, self._step = scene, step
-                return world, EnvState(scene.positions, scene.active, self._arrival, step, self._rng)
+                return self._state(world, scene, scene.step)
         world = getattr(source, "world", None)
         if isinstance(world, World) and callable(getattr(source, "get_state", None)):
             if world is not self._env_world:
@@ -112,7 +108,7 @@ class AgentInput:
             other = getattr(env, "settings", None)
             got = other if isinstance(other, EnvSettings) else f"rule codes {theirs}, obs_radius {radius}"
             raise RulesError(f"this agent plans for {s} but the env plays {got}; build it with settings=env.settings")
-        check_cells(world, world.goals)
+        check_cells(world)
         self._env_world = world
         self._trusted_env = isinstance(env, MAPFEnv)
 
@@ -121,7 +117,7 @@ class AgentInput:
         world = self._world
         same = world is not None and scene.free is world.free and scene.goals is world.goals
         if not same:  # a new World even for an equal map, so that the identity checks above hit from now on
-            same = world is not None and _same_scene(world, scene)
+            same = world is not None and same_scenario(world, scene)
             moved_on = scene.step is not None and scene.step > 0 and self._last is not None
             if moved_on and not same and world is not None:
                 raise ObservationError(
@@ -131,7 +127,10 @@ class AgentInput:
             world = self._world = World(scene.free, scene.goals, *self._rules)
             self._arrival = np.full(len(scene.goals), NOT_ARRIVED, dtype=np.int64)
         assert world is not None
-        step = self._count(scene, same) if scene.step is None else scene.step
+        return self._state(world, scene, self._count(scene, same) if scene.step is None else scene.step)
+
+    def _state(self, world: World, scene: Scene, step: int) -> tuple[World, EnvState]:
+        """`scene` at `step` as the state of `world`, remembered as the episode's last."""
         if step > world.max_episode_steps:
             raise ObservationError(f"step {step} is past the step limit {world.max_episode_steps}")
         self._last, self._step = scene, step
@@ -146,15 +145,6 @@ class AgentInput:
         if (moved > 1).any() or (scene.active & ~last.active).any():
             return 0
         return self._step + 1
-
-
-def _same_scene(world: World, scene: Scene) -> bool:
-    return (
-        world.free.shape == scene.free.shape
-        and world.goals.shape == scene.goals.shape
-        and np.array_equal(world.free, scene.free)
-        and np.array_equal(world.goals, scene.goals)
-    )
 
 
 def _differs(world: World, scene: Scene) -> str:

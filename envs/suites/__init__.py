@@ -35,7 +35,7 @@ from envs.settings import PAPER_SETTINGS
 from envs.suites import pogema_benchmark
 from envs.suites.suite import FIRST_AGENTS as FIRST_AGENTS  # re-exported: the suite machinery's public names
 from envs.suites.suite import POGEMA_PLACEMENT as POGEMA_PLACEMENT
-from envs.suites.suite import Suite, SuiteError, write_or_check
+from envs.suites.suite import Suite, SuiteError, read_json_object, write_or_check
 from envs.suites.suite import suite_agent_counts as suite_agent_counts
 from envs.suites.suite import suite_instance as suite_instance
 from envs.suites.suite import suite_settings as suite_settings
@@ -124,14 +124,7 @@ def load_suite(name: str, data_dir: str | Path | None = None) -> Suite:
 @functools.lru_cache(maxsize=8)
 def _load_cached(path: str, name: str, stamp: int) -> Suite:
     """Parse and validate a suite file; cached per (path, modification time)."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise SuiteError(
-            f"{path}: suite file missing; rebuild it with `python -m envs.suites regenerate --suite {name}`"
-        ) from None
-    except json.JSONDecodeError as exc:
-        raise SuiteError(f"{path}: not valid JSON ({exc})") from None
+    data = read_json_object(Path(path), "suite file", f"python -m envs.suites regenerate --suite {name}")
     if data.get("suite") != name or data.get("format") != FORMAT_VERSION:
         raise SuiteError(
             f"{path}: expected suite {name!r} format {FORMAT_VERSION}, "

@@ -29,7 +29,7 @@ from typing import Any
 from envs.generators.pogema import pogema_scenario
 from envs.grid import Grid
 from envs.settings import EnvSettings
-from envs.suites.suite import POGEMA_PLACEMENT, Suite, SuiteError, write_or_check
+from envs.suites.suite import POGEMA_PLACEMENT, Suite, SuiteError, read_json_object, write_or_check
 
 REPOSITORY = "Cognitive-AI-Systems/pogema-benchmark"
 COMMIT = "c5dd4fd55499de9fefec4d2033f4c027aece86fd"  # 2025-06-23, "Merge pull request #4"
@@ -137,15 +137,8 @@ def _stamp(path: Path) -> int:
 
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise SuiteError(
-            f"{path}: {what} missing; rebuild it with `python -m envs.suites import-pogema-benchmark --repo DIR`"
-        ) from None
-    except json.JSONDecodeError as exc:
-        raise SuiteError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT_VERSION:
+    data = read_json_object(path, what, "python -m envs.suites import-pogema-benchmark --repo DIR")
+    if data.get("format") != FORMAT_VERSION:
         raise SuiteError(f"{path}: expected a {what} of format {FORMAT_VERSION}")
     return data
 

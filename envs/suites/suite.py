@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -110,6 +111,19 @@ def suite_agent_counts(scenarios: Sequence[Scenario], fallback: Sequence[int] = 
     """A suite's agent counts (`Suite.agent_counts`), else `fallback` (the paper's 4, 8, 16)."""
     counts = scenarios.agent_counts if isinstance(scenarios, Suite) else ()
     return tuple(counts) or tuple(fallback)
+
+
+def read_json_object(path: Path, what: str, rebuild: str) -> dict[str, Any]:
+    """The JSON object in `path`, or a SuiteError naming `what` is wrong (missing: how to `rebuild` it)."""
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise SuiteError(f"{path}: {what} missing; rebuild it with `{rebuild}`") from None
+    except json.JSONDecodeError as exc:
+        raise SuiteError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise SuiteError(f"{path}: expected a {what} (a JSON object), got {type(data).__name__}")
+    return data
 
 
 def write_or_check(texts: Mapping[Path, str], check: bool, source: str) -> int:

@@ -44,21 +44,14 @@ EPISODES_FILE = "episodes.jsonl"
 SEED_MAP_STRIDE = 1_000  # episode_seed = base * SEED_BASE_STRIDE + map * SEED_MAP_STRIDE + agents
 SEED_BASE_STRIDE = 1_000_000
 RECORD_FORMAT = 1
-REQUIRED_FIELDS = (
-    "suite",
-    "map",
-    "agents",
-    "algo",
-    "seed",
-    "CSR",
-    "ISR",
-    "EL",
-    "makespan",
-    "SoC",
-    "steps",
-    "decision_time",
-    "wall_time",
-)
+_FIELD_TYPES: Mapping[str, tuple[type, ...]] = MappingProxyType(
+    {
+        "suite": (str,), "map": (int,), "agents": (int,), "algo": (str,), "seed": (int,), "CSR": (int, float),
+        "ISR": (int, float), "EL": (int, float), "makespan": (int,), "SoC": (int,), "steps": (int,),
+        "decision_time": (dict,), "wall_time": (int, float),
+    }
+)  # fmt: skip
+REQUIRED_FIELDS = tuple(_FIELD_TYPES)  # what every record must hold (read_episode_lines checks the types)
 
 
 class EvaluationError(HybridError, ValueError):
@@ -334,15 +327,6 @@ def _run_task(task: _Task) -> dict[str, Any]:
 # --- the log ------------------------------------------------------------------------------------
 
 
-_FIELD_TYPES: Mapping[str, tuple[type, ...]] = MappingProxyType(
-    {
-        "suite": (str,), "map": (int,), "agents": (int,), "algo": (str,), "seed": (int,), "CSR": (int, float),
-        "ISR": (int, float), "EL": (int, float), "makespan": (int,), "SoC": (int,), "steps": (int,),
-        "decision_time": (dict,), "wall_time": (int, float),
-    }
-)  # fmt: skip
-
-
 def read_episode_lines(path: str | Path) -> list[tuple[int, dict[str, Any]]]:
     """(line number, record) of every record of an episodes.jsonl file (or of its gzip, episodes.jsonl.gz, as
     kept under archive/), each checked for the fields and types a record has; a truncated (unparsable,
@@ -431,8 +415,7 @@ class EpisodeLog:
                 f"{self.path} is being written by another run; wait for it or use another --out"
             ) from None
         self._drop_partial_tail()
-        self.lines = read_episode_lines(self.path)
-        self.records = [record for _, record in self.lines]
+        self.lines = read_episode_lines(self.path)  # (line number, record): resume names lines
 
     def _drop_partial_tail(self) -> None:
         self._file.seek(0)

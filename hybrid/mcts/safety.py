@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from envs.random import random_u64
-from hybrid.mcts.rollouts import PIBT, policy_actions, rollout_return
+from hybrid.mcts.rollouts import policy_actions, rollout_return
 from hybrid.mcts.sim import copy_state, simulate_step
 
 
@@ -57,6 +57,3 @@ def paired_values(code, world, p, root, candidates, runs, depth, rng, ws, ps, st
                 value += p.gamma * tail
             out[c] += value
     return out / runs
-
-
-__all__ = ["PIBT", "paired_values", "policy_joint_action"]
