@@ -1,5 +1,5 @@
 """Action choosers with no search tree: random, the paper's A* baseline, PIBT, and LaCAM (a whole plan, searched
-once and played step by step); re-exports envs.grid_tables' BFS distance tables.
+once, optionally shortened by LNS, and played step by step); re-exports envs.grid_tables' BFS distance tables.
 
 Every policy follows `Policy`: `act(env)` gives the (n,) int64 joint action for the env's current
 state (reading only `env.world` and `env.get_state()`), `reset()` clears per-episode memory.
@@ -8,13 +8,16 @@ state (reading only `env.world` and `env.get_state()`), `reset()` clears per-epi
 from envs.grid_tables import UNREACHABLE, distance_tables, goal_distances  # grid facts, defined in envs
 from policies.astar import AStarPolicy
 from policies.base import Policy, PolicyError
-from policies.lacam import LaCAMPolicy, LaCAMResult, lacam_search
+from policies.lacam import LaCAMLNSPolicy, LaCAMPolicy, LaCAMResult, lacam_search
+from policies.lns import LNSResult, refine_plan
 from policies.pibt import PIBTPolicy
 from policies.random_policy import RandomPolicy
 
 __all__ = [
     "AStarPolicy",
+    "LaCAMLNSPolicy",
     "LaCAMPolicy",
+    "LNSResult",
     "LaCAMResult",
     "PIBTPolicy",
     "Policy",
@@ -24,6 +27,7 @@ __all__ = [
     "distance_tables",
     "goal_distances",
     "lacam_search",
+    "refine_plan",
 ]
 
 # Other modules' exports follow (one import line each, extending __all__).

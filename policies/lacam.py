@@ -59,6 +59,7 @@ from envs.rules import FINISH, MOVES, SOFT
 from envs.settings import EnvSettings
 from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed
 from policies.interface import AgentInput, AgentInterface
+from policies.lns import check_refine_budget, refine_plan
 from policies.pibt import PIBTPolicy
 from policies.plan_execution import PlanExecution
 
@@ -1013,7 +1014,9 @@ class LaCAMPolicy(AgentInterface):
     step it planned at, and `fallback`: None, or "pibt" once the agent plays PIBT); `plans` counts the
     searches of this episode. `time_budget` (seconds, or None) and `node_limit` bound each search; `anytime`
     runs LaCAM* (the search goes on improving the plan's sum of loss until the budget ends); `swap=False`
-    leaves PIBT's swap technique out of the generator.
+    leaves PIBT's swap technique out of the generator. `refine` > 0 shortens a solved plan with that many
+    iterations of LNS (`policies.lns.refine_plan`, `neighbourhood` agents each, at most `refine_time`
+    seconds), within the steps left in the episode; under the sequential rules without following.
     """
 
     def __init__(
@@ -1024,11 +1027,16 @@ class LaCAMPolicy(AgentInterface):
         node_limit: int = 100_000,
         anytime: bool = False,
         swap: bool = True,
+        refine: int = 0,
+        refine_time: float | None = None,
+        neighbourhood: int = 8,
     ):
         self.seed = check_seed(seed)
         self.node_limit, self.time_budget = check_budget(node_limit, time_budget)
         self.anytime = bool(anytime)
         self.swap = bool(swap)
+        check_refine_budget(refine, refine_time, neighbourhood)
+        self.refine, self.refine_time, self.neighbourhood = int(refine), refine_time, int(neighbourhood)
         self._input = AgentInput(settings)
         self._tracker = EpisodeTracker()
         self._pibt = PIBTPolicy(seed=seed, settings=self._input.settings)
@@ -1111,7 +1119,50 @@ class LaCAMPolicy(AgentInterface):
             "step": state.step,
             "fallback": None,
         }
+        plan = result.cells
+        if result.solved and self.refine > 0:
+            refined = refine_plan(
+                world.free,
+                world.goals,
+                plan,
+                finish=world.on_target == FINISH,
+                no_follow=world.collision != SOFT,
+                horizon=world.max_episode_steps - state.step,
+                rng=self._rng,
+                iterations=self.refine,
+                time_budget=self.refine_time,
+                size=self.neighbourhood,
+                dist=self._dist,
+            )
+            plan = refined.cells
+            self.last_plan_info["refined"] = {
+                "cost_before": refined.cost_before,
+                "cost": refined.cost,
+                "iterations": refined.iterations,
+                "accepted": refined.accepted,
+                "seconds": refined.seconds,
+            }
+            self.last_plan_info["length"] = len(plan) - 1
         cols = world.free.shape[1]
         goals = (world.goals[:, 0] * cols + world.goals[:, 1]).astype(np.int64)
-        self._execution = PlanExecution(result.cells, goals, cols, world.collision)
+        self._execution = PlanExecution(plan, goals, cols, world.collision)
         return self._execution
+
+
+class LaCAMLNSPolicy(LaCAMPolicy):
+    """LaCAM whose solved plan is shortened by LNS before it is played (`lacam_lns`): 5000 iterations of 8
+    agents, at most 60 s (`policies.lns`). Our strongest planner for classic MAPF's sum of costs: docs/benchmark.md."""
+
+    def __init__(
+        self,
+        seed: int = 0,
+        settings: EnvSettings | None = None,
+        time_budget: float | None = 10.0,
+        node_limit: int = 100_000,
+        anytime: bool = False,
+        swap: bool = True,
+        refine: int = 5000,
+        refine_time: float | None = 60.0,
+        neighbourhood: int = 8,
+    ):
+        super().__init__(seed, settings, time_budget, node_limit, anytime, swap, refine, refine_time, neighbourhood)
