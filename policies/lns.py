@@ -16,7 +16,8 @@ learned it from the paper and wrote our own compiled version.
   same step, so it adds no following and no rotations, which those rules could not execute.
 - Neighbourhoods (adaptive choice as in MAPF-LNS, weights moved by the improvements each one brings):
   *agent-based*, a delayed agent (drawn by its delay, steps beyond its shortest path) with the agents whose
-  paths cross a shortest path of its own; *random*, agents drawn uniformly.
+  paths cross a shortest path of its own; *intersection*, the agents whose paths pass nearest to a random
+  cell with three or more ways; *random*, agents drawn uniformly.
 - Deterministic: one `envs.random` generator draws every choice; an iteration limit gives the same plan on
   every machine, a time budget stops earlier where the machine is slower.
 
@@ -32,15 +33,15 @@ import numpy as np
 from numba import njit
 
 from envs.grid_tables import UNREACHABLE, goal_distances
-from envs.random import new_rng, random_unit, shuffle
+from envs.random import new_rng, random_below, random_unit, shuffle
 from envs.rules import MOVES
 from policies.base import PolicyError, check_seed
 
 GONE = -1  # an agent off the grid (finished), as in policies.lacam
 NOBODY = -1  # no agent in a cell
 NO_PATH = -1  # the single-agent search found no path within the horizon
-AGENT_BASED, RANDOM = 0, 1
-NUM_STRATEGIES = 2
+AGENT_BASED, INTERSECTION, RANDOM = 0, 1, 2
+NUM_STRATEGIES = 3
 REACTION = 0.1  # how fast a neighbourhood's weight follows the improvements it brings
 CHUNK = 16  # iterations per compiled call between two looks at the clock
 # counts: iterations, accepted, failed replans, cost now
@@ -251,6 +252,50 @@ def _agent_based(cells, occ, nbr, dist, costs, movable, size, rng, members, mark
 
 
 @njit(cache=True)
+def _intersection(occ, nbr, movable, size, rng, members, mark, queue, reached):
+    """The first `size` agents met by a BFS out of a random intersection (a cell with three or more ways), at any step."""
+    cells = nbr.shape[0]
+    start = -1
+    for _ in range(64):
+        cell = np.int64(random_below(rng, cells))
+        ways = 0
+        for m in range(1, 5):
+            ways += nbr[cell, m] >= 0
+        if nbr[cell, 0] >= 0 and ways >= 3:
+            start = cell
+            break
+    if start < 0:
+        return 0
+    count = 0
+    head, tail = 0, 1
+    queue[0] = start
+    reached[start] = True
+    horizon = occ.shape[0] - 1
+    while head < tail and count < size:
+        cell = queue[head]
+        head += 1
+        for t in range(horizon + 1):
+            j = occ[t, cell]
+            if j != NOBODY and not mark[j] and movable[j]:
+                mark[j] = True
+                members[count] = j
+                count += 1
+                if count == size:
+                    break
+        for m in range(1, 5):
+            nxt = nbr[cell, m]
+            if nxt >= 0 and not reached[nxt]:
+                reached[nxt] = True
+                queue[tail] = nxt
+                tail += 1
+    for k in range(tail):
+        reached[queue[k]] = False
+    for k in range(count):
+        mark[members[k]] = False
+    return count
+
+
+@njit(cache=True)
 def _random_members(movable, size, rng, members, pool):
     count = 0
     for i in range(movable.shape[0]):
@@ -279,15 +324,17 @@ def lns_iterations(
 ):
     """Run `iterations` LNS iterations on `cells` ((T + 1, n) flat cells, changed in place), `occ` matching it.
 
-    scratch: (seen, parent, heap, members, pool, mark, old, new, stamp) as `make_scratch` builds them.
+    scratch: (seen, parent, heap, members, pool, mark, old, new, stamp, queue, reached) as `make_scratch` builds them.
     """
-    seen, parent, heap, members, pool, mark, old, new, stamp = scratch
+    seen, parent, heap, members, pool, mark, old, new, stamp, queue, reached = scratch
     horizon = cells.shape[0] - 1
     for _ in range(iterations):
         strategy = _choose(weights, rng)
         count = 0
         if strategy == AGENT_BASED:
             count = _agent_based(cells, occ, nbr, dist, costs, movable, size, rng, members, mark)
+        elif strategy == INTERSECTION:
+            count = _intersection(occ, nbr, movable, size, rng, members, mark, queue, reached)
         if count == 0:
             strategy = RANDOM
             count = _random_members(movable, size, rng, members, pool)
@@ -316,7 +363,7 @@ def lns_iterations(
             for t in range(horizon + 1):
                 cells[t, i] = new[k, t]
             _mark(occ, cells, goals, i, finish, i)
-        if planned == count and after < before:
+        if planned == count and after <= before:
             counts[ACCEPTED] += 1
             counts[COST] -= before - after
             for k in range(count):
@@ -350,6 +397,8 @@ def make_scratch(horizon: int, cells: int, num_agents: int, size: int) -> tuple[
         np.zeros((size, horizon + 1), dtype=np.int64),
         np.zeros((size, horizon + 1), dtype=np.int64),
         np.zeros(1, dtype=np.int32),
+        np.zeros(cells, dtype=np.int64),
+        np.zeros(cells, dtype=np.bool_),
     )
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import json
 import os
 import signal
 import subprocess
@@ -122,6 +123,14 @@ def test_python_dash_m_and_console_script():
 COOP = ["eval", "--suite", "cooperative-16x16", "--no-progress"]
 
 
+def test_first_map_plays_a_later_split(capsys, tmp_path):
+    code, _, _ = run_cli(
+        capsys, *COOP, "--algos", "random", "--first-map", "98", "--agents", "4", "--out", str(tmp_path)
+    )
+    lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    assert code == 0 and sorted(json.loads(line)["map"] for line in lines) == [98, 99]
+
+
 def test_an_empty_out_is_refused(capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     code, _, err = run_cli(capsys, *COOP, "--algos", "random", "--maps", "1", "--agents", "4", "--out", "")
@@ -139,6 +148,8 @@ def test_an_empty_out_is_refused(capsys, tmp_path, monkeypatch):
         ),
         (COOP + ["--algos", "random", "--maps", "101"], "maps must be in 1..100"),
         (COOP + ["--algos", "random", "--maps", "0"], "argument --maps: must be >= 1, got 0"),
+        (COOP + ["--algos", "random", "--first-map", "100"], "the first map must be in 0..99"),
+        (COOP + ["--algos", "random", "--first-map", "98", "--maps", "3"], "maps must be in 1..2"),
         (COOP + ["--algos", "random", "--workers", "0"], "--workers must be >= 1, got 0"),
         (COOP + ["--algos", "random", "--agents", "x"], "argument --agents: not an integer: 'x'"),
         (COOP + ["--algos", "random", "--bogus"], "unrecognized arguments: --bogus"),

@@ -170,6 +170,14 @@ def test_plan_order_and_shared_seeds(tiny):
     assert all(len(s) == 1 for s in by_cell.values())  # every algorithm gets the same seed for (m, k)
 
 
+def test_a_later_first_map_plays_a_held_out_split_with_the_same_seeds(tiny):
+    whole = {(e.map, e.agents, e.algo): e.seed for e in plan().episodes()}
+    later = plan(maps=2, first_map=1)
+    later.check(tiny)
+    assert [e.map for e in later.episodes()][::2] == [1, 2, 1, 2]
+    assert all(whole[(e.map, e.agents, e.algo)] == e.seed for e in later.episodes())
+
+
 @pytest.mark.parametrize(
     "kw, match",
     [
@@ -177,6 +185,9 @@ def test_plan_order_and_shared_seeds(tiny):
         (dict(agents=(0,)), "agent count 0"),
         (dict(maps=4), "maps must be in 1..3"),
         (dict(maps=0), "maps must be in 1..3"),
+        (dict(maps=3, first_map=1), r"maps must be in 1..2 \(suite 'tiny' has 3 maps, from map 1\)"),
+        (dict(first_map=3), "the first map must be in 0..2"),
+        (dict(first_map=-1), "the first map must be in 0..2"),
         (dict(algos=("nope",)), "unknown algorithm 'nope'; valid: random, astar"),
         (dict(algos=()), "no algorithms"),
     ],

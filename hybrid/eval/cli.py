@@ -145,6 +145,13 @@ def _configure_eval(parser: argparse.ArgumentParser) -> None:
         "--maps", type=_positive, default=None, metavar="N", help="play the suite's first N maps, 0..N-1 (default: all)"
     )
     parser.add_argument(
+        "--first-map",
+        type=_integer,
+        default=0,
+        metavar="M",
+        help="start at map M: --maps N plays maps M..M+N-1 (default N: the rest), e.g. a held-out split (default: 0)",
+    )
+    parser.add_argument(
         "--workers",
         type=_integer,
         default=1,
@@ -206,11 +213,12 @@ def _run_eval(args: argparse.Namespace) -> int:
     agent_counts = args.agents if args.agents is not None else suite_agent_counts(scenarios)
     plan = EvalPlan(
         suite=args.suite,
-        maps=args.maps if args.maps is not None else len(scenarios),
+        maps=args.maps if args.maps is not None else max(len(scenarios) - args.first_map, 1),
         agents=tuple(dict.fromkeys(agent_counts)),
         algos=algos,
         seed=args.seed,
         env=_settings(args, suite_settings(scenarios)),
+        first_map=args.first_map,
     )
     plan.check(scenarios)
     for label in algos:  # bad overrides and impossible sizes fail here, in one line, before any episode runs

@@ -138,7 +138,8 @@ class Episode:
 
 @dataclass(frozen=True)
 class EvalPlan:
-    """What to run: suite `suite`, maps 0..maps-1, each agent count, each algorithm label, seeded from `seed`."""
+    """What to run: suite `suite`, maps first_map..first_map+maps-1, each agent count, each algorithm label,
+    seeded from `seed` (a held-out split is a later `first_map`)."""
 
     suite: str
     maps: int
@@ -146,13 +147,18 @@ class EvalPlan:
     algos: tuple[str, ...]
     seed: int = 0
     env: EnvSettings = field(default_factory=EnvSettings)
+    first_map: int = 0
+
+    @property
+    def map_indices(self) -> range:
+        return range(self.first_map, self.first_map + self.maps)
 
     def episodes(self) -> list[Episode]:
         """Every episode in the order they are run: by agent count, then map, then algorithm."""
         return [
             Episode(self.suite, m, k, a, episode_seed(self.seed, m, k))
             for k in self.agents
-            for m in range(self.maps)
+            for m in self.map_indices
             for a in self.algos
         ]
 
@@ -162,15 +168,22 @@ class EvalPlan:
             raise EvaluationError("no agent counts given")
         if not self.algos:
             raise EvaluationError("no algorithms given")
-        if not 1 <= self.maps <= len(scenarios):
+        if not 0 <= self.first_map < len(scenarios):
             raise EvaluationError(
-                f"maps must be in 1..{len(scenarios)} (suite {self.suite!r} has {len(scenarios)} maps), got {self.maps}"
+                f"the first map must be in 0..{len(scenarios) - 1} (suite {self.suite!r} has {len(scenarios)} maps), "
+                f"got {self.first_map}"
             )
-        if self.maps > SEED_BASE_STRIDE // SEED_MAP_STRIDE:
+        if not 1 <= self.maps <= len(scenarios) - self.first_map:
             raise EvaluationError(
-                f"at most {SEED_BASE_STRIDE // SEED_MAP_STRIDE} maps (the seed formula), got {self.maps}"
+                f"maps must be in 1..{len(scenarios) - self.first_map} (suite {self.suite!r} has {len(scenarios)} maps"
+                + (f", from map {self.first_map}" if self.first_map else "")
+                + f"), got {self.maps}"
             )
-        most = min(sc.num_agents for sc in scenarios[: self.maps])
+        if self.first_map + self.maps > SEED_BASE_STRIDE // SEED_MAP_STRIDE:
+            raise EvaluationError(
+                f"at most {SEED_BASE_STRIDE // SEED_MAP_STRIDE} maps (the seed formula), got {self.first_map + self.maps}"
+            )
+        most = min(scenarios[m].num_agents for m in self.map_indices)
         for k in self.agents:
             if not 1 <= k <= most:
                 raise EvaluationError(
