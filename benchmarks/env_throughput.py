@@ -12,6 +12,10 @@ Prints, for 16 agents on a 16x16 POGEMA map (density 0.3) with random actions:
       num_agents=, seed=0)); beside them, as the baseline measured in the same run, the compiled
       core's joint steps per second on the same scenario (the rollout of (a), random_priority), and
       "MAPF / default", MAPF's time per step over default's,
+  (e) the time to make a Scenario on large random maps (density 0.3, 100 agents, the cells of the largest
+      component: what the component labelling behind Scenario's checks costs), --big-sides 1000 2000 by
+      default, with one BFS distance table of the same map (envs.distance_tables, one source) as the
+      baseline measured in the same run, and the growth from one side to the next,
 and numba's first-call time with a cold and a warm on-disk cache (each in a fresh interpreter).
 
     python benchmarks/env_throughput.py [--agents 16] [--size 16] [--seconds 2]
@@ -34,6 +38,7 @@ import numpy as np
 
 import envs
 from envs.core import random_rollout
+from envs.grid_tables import distance_tables
 from envs.mapf_observation import OBSERVATION_TYPES
 from envs.random import new_rng, py_random_below
 from envs.reference import reference_step
@@ -44,6 +49,7 @@ import time
 t0 = time.perf_counter()
 import numpy as np, envs
 from envs.core import random_rollout
+from envs.grid_tables import distance_tables
 from envs.random import new_rng
 t1 = time.perf_counter()
 sc = envs.pogema_scenario(size=16, density=0.3, num_agents=16, seed=0)
@@ -163,6 +169,22 @@ def first_call_seconds(cold: bool) -> tuple[float, float]:
     return imp, first
 
 
+def scenario_seconds(side: int, agents: int = 100) -> tuple[float, float]:
+    """(seconds to make a Scenario, seconds for one BFS table) on a random side x side map, density 0.3."""
+    rng = np.random.default_rng(0)
+    free = rng.random((side, side)) >= 0.3
+    labels = envs.grid.connected_components(free)  # compiles it (and picks cells) outside the clock
+    cells = np.argwhere(labels == np.bincount(labels[labels >= 0]).argmax())
+    starts, goals = (cells[rng.choice(len(cells), agents, replace=False)] for _ in range(2))
+    began = time.perf_counter()
+    envs.Scenario(envs.Grid(free), starts, goals)
+    made = time.perf_counter() - began
+    distance_tables(free, goals[:1])
+    began = time.perf_counter()
+    distance_tables(free, goals[:1])
+    return made, time.perf_counter() - began
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--agents", type=int, default=16, help="number of agents (default 16)")
@@ -179,6 +201,9 @@ def main() -> None:
     )
     parser.add_argument("--obs-seconds", type=float, default=1.0, help="time per measurement in (d) (default 1)")
     parser.add_argument("--obs-rounds", type=int, default=3, help="interleaved rounds in (d), best kept (default 3)")
+    parser.add_argument(
+        "--big-sides", type=int, nargs="*", default=[1000, 2000], help="map sides of table (e) (none: skip it)"
+    )
     args = parser.parse_args()
     sc = envs.pogema_scenario(size=args.size, density=args.density, num_agents=args.agents, seed=0)
     print(f"scenario: {sc}")
@@ -213,6 +238,18 @@ def main() -> None:
                 f"| {agents} | {size}x{size} | {core:,.0f} | {default:,.0f} | {mapf:,.0f} | {1e6 / default:.1f} | "
                 f"{1e6 / mapf:.1f} | {default / mapf:.2f} |"
             )
+    if args.big_sides:
+        print("(e) making a Scenario on a large map (100 agents); one BFS table of the same map as the baseline:")
+        print("| map | Scenario s | ns / cell | BFS table s | Scenario / BFS | growth (Scenario s) |")
+        print("|---|---|---|---|---|---|")
+        last: tuple[float, int] | None = None
+        for side in args.big_sides:
+            made, bfs = scenario_seconds(side)
+            growth = "" if last is None else f"{made / last[0]:.1f}x for {(side / last[1]) ** 2:.0f}x the cells"
+            print(
+                f"| {side}x{side} | {made:.3f} | {made / side**2 * 1e9:.1f} | {bfs:.3f} | {made / bfs:.1f} | {growth} |"
+            )
+            last = (made, side)
     for cold in (True, False):
         imp, first = first_call_seconds(cold)
         print(

@@ -17,7 +17,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from envs.state import World
+from envs.state import World, first_off_map
 
 
 class PolicyError(ValueError):
@@ -35,6 +35,31 @@ class Policy(Protocol):
     def reset(self) -> None:
         """Forget per-episode memory and re-seed; called between episodes (also done automatically)."""
         ...
+
+
+def checked_cells(cells: object, name: str) -> np.ndarray:
+    """(m, 2) int64 integer cells, or a one-line `PolicyError` (floats, strings, other shapes)."""
+    array = np.asarray(cells)
+    if array.size == 0:
+        array = array.reshape(0, 2).astype(np.int64)
+    if array.ndim != 2 or array.shape[1] != 2 or array.dtype.kind not in "iu":
+        raise PolicyError(f"{name} must be (n, 2) integer cells, got a {array.dtype} array of shape {array.shape}")
+    return array.astype(np.int64)
+
+
+def checked_map_and_goals(free: object, goals: object) -> tuple[np.ndarray, np.ndarray]:
+    """A C-contiguous 2-D bool map and (n, 2) int64 goals on its free cells, or a one-line `PolicyError`:
+    what direct callers of `policies.lacam_search` and `policies.refine_plan` give is checked before any
+    kernel indexes with it."""
+    grid = np.asarray(free)
+    if grid.ndim != 2 or grid.dtype != np.bool_ or grid.size == 0:
+        raise PolicyError(f"free must be a 2-D bool map, got a {grid.dtype} array of shape {grid.shape}")
+    grid = np.ascontiguousarray(grid)
+    targets = checked_cells(goals, "goals")
+    i = first_off_map(grid, targets)
+    if i >= 0:
+        raise PolicyError(f"agent {i}'s goal {tuple(targets[i].tolist())} is not a free cell of the map")
+    return grid, targets
 
 
 def check_seed(seed: object) -> int:

@@ -57,7 +57,15 @@ from envs.grid_tables import UNREACHABLE, goal_distances
 from envs.random import new_rng, random_below, random_u64, random_unit, shuffle
 from envs.rules import FINISH, MOVES, SOFT
 from envs.settings import EnvSettings
-from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed
+from envs.state import first_off_map
+from policies.base import (
+    Continuity,
+    EpisodeTracker,
+    PolicyError,
+    check_seed,
+    checked_cells,
+    checked_map_and_goals,
+)
 from policies.interface import AgentInput, AgentInterface
 from policies.lns import check_refine_budget, refine_plan
 from policies.pibt import PIBTPolicy
@@ -928,21 +936,23 @@ def lacam_search(
     """
     began = time.perf_counter()
     node_limit, time_budget = check_budget(node_limit, time_budget)
-    free = np.ascontiguousarray(free, dtype=np.bool_)
-    goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
-    positions = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
+    free, goals = checked_map_and_goals(free, goals)
+    positions = checked_cells(positions, "positions")
     n = len(goals)
-    active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-    if positions.shape != (n, 2) or active.shape != (n,):
-        raise PolicyError(f"positions {positions.shape} and active {active.shape} do not fit {n} goals")
+    active = np.ones(n, dtype=bool) if active is None else np.asarray(active)
+    if positions.shape != (n, 2) or active.shape != (n,) or active.dtype != np.bool_:
+        raise PolicyError(
+            f"positions {positions.shape} and active ({active.dtype} {active.shape}) do not fit {n} goals"
+        )
+    if first_off_map(free, positions) >= 0:
+        i = first_off_map(free, positions)
+        raise PolicyError(f"agent {i}'s position {tuple(positions[i].tolist())} is not a free cell of the map")
     generator = new_rng(check_seed(rng)) if isinstance(rng, (int, np.integer)) else rng
     if dist is None:
         dist = goal_distances(free, goals)
     cells = config_cells(free, goals, positions, active, finish)
     rows, cols = free.shape
     on_grid = cells != GONE
-    if not free[positions[on_grid, 0], positions[on_grid, 1]].all():
-        raise PolicyError("an agent on the grid stands on a blocked cell")
     if len(np.unique(cells[on_grid])) < int(on_grid.sum()):
         raise PolicyError("two agents on the grid share a cell")
     flat = dist.reshape(n, rows * cols)

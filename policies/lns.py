@@ -35,7 +35,7 @@ from numba import njit
 from envs.grid_tables import UNREACHABLE, goal_distances
 from envs.random import new_rng, random_below, random_unit, shuffle
 from envs.rules import MOVES
-from policies.base import PolicyError, check_seed
+from policies.base import PolicyError, check_seed, checked_map_and_goals
 
 GONE = -1  # an agent off the grid (finished), as in policies.lacam
 NOBODY = -1  # no agent in a cell
@@ -424,6 +424,33 @@ def plan_cost(cells: np.ndarray, goals_flat: np.ndarray, finish: bool) -> int:
     return int(sum(agent_cost(cells, goals_flat, i, finish) for i in range(cells.shape[1])))
 
 
+def checked_plan(free: np.ndarray, cells: object, num_agents: int) -> np.ndarray:
+    """`cells` as a (T + 1, n) int64 plan on `free`, or a one-line `PolicyError`: flat free cells or GONE, an
+    agent gone for good once gone, moves to a neighbour or waits, never two agents in one cell."""
+    plan = np.asarray(cells)
+    n = num_agents
+    if plan.ndim != 2 or plan.shape[1] != n or plan.shape[0] < 1 or plan.dtype.kind not in "iu":
+        raise PolicyError(f"a plan of {n} agents must be (T + 1, {n}) integer cells, got {plan.dtype} {plan.shape}")
+    plan = plan.astype(np.int64)
+    rows, cols = free.shape
+    gone = plan == GONE
+    if ((plan < GONE) | (plan >= rows * cols)).any():
+        raise PolicyError(f"plan cells must be GONE ({GONE}) or flat cells of the {rows}x{cols} map")
+    if not free.reshape(-1)[np.where(gone, 0, plan)][~gone].all():
+        raise PolicyError("the plan puts an agent on a blocked cell")
+    if (gone[:-1] & ~gone[1:]).any():
+        raise PolicyError("the plan brings back an agent that had left the grid")
+    both = ~gone[:-1] & ~gone[1:]
+    step = np.abs(plan[1:] // cols - plan[:-1] // cols) + np.abs(plan[1:] % cols - plan[:-1] % cols)
+    if (step[both] > 1).any():
+        raise PolicyError("the plan moves an agent to a cell that is not a neighbour")
+    for t in range(plan.shape[0]):
+        row = plan[t][~gone[t]]
+        if len(np.unique(row)) < len(row):
+            raise PolicyError(f"the plan puts two agents in one cell at step {t}")
+    return plan
+
+
 def check_refine_budget(iterations: object, time_budget: object, size: object) -> None:
     """One-line `PolicyError`s for an iteration limit, a time budget or a neighbourhood size out of range."""
     if isinstance(iterations, (bool, np.bool_)) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
@@ -460,13 +487,10 @@ def refine_plan(
     """
     began = time.perf_counter()
     check_refine_budget(iterations, time_budget, size)
-    free = np.ascontiguousarray(free, dtype=np.bool_)
-    goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
-    plan = np.asarray(cells, dtype=np.int64)
+    free, goals = checked_map_and_goals(free, goals)
+    plan = checked_plan(free, cells, len(goals))
     n = len(goals)
     rows, cols = free.shape
-    if plan.ndim != 2 or plan.shape[1] != n or plan.shape[0] < 1:
-        raise PolicyError(f"a plan of {n} agents must be (T + 1, {n}) cells, got shape {plan.shape}")
     length = plan.shape[0] - 1
     steps = length if horizon is None else max(int(horizon), length)
     goal_cells = goals[:, 0] * cols + goals[:, 1]

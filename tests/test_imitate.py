@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -252,6 +253,26 @@ def test_add_dataset_trains_on_all_rows(run, tmp_path):
     extra = json.loads((out / "epoch_0001" / "model.json").read_text())["extra"]
     single = json.loads((run / "epoch_0002" / "model.json").read_text())["extra"]["dataset_size"]
     assert extra["dataset_size"] == 2 * single and extra["added_datasets"] == [str(other)]
+
+
+def test_a_dataset_built_with_other_flags_is_refused_unless_reused(run, tmp_path, capsys):
+    out = tmp_path / "other"
+    out.mkdir()
+    shutil.copy(run / "dataset.npz", out / "dataset.npz")
+    with pytest.raises(SystemExit) as info:
+        imitate.main(["--out", str(out), "--epochs", "1", "--expert", "lacam", *TINY])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1
+    assert "was built with other flags (expert: 'pibt' there, 'lacam' here)" in err and "--reuse-dataset" in err
+    with pytest.raises(SystemExit):
+        imitate.main(["--out", str(out), "--epochs", "1", *TINY[:1], "4", *TINY[2:]])  # other scenarios
+    assert "scenarios: 3 there, 4 here" in capsys.readouterr().err
+    assert imitate.main(["--out", str(out), "--epochs", "1", "--expert", "lacam", "--reuse-dataset", *TINY]) == 0
+    assert "warning:" in capsys.readouterr().err
+    assert (
+        imitate.main(["--out", str(tmp_path / "same"), "--dataset", str(run / "dataset.npz"), "--epochs", "1", *TINY])
+        == 0
+    )
 
 
 @pytest.mark.parametrize("case", ["missing", "twice", "gamma", "not-npz"])

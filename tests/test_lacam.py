@@ -215,6 +215,25 @@ def test_bad_budgets_are_refused():
         lacam_search(free, [[0, 2], [0, 1]], [[0, 0], [0, 0]])
 
 
+@pytest.mark.parametrize(
+    "free, goals, positions, match",
+    [
+        ("...", [[0, 2]], [[0, -1]], r"position \(0, -1\) is not a free cell"),  # negative: no wrap-around
+        ("...", [[0, 2]], [[1, 0]], r"position \(1, 0\) is not a free cell"),
+        (".#.", [[0, 2]], [[0, 1]], r"position \(0, 1\) is not a free cell"),
+        ("...", [[0, 3]], [[0, 0]], r"goal \(0, 3\) is not a free cell"),
+        ("...", [[0, 2.0]], [[0, 0]], "goals must be \\(n, 2\\) integer cells"),
+        ("...", [[0, 2]], [[0.5, 0]], "positions must be \\(n, 2\\) integer cells"),
+        ("...", [[0, 2]], [[0, 0], [0, 1]], "do not fit 1 goals"),
+        (None, [[0, 2]], [[0, 0]], "free must be a 2-D bool map"),
+    ],
+)
+def test_direct_calls_with_bad_cells_are_refused_before_any_kernel(free, goals, positions, match):
+    grid = np.array([[1, 1, 1]]) if free is None else envs.Grid.from_string(free).free
+    with pytest.raises(PolicyError, match=match):
+        lacam_search(grid, goals, positions)
+
+
 # --- the agent in the env --------------------------------------------------------------------------------
 
 

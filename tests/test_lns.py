@@ -123,6 +123,18 @@ def test_bad_plans_and_budgets_are_refused():
         refine_plan(sc.grid.free, sc.goals, result.cells[:, :1])
     with pytest.raises(PolicyError):
         LaCAMPolicy(refine=-3)
+    free = envs.Grid.from_string("...\n.#.").free
+    goals = [[0, 2], [0, 0]]
+    for plan, match in [
+        ([[0, 2], [2, -1]], "not a neighbour"),  # rows are steps: agent 0 jumps from cell 0 to cell 2
+        ([[0, 2], [3, 5], [4, -1]], "blocked cell"),
+        ([[0, 2], [1, 1]], "two agents in one cell at step 1"),
+        ([[0, 2], [-1, 1], [1, -1]], "brings back"),
+        ([[0, 7], [1, 0]], "flat cells of the 2x3 map"),
+        ([[0.0, 2.0], [1.0, 0.0]], "integer cells"),
+    ]:
+        with pytest.raises(PolicyError, match=match):
+            refine_plan(free, goals, np.array(plan), finish=True)
 
 
 @pytest.mark.parametrize(

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 torch = pytest.importorskip("torch")
 
@@ -262,6 +264,50 @@ def test_sizes_and_types_read_from_model_json_are_checked_before_building(checkp
     edit_json(checkpoint, lambda m: m["config"].update(change))
     with pytest.raises(CheckpointError, match=message):
         load_checkpoint(checkpoint)
+
+
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats() | st.text(max_size=6),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
+    max_leaves=12,
+)
+CONFIG_KEYS = (
+    "conv_channels",
+    "extra_features",
+    "extra_hidden",
+    "features_version",
+    "hidden",
+    "obs_channels",
+    "obs_radius",
+)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    st.dictionaries(st.sampled_from(CONFIG_KEYS), JSON_VALUES, max_size=4),
+    st.sampled_from(["config", "features_version", None]),
+    JSON_VALUES,
+)
+def test_fuzz_model_json_only_raises_checkpoint_errors(checkpoint, changes, top_key, top_value):
+    """Fuzzed model.json entries: the load works (only when the file still says what the weights are) or is a
+    CheckpointError, never another exception and never a net built from an unchecked size."""
+    original = (checkpoint / "model.json").read_text()
+    try:
+
+        def change(meta):
+            meta["config"].update(changes)
+            if top_key is not None:
+                meta[top_key] = top_value
+
+        edit_json(checkpoint, change)
+        try:
+            net = load_checkpoint(checkpoint)
+        except CheckpointError as exc:
+            assert "\n" not in str(exc)
+        else:
+            assert net.config.obs_radius == 2 and net.config.hidden == 64
+    finally:
+        (checkpoint / "model.json").write_text(original)
 
 
 def test_non_finite_weights_are_refused(checkpoint):

@@ -180,3 +180,85 @@ def test_bad_flags_one_line_exit_2(flags, tmp_path, capsys):
 def test_help_both_ways(command):
     done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=180)  # cold torch + SB3 import
     assert done.returncode == 0 and "--resume" in done.stdout and "--others" in done.stdout
+
+
+class _Marker:
+    """Unpickling this writes a file: what a crafted ppo.zip could do if a resume unpickled its data."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def __reduce__(self):
+        return (Path.write_text, (Path(self.path), "ran"))
+
+
+def _copy_run(run: Path, out: Path) -> Path:
+    shutil.copytree(run, out)
+    return out / "step_00000128"
+
+
+def test_resume_never_unpickles_ppo_zip(run, tmp_path):
+    """A ppo.zip whose data carries a pickle that runs code: the resume reads only the weights (before the fix,
+    PPO.load ran it)."""
+    import base64
+    import pickle
+    import zipfile
+
+    last = _copy_run(run, tmp_path / "run")
+    marker = tmp_path / "ran.txt"
+    zip_path = last / ppo.SB3_FILE
+    with zipfile.ZipFile(zip_path) as archive:
+        members = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(members["data"])
+    payload = base64.b64encode(pickle.dumps(_Marker(str(marker)))).decode()
+    data["observation_space"] = {":type:": "<class 'object'>", ":serialized:": payload}
+    members["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(zip_path, "w") as archive:
+        for name, blob in members.items():
+            archive.writestr(name, blob)
+    assert ppo.main(["--out", str(tmp_path / "run"), "--resume", "--timesteps", "64", *TINY]) == 0
+    assert not marker.exists()
+    resumed = load_checkpoint(tmp_path / "run" / "step_00000192")
+    assert json.loads((tmp_path / "run" / "step_00000192" / "model.json").read_text())["extra"]["timesteps"] == 192
+    assert sum(p.numel() for p in resumed.parameters()) > 0
+
+
+def _damage_zip(last: Path) -> None:
+    blob = (last / ppo.SB3_FILE).read_bytes()
+    (last / ppo.SB3_FILE).write_bytes(blob[: len(blob) // 2])
+
+
+def _extra_member(last: Path) -> None:
+    import zipfile
+
+    with zipfile.ZipFile(last / ppo.SB3_FILE, "a") as archive:
+        archive.writestr("evil.pkl", b"x")
+
+
+def _no_settings(last: Path) -> None:
+    meta = json.loads((last / "model.json").read_text())
+    del meta["extra"]["ppo"]
+    (last / "model.json").write_text(json.dumps(meta))
+
+
+def _bad_setting(last: Path) -> None:
+    meta = json.loads((last / "model.json").read_text())
+    meta["extra"]["ppo"]["n_steps"] = 1e12
+    (last / "model.json").write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (_damage_zip, "is not a readable zip file"),
+        (_extra_member, "is not a ppo.zip of train.ppo"),
+        (_no_settings, "records no PPO settings"),
+        (_bad_setting, "ppo.n_steps must be an integer in"),
+    ],
+)
+def test_a_damaged_or_foreign_run_is_a_one_line_error_on_resume(run, tmp_path, capsys, damage, message):
+    damage(_copy_run(run, tmp_path / "run"))
+    with pytest.raises(SystemExit) as info:
+        ppo.main(["--out", str(tmp_path / "run"), "--resume", "--timesteps", "64", *TINY])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1 and message in err, err

@@ -127,14 +127,18 @@ def build_dataset(
     """Play `specs` with the expert, save the rows to `path` and return them with the metadata saved beside
     them (what `train.data.load_dataset` reads back)."""
     rows = concat_rows(play_all(specs, config, label))
-    settings = config.meta()
-    meta = {
-        "expert": config.players.expert,
-        "seed": config.players.seed,
-        "seed_start": specs[0].seed,
-        "scenarios": len(specs),
-        **settings,
-        "specs": [s.record() for s in specs],
-    }
+    meta = dataset_meta(config, specs)
     save_dataset(path, rows, meta)
     return rows, meta
+
+
+def dataset_meta(config: DataConfig, specs: list[ScenarioSpec]) -> dict[str, Any]:
+    """The metadata a dataset of `config`'s expert on `specs` is saved with: everything its rows depend on."""
+    return {
+        "expert": config.players.expert,
+        "seed": config.players.seed,
+        "seed_start": specs[0].seed if specs else None,
+        "scenarios": len(specs),
+        **config.meta(),
+        "specs": [s.record() for s in specs],
+    }

@@ -62,7 +62,7 @@ from train.common import (
     scenario_ranges,
 )
 from train.data import Rows, aggregate_datasets, load_dataset
-from train.experts import EXPERTS, DataConfig, ExpertConfig, build_dataset
+from train.experts import EXPERTS, DataConfig, ExpertConfig, build_dataset, dataset_meta
 from train.run import (
     CsvLog,
     adam,
@@ -114,14 +114,14 @@ def train(args: argparse.Namespace) -> int:
     dataset_path = Path(args.dataset) if args.dataset else out / "dataset.npz"
     if args.dataset and args.resume and not dataset_path.is_file():
         raise UsageError(f"--dataset {dataset_path} does not exist")
-    data, meta = load_or_build(dataset_path, config, training_scenarios(args), "dataset")
+    data, meta = load_or_build(dataset_path, config, training_scenarios(args), "dataset", args.reuse_dataset)
     added = [Path(p) for p in args.add_dataset or []]
     if added:
         data = aggregate_datasets(data, meta, dataset_path, added, args.radius)
     val_tensors = None
     if args.val_scenarios:
         val_path = dataset_path.with_name(dataset_path.stem + "-val.npz")
-        val_data, _ = load_or_build(val_path, config, validation_scenarios(args), "held-out")
+        val_data, _ = load_or_build(val_path, config, validation_scenarios(args), "held-out", args.reuse_dataset)
         overlap = np.intersect1d(val_data["scenario_seed"], data.get("scenario_seed", np.empty(0, np.int64)))
         if overlap.size:
             raise UsageError(f"held-out scenario seed {int(overlap[0])} is also in the training data")
@@ -249,11 +249,37 @@ def validation_scenarios(args: argparse.Namespace) -> ScenarioSet:
     )
 
 
-def load_or_build(path: Path, config: DataConfig, scenarios: ScenarioSet, label: str) -> tuple[Rows, dict[str, Any]]:
-    """The dataset at `path` if it exists, else the one `config`'s expert makes on `scenarios` (saved there)."""
-    if path.is_file():
-        return load_dataset(path, config.settings.obs_radius)
-    return build_dataset(config, scenarios.specs(), path, label)
+def load_or_build(
+    path: Path, config: DataConfig, scenarios: ScenarioSet, label: str, reuse: bool = False
+) -> tuple[Rows, dict[str, Any]]:
+    """The dataset at `path` if it exists, else the one `config`'s expert makes on `scenarios` (saved there).
+
+    An existing dataset built with other flags (another expert, scenarios, rules, ...: its saved metadata
+    against what these flags would build) is refused with a `UsageError` naming the differences, or, with
+    `reuse` (--reuse-dataset), used with a warning."""
+    specs = scenarios.specs()
+    if not path.is_file():
+        return build_dataset(config, specs, path, label)
+    data, meta = load_dataset(path, config.settings.obs_radius)
+    wanted = dataset_meta(config, specs)
+    differ = [key for key in wanted if key in meta and meta[key] != wanted[key]]
+    if differ:
+        shown = (
+            ", ".join(
+                f"{key}: {_short(meta[key])} there, {_short(wanted[key])} here" for key in differ if key != "specs"
+            )
+            or "the same flags"
+        )
+        what = f"{path} was built with other flags ({shown}{'; other scenarios' if 'specs' in differ else ''})"
+        if not reuse:
+            raise UsageError(f"{what}; pass --reuse-dataset to train on it anyway, or name a new --dataset")
+        print(f"warning: {what}; training on it (--reuse-dataset)", file=sys.stderr)
+    return data, meta
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 # --- training --------------------------------------------------------------------------------------
@@ -300,6 +326,11 @@ def build_parser() -> OneLineParser:
     g.add_argument(
         "--dataset",
         help="dataset .npz: reused when it exists, built and saved there otherwise (default OUT/dataset.npz)",
+    )
+    g.add_argument(
+        "--reuse-dataset",
+        action="store_true",
+        help="train on an existing --dataset even if it was built with other flags (with a warning; default: refuse)",
     )
     g.add_argument(
         "--add-dataset",

@@ -25,10 +25,12 @@ ppo.zip (the SB3 model, for --resume). Ctrl-C saves a checkpoint and exits with 
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import shlex
 import sys
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -305,25 +307,23 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     env = make_env(config, args.seed_start)
     if last is not None:
-        model = PPO.load(last[0] / SB3_FILE, env=env, device="cpu")
+        settings, timesteps, updates = read_resume_meta(read_checkpoint_meta(last[0]), last[0])
+        model = new_model(env, settings, radius, args.seed)
+        load_weights(model, last[0] / SB3_FILE)
+        model.num_timesteps, model._n_updates = timesteps, updates
         model.set_random_seed(args.seed + model.num_timesteps)  # fresh scenarios after the resume point
     else:
-        model = PPO(
-            MaskedPolicy,
-            env,
-            learning_rate=args.lr,
-            n_steps=args.n_steps,
-            batch_size=args.batch_size,
-            n_epochs=args.n_epochs,
-            gamma=args.gamma,
-            gae_lambda=args.gae_lambda,
-            ent_coef=args.ent_coef,
-            clip_range=args.clip_range,
-            policy_kwargs=policy_kwargs(NetConfig(obs_radius=radius)),
-            seed=args.seed,
-            device="cpu",
-            verbose=0,
-        )
+        settings = {
+            "learning_rate": args.lr,
+            "n_steps": args.n_steps,
+            "batch_size": args.batch_size,
+            "n_epochs": args.n_epochs,
+            "gamma": args.gamma,
+            "gae_lambda": args.gae_lambda,
+            "ent_coef": args.ent_coef,
+            "clip_range": args.clip_range,
+        }
+        model = new_model(env, settings, radius, args.seed)
         if init_net is not None:
             import_net(model, init_net)
     start = model.num_timesteps
@@ -341,12 +341,12 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
         "gamma": model.gamma,
         "shaping": args.shaping,
         "trainer": "train.ppo",
+        "ppo": settings,
     }
 
     def checkpoint(timesteps: int) -> Path:
-        path = save_checkpoint(
-            out / f"step_{timesteps:08d}", export_net(model), extra_meta={**base_meta, "timesteps": timesteps}
-        )
+        meta = {**base_meta, "timesteps": timesteps, "n_updates": model._n_updates}
+        path = save_checkpoint(out / f"step_{timesteps:08d}", export_net(model), extra_meta=meta)
         model.save(path / SB3_FILE)
         return path
 
@@ -392,6 +392,99 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
         done = model.num_timesteps - start
         print(f"timesteps {start}..{model.num_timesteps} ({done / seconds:.0f}/s), last checkpoint {final}")
     return 0
+
+
+# The PPO settings a run records in its checkpoints' model.json ("extra": {"ppo": ...}) and a resume rebuilds
+# the model from: name -> (type, lowest, highest); a learning rate or clip range of 0 is refused too.
+PPO_SETTINGS: dict[str, tuple[type, float, float]] = {
+    "learning_rate": (float, 0.0, 1.0),
+    "n_steps": (int, 2, 10**7),
+    "batch_size": (int, 2, 10**7),
+    "n_epochs": (int, 1, 10**4),
+    "gamma": (float, 0.0, 1.0),
+    "gae_lambda": (float, 0.0, 1.0),
+    "ent_coef": (float, 0.0, 1e3),
+    "clip_range": (float, 0.0, 1e3),
+}
+# What an SB3 ppo.zip of ours holds; a resume reads only the weights (.pth, with weights_only=True).
+SB3_MEMBERS = {
+    "data",
+    "policy.pth",
+    "policy.optimizer.pth",
+    "pytorch_variables.pth",
+    "_stable_baselines3_version",
+    "system_info.txt",
+}
+
+
+def read_resume_meta(meta: dict[str, Any], where: Path) -> tuple[dict[str, Any], int, int]:
+    """The PPO settings, timesteps and update count a checkpoint's model.json records, each checked (type and
+    range), or a one-line `UsageError`: a resume rebuilds the model from these, never from ppo.zip's pickles."""
+    extra = meta.get("extra")
+    if not isinstance(extra, dict):
+        extra = {}
+    saved = extra.get("ppo")
+    if not isinstance(saved, dict):
+        raise UsageError(
+            f"--resume: {where / 'model.json'} records no PPO settings (a run of an older version, or not a "
+            "train.ppo run); start a new run, or pass its net with --init"
+        )
+    settings: dict[str, Any] = {}
+    for name, (kind, low, high) in PPO_SETTINGS.items():
+        value = saved.get(name)
+        number = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
+        if (
+            not math.isfinite(number)
+            or (kind is int and not isinstance(value, int))
+            or not low <= number <= high
+            or (name in ("learning_rate", "clip_range") and number == 0)
+        ):
+            raise UsageError(
+                f"--resume: {where / 'model.json'}: ppo.{name} must be {'an integer' if kind is int else 'a number'} in "
+                f"[{low:g}, {high:g}], got {value!r}"
+            )
+        settings[name] = kind(value)
+    counts = []
+    for key in ("timesteps", "n_updates"):
+        count = extra.get(key)
+        if not isinstance(count, int) or isinstance(count, bool) or not 0 <= count < 2**53:
+            raise UsageError(f"--resume: {where / 'model.json'}: {key} must be an integer >= 0, got {count!r}")
+        counts.append(count)
+    return settings, counts[0], counts[1]
+
+
+def new_model(env: Any, settings: dict[str, Any], radius: int, seed: int) -> PPO:
+    """A fresh PPO model of our masked policy with `settings` (the keys of `PPO_SETTINGS`)."""
+    return PPO(
+        MaskedPolicy,
+        env,
+        **settings,
+        policy_kwargs=policy_kwargs(NetConfig(obs_radius=radius)),
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+def load_weights(model: PPO, path: Path) -> None:
+    """The policy's and optimizer's weights from an SB3 zip, read with torch's weights_only loader; a zip with
+    other members, truncated or not a zip, or weights of other shapes: a one-line `UsageError`."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            members = set(archive.namelist())
+            broken = archive.testzip()
+    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise UsageError(f"--resume: {path} is not a readable zip file ({exc})") from None
+    if broken is not None or not members <= SB3_MEMBERS or "policy.pth" not in members:
+        what = f"a damaged member {broken!r}" if broken else f"members {sorted(members)}"
+        raise UsageError(f"--resume: {path} is not a ppo.zip of train.ppo ({what})")
+    try:
+        model.set_parameters(str(path), exact_match=True, device="cpu")
+    except Exception as exc:  # torch's weights_only unpickler and load_state_dict raise many types
+        raise UsageError(
+            f"--resume: {path}: its weights do not fit this run's model ({type(exc).__name__}: "
+            f"{str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None
 
 
 def observation_radius(flag: int | None, init: int | None, saved: int | None) -> int:
@@ -463,7 +556,7 @@ def build_parser() -> OneLineParser:
         help="reward shaping * (BFS distance before - after) per step, added to the arrival reward",
     )
     e.add_argument("--radius", type=int, help="observation radius (default 5, or the --init / resumed net's)")
-    t = p.add_argument_group("PPO (ignored with --resume: the saved model's are used)")
+    t = p.add_argument_group("PPO (ignored with --resume: the run's own, from its model.json, are used)")
     t.add_argument("--n-steps", type=positive(int), default=512, help="env steps per rollout")
     t.add_argument("--batch-size", type=positive(int), default=64)
     t.add_argument("--n-epochs", type=positive(int), default=4, help="passes over each rollout")
