@@ -921,6 +921,7 @@ def lacam_search(
     swap: bool = True,
     priority: np.ndarray | None = None,
     dist: np.ndarray | None = None,
+    extra_nodes: int | None = None,
 ) -> LaCAMResult:
     """Plan every agent on the grid from `positions` ((n, 2)) to `goals` on map `free` with LaCAM (LaCAM* with
     `anytime`: go on improving the sum of loss until the budget ends or the cost is optimal).
@@ -932,10 +933,16 @@ def lacam_search(
     PIBT's swap technique (plain LaCAM's generator). Stops at `node_limit` configurations or after `time_budget` seconds. `priority` (n,)
     non-negative ints: the agents' priorities at the root (default 0: the order of the distances to the goals;
     an agent that replans mid-episode passes how long each agent has been away from its goal, so that PIBT's
-    order goes on where it was). `dist` is `goal_distances(free, goals)` when the caller has it.
+    order goes on where it was). `dist` is `goal_distances(free, goals)` when the caller has it. `extra_nodes`
+    (LaCAM*): stop once that many more configurations were made after the first solution (status
+    "node_limit"; checked every 256 iterations, so the same on every machine).
     """
     began = time.perf_counter()
     node_limit, time_budget = check_budget(node_limit, time_budget)
+    if extra_nodes is not None and (
+        isinstance(extra_nodes, (bool, np.bool_)) or not isinstance(extra_nodes, (int, np.integer)) or extra_nodes < 1
+    ):
+        raise PolicyError(f"extra_nodes must be an integer >= 1 or None, got {extra_nodes!r}")
     free, goals = checked_map_and_goals(free, goals)
     positions = checked_cells(positions, "positions")
     n = len(goals)
@@ -971,12 +978,17 @@ def lacam_search(
     params = SearchParams(bool(finish), bool(anytime), bool(rotations), bool(swap), node_limit)
     status = int(_search(world, tree, scratch, generator, params, 0))  # compiles (or loads) it before the clock runs
     clock = time.perf_counter()
+    first_nodes = None  # LaCAM* with extra_nodes: the node count when the first solution was seen
     while status in (RUNNING, NEED_ROOM):
         if status == NEED_ROOM:
             tree = _grow(tree)
         elif time_budget is not None and time.perf_counter() - clock > time_budget:
             break
         status = int(_search(world, tree, scratch, generator, params, CHUNK))
+        if extra_nodes is not None and status == RUNNING and tree.counts[GOAL] != NO_NODE:
+            first_nodes = int(tree.counts[NODES]) if first_nodes is None else first_nodes
+            if tree.counts[NODES] - first_nodes >= extra_nodes:
+                status = NODE_LIMIT
     counts = tree.counts
     goal = int(counts[GOAL])
     solved = goal != NO_NODE
@@ -1024,7 +1036,9 @@ class LaCAMPolicy(AgentInterface):
     step it planned at, and `fallback`: None, or "pibt" once the agent plays PIBT); `plans` counts the
     searches of this episode. `time_budget` (seconds, or None) and `node_limit` bound each search; `anytime`
     runs LaCAM* (the search goes on improving the plan's sum of loss until the budget ends); `swap=False`
-    leaves PIBT's swap technique out of the generator. `refine` > 0 shortens a solved plan with that many
+    leaves PIBT's swap technique out of the generator. `anytime_work` (LaCAM*): after the first solution,
+    search on for `anytime_work / n` more configurations (n agents on the grid; a budget of about the same
+    work at every team size, the same plan on every machine). `refine` > 0 shortens a solved plan with that many
     iterations of LNS (`policies.lns.refine_plan`, `neighbourhood` agents each, at most `refine_time`
     seconds), within the steps left in the episode; under the sequential rules without following.
     """
@@ -1040,9 +1054,13 @@ class LaCAMPolicy(AgentInterface):
         refine: int = 0,
         refine_time: float | None = None,
         neighbourhood: int = 8,
+        anytime_work: int | None = None,
     ):
         self.seed = check_seed(seed)
         self.node_limit, self.time_budget = check_budget(node_limit, time_budget)
+        if anytime_work is not None:
+            check_budget(anytime_work, None)
+        self.anytime_work = anytime_work
         self.anytime = bool(anytime)
         self.swap = bool(swap)
         check_refine_budget(refine, refine_time, neighbourhood)
@@ -1102,6 +1120,7 @@ class LaCAMPolicy(AgentInterface):
         self._last_on_goal = np.zeros(world.num_agents, dtype=np.int64)
 
     def _replan(self, world: Any, state: Any) -> PlanExecution:
+        on_grid = state.active.sum()
         result = lacam_search(
             world.free,
             world.goals,
@@ -1116,6 +1135,7 @@ class LaCAMPolicy(AgentInterface):
             swap=self.swap,
             priority=state.step - self._last_on_goal,
             dist=self._dist,
+            extra_nodes=None if self.anytime_work is None else max(1, self.anytime_work // max(int(on_grid), 1)),
         )
         self.plans += 1
         self.last_plan_info = {
@@ -1160,8 +1180,9 @@ class LaCAMPolicy(AgentInterface):
 
 
 class LaCAMLNSPolicy(LaCAMPolicy):
-    """LaCAM whose solved plan is shortened by LNS before it is played (`lacam_lns`): 5000 iterations of 8
-    agents, at most 60 s (`policies.lns`). Our strongest planner for classic MAPF's sum of costs: docs/benchmark.md."""
+    """LaCAM* whose solved plan is shortened by LNS before it is played (`lacam_lns`): LaCAM* goes on for
+    200,000 / n configurations after its first solution, then 5000 LNS iterations of 8 agents, at most 60 s
+    (`policies.lns`). Our strongest planner for classic MAPF's sum of costs: docs/benchmark.md."""
 
     def __init__(
         self,
@@ -1169,10 +1190,13 @@ class LaCAMLNSPolicy(LaCAMPolicy):
         settings: EnvSettings | None = None,
         time_budget: float | None = 10.0,
         node_limit: int = 100_000,
-        anytime: bool = False,
+        anytime: bool = True,
         swap: bool = True,
         refine: int = 5000,
         refine_time: float | None = 60.0,
         neighbourhood: int = 8,
+        anytime_work: int | None = 200_000,
     ):
-        super().__init__(seed, settings, time_budget, node_limit, anytime, swap, refine, refine_time, neighbourhood)
+        super().__init__(
+            seed, settings, time_budget, node_limit, anytime, swap, refine, refine_time, neighbourhood, anytime_work
+        )

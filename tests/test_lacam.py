@@ -202,6 +202,12 @@ def test_same_seed_same_plan_and_budgets_stop_the_search():
     star = lacam_search(*args, rng=3, anytime=True, node_limit=first.nodes * 20)
     assert star.solved and star.cost <= star.first_cost == first.cost
     check_plan(*args, star, False)
+    extra = [lacam_search(*args, rng=3, anytime=True, extra_nodes=500, time_budget=None) for _ in range(2)]
+    assert extra[0].status == "node_limit" and extra[0].solved and np.array_equal(extra[0].cells, extra[1].cells)
+    assert first.nodes + 500 <= extra[0].nodes <= first.nodes + 500 + 256 * 5  # checked every 256 iterations
+    assert extra[0].cost <= extra[0].first_cost == first.cost
+    with pytest.raises(PolicyError, match="extra_nodes"):
+        lacam_search(*args, extra_nodes=0)
 
 
 def test_bad_budgets_are_refused():
