@@ -1,5 +1,6 @@
-"""How the planners scale with the agents: ms per decision and peak memory for PIBT, LaCAM (per plan) and
-`classic_mamcts`, at 64, 128 and 256 agents on a 64x64 map, with the growth from the fewest agents to the most.
+"""How the planners scale with the agents: ms per decision and peak memory for PIBT, LaCAM and `lacam_lns`
+(per plan) and `classic_mamcts`, at 64, 128 and 256 agents on a 64x64 map, with the growth from the fewest
+agents to the most.
 
     python benchmarks/scale.py                                  # 64x64, density 0.2, 64/128/256 agents
     python benchmarks/scale.py --agents 64 128 256 --steps 16 --mcts classic_mamcts:iterations=200
@@ -7,8 +8,8 @@
 Classic MAPF (soft collisions, agents stay on their goals, 256 steps), `envs.pogema_scenario(size=64,
 density=0.2, num_agents=k, seed=0)`, every agent acting from the MAPF observation. PIBT and the MCTS preset
 are timed over the first `--steps` decisions of an episode (the first decision, which compiles or loads
-the numba cache, is untimed: a throwaway agent makes it first); LaCAM's figure is its one plan (it then
-plays the plan: its later decisions cost microseconds). Peak memory is `tracemalloc`'s peak of Python and
+the numba cache, is untimed: a throwaway agent makes it first); LaCAM's and `lacam_lns`'s figure is their one
+plan (LaCAM* and LNS included; they then play the plan: their later decisions cost microseconds). Peak memory is `tracemalloc`'s peak of Python and
 numpy allocations during those decisions (numba's own scratch is allocated through numpy and counted).
 Growth: ms per decision at the most agents divided by ms at the fewest, beside the agent ratio (linear
 growth would equal it).
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--mcts", default="classic_mamcts", help="the MCTS spec to time (default classic_mamcts)")
     args = parser.parse_args(argv)
     settings = envs.EnvSettings(collision="soft", on_target="nothing", max_episode_steps=256)
-    specs = ["pibt", "lacam", args.mcts]
+    specs = ["pibt", "lacam", "lacam_lns", args.mcts]
     print(
         f"# scale: {args.size}x{args.size} density 0.2, classic MAPF; {time.strftime('%Y-%m-%d')}, "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs"
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
             cells.append(f"{t:.2f} / {mib:.1f}")
             ms.append(t)
         growth = ms[-1] / ms[0]
-        label = f"{spec} (per plan)" if spec == "lacam" else spec
+        label = f"{spec} (per plan)" if spec.startswith("lacam") else spec
         print(f"| {label} | {' | '.join(cells)} | {growth:.2f} ({args.agents[-1] / args.agents[0]:.0f}x) |")
 
 

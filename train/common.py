@@ -80,6 +80,32 @@ def add_scenario_flags(group: argparse._ArgumentGroup) -> None:
     group.add_argument("--max-agents", type=int, default=defaults.max_agents, help="also capped at size*size/8")
 
 
+def add_backend_flags(group: argparse._ArgumentGroup) -> None:
+    """--backend and --address: where the episodes are played (hybrid.eval.ray_backend; docs/distributed.md)."""
+    group.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="play the episodes in local processes, or as Ray tasks (a local Ray of --workers CPUs, or the "
+        "cluster at --address; the ray extra); the data does not depend on it (default: local)",
+    )
+    group.add_argument("--address", default=None, help="with --backend ray: the Ray cluster to join (HOST:PORT)")
+
+
+def check_backend_flags(args: argparse.Namespace) -> None:
+    """--address only with --backend ray, and Ray installed for it: one-line `UsageError`s otherwise."""
+    if args.address is not None and args.backend != "ray":
+        raise UsageError("--address needs --backend ray")
+    if args.backend == "ray":
+        from hybrid.errors import HybridError
+        from hybrid.eval.ray_backend import import_ray
+
+        try:
+            import_ray()
+        except HybridError as exc:
+            raise UsageError(str(exc)) from None
+
+
 def check_scenario_flags(args: argparse.Namespace, min_size: int = 2) -> None:
     """UsageError for a negative --seed or an empty size, density or agent range."""
     if args.seed < 0:

@@ -70,6 +70,8 @@ class DataConfig:
     gamma: float
     workers: int = 1
     quiet: bool = False
+    backend: str = "local"  # or "ray": the episodes as Ray tasks (hybrid.eval.ray_backend.ray_map)
+    address: str | None = None  # the Ray cluster to join (None: a local Ray of `workers` CPUs)
 
     def meta(self) -> dict[str, Any]:
         """The dataset metadata these settings decide."""
@@ -101,13 +103,37 @@ def _play_in_worker(spec: ScenarioSpec) -> Rows:
     return expert_episode(spec, _WORKER["expert"], config.settings, config.gamma, _WORKER["roll_in"])[0]
 
 
+_PLAYERS: dict[DataConfig, tuple[Any, Any]] = {}  # a Ray worker's experts and roll-ins, built once per config
+
+
+def _play_one(config: DataConfig, spec: ScenarioSpec) -> Rows:
+    """One spec's rows, as a Ray task: the worker builds `config`'s expert and roll-in once and keeps them."""
+    if config not in _PLAYERS:
+        players, settings = config.players, config.settings
+        _PLAYERS[config] = (players.make_expert(settings), players.make_roll_in(settings))
+    expert, roll_in = _PLAYERS[config]
+    return expert_episode(spec, expert, config.settings, config.gamma, roll_in)[0]
+
+
 def play_all(specs: list[ScenarioSpec], config: DataConfig, label: str) -> list[Rows]:
-    """Every spec's episode rows, in order, from `config.workers` processes (each with its own expert). The
-    expert is reset before every episode (its generator back to its seed), so the rows do not depend on the
-    worker count."""
+    """Every spec's episode rows, in order, from `config.workers` processes (each with its own expert), or from
+    Ray tasks (`config.backend="ray"`). The expert is reset before every episode (its generator back to its
+    seed), so the rows do not depend on the worker count or the backend."""
     bar: dict[str, Any] = dict(
         desc=f"{label} ({config.players.expert})", unit="scenario", total=len(specs), disable=config.quiet
     )
+    if config.backend == "ray":
+        from hybrid.eval.ray_backend import ray_map
+
+        with progress(**bar) as shown:
+            return ray_map(
+                _play_one,
+                [(spec,) for spec in specs],
+                config.workers,
+                config.address,
+                (config,),
+                lambda _: shown.update(1),
+            )
     if config.workers <= 1:
         expert, roll_in = config.players.make_expert(config.settings), config.players.make_roll_in(config.settings)
         return [

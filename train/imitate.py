@@ -51,8 +51,10 @@ from train.common import (
     SEED_START,
     OneLineParser,
     UsageError,
+    add_backend_flags,
     add_scenario_flags,
     bounded,
+    check_backend_flags,
     check_gamma_and_radius,
     check_scenario_flags,
     check_seeds_clear_of_suites,
@@ -110,7 +112,15 @@ def train(args: argparse.Namespace) -> int:
     if args.resume and last is None:  # checked before the dataset is built
         raise UsageError(f"--resume: no epoch_NNNN checkpoint in {out}")
     out.mkdir(parents=True, exist_ok=True)
-    config = DataConfig(expert_config(args), env_settings(args, args.radius), args.gamma, args.workers, args.quiet)
+    config = DataConfig(
+        expert_config(args),
+        env_settings(args, args.radius),
+        args.gamma,
+        args.workers,
+        args.quiet,
+        args.backend,
+        args.address,
+    )
     dataset_path = Path(args.dataset) if args.dataset else out / "dataset.npz"
     if args.dataset and args.resume and not dataset_path.is_file():
         raise UsageError(f"--dataset {dataset_path} does not exist")
@@ -375,6 +385,7 @@ def build_parser() -> OneLineParser:
         default=1,
         help="processes playing the expert's episodes (the dataset does not depend on it)",
     )
+    add_backend_flags(d)
     d.add_argument("--scenarios", type=positive(int), default=200, help="fresh scenarios, one episode each")
     d.add_argument(
         "--seed-start",
@@ -431,6 +442,7 @@ def check_args(args: argparse.Namespace) -> None:
     if args.val_scenarios < 0:
         raise UsageError(f"--val-scenarios must be >= 0, got {args.val_scenarios}")
     check_expert_flags(args)
+    check_backend_flags(args)
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.scenarios + args.val_scenarios))
     check_players_build(args)
 

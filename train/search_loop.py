@@ -48,8 +48,10 @@ from train.common import (
     DISCOUNT,
     OneLineParser,
     UsageError,
+    add_backend_flags,
     add_scenario_flags,
     bounded,
+    check_backend_flags,
     check_gamma_and_radius,
     check_scenario_flags,
     check_seeds_clear_of_suites,
@@ -149,7 +151,11 @@ def run(args: argparse.Namespace) -> int:
                 path = round_dir(out, r) / DATASET_FILE
                 began = time.perf_counter()
                 found = saved_round(plan, r, path) if args.resume else None
-                data, stats = found if found is not None else play_round(plan, net, r, path, args.quiet)
+                data, stats = (
+                    found
+                    if found is not None
+                    else play_round(plan, net, r, path, args.quiet, Backend(args.backend, args.workers, args.address))
+                )
                 play_seconds = time.perf_counter() - began
                 window = (window + [data])[-args.window :]
                 train_data = concat_rows(window)
@@ -301,17 +307,52 @@ def completed_rounds(out: Path) -> list[int]:
     return [r for r, _ in numbered_dirs(out, ROUND_PATTERN, ROUND_FILES)]
 
 
-def play_round(plan: RoundPlan, net: PolicyValueNet, r: int, path: Path, quiet: bool) -> tuple[Rows, dict[str, float]]:
-    """Round r's episodes by the net-guided expert: (the rows, saved to `path`; mean ISR, CSR, episode length)."""
+@dataclass(frozen=True)
+class Backend:
+    """Where a round's episodes are played: here, or as Ray tasks (`hybrid.eval.ray_backend.ray_map`)."""
+
+    name: str = "local"
+    workers: int = 1
+    address: str | None = None
+
+
+def _guided_episode(expert: Planner, settings: EnvSettings, gamma: float, spec: ScenarioSpec) -> tuple[Rows, Any]:
+    """One scenario's rows and metrics by `expert` (a Ray task; the expert is reset per episode, as here)."""
+    return expert_episode(spec, expert, settings, gamma)
+
+
+def play_round(
+    plan: RoundPlan, net: PolicyValueNet, r: int, path: Path, quiet: bool, backend: Backend | None = None
+) -> tuple[Rows, dict[str, float]]:
+    """Round r's episodes by the net-guided expert: (the rows, saved to `path`; mean ISR, CSR, episode length).
+    The same rows whether played here or on Ray (`backend`)."""
     specs = plan.specs(r)
     expert = plan.make_expert(net, r)
     parts, metrics = [], []
-    bar = progress(specs, desc=f"round {r} play", unit="scenario", leave=False, disable=quiet)
-    for spec in bar:
-        rows, m = expert_episode(spec, expert, plan.settings, plan.gamma)
-        parts.append(rows)
-        metrics.append(m)
+    bar = progress(total=len(specs), desc=f"round {r} play", unit="scenario", leave=False, disable=quiet)
+
+    def arrived(result: tuple[Rows, Any]) -> None:
+        parts.append(result[0])
+        metrics.append(result[1])
+        bar.update(1)
         bar.set_postfix(ISR=f"{np.mean([x['ISR'] for x in metrics]):.3f}")
+
+    with bar:
+        if backend is not None and backend.name == "ray":
+            from hybrid.eval.ray_backend import ray_map
+
+            played = ray_map(
+                _guided_episode,
+                [(spec,) for spec in specs],
+                backend.workers,
+                backend.address,
+                (expert, plan.settings, plan.gamma),
+                arrived,
+            )
+            parts, metrics = [rows for rows, _ in played], [m for _, m in played]  # in scenario order
+        else:
+            for spec in specs:
+                arrived(expert_episode(spec, expert, plan.settings, plan.gamma))
     data = concat_rows(parts)
     stats = {
         "isr": float(np.mean([m["ISR"] for m in metrics])),
@@ -471,6 +512,13 @@ def build_parser() -> OneLineParser:
     )
     e.add_argument("--collision", default=PAPER_SETTINGS.collision, help="the env's collision rule")
     e.add_argument("--gamma", type=DISCOUNT, default=GAMMA, help="discount of the value target and of the search")
+    add_backend_flags(e)
+    e.add_argument(
+        "--workers",
+        type=positive(int),
+        default=1,
+        help="with --backend ray: CPUs of the local Ray (the local backend plays in this process)",
+    )
     t = p.add_argument_group("training")
     t.add_argument("--epochs", type=positive(int), default=5, help="epochs per round")
     t.add_argument("--window", type=positive(int), default=2, help="train on the datasets of the last WINDOW rounds")
@@ -495,6 +543,9 @@ def check_args(args: argparse.Namespace) -> None:
     if args.init is not None and not Path(args.init).is_dir():
         raise UsageError(f"--init {args.init} is not a checkpoint directory")
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.rounds * args.scenarios))
+    check_backend_flags(args)
+    if args.workers > 1 and args.backend != "ray":
+        raise UsageError("--workers > 1 needs --backend ray (the local backend plays in this process)")
 
 
 if __name__ == "__main__":

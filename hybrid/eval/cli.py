@@ -145,6 +145,20 @@ def _configure_eval(parser: argparse.ArgumentParser) -> None:
         "--maps", type=_positive, default=None, metavar="N", help="play the suite's first N maps, 0..N-1 (default: all)"
     )
     parser.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="where episodes run: local worker processes, or Ray (a local Ray of --workers CPUs, or the cluster "
+        "at --address; needs the ray extra; docs/distributed.md) (default: local)",
+    )
+    parser.add_argument("--address", default=None, help="with --backend ray: the Ray cluster to join (e.g. HOST:6379)")
+    parser.add_argument(
+        "--ray-mode",
+        choices=("tasks", "actors"),
+        default="tasks",
+        help="with --backend ray: one Ray task per episode, or one long-lived actor per CPU (default: tasks)",
+    )
+    parser.add_argument(
         "--first-map",
         type=_integer,
         default=0,
@@ -208,6 +222,12 @@ def _run_eval(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    if args.backend != "ray" and (args.address is not None or args.ray_mode != "tasks"):
+        raise UsageError("--address and --ray-mode need --backend ray")
+    if args.backend == "ray":  # without the extra: one line saying how to install it, before anything runs
+        from hybrid.eval.ray_backend import import_ray
+
+        import_ray()
     scenarios = load_named_suite(args.suite)
     algos = tuple(dict.fromkeys(a.strip() for a in args.algos))
     agent_counts = args.agents if args.agents is not None else suite_agent_counts(scenarios)
@@ -244,6 +264,9 @@ def _run_eval(args: argparse.Namespace) -> int:
             workers=args.workers,
             progress=False if args.no_progress else None,
             skip_foreign=args.skip_foreign,
+            backend=args.backend,
+            address=args.address,
+            ray_mode=args.ray_mode,
         )
     except EvaluationInterrupted as exc:
         print(f"\n{PROG} eval: {exc}; rerun the same command to resume:\n  {args.command_line}", file=sys.stderr)

@@ -555,6 +555,20 @@ class _Pool:
         self._executor.shutdown(wait=True, cancel_futures=True)
 
 
+BACKENDS = ("local", "ray")
+
+
+def _make_pool(
+    tasks: Sequence[_Task], workers: int, log_fd: int, backend: str, address: str | None, ray_mode: str
+) -> Any:
+    """The local pool, or (`backend="ray"`) a Ray pool; imported only then, so the local path never imports Ray."""
+    if backend == "local":
+        return _Pool(tasks, workers, log_fd)
+    from hybrid.eval.ray_backend import RayPool
+
+    return RayPool(tasks, workers, address, ray_mode)
+
+
 @dataclass(frozen=True)
 class EvalRun:
     """The outcome of `run_evaluation`: the plan's records in plan order and how many were run or found."""
@@ -574,6 +588,9 @@ def run_evaluation(
     workers: int = 1,
     progress: bool | None = None,
     skip_foreign: bool = False,
+    backend: str = "local",
+    address: str | None = None,
+    ray_mode: str = "tasks",
 ) -> EvalRun:
     """Run every episode of `plan` not already in `out_dir/episodes.jsonl`, appending each record as it ends.
 
@@ -581,9 +598,15 @@ def run_evaluation(
     terminal). Ctrl-C raises `EvaluationInterrupted` once the finished lines are safely written. Records
     this run cannot resume from (`foreign_records`) are refused with an EvaluationError naming the first,
     or with `skip_foreign` left out of the run (and counted in `EvalRun.foreign`; the file keeps them).
+    `backend="ray"` runs the episodes on Ray (`hybrid.eval.ray_backend`: a local Ray of `workers` CPUs, or the
+    cluster at `address`; `ray_mode` "tasks" or "actors") with the same records, resume and tables.
     """
     if workers < 1:
         raise EvaluationError(f"workers must be >= 1, got {workers}")
+    if backend not in BACKENDS:
+        raise EvaluationError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
+    if address is not None and backend != "ray":
+        raise EvaluationError("an address is only for backend 'ray'")
     scenarios = load_named_suite(plan.suite) if scenarios is None else scenarios
     plan.check(scenarios)
     out_dir = Path(out_dir)
@@ -612,7 +635,7 @@ def run_evaluation(
         try:
             with (
                 _sigterm_as_interrupt(),
-                _Pool(tasks, workers, log.fileno()) as pool,
+                _make_pool(tasks, workers, log.fileno(), backend, address, ray_mode) as pool,
                 _progress_bar(len(wanted), skipped, progress) as bar,
             ):
                 if isr:

@@ -1,0 +1,198 @@
+"""Episodes on Ray: the `--backend ray` of `mapf-hybrid eval` (docs/distributed.md).
+
+The local backend (`hybrid.eval.evaluate._Pool`) forks worker processes on this machine; this one hands the
+same episode tasks to Ray, on this machine (a local Ray started with `workers` CPUs) or on a running cluster
+(`address`). Everything else stays as it is: the parent builds the tasks, is the only writer of
+`episodes.jsonl`, feeds the same progress bar and writes the same tables; a record is the same bytes but
+for its timing fields, since every episode is seeded on its own.
+
+- **Tasks** (`mode="tasks"`, the default): one Ray task per episode. Ray keeps a worker process per CPU and
+  reuses it, so numba's compile (or cache load) and each algorithm's warm-up happen once per worker process,
+  not once per episode. A task whose worker dies (killed, out of memory, a node lost) is run again by Ray,
+  up to `RETRIES` times; its result arrives once, so nothing is lost or written twice.
+- **Actors** (`mode="actors"`): one long-lived actor per CPU, each given the next episode when it returns
+  one (`ray.util.ActorPool`); a dead actor is restarted and its episode retried (`max_restarts`,
+  `max_task_retries`). benchmarks/eval_throughput.py measures both.
+- Ctrl-C (or SIGTERM): the outstanding tasks are cancelled (their workers stopped), the finished records are
+  kept, and the Ray this run started is shut down; the caller exits 130 and the same command resumes.
+
+Ray is an optional extra (`pip install -e ".[ray]"`); this module imports it only when a Ray pool is made, and
+the local backend never imports this module.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+from hybrid.eval.evaluate import EpisodeFailed, EvaluationError, _run_task, _Task
+
+RETRIES = 3  # runs of an episode after its worker died
+RAY_MODES = ("tasks", "actors")
+INSTALL_HINT = 'pip install -c constraints.txt -e ".[ray]"'
+
+
+def import_ray() -> Any:
+    """The `ray` module, or a one-line `EvaluationError` saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise EvaluationError(f"--backend ray needs Ray, an optional extra: {INSTALL_HINT}") from None
+    return ray
+
+
+def start_ray(ray: Any, workers: int, address: str | None) -> bool:
+    """Join the cluster at `address`, or start a local Ray with `workers` CPUs; True if this call started it."""
+    if ray.is_initialized():
+        return False
+    options: dict[str, Any] = dict(include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    options["runtime_env"] = {"env_vars": {"PYTHONHASHSEED": os.environ.get("PYTHONHASHSEED", "0")}}
+    try:
+        if address:
+            ray.init(address=address, **options)
+        else:
+            ray.init(num_cpus=workers, **options)
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        where = f"the Ray cluster at {address!r}" if address else "a local Ray"
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise EvaluationError(f"cannot start or join {where}: {first}") from None
+    return True
+
+
+def _episode_worker_class(ray: Any) -> Any:
+    class EpisodeWorker:
+        """A long-lived worker process that plays episodes (its compiled kernels stay loaded)."""
+
+        def run(self, task: _Task) -> dict[str, Any]:
+            return _run_task(task)
+
+    return ray.remote(max_restarts=-1, max_task_retries=RETRIES)(EpisodeWorker)
+
+
+class RayPool:
+    """Runs tasks on Ray, yielding records as they finish: the interface of the local `_Pool`."""
+
+    def __init__(self, tasks: Sequence[_Task], workers: int, address: str | None = None, mode: str = "tasks"):
+        if mode not in RAY_MODES:
+            raise EvaluationError(f"unknown Ray mode {mode!r}; known: {', '.join(RAY_MODES)}")
+        self._ray = ray = import_ray()
+        self._tasks = tasks
+        self._mode = mode
+        self._started = start_ray(ray, workers, address) if tasks else False
+        self._refs: dict[Any, _Task] = {}
+        self._actors: list[Any] = []
+        if not tasks:
+            return
+        if mode == "tasks":
+            remote = ray.remote(max_retries=RETRIES, retry_exceptions=False)(_run_task)
+            self._refs = {remote.remote(task): task for task in tasks}
+        else:
+            worker = _episode_worker_class(ray)
+            count = max(1, min(workers, len(tasks)))
+            self._actors = [worker.remote() for _ in range(count)]
+
+    def results(self) -> Iterator[dict[str, Any]]:
+        if self._mode == "actors":
+            yield from self._actor_results()
+            return
+        ray = self._ray
+        pending = list(self._refs)
+        while pending:
+            finished, pending = ray.wait(pending, num_returns=1)
+            for ref in finished:
+                yield self._get(ref, self._refs[ref])
+
+    def _actor_results(self) -> Iterator[dict[str, Any]]:
+        ray = self._ray
+        queue = list(self._tasks)[::-1]
+        running: dict[Any, tuple[Any, _Task]] = {}
+        idle = list(self._actors)
+        while queue or running:
+            while idle and queue:
+                actor, task = idle.pop(), queue.pop()
+                running[actor.run.remote(task)] = (actor, task)
+            finished, _ = ray.wait(list(running), num_returns=1)
+            actor, task = running.pop(finished[0])
+            idle.append(actor)
+            self._refs = {ref: t for ref, (_, t) in running.items()}
+            yield self._get(finished[0], task)
+
+    def _get(self, ref: Any, task: _Task) -> dict[str, Any]:
+        ray = self._ray
+        try:
+            return ray.get(ref)
+        except ray.exceptions.RayTaskError as exc:
+            cause = exc.cause
+            if isinstance(cause, Exception):
+                raise cause from None
+            raise
+        except (ray.exceptions.WorkerCrashedError, ray.exceptions.RayActorError, ray.exceptions.NodeDiedError):
+            ep = task.episode
+            raise EpisodeFailed(
+                f"the Ray worker of episode map={ep.map} agents={ep.agents} algo={ep.algo!r} seed={ep.seed} died "
+                f"{RETRIES + 1} times; the finished episodes are kept: rerun the same command to resume"
+            ) from None
+
+    def __enter__(self) -> RayPool:
+        return self
+
+    def __exit__(self, exc_type: type | None, *exc: object) -> None:
+        ray = self._ray
+        try:
+            if exc_type is not None:  # interrupted or failed: stop what still runs, keep what is done
+                for ref in list(self._refs):
+                    try:
+                        ray.cancel(ref, force=self._mode == "tasks")
+                    except Exception:  # noqa: BLE001 - a finished or lost task cannot be cancelled; nothing to do
+                        pass
+            for actor in self._actors:
+                ray.kill(actor)
+        finally:
+            if self._started:
+                ray.shutdown()
+
+
+def ray_map(
+    function: Callable[..., Any],
+    calls: Sequence[tuple[Any, ...]],
+    workers: int,
+    address: str | None = None,
+    shared: tuple[Any, ...] = (),
+    on_result: Callable[[Any], None] | None = None,
+) -> list[Any]:
+    """`[function(*shared, *args) for args in calls]`, each call a Ray task (retried if its worker dies), the
+    results in the order of `calls`; `shared` arguments are put in Ray's object store once. `on_result` is
+    called as each one arrives (a progress bar). Used for the training data (`train.experts.play_all`,
+    `train.search_loop`): the rows are the local ones, whatever ran where. Ctrl-C cancels what still runs."""
+    ray = import_ray()
+    started = start_ray(ray, workers, address) if calls else False
+    try:
+        remote = ray.remote(max_retries=RETRIES, retry_exceptions=False)(function)
+        stored = [ray.put(value) for value in shared]
+        refs = [remote.remote(*stored, *args) for args in calls]
+        index = {ref: i for i, ref in enumerate(refs)}
+        results: list[Any] = [None] * len(refs)
+        pending = list(refs)
+        try:
+            while pending:
+                finished, pending = ray.wait(pending, num_returns=1)
+                try:
+                    results[index[finished[0]]] = ray.get(finished[0])
+                except ray.exceptions.RayTaskError as exc:
+                    if isinstance(exc.cause, Exception):
+                        raise exc.cause from None
+                    raise
+                if on_result is not None:
+                    on_result(results[index[finished[0]]])
+        except BaseException:
+            for ref in pending:
+                try:
+                    ray.cancel(ref, force=True)
+                except Exception:  # noqa: BLE001 - already finished or lost: nothing to cancel
+                    pass
+            raise
+        return results
+    finally:
+        if started:
+            ray.shutdown()
