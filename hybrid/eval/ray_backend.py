@@ -56,7 +56,13 @@ def start_ray(ray: Any, workers: int, address: str | None) -> bool:
     except (ConnectionError, RuntimeError, ValueError) as exc:
         where = f"the Ray cluster at {address!r}" if address else "a local Ray"
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise EvaluationError(f"cannot start or join {where}: {first}") from None
+        hint = ""
+        if address and os.environ.get("RAY_AUTH_MODE") != "token":
+            hint = (
+                " (a cluster made by `ray start` uses token authentication since Ray 2.59: set RAY_AUTH_MODE=token "
+                "here, with the cluster's token in ~/.ray/auth_token or RAY_AUTH_TOKEN; docs/distributed.md)"
+            )
+        raise EvaluationError(f"cannot start or join {where}: {first}{hint}") from None
     return True
 
 
