@@ -67,7 +67,8 @@ def make_astar_scratch(rows: int, cols: int) -> AStarScratch:
 
 
 @njit(cache=True, inline="always")
-def _heap_push(heap, size, key):
+def heap_push(heap, size, key):
+    """Push `key` on the binary min-heap heap[:size]; the new size (the A* searches' open lists)."""
     k = size
     heap[k] = key
     while k > 0:
@@ -80,7 +81,8 @@ def _heap_push(heap, size, key):
 
 
 @njit(cache=True, inline="always")
-def _heap_pop(heap, size):
+def heap_pop(heap, size):
+    """Pop the least key of the binary min-heap heap[:size]: (key, new size)."""
     top = heap[0]
     size -= 1
     heap[0] = heap[size]
@@ -120,10 +122,10 @@ def astar_search(free, blocked, use_blocked, h, start_r, start_c, scratch):
     seen[start] = stamp
     g[start] = 0
     parent[start] = NO_PARENT
-    size = _heap_push(heap, 0, (h[start_r, start_c] * big + h[start_r, start_c]) * cells + start)
+    size = heap_push(heap, 0, (h[start_r, start_c] * big + h[start_r, start_c]) * cells + start)
     goal = -1
     while size > 0:
-        key, size = _heap_pop(heap, size)
+        key, size = heap_pop(heap, size)
         cell = key % cells
         r, c = cell // cols, cell % cols
         if key // cells // big != g[cell] + h[r, c]:
@@ -144,7 +146,7 @@ def astar_search(free, blocked, use_blocked, h, start_r, start_c, scratch):
                 g[nxt] = ng
                 parent[nxt] = cell
                 f = ng + h[nr, nc]
-                size = _heap_push(heap, size, (f * big + h[nr, nc]) * cells + nxt)
+                size = heap_push(heap, size, (f * big + h[nr, nc]) * cells + nxt)
     if goal < 0:
         return 0, NO_PATH
     step = goal

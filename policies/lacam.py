@@ -1182,21 +1182,10 @@ class LaCAMPolicy(AgentInterface):
 class LaCAMLNSPolicy(LaCAMPolicy):
     """LaCAM* whose solved plan is shortened by LNS before it is played (`lacam_lns`): LaCAM* goes on for
     200,000 / n configurations after its first solution, then 5000 LNS iterations of 8 agents, at most 60 s
-    (`policies.lns`). Our strongest planner for classic MAPF's sum of costs: docs/benchmark.md."""
+    (`policies.lns`). Our strongest planner for classic MAPF's sum of costs: docs/benchmark.md. Any
+    `LaCAMPolicy` option overrides these defaults."""
 
-    def __init__(
-        self,
-        seed: int = 0,
-        settings: EnvSettings | None = None,
-        time_budget: float | None = 10.0,
-        node_limit: int = 100_000,
-        anytime: bool = True,
-        swap: bool = True,
-        refine: int = 5000,
-        refine_time: float | None = 60.0,
-        neighbourhood: int = 8,
-        anytime_work: int | None = 200_000,
-    ):
-        super().__init__(
-            seed, settings, time_budget, node_limit, anytime, swap, refine, refine_time, neighbourhood, anytime_work
-        )
+    DEFAULTS: dict[str, Any] = {"anytime": True, "anytime_work": 200_000, "refine": 5000, "refine_time": 60.0}
+
+    def __init__(self, seed: int = 0, settings: EnvSettings | None = None, **options: Any):
+        super().__init__(seed, settings, **{**self.DEFAULTS, **options})

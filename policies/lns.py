@@ -35,6 +35,7 @@ from numba import njit
 from envs.grid_tables import UNREACHABLE, goal_distances
 from envs.random import new_rng, random_below, random_unit, shuffle
 from envs.rules import MOVES
+from policies.astar import heap_pop, heap_push
 from policies.base import PolicyError, check_seed, checked_map_and_goals
 
 GONE = -1  # an agent off the grid (finished), as in policies.lacam
@@ -104,38 +105,6 @@ def agent_cost(cells, goals, i, finish):
 
 
 @njit(cache=True)
-def _push(heap, size, key):
-    k = size
-    heap[k] = key
-    while k > 0:
-        up = (k - 1) >> 1
-        if heap[up] <= heap[k]:
-            break
-        heap[up], heap[k] = heap[k], heap[up]
-        k = up
-    return size + 1
-
-
-@njit(cache=True)
-def _pop(heap, size):
-    top = heap[0]
-    size -= 1
-    heap[0] = heap[size]
-    k = 0
-    while True:
-        a = 2 * k + 1
-        if a >= size:
-            break
-        if a + 1 < size and heap[a + 1] < heap[a]:
-            a += 1
-        if heap[k] <= heap[a]:
-            break
-        heap[a], heap[k] = heap[k], heap[a]
-        k = a
-    return top, size
-
-
-@njit(cache=True)
 def space_time_astar(occ, nbr, h, start, goal, finish, no_follow, seen, stamp, parent, heap, out):
     """Earliest arrival of one agent from `start` (at step 0) to `goal`, avoiding the agents in `occ`.
 
@@ -158,11 +127,11 @@ def space_time_astar(occ, nbr, h, start, goal, finish, no_follow, seen, stamp, p
         return NO_PATH
     span = horizon + 1
     earliest = last_busy + 1  # no arrival before the goal is free for good: a bound that sends ties deeper
-    size = _push(heap, 0, (max(h[start], earliest) * span + horizon) * cells + start)
+    size = heap_push(heap, 0, (max(h[start], earliest) * span + horizon) * cells + start)
     seen[start] = stamp
     parent[start] = -1
     while size > 0:
-        key, size = _pop(heap, size)
+        key, size = heap_pop(heap, size)
         cell = key % cells
         t = horizon - (key // cells) % span
         if cell == goal and (finish or t > last_busy):
@@ -196,11 +165,26 @@ def space_time_astar(occ, nbr, h, start, goal, finish, no_follow, seen, stamp, p
                 continue
             seen[index] = stamp
             parent[index] = cell
-            size = _push(heap, size, (f * span + horizon - nt) * cells + nxt)
+            size = heap_push(heap, size, (f * span + horizon - nt) * cells + nxt)
     return NO_PATH
 
 
 # --- the neighbourhood search -------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _add_visitors(occ, cell, movable, mark, members, count, limit):
+    """Append to members[count:] the movable, unmarked agents that hold `cell` at any step (marking them), until
+    `limit` members; the new count."""
+    for t in range(occ.shape[0]):
+        if count >= limit:
+            break
+        j = occ[t, cell]
+        if j != NOBODY and not mark[j] and movable[j]:
+            mark[j] = True
+            members[count] = j
+            count += 1
+    return count
 
 
 @njit(cache=True)
@@ -226,14 +210,8 @@ def _agent_based(cells, occ, nbr, dist, costs, movable, size, rng, members, mark
     count = 0
     mark[a] = True
     cell = cells[0, a]
-    horizon = occ.shape[0] - 1
     while True:
-        for t in range(horizon + 1):
-            j = occ[t, cell]
-            if j != NOBODY and not mark[j] and movable[j]:
-                mark[j] = True
-                members[count] = j
-                count += 1
+        count = _add_visitors(occ, cell, movable, mark, members, count, members.shape[0] - 1)
         d = dist[a, cell]
         if d == 0:
             break
@@ -270,18 +248,10 @@ def _intersection(occ, nbr, movable, size, rng, members, mark, queue, reached):
     head, tail = 0, 1
     queue[0] = start
     reached[start] = True
-    horizon = occ.shape[0] - 1
     while head < tail and count < size:
         cell = queue[head]
         head += 1
-        for t in range(horizon + 1):
-            j = occ[t, cell]
-            if j != NOBODY and not mark[j] and movable[j]:
-                mark[j] = True
-                members[count] = j
-                count += 1
-                if count == size:
-                    break
+        count = _add_visitors(occ, cell, movable, mark, members, count, size)
         for m in range(1, 5):
             nxt = nbr[cell, m]
             if nxt >= 0 and not reached[nxt]:
