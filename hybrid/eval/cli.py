@@ -1,4 +1,4 @@
-"""The `mapf-hybrid` command line (also `python -m hybrid`): eval, compare, render, suites, algos.
+"""The `mapf-hybrid` command line (also `python -m hybrid`): eval, compare, render, view, suites, algos.
 
 Each sub-command is a `Command` in `COMMANDS` (a help line, a function adding its flags, a function
 running it), so a new sub-command is one entry. Usage errors (a bad flag, an
@@ -395,6 +395,74 @@ def _run_render(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- view ---------------------------------------------------------------------------------------
+
+
+def _configure_view(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--suite", required=True, help="the suite (see `mapf-hybrid suites`)")
+    parser.add_argument("--map", type=_non_negative, default=0, metavar="M", help="map index (default: 0)")
+    parser.add_argument(
+        "--agents",
+        type=_positive,
+        default=None,
+        metavar="K",
+        help="agents: the map's first K (the paper's suites) or its K-agent instance (pogema-*) (default: all)",
+    )
+    parser.add_argument(
+        "--algos",
+        nargs="+",
+        metavar="ALGO",
+        help="algorithms shown side by side, as in `eval --algos` (with --from: default every one the folder has "
+        "for this map and agent count)",
+    )
+    parser.add_argument(
+        "--from",
+        dest="source",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="replay the episodes an `eval --out DIR` run recorded (their seeds and rules; checked against the "
+        "records) instead of playing fresh ones",
+    )
+    parser.add_argument("--out", type=Path, required=True, metavar="FILE", help="FILE.html: the viewer")
+    _add_env_flags(parser)
+
+
+def _run_view(args: argparse.Namespace) -> int:
+    from envs.suites import suite_instance, suite_settings
+    from hybrid.eval.evaluate import EvaluationError, episode_seed, load_named_suite
+    from hybrid.eval.viewer import trace_episode, traces_from_eval, write_viewer
+
+    if args.out.suffix.lower() != ".html":
+        raise UsageError(f"--out must end in .html, got {args.out.name!r}")
+    if args.source is None and not args.algos:
+        raise UsageError("give --algos (episodes played now) or --from DIR (episodes an eval run recorded)")
+    scenarios = load_named_suite(args.suite)
+    if args.map >= len(scenarios):
+        raise EvaluationError(f"--map must be in 0..{len(scenarios) - 1} (suite {args.suite!r}), got {args.map}")
+    k = args.agents if args.agents is not None else scenarios[args.map].num_agents
+    if k > scenarios[args.map].num_agents:
+        raise EvaluationError(
+            f"--agents {k} is out of range: map {args.map} has {scenarios[args.map].num_agents} agents"
+        )
+    if args.source is not None:
+        traces = traces_from_eval(
+            args.source, scenarios, suite_instance, map_index=args.map, agents=k, algos=args.algos
+        )
+    else:
+        env = _settings(args, suite_settings(scenarios))
+        seed = episode_seed(args.seed, args.map, k)
+        scenario = suite_instance(scenarios, args.map, k)
+        traces = [trace_episode(scenario, label, env, seed) for label in dict.fromkeys(args.algos)]
+    title = f"{args.suite} map {args.map}, {k} agents"
+    path = write_viewer(traces, title, args.out)
+    for t in traces:
+        m = t.metrics
+        print(f"{t.label}: CSR {m['CSR']:g}, ISR {m['ISR']:.2f}, SoC {m['SoC']:g}, {m['steps']:g} steps")
+    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB); open it in a browser")
+    return 0
+
+
 # --- suites, algos ------------------------------------------------------------------------------
 
 
@@ -469,6 +537,16 @@ COMMANDS: dict[str, Command] = {
         ),
         configure=_configure_render,
         run=_run_render,
+    ),
+    "view": Command(
+        help="write an HTML viewer of episodes side by side (one self-contained file)",
+        description=(
+            "Play one episode per algorithm (the seed `eval` gives it), or replay those an eval folder recorded "
+            "(--from DIR), and write one HTML file that plays them side by side in lockstep: controls, "
+            "trails, per-agent status under the mouse, metrics. Opens from disk; no network. docs/viewer.md"
+        ),
+        configure=_configure_view,
+        run=_run_view,
     ),
     "suites": Command(
         help="list the available suites",

@@ -1,0 +1,170 @@
+"""`mapf-hybrid view`: the viewer's data equals the played episode (no browser needed), a replay from an eval
+folder is checked against its records, the page is self-contained, and in headless Chromium the controls step
+the panes in lockstep to the episode's positions, with no script error (skipped only without a browser)."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import envs
+from envs.suites import suite_instance
+from hybrid.eval import cli
+from hybrid.eval.agents import make_agent
+from hybrid.eval.evaluate import EvalPlan, EvaluationError, episode_seed, load_named_suite, run_evaluation
+from hybrid.eval.viewer import ARRIVED, BLOCKED, trace_episode, traces_from_eval, viewer_data, viewer_html
+
+SUITE = "labmaze-15x15"
+ALGOS = ("pibt", "subgoal_mamcts_plus:iterations=50")
+SETTINGS = envs.EnvSettings()  # the paper's rules, the suite's own
+
+
+@pytest.fixture(scope="module")
+def traces():
+    scenarios = load_named_suite(SUITE)
+    scenario = suite_instance(scenarios, 4, 12)
+    return [trace_episode(scenario, label, SETTINGS, episode_seed(0, 4, 12)) for label in ALGOS]
+
+
+def played_positions(scenario, label, seed):
+    """An independent play of the same episode: the env loop by hand, the agent from its observations."""
+    env = envs.MAPFEnv(scenario, observation_type="MAPF", **SETTINGS.env_kwargs())
+    obs, _ = env.reset(seed=seed)
+    agent = make_agent(label, seed=seed, settings=SETTINGS)
+    positions = [env.get_state().positions.copy()]
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(agent.act(obs))
+        positions.append(info["positions"].copy())
+        done = terminated or truncated
+    return np.stack(positions), info["metrics"]
+
+
+def test_the_viewer_data_is_the_episode_step_by_step(traces):
+    scenario = suite_instance(load_named_suite(SUITE), 4, 12)
+    data = viewer_data(traces, "t")
+    for trace, pane in zip(traces, data["panes"]):
+        positions, metrics = played_positions(scenario, trace.label, trace.seed)
+        assert np.array_equal(trace.positions, positions)
+        assert np.array_equal(np.array(pane["positions"]).reshape(positions.shape), positions)
+        assert pane["metrics"]["SoC"] == metrics["SoC"] and pane["metrics"]["CSR"] == metrics["CSR"]
+        status = np.array(pane["status"])
+        assert status.shape == (len(positions) - 1, 12)
+        moved = np.any(positions[1:] != positions[:-1], axis=2)
+        assert not moved[status == BLOCKED].any() and not moved[status == ARRIVED].any()
+    assert data["map"][0] == "".join("." if c else "#" for c in scenario.grid.free[0])
+
+
+def test_a_replay_from_an_eval_folder_is_checked_against_its_records(tmp_path, traces):
+    plan = EvalPlan(suite=SUITE, maps=5, agents=(12,), algos=ALGOS)
+    run_evaluation(plan, tmp_path, progress=False)
+    scenarios = load_named_suite(SUITE)
+    replayed = traces_from_eval(tmp_path, scenarios, suite_instance, map_index=4, agents=12)
+    assert [t.label for t in replayed] == sorted(ALGOS)
+    by_label = {t.label: t for t in traces}
+    assert all(np.array_equal(t.positions, by_label[t.label].positions) for t in replayed)
+    lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines]
+    for r in records:
+        if r["map"] == 4:
+            r["SoC"] += 1  # as if another version of the code had written it
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    with pytest.raises(EvaluationError, match="the record was made by other code"):
+        traces_from_eval(tmp_path, scenarios, suite_instance, map_index=4, agents=12)
+    with pytest.raises(EvaluationError, match="has no episode of map 7"):
+        traces_from_eval(tmp_path, scenarios, suite_instance, map_index=7, agents=12)
+
+
+def test_the_page_is_self_contained(traces):
+    page = viewer_html(traces, "labmaze <map> & co")
+    assert "http://" not in page and "https://" not in page and " src=" not in page
+    assert "labmaze &lt;map&gt; &amp; co" in page
+    data = re.search(r'<script id="episode-data" type="application/json">(.*?)</script>', page, re.S).group(1)
+    assert json.loads(data)["panes"][0]["label"] == ALGOS[0]
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["view", "--suite", SUITE, "--algos", "pibt", "--out", "x.gif"], "--out must end in .html"),
+        (["view", "--suite", SUITE, "--out", "x.html"], "give --algos"),
+        (["view", "--suite", SUITE, "--map", "100", "--algos", "pibt", "--out", "x.html"], "--map must be in 0..99"),
+        (["view", "--suite", SUITE, "--from", "/nonexistent", "--out", "x.html"], "does not exist"),
+    ],
+)
+def test_bad_view_flags_are_one_line_errors(capsys, tmp_path, monkeypatch, argv, message):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and not (tmp_path / "x.html").exists()
+
+
+# --- in a real browser ----------------------------------------------------------------------------------
+
+
+def browser() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+needs_browser = pytest.mark.skipif(
+    browser() is None, reason="no headless browser: install Debian's chromium (apt-get install chromium)"
+)
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--virtual-time-budget=3000"]
+
+
+def probe(page: Path, commands: str) -> tuple[dict, str]:
+    """The page's state after running `commands` (its #do= fragment) in headless Chromium, and the browser's log."""
+    done = subprocess.run(
+        [browser(), *FLAGS, "--enable-logging=stderr", "--v=0", "--dump-dom", f"{page.as_uri()}#do={commands}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    found = re.search(r'<pre id="probe">(.*?)</pre>', done.stdout, re.S)
+    assert found, done.stderr[-2000:]
+    return json.loads(found.group(1)), done.stderr
+
+
+def screenshot(page: Path, out: Path, commands: str = "step:20", size: str = "1300,760") -> Path:
+    subprocess.run(
+        [browser(), *FLAGS, f"--window-size={size}", f"--screenshot={out}", f"{page.as_uri()}#do={commands}"],
+        capture_output=True,
+        timeout=120,
+        check=True,
+    )
+    return out
+
+
+@needs_browser
+@pytest.mark.slow
+def test_in_chromium_the_controls_step_both_panes_in_lockstep(traces, tmp_path):
+    page = tmp_path / "view.html"
+    page.write_text(viewer_html(traces, "test"))
+    steps = [len(t.positions) - 1 for t in traces]
+    cases = [
+        ("key:ArrowRight,key:ArrowRight,click:next", 3),
+        ("step:10,key:ArrowLeft", 9),
+        ("key:End", max(steps)),
+        ("key:End,click:back,key:Home,click:next", 1),
+    ]
+    for commands, step in cases:
+        state, log = probe(page, commands)
+        assert state["step"] == step and state["errors"] == [] and not state["playing"], (commands, state)
+        assert "Uncaught" not in log and "CONSOLE" not in log, log[-2000:]
+        for trace, pane in zip(traces, state["panes"]):
+            t = min(step, len(trace.positions) - 1)  # a pane whose episode ended holds its last step
+            assert pane["step"] == t and pane["positions"] == trace.positions[t].reshape(-1).tolist()
+    state, _ = probe(page, "key:Space")  # playing: the virtual clock moves it on by itself
+    assert state["step"] > 0 and state["firstFrameMs"] is not None
+    shot = screenshot(page, tmp_path / "view.png")
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 10_000
