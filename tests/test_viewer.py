@@ -168,3 +168,37 @@ def test_in_chromium_the_controls_step_both_panes_in_lockstep(traces, tmp_path):
     assert state["step"] > 0 and state["firstFrameMs"] is not None
     shot = screenshot(page, tmp_path / "view.png")
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 10_000
+
+
+def test_search_records_hold_each_agents_visits_values_and_choice():
+    scenario = suite_instance(load_named_suite("cooperative-16x16"), 0, 6)
+    for label in ("subgoal_mamcts:iterations=60", "joint_mcts:iterations=60", "nn_prior_mamcts:iterations=30"):
+        trace = trace_episode(scenario, label, SETTINGS, 5, record_search=True)
+        assert len(trace.searches) == len(trace.actions)
+        for record in trace.searches:
+            visits, values = np.array(record["visits"]), np.array(record["values"], dtype=float)
+            assert np.array_equal(visits > 0, ~np.isnan(values)) and np.nanmax(np.abs(values)) <= 1.5
+        first = trace.searches[0]
+        assert (first["prior"] is not None) == label.startswith("nn_prior")
+    plain = trace_episode(scenario, "subgoal_mamcts:iterations=60", SETTINGS, 5)
+    assert plain.searches == () and np.array_equal(
+        plain.positions,
+        trace_episode(scenario, "subgoal_mamcts:iterations=60", SETTINGS, 5, record_search=True).positions,
+    )
+    assert trace_episode(scenario, "pibt", SETTINGS, 5, record_search=True).searches[0] is None
+
+
+@needs_browser
+@pytest.mark.slow
+def test_in_chromium_the_agent_under_the_mouse_shows_what_the_search_saw(tmp_path):
+    scenario = suite_instance(load_named_suite("cooperative-16x16"), 0, 6)
+    trace = trace_episode(scenario, "subgoal_mamcts:iterations=60", SETTINGS, 5, record_search=True)
+    page = tmp_path / "search.html"
+    page.write_text(viewer_html([trace], "search"))
+    r, c = trace.positions[3, 2]
+    done = subprocess.run(
+        [browser(), *FLAGS, "--dump-dom", f"{page.as_uri()}#do=step:3,hover:0.{r}.{c}"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    tip = re.search(r'<div id="tip"[^>]*>(.*?)</div>', done.stdout, re.S).group(1)
+    assert "agent 2:" in tip and "search (60 iterations)" in tip and "visits" in tip, tip

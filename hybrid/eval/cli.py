@@ -425,6 +425,12 @@ def _configure_view(parser: argparse.ArgumentParser) -> None:
         "records) instead of playing fresh ones",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="FILE", help="FILE.html: the viewer")
+    parser.add_argument(
+        "--record-search",
+        action="store_true",
+        help="for MCTS agents, keep what the search saw at each decision (per agent: visits, values and prior "
+        "of each action, tree or fill policy) and show it for the agent under the mouse",
+    )
     _add_env_flags(parser)
 
 
@@ -447,13 +453,19 @@ def _run_view(args: argparse.Namespace) -> int:
         )
     if args.source is not None:
         traces = traces_from_eval(
-            args.source, scenarios, suite_instance, map_index=args.map, agents=k, algos=args.algos
+            args.source,
+            scenarios,
+            suite_instance,
+            map_index=args.map,
+            agents=k,
+            algos=args.algos,
+            record_search=args.record_search,
         )
     else:
         env = _settings(args, suite_settings(scenarios))
         seed = episode_seed(args.seed, args.map, k)
         scenario = suite_instance(scenarios, args.map, k)
-        traces = [trace_episode(scenario, label, env, seed) for label in dict.fromkeys(args.algos)]
+        traces = [trace_episode(scenario, label, env, seed, args.record_search) for label in dict.fromkeys(args.algos)]
     title = f"{args.suite} map {args.map}, {k} agents"
     path = write_viewer(traces, title, args.out)
     for t in traces:

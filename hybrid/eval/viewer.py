@@ -9,7 +9,7 @@ trails of the last moves, per-agent status (moving, waiting, blocked by a collis
 mouse, and the metrics of each pane; all panes show the same step.
 
 For tests and scripts the page reads commands from its URL's fragment, `#do=key:ArrowRight,click:next,
-step:12`, run in order once it has loaded, and keeps its state in `<pre id="probe">` (JSON: the step,
+step:12,hover:0.3.5` (the last: the mouse over row 3, column 5 of pane 0), run in order once it has loaded, and keeps its state in `<pre id="probe">` (JSON: the step,
 each pane's positions at that step, the time to the first frame and to draw the last one, any script errors).
 """
 
@@ -46,6 +46,7 @@ class EpisodeTrace:
     metrics: Mapping[str, float]
     seed: int
     settings: EnvSettings
+    searches: tuple[dict[str, Any] | None, ...] = ()  # per decision, `search_record`'s dict (record_search)
 
     def status(self) -> np.ndarray:
         """(T, n): what each agent did at each step (MOVED, WAITED, BLOCKED, ARRIVED, GONE)."""
@@ -61,17 +62,22 @@ class EpisodeTrace:
 
 
 class _Recorder:
-    """Wraps an agent and keeps the joint action of each `act`; the env's state after each step via `observe`."""
+    """Wraps an agent and keeps the joint action of each `act` (and, with `record_search`, what an MCTS agent's
+    search saw: `search_record`); the env's state after each step via `observe`."""
 
-    def __init__(self, agent: Any):
+    def __init__(self, agent: Any, record_search: bool = False):
         self.agent = agent
+        self.record_search = record_search
         self.actions: list[np.ndarray] = []
         self.positions: list[np.ndarray] = []
         self.active: list[np.ndarray] = []
+        self.searches: list[dict[str, Any] | None] = []
 
     def act(self, observation: Any) -> np.ndarray:
         actions = np.asarray(self.agent.act(observation), dtype=np.int64)
         self.actions.append(actions.copy())
+        if self.record_search:
+            self.searches.append(search_record(getattr(self.agent, "last_result", None)))
         return actions
 
     def reset(self) -> None:
@@ -83,10 +89,30 @@ class _Recorder:
         self.active.append(np.array(state.active, dtype=bool))
 
 
-def trace_episode(scenario: Any, label: str, settings: EnvSettings, seed: int) -> EpisodeTrace:
+def search_record(result: Any) -> dict[str, Any] | None:
+    """What one decision's search saw, per agent (a `hybrid.SearchResult`; None for agents without a search):
+    visits and mean values of its five actions, the root prior, whether the tree decided its action."""
+    if result is None:
+        return None
+    values = result.action_values()
+    prior = result.root_prior()
+    return {
+        "visits": result.visit_counts.tolist(),
+        "values": [[None if np.isnan(v) else round(float(v), 4) for v in row] for row in values],
+        "prior": None if prior is None else np.round(prior, 4).tolist(),
+        "decided": result.decided.astype(int).tolist(),
+        "kept_default": bool(result.kept_default),
+        "iterations": int(result.iterations),
+    }
+
+
+def trace_episode(
+    scenario: Any, label: str, settings: EnvSettings, seed: int, record_search: bool = False
+) -> EpisodeTrace:
     """Play `scenario` with algorithm `label` (a `mapf-hybrid eval --algos` spec) under `settings`, as `eval`
-    plays it with episode seed `seed`, and keep every step."""
-    recorder = _Recorder(make_agent(label, seed=seed, settings=settings))
+    plays it with episode seed `seed`, and keep every step; with `record_search`, also what an MCTS agent's
+    search saw at each decision (`EpisodeTrace.searches`). Off, nothing is recorded or computed."""
+    recorder = _Recorder(make_agent(label, seed=seed, settings=settings), record_search)
     outcome = run_episode(scenario, recorder, settings.env_kwargs(), seed, observer=recorder.observe)
     n = scenario.num_agents
     positions = np.stack(recorder.positions) if recorder.positions else np.zeros((1, n, 2), dtype=np.int64)
@@ -111,6 +137,7 @@ def trace_episode(scenario: Any, label: str, settings: EnvSettings, seed: int) -
         metrics=dict(outcome.metrics),
         seed=int(seed),
         settings=settings,
+        searches=tuple(recorder.searches),
     )
 
 
@@ -123,6 +150,7 @@ def traces_from_eval(
     agents: int,
     algos: Sequence[str] | None = None,
     seed: int | None = None,
+    record_search: bool = False,
 ) -> list[EpisodeTrace]:
     """The episodes of `folder/episodes.jsonl` on map `map_index` with `agents` agents (of `algos`, default all
     played there), replayed with each record's seed and rules; an `EvaluationError` if none matches or a replay
@@ -150,7 +178,7 @@ def traces_from_eval(
         settings = EnvSettings(collision=record["collision"], on_target=record["on_target"],
                                max_episode_steps=int(record["max_steps"]))  # fmt: skip
         scenario = suite_instance(scenarios, map_index, agents)
-        trace = trace_episode(scenario, record["algo"], settings, int(record["seed"]))
+        trace = trace_episode(scenario, record["algo"], settings, int(record["seed"]), record_search)
         for key in ("CSR", "ISR", "SoC", "makespan", "steps"):
             if float(trace.metrics[key]) != float(record[key]):
                 raise EvaluationError(
@@ -190,6 +218,7 @@ def viewer_data(traces: Sequence[EpisodeTrace], title: str) -> dict[str, Any]:
                 "status": trace.status().tolist(),
                 "arrival": trace.arrival.tolist(),
                 "metrics": {k: float(trace.metrics[k]) for k in ("CSR", "ISR", "EL", "makespan", "SoC", "steps")},
+                "searches": list(trace.searches) if any(x is not None for x in trace.searches) else None,
             }
         )
     return {
@@ -207,7 +236,7 @@ def viewer_html(traces: Sequence[EpisodeTrace], title: str) -> str:
     """The self-contained page (HTML, CSS, script and data inline) for `traces`, shown side by side."""
     data = json.dumps(viewer_data(traces, title), separators=(",", ":"))
     data = data.replace("</", "<\\/")  # keep "</script>" out of the inline JSON
-    return _PAGE.replace("__TITLE__", html.escape(title)).replace("__DATA__", data).replace("__SCRIPT__", _SCRIPT)
+    return _PAGE.replace("__TITLE__", html.escape(title)).replace("__SCRIPT__", _SCRIPT).replace("__DATA__", data)
 
 
 def write_viewer(traces: Sequence[EpisodeTrace], title: str, out: str | Path) -> Path:
@@ -353,10 +382,20 @@ function hover(ev, k) {
     const st = t > 0 ? D.status_names[p.status[t - 1][i]] : "start";
     lines.push(`agent ${i}${here ? "" : " (its goal)"}: ${st}; goal (${D.goals[2 * i]}, ${D.goals[2 * i + 1]}); ` +
                (p.arrival[i] >= 0 ? `arrived at step ${p.arrival[i]}` : "never arrived"));
+    if (here && p.searches && t < p.searches.length && p.searches[t]) lines.push(searchLines(p.searches[t], i));
   }
   if (!lines.length) { tip.style.display = "none"; return; }
   tip.textContent = `(${r}, ${c})\n` + lines.join("\n");
   tip.style.left = (ev.clientX + 12) + "px"; tip.style.top = (ev.clientY + 12) + "px"; tip.style.display = "block";
+}
+const ACTIONS = ["wait", "up", "down", "left", "right"];
+function searchLines(s, i) {  // the decision at this step, for agent i: what the tree saw at its level
+  const head = `  search (${s.iterations} iterations): ` + (s.kept_default ? "kept the fill policy's joint action (check)"
+    : s.decided[i] ? "tree chose its action" : "fill policy chose its action");
+  const rows = ACTIONS.map((name, a) => `  ${name.padEnd(5)} visits ${String(s.visits[i][a]).padStart(5)}` +
+    `  value ${s.values[i][a] === null ? "   -  " : s.values[i][a].toFixed(3).padStart(6)}` +
+    (s.prior ? `  prior ${s.prior[i][a].toFixed(2)}` : ""));
+  return [head, ...rows].join("\n");
 }
 function key(name) {
   if (name === " " || name === "Space") setPlaying(!playing);
@@ -384,5 +423,10 @@ if (commands) for (const c of commands.split(",")) {  // for tests and scripts: 
   if (what === "key") document.dispatchEvent(new KeyboardEvent("keydown", { key: arg === "Space" ? " " : arg }));
   else if (what === "click") document.getElementById(arg).click();
   else if (what === "step") { slider.value = arg; slider.dispatchEvent(new Event("input")); }
+  else if (what === "hover") {  // hover:PANE.ROW.COL, the mouse over that cell
+    const [k, r, c] = arg.split(".").map(Number), box = panes[k].canvas.getBoundingClientRect();
+    panes[k].canvas.dispatchEvent(new MouseEvent("mousemove",
+      { clientX: box.left + (c + .5) * cell, clientY: box.top + (r + .5) * cell }));
+  }
 }
 """

@@ -49,6 +49,7 @@ from hybrid.mcts.tree import (
     NO_NODE,
     ROOT,
     TREE_KINDS,
+    UNEXPANDED,
     Tree,
     grow_tree,
     make_tree,
@@ -82,6 +83,43 @@ class SearchResult:
     def level_visits(self) -> np.ndarray:
         """(m, 5) int64: `visit_counts` in tree-level order."""
         return self.visit_counts[self.agents]
+
+    def action_values(self) -> np.ndarray:
+        """(n, 5) float64: the mean backed-up return of each agent's actions where `visit_counts` counts them,
+        NaN where an action was not tried (agents tree: the children at the agent's level of the most visited
+        chain; joint tree: the root's children grouped by the agent's action). Read from the tree, for viewers
+        and diagnostics; the search itself never calls it."""
+        tree, n = self.tree, len(self.action)
+        sums, visits = np.zeros((n, 5)), np.zeros((n, 5))
+        if tree.kind == JOINT_TREE:
+            count = int(tree.num_nodes[0])
+            rows = np.arange(n)
+            for kid in np.flatnonzero(tree.parent[:count] == ROOT):
+                np.add.at(sums, (rows, tree.joint_action[kid].astype(np.int64)), tree.value_sum[kid])
+                np.add.at(visits, (rows, tree.joint_action[kid].astype(np.int64)), tree.visits[kid])
+        else:
+            node: int = ROOT
+            for agent in tree.agents:
+                best: int = NO_NODE
+                best_key: tuple[int, float] = (-1, -np.inf)
+                for a in range(5):
+                    child = int(tree.children[node, a])
+                    if child == UNEXPANDED or tree.visits[child] == 0:
+                        continue
+                    sums[agent, a], visits[agent, a] = tree.value_sum[child], tree.visits[child]
+                    key = (int(tree.visits[child]), float(tree.value_sum[child] / tree.visits[child]))
+                    if key > best_key:  # agents_decide's rule: most visits, then the higher mean, then the lower action
+                        best, best_key = child, key
+                if best == NO_NODE:
+                    break
+                node = best
+        counted = (visits > 0) & (self.visit_counts > 0)  # joint tree: no values for agents off the grid
+        return np.where(counted, sums / np.maximum(visits, 1), np.nan)
+
+    def root_prior(self) -> np.ndarray | None:
+        """(n, 5): each agent's prior over its actions at the root, or None when the search has no prior."""
+        rows = self.tree.prior[ROOT * len(self.action) : (ROOT + 1) * len(self.action)]
+        return rows.copy() if rows.shape[0] else None
 
 
 def search(
