@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_evaluate import GreedyPolicy, defective_env_step, tiny_suite  # noqa: E402
 
 from hybrid.eval import agents, cli, evaluate, report  # noqa: E402
+from hybrid.eval.pictures import HEADER  # noqa: E402
 
 PYTHON = sys.executable
 ROOT = Path(__file__).resolve().parents[1]
@@ -159,7 +160,7 @@ def test_an_empty_out_is_refused(capsys, tmp_path, monkeypatch):
         (COOP + ["--algos", "mamcts:iterations=1000000000000"], "iterations=1000000000000 reserves a tree of"),
         (
             ["render", "--suite", "cooperative-16x16", "--algo", "random", "--out", "{tmp}/x.mp4"],
-            "--out must end in .gif or .png",
+            "--out must end in .gif, .png or .svg",
         ),
         (
             ["render", "--suite", "cooperative-16x16", "--algo", "random", "--map", "100", "--out", "{tmp}/x.gif"],
@@ -343,7 +344,7 @@ def test_render_gif_and_png(capsys, tiny, tmp_path):
     assert code == 0, err
     steps = int(out.split(" steps;")[0].rsplit(" ", 1)[1])
     with Image.open(tmp_path / "ep.gif") as gif:
-        assert gif.n_frames == steps + 1 and gif.size == (5 * 16, 5 * 16)
+        assert gif.n_frames == steps + 1 and gif.size == (5 * 16, 5 * 16 + HEADER)
     code, _, _ = run_cli(
         capsys,
         "render",
@@ -360,7 +361,7 @@ def test_render_gif_and_png(capsys, tiny, tmp_path):
     )
     assert code == 0
     with Image.open(tmp_path / "last.png") as png:
-        assert png.size == (5 * 16 * 3, 5 * 16 * 3)
+        assert png.size == (5 * 16 * 3, 5 * 16 * 3 + HEADER)
 
 
 def test_suites_and_algos(capsys, tiny):

@@ -202,3 +202,37 @@ def test_in_chromium_the_agent_under_the_mouse_shows_what_the_search_saw(tmp_pat
     )  # fmt: skip
     tip = re.search(r'<div id="tip"[^>]*>(.*?)</div>', done.stdout, re.S).group(1)
     assert "agent 2:" in tip and "search (60 iterations)" in tip and "visits" in tip, tip
+
+
+def test_gif_frames_show_each_agent_at_its_cell_under_a_header(traces):
+    from hybrid.eval.pictures import HEADER, agent_colour, episode_frames
+
+    trace, cell = traces[0], 32
+    frames = episode_frames(trace, cell=cell)
+    assert len(frames) == len(trace.positions) and frames[0].size == (15 * cell, 15 * cell + HEADER)
+    for t in (0, 10, len(frames) - 1):
+        pixels = np.asarray(frames[t])
+        arrived = (trace.arrival >= 0) & (trace.arrival <= t)
+        for i, (r, c) in enumerate(trace.positions[t]):
+            if not trace.active[t, i]:
+                continue
+            y, x = HEADER + r * cell + cell // 2 + 9, c * cell + cell // 2  # inside the disc, below its id
+            want = (187, 187, 187) if arrived[i] else agent_colour(i)
+            assert tuple(pixels[y, x]) == want, (t, i)
+
+
+def test_the_svg_animates_every_agent_through_its_cells(traces):
+    import xml.etree.ElementTree as ET
+
+    from hybrid.eval.pictures import episode_svg
+
+    trace, cell = traces[1], 20
+    root = ET.fromstring(episode_svg(trace, cell=cell))
+    ns = {"s": "http://www.w3.org/2000/svg"}
+    circles = root.findall(".//s:circle", ns)
+    assert len(circles) == len(trace.goals)
+    for i, circle in enumerate(circles):
+        cx = next(a for a in circle.findall("s:animate", ns) if a.get("attributeName") == "cx").get("values")
+        assert [int(v) for v in cx.split(";")] == [int(c) * cell + cell // 2 for c in trace.positions[:, i, 1]]
+    counters = [t for t in root.findall("s:text", ns) if (t.text or "").startswith("step ")]
+    assert len(counters) == len(trace.positions)

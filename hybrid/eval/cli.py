@@ -328,7 +328,7 @@ def _configure_render(parser: argparse.ArgumentParser) -> None:
         type=Path,
         required=True,
         metavar="FILE",
-        help="FILE.gif: the episode animated; FILE.png: its last frame",
+        help="FILE.gif: the episode animated (step counter, ids, trails); FILE.png: its last frame; FILE.svg: one animated SVG any browser plays",
     )
     _add_env_flags(parser)
     parser.add_argument("--fps", type=_positive, default=4, help="GIF frames per second (default: %(default)s)")
@@ -341,16 +341,14 @@ def _configure_render(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_render(args: argparse.Namespace) -> int:
-    import numpy as np
-    from PIL import Image
-
     from envs.suites import suite_instance, suite_settings
-    from hybrid.eval.agents import make_agent
-    from hybrid.eval.evaluate import EvaluationError, episode_seed, load_named_suite, run_episode
+    from hybrid.eval.evaluate import EvaluationError, episode_seed, load_named_suite
+    from hybrid.eval.pictures import episode_frames, episode_svg
+    from hybrid.eval.viewer import trace_episode
 
     suffix = args.out.suffix.lower()
-    if suffix not in (".gif", ".png"):
-        raise UsageError(f"--out must end in .gif or .png, got {args.out.name!r}")
+    if suffix not in (".gif", ".png", ".svg"):
+        raise UsageError(f"--out must end in .gif, .png or .svg, got {args.out.name!r}")
     scenarios = load_named_suite(args.suite)
     if args.map >= len(scenarios):
         raise EvaluationError(f"--map must be in 0..{len(scenarios) - 1} (suite {args.suite!r}), got {args.map}")
@@ -368,29 +366,24 @@ def _run_render(args: argparse.Namespace) -> int:
         )
     env = _settings(args, suite_settings(scenarios))
     seed = episode_seed(args.seed, args.map, k)
-    agent = make_agent(args.algo, seed=seed, settings=env)
-    frames: list[np.ndarray] = []
-
-    def grab(e) -> None:
-        frames.append(e.render())
-
-    kwargs = {**env.env_kwargs(), "render_mode": "rgb_array"}
-    outcome = run_episode(scenario, agent, kwargs, seed, observer=grab)
-    scale = args.scale
-    images = [
-        Image.fromarray(np.kron(f, np.ones((scale, scale, 1), dtype=np.uint8)) if scale > 1 else f) for f in frames
-    ]
+    trace = trace_episode(scenario, args.algo, env, seed)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    if suffix == ".png":
-        images[-1].save(args.out)
+    if suffix == ".svg":
+        args.out.write_text(episode_svg(trace, cell=side, seconds_per_step=1 / args.fps), encoding="utf-8")
+        count = len(trace.positions)
     else:
-        step_ms = max(20, round(1000 / args.fps))
-        durations = [step_ms] * (len(images) - 1) + [step_ms * 4]  # hold the last frame
-        images[0].save(args.out, save_all=True, append_images=images[1:], duration=durations, loop=0)
-    m = outcome.metrics
+        images = episode_frames(trace, cell=side)
+        count = len(images)
+        if suffix == ".png":
+            images[-1].save(args.out)
+        else:
+            step_ms = max(20, round(1000 / args.fps))
+            durations = [step_ms] * (len(images) - 1) + [step_ms * 4]  # hold the last frame
+            images[0].save(args.out, save_all=True, append_images=images[1:], duration=durations, loop=0)
+    m = trace.metrics
     print(
         f"{args.suite} map {args.map}, {k} agents, {args.algo}, seed {seed}: CSR {m['CSR']:g}, ISR {m['ISR']:.2f}, "
-        f"EL {m['EL']:.2f}, {m['steps']} steps; wrote {args.out} ({len(images)} frames)"
+        f"EL {m['EL']:.2f}, {m['steps']:g} steps; wrote {args.out} ({count} frames)"
     )
     return 0
 
@@ -542,10 +535,11 @@ COMMANDS: dict[str, Command] = {
         run=_run_compare,
     ),
     "render": Command(
-        help="play one episode and write it as an animated GIF or a PNG of its last frame",
+        help="play one episode and write it as an animated GIF, an animated SVG or a PNG of its last frame",
         description=(
-            "Play one episode of a suite (the same seed as `eval` gives it) and draw it with "
-            "env.render(): FILE.gif animates every step, FILE.png is the last frame."
+            "Play one episode of a suite (the same seed as `eval` gives it) and draw it (a step counter, agent "
+            "ids, their goals and trails): FILE.gif animates every step, FILE.svg is one animated SVG any "
+            "browser plays, FILE.png is the last frame."
         ),
         configure=_configure_render,
         run=_run_render,

@@ -1,0 +1,145 @@
+"""An episode as pictures people can read: GIF frames with a step counter, agent ids and trails, and one animated
+SVG that any browser plays (`mapf-hybrid render --out FILE.gif | FILE.png | FILE.svg`; docs/viewer.md).
+
+Both draw an `hybrid.eval.viewer.EpisodeTrace`: obstacles dark, each agent a disc of its own colour with its
+id, its goal a hollow square of the same colour, the last moves as a thin trail, an agent grey once it has
+arrived; a header line gives the step, how many agents have arrived, and the algorithm.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import html
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from hybrid.eval.viewer import EpisodeTrace
+
+TRAIL = 4  # moves shown behind each agent
+HEADER = 18  # pixels of the header line of a GIF frame
+
+
+def agent_colour(i: int) -> tuple[int, int, int]:
+    """The colour of agent i (the viewer's golden-angle hues)."""
+    r, g, b = colorsys.hls_to_rgb(((i * 137.508) % 360) / 360, (45 + (i % 3) * 8) / 100, 0.7)
+    return int(r * 255), int(g * 255), int(b * 255)
+
+
+def _arrived(trace: EpisodeTrace, t: int) -> np.ndarray:
+    return (trace.arrival >= 0) & (trace.arrival <= t)
+
+
+def episode_frames(trace: EpisodeTrace, cell: int = 16) -> list[Image.Image]:
+    """One RGB image per step (the start first): the map below a header line, HEADER + rows*cell pixels high."""
+    rows, cols = trace.free.shape
+    base = Image.new("RGB", (cols * cell, rows * cell + HEADER), "white")
+    draw = ImageDraw.Draw(base)
+    for r, c in np.argwhere(~trace.free):
+        draw.rectangle(
+            [c * cell, HEADER + r * cell, (c + 1) * cell - 1, HEADER + (r + 1) * cell - 1], fill=(51, 51, 51)
+        )
+    font = ImageFont.load_default()
+    n, last = len(trace.goals), len(trace.positions) - 1
+    frames = []
+    for t in range(last + 1):
+        img = base.copy()
+        draw = ImageDraw.Draw(img)
+        arrived = _arrived(trace, t)
+        draw.text((3, 3), f"step {t}/{last}  arrived {int(arrived.sum())}/{n}  {trace.label}", fill="black", font=font)
+        for i, (r, c) in enumerate(trace.goals):
+            if trace.active[t, i] or not arrived[i]:
+                pad = max(1, cell // 5)
+                box = [
+                    c * cell + pad,
+                    HEADER + r * cell + pad,
+                    (c + 1) * cell - pad - 1,
+                    HEADER + (r + 1) * cell - pad - 1,
+                ]
+                draw.rectangle(box, outline=agent_colour(i), width=max(1, cell // 8))
+        for i in range(n):
+            if not trace.active[t, i]:
+                continue
+            trail = [
+                (c * cell + cell // 2, HEADER + r * cell + cell // 2)
+                for r, c in trace.positions[max(0, t - TRAIL) : t + 1, i]
+            ]
+            if len(trail) > 1:
+                draw.line(trail, fill=agent_colour(i), width=max(1, cell // 6))
+        for i in range(n):
+            if not trace.active[t, i]:
+                continue
+            r, c = trace.positions[t, i]
+            pad = max(1, cell // 10)
+            fill = (187, 187, 187) if arrived[i] else agent_colour(i)
+            draw.ellipse(
+                [c * cell + pad, HEADER + r * cell + pad, (c + 1) * cell - pad - 1, HEADER + (r + 1) * cell - pad - 1],
+                fill=fill,
+            )
+            if cell >= 14:
+                draw.text(
+                    (c * cell + cell // 2, HEADER + r * cell + cell // 2), str(i), fill="white", font=font, anchor="mm"
+                )
+        frames.append(img)
+    return frames
+
+
+def episode_svg(trace: EpisodeTrace, cell: int = 20, seconds_per_step: float = 0.25) -> str:
+    """One animated SVG (SMIL) of the episode, looping: agents glide from cell to cell, a step counter above."""
+    rows, cols = trace.free.shape
+    n, last = len(trace.goals), len(trace.positions) - 1
+    head = 20
+    width, height = cols * cell, rows * cell + head
+    dur = max(last, 1) * seconds_per_step
+    times = ";".join(f"{t / max(last, 1):.5f}" for t in range(last + 1))
+    out = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" viewBox="0 0 {width} {height}" '
+        f'font-family="sans-serif">',
+        f'<rect width="{width}" height="{height}" fill="white"/>',
+        f'<g transform="translate(0 {head})">',
+    ]
+    for r, c in np.argwhere(~trace.free):
+        out.append(f'<rect x="{c * cell}" y="{r * cell}" width="{cell}" height="{cell}" fill="#333"/>')
+    pad = cell * 0.2
+    for i, (r, c) in enumerate(trace.goals):
+        colour = "#{:02x}{:02x}{:02x}".format(*agent_colour(i))
+        out.append(
+            f'<rect x="{c * cell + pad:.1f}" y="{r * cell + pad:.1f}" width="{cell - 2 * pad:.1f}" height="{cell - 2 * pad:.1f}" '
+            f'fill="none" stroke="{colour}" stroke-width="{max(1, cell // 8)}"/>'
+        )
+    for i in range(n):
+        colour = "#{:02x}{:02x}{:02x}".format(*agent_colour(i))
+        xs = ";".join(str(int(c) * cell + cell // 2) for c in trace.positions[:, i, 1])
+        ys = ";".join(str(int(r) * cell + cell // 2) for r in trace.positions[:, i, 0])
+        fills = ";".join("#bbb" if a else colour for a in (_arrived(trace, t)[i] for t in range(last + 1)))
+        shown = ";".join("visible" if trace.active[t, i] else "hidden" for t in range(last + 1))
+        anim = f'dur="{dur:.2f}s" repeatCount="indefinite" keyTimes="{times}"'
+        out.append(
+            f'<g><circle r="{cell * 0.42:.1f}" cx="0" cy="0">'
+            f'<animate attributeName="cx" values="{xs}" {anim}/><animate attributeName="cy" values="{ys}" {anim}/>'
+            f'<animate attributeName="fill" values="{fills}" {anim} calcMode="discrete"/>'
+            f'<animate attributeName="visibility" values="{shown}" {anim} calcMode="discrete"/></circle>'
+        )
+        if cell >= 14:
+            out.append(
+                f'<text font-size="{int(cell * 0.45)}" fill="white" text-anchor="middle" dominant-baseline="central">{i}'
+                f'<animate attributeName="x" values="{xs}" {anim}/><animate attributeName="y" values="{ys}" {anim}/>'
+                f'<animate attributeName="visibility" values="{shown}" {anim} calcMode="discrete"/></text>'
+            )
+        out.append("</g>")
+    out.append("</g>")
+    label = html.escape(trace.label)
+    for t in range(last + 1):  # the step counter: one text per step, visible during its step
+        start, end = t / max(last, 1), min(1.0, (t + 1) / max(last, 1))
+        values, keys = (
+            ("visible;hidden", f"0;{end:.5f}") if t == 0 else ("hidden;visible;hidden", f"0;{start:.5f};{end:.5f}")
+        )
+        if t == last:
+            values, keys = ("hidden;visible", f"0;{start:.5f}") if t else ("visible", "0")
+        out.append(
+            f'<text x="4" y="14" font-size="12" visibility="hidden">step {t}/{last}  {label}'
+            f'<animate attributeName="visibility" values="{values}" keyTimes="{keys}" dur="{dur:.2f}s" '
+            f'repeatCount="indefinite" calcMode="discrete"/></text>'
+        )
+    out.append("</svg>")
+    return "\n".join(out)
