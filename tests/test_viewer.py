@@ -236,3 +236,17 @@ def test_the_svg_animates_every_agent_through_its_cells(traces):
         assert [int(v) for v in cx.split(";")] == [int(c) * cell + cell // 2 for c in trace.positions[:, i, 1]]
     counters = [t for t in root.findall("s:text", ns) if (t.text or "").startswith("step ")]
     assert len(counters) == len(trace.positions)
+
+
+def test_view_from_an_eval_folder_writes_the_page(capsys, tmp_path):
+    out = tmp_path / "run"
+    for seed in ("0", "1"):
+        argv = ["eval", "--suite", SUITE, "--agents", "4", "--algos", "pibt", "random", "--maps", "2", "--seed", seed]
+        assert cli.main([*argv, "--no-progress", "--out", str(out)]) == 0
+    capsys.readouterr()
+    page = tmp_path / "v.html"
+    assert cli.main(["view", "--suite", SUITE, "--map", "1", "--agents", "4", "--from", str(out), "--seed", "1",
+                     "--algos", "random", "pibt", "--out", str(page)]) == 0  # fmt: skip
+    data = json.loads(re.search(r'type="application/json">(.*?)</script>', page.read_text(), re.S).group(1))
+    assert [p["label"] for p in data["panes"]] == ["random", "pibt"]
+    assert all(p["seed"] == episode_seed(1, 1, 4) for p in data["panes"])

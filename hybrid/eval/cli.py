@@ -414,8 +414,8 @@ def _configure_view(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         metavar="DIR",
-        help="replay the episodes an `eval --out DIR` run recorded (their seeds and rules; checked against the "
-        "records) instead of playing fresh ones",
+        help="replay the episodes an `eval --out DIR` run recorded (its run with --seed B, default 0; their rules; "
+        "checked against the records) instead of playing fresh ones",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="FILE", help="FILE.html: the viewer")
     parser.add_argument(
@@ -452,6 +452,7 @@ def _run_view(args: argparse.Namespace) -> int:
             map_index=args.map,
             agents=k,
             algos=args.algos,
+            seed=episode_seed(args.seed, args.map, k),
             record_search=args.record_search,
         )
     else:
