@@ -14,7 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from envs.settings import EnvSettings
@@ -307,10 +307,8 @@ def _run_compare(args: argparse.Namespace) -> int:
     return 0
 
 
-# --- render -------------------------------------------------------------------------------------
-
-
-def _configure_render(parser: argparse.ArgumentParser) -> None:
+def _add_episode_flags(parser: argparse.ArgumentParser) -> None:
+    """--suite, --map and --agents: the one episode `render` and `view` show."""
     parser.add_argument("--suite", required=True, help="the suite (see `mapf-hybrid suites`)")
     parser.add_argument("--map", type=_non_negative, default=0, metavar="M", help="map index (default: 0)")
     parser.add_argument(
@@ -320,6 +318,26 @@ def _configure_render(parser: argparse.ArgumentParser) -> None:
         metavar="K",
         help="agents: the map's first K (the paper's suites) or its K-agent instance (pogema-*) (default: all)",
     )
+
+
+def _chosen_agents(args: argparse.Namespace, scenarios: Sequence[Any]) -> int:
+    """The agent count of --map and --agents (default: all of the map's), or a one-line EvaluationError."""
+    from hybrid.eval.evaluate import EvaluationError
+
+    if args.map >= len(scenarios):
+        raise EvaluationError(f"--map must be in 0..{len(scenarios) - 1} (suite {args.suite!r}), got {args.map}")
+    most = scenarios[args.map].num_agents
+    k = args.agents if args.agents is not None else most
+    if k > most:
+        raise EvaluationError(f"--agents {k} is out of range: map {args.map} has {most} agents")
+    return int(k)
+
+
+# --- render -------------------------------------------------------------------------------------
+
+
+def _configure_render(parser: argparse.ArgumentParser) -> None:
+    _add_episode_flags(parser)
     parser.add_argument(
         "--algo", required=True, metavar="ALGO", help="the algorithm, NAME or NAME:key=value,... as in `eval --algos`"
     )
@@ -342,7 +360,7 @@ def _configure_render(parser: argparse.ArgumentParser) -> None:
 
 def _run_render(args: argparse.Namespace) -> int:
     from envs.suites import suite_instance, suite_settings
-    from hybrid.eval.evaluate import EvaluationError, episode_seed, load_named_suite
+    from hybrid.eval.evaluate import episode_seed, load_named_suite
     from hybrid.eval.pictures import episode_frames, episode_svg
     from hybrid.eval.viewer import trace_episode
 
@@ -350,12 +368,7 @@ def _run_render(args: argparse.Namespace) -> int:
     if suffix not in (".gif", ".png", ".svg"):
         raise UsageError(f"--out must end in .gif, .png or .svg, got {args.out.name!r}")
     scenarios = load_named_suite(args.suite)
-    if args.map >= len(scenarios):
-        raise EvaluationError(f"--map must be in 0..{len(scenarios) - 1} (suite {args.suite!r}), got {args.map}")
-    scenario = scenarios[args.map]
-    k = args.agents if args.agents is not None else scenario.num_agents
-    if k > scenario.num_agents:
-        raise EvaluationError(f"--agents {k} is out of range: map {args.map} has {scenario.num_agents} agents")
+    k = _chosen_agents(args, scenarios)
     scenario = suite_instance(scenarios, args.map, k)
     side = 16 * args.scale  # pixels per cell (envs.render draws 16)
     frame = scenario.grid.rows * side * scenario.grid.cols * side * 3
@@ -392,15 +405,7 @@ def _run_render(args: argparse.Namespace) -> int:
 
 
 def _configure_view(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--suite", required=True, help="the suite (see `mapf-hybrid suites`)")
-    parser.add_argument("--map", type=_non_negative, default=0, metavar="M", help="map index (default: 0)")
-    parser.add_argument(
-        "--agents",
-        type=_positive,
-        default=None,
-        metavar="K",
-        help="agents: the map's first K (the paper's suites) or its K-agent instance (pogema-*) (default: all)",
-    )
+    _add_episode_flags(parser)
     parser.add_argument(
         "--algos",
         nargs="+",
@@ -429,7 +434,7 @@ def _configure_view(parser: argparse.ArgumentParser) -> None:
 
 def _run_view(args: argparse.Namespace) -> int:
     from envs.suites import suite_instance, suite_settings
-    from hybrid.eval.evaluate import EvaluationError, episode_seed, load_named_suite
+    from hybrid.eval.evaluate import episode_seed, load_named_suite
     from hybrid.eval.viewer import trace_episode, traces_from_eval, write_viewer
 
     if args.out.suffix.lower() != ".html":
@@ -437,13 +442,7 @@ def _run_view(args: argparse.Namespace) -> int:
     if args.source is None and not args.algos:
         raise UsageError("give --algos (episodes played now) or --from DIR (episodes an eval run recorded)")
     scenarios = load_named_suite(args.suite)
-    if args.map >= len(scenarios):
-        raise EvaluationError(f"--map must be in 0..{len(scenarios) - 1} (suite {args.suite!r}), got {args.map}")
-    k = args.agents if args.agents is not None else scenarios[args.map].num_agents
-    if k > scenarios[args.map].num_agents:
-        raise EvaluationError(
-            f"--agents {k} is out of range: map {args.map} has {scenarios[args.map].num_agents} agents"
-        )
+    k = _chosen_agents(args, scenarios)
     if args.source is not None:
         traces = traces_from_eval(
             args.source,
