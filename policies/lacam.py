@@ -951,8 +951,8 @@ def lacam_search(
         raise PolicyError(
             f"positions {positions.shape} and active ({active.dtype} {active.shape}) do not fit {n} goals"
         )
-    if first_off_map(free, positions) >= 0:
-        i = first_off_map(free, positions)
+    i = first_off_map(free, positions)
+    if i >= 0:
         raise PolicyError(f"agent {i}'s position {tuple(positions[i].tolist())} is not a free cell of the map")
     generator = new_rng(check_seed(rng)) if isinstance(rng, (int, np.integer)) else rng
     if dist is None:

@@ -88,31 +88,26 @@ class DataConfig:
         }
 
 
-_WORKER: dict[str, Any] = {}  # a worker process's DataConfig and, from its first episode on, its expert and roll-in
+_WORKER: dict[str, Any] = {}  # a forked worker's DataConfig
+_PLAYERS: dict[DataConfig, tuple[Any, Any]] = {}  # a worker process's experts and roll-ins, built once per config
 
 
 def _start_worker(config: DataConfig) -> None:
     _WORKER.update(config=config)
 
 
-def _play_in_worker(spec: ScenarioSpec) -> Rows:
-    config: DataConfig = _WORKER["config"]
-    if "expert" not in _WORKER:  # built in the first task, not the initializer: an error there reaches the parent
-        players, settings = config.players, config.settings
-        _WORKER.update(expert=players.make_expert(settings), roll_in=players.make_roll_in(settings))
-    return expert_episode(spec, _WORKER["expert"], config.settings, config.gamma, _WORKER["roll_in"])[0]
-
-
-_PLAYERS: dict[DataConfig, tuple[Any, Any]] = {}  # a Ray worker's experts and roll-ins, built once per config
-
-
 def _play_one(config: DataConfig, spec: ScenarioSpec) -> Rows:
-    """One spec's rows, as a Ray task: the worker builds `config`'s expert and roll-in once and keeps them."""
+    """One spec's rows in a worker (forked, or a Ray task): `config`'s expert and roll-in are built in the
+    worker's first episode (an error there reaches the parent) and kept for the next ones."""
     if config not in _PLAYERS:
         players, settings = config.players, config.settings
         _PLAYERS[config] = (players.make_expert(settings), players.make_roll_in(settings))
     expert, roll_in = _PLAYERS[config]
     return expert_episode(spec, expert, config.settings, config.gamma, roll_in)[0]
+
+
+def _play_in_worker(spec: ScenarioSpec) -> Rows:
+    return _play_one(_WORKER["config"], spec)
 
 
 def play_all(specs: list[ScenarioSpec], config: DataConfig, label: str) -> list[Rows]:

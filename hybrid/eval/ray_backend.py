@@ -66,6 +66,25 @@ def start_ray(ray: Any, workers: int, address: str | None) -> bool:
     return True
 
 
+def _result(ray: Any, ref: Any) -> Any:
+    """`ray.get(ref)`, a task's own exception re-raised as itself (an `EpisodeFailed` stays one)."""
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:
+        if isinstance(exc.cause, Exception):
+            raise exc.cause from None
+        raise
+
+
+def _cancel(ray: Any, refs: Sequence[Any], force: bool) -> None:
+    """Cancel the tasks still running (`force`: stop their worker processes)."""
+    for ref in refs:
+        try:
+            ray.cancel(ref, force=force)
+        except Exception:  # noqa: BLE001 - a finished or lost task cannot be cancelled; nothing to do
+            pass
+
+
 def _episode_worker_class(ray: Any) -> Any:
     class EpisodeWorker:
         """A long-lived worker process that plays episodes (its compiled kernels stay loaded)."""
@@ -127,12 +146,7 @@ class RayPool:
     def _get(self, ref: Any, task: _Task) -> dict[str, Any]:
         ray = self._ray
         try:
-            return ray.get(ref)
-        except ray.exceptions.RayTaskError as exc:
-            cause = exc.cause
-            if isinstance(cause, Exception):
-                raise cause from None
-            raise
+            return _result(ray, ref)
         except (ray.exceptions.WorkerCrashedError, ray.exceptions.RayActorError, ray.exceptions.NodeDiedError):
             ep = task.episode
             raise EpisodeFailed(
@@ -147,11 +161,7 @@ class RayPool:
         ray = self._ray
         try:
             if exc_type is not None:  # interrupted or failed: stop what still runs, keep what is done
-                for ref in list(self._refs):
-                    try:
-                        ray.cancel(ref, force=self._mode == "tasks")
-                    except Exception:  # noqa: BLE001 - a finished or lost task cannot be cancelled; nothing to do
-                        pass
+                _cancel(ray, list(self._refs), force=self._mode == "tasks")
             for actor in self._actors:
                 ray.kill(actor)
         finally:
@@ -183,20 +193,11 @@ def ray_map(
         try:
             while pending:
                 finished, pending = ray.wait(pending, num_returns=1)
-                try:
-                    results[index[finished[0]]] = ray.get(finished[0])
-                except ray.exceptions.RayTaskError as exc:
-                    if isinstance(exc.cause, Exception):
-                        raise exc.cause from None
-                    raise
+                results[index[finished[0]]] = _result(ray, finished[0])
                 if on_result is not None:
                     on_result(results[index[finished[0]]])
         except BaseException:
-            for ref in pending:
-                try:
-                    ray.cancel(ref, force=True)
-                except Exception:  # noqa: BLE001 - already finished or lost: nothing to cancel
-                    pass
+            _cancel(ray, pending, force=True)
             raise
         return results
     finally:

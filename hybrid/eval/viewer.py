@@ -42,7 +42,7 @@ class EpisodeTrace:
     positions: np.ndarray  # (T + 1, n, 2): the starts, then after each step
     active: np.ndarray  # (T + 1, n) bool: on the grid
     actions: np.ndarray  # (T, n): the joint action of each step
-    arrival: np.ndarray  # (n,): the step each agent arrived (rests on its goal from then on), -1 never
+    arrival: np.ndarray  # (n,): the env's arrival steps at the end (on its goal from then on, or left), -1 never
     metrics: Mapping[str, float]
     seed: int
     settings: EnvSettings
@@ -72,6 +72,7 @@ class _Recorder:
         self.positions: list[np.ndarray] = []
         self.active: list[np.ndarray] = []
         self.searches: list[dict[str, Any] | None] = []
+        self.arrival = np.zeros(0, dtype=np.int64)
 
     def act(self, observation: Any) -> np.ndarray:
         actions = np.asarray(self.agent.act(observation), dtype=np.int64)
@@ -87,6 +88,7 @@ class _Recorder:
         state = env.get_state()
         self.positions.append(np.array(state.positions, dtype=np.int64))
         self.active.append(np.array(state.active, dtype=bool))
+        self.arrival = np.array(state.arrival, dtype=np.int64)  # the env's own bookkeeping, as of this step
 
 
 def search_record(result: Any) -> dict[str, Any] | None:
@@ -119,13 +121,6 @@ def trace_episode(
     active = np.stack(recorder.active)
     actions = np.stack(recorder.actions) if recorder.actions else np.zeros((0, n), dtype=np.int64)
     goals = np.asarray(scenario.goals, dtype=np.int64)
-    arrival = np.full(n, -1, dtype=np.int64)
-    for i in range(n):
-        for t in range(len(positions) - 1, -1, -1):  # the last step since which it rests on its goal, or left
-            here = bool(np.all(positions[t, i] == goals[i])) or not active[t, i]
-            if not here:
-                break
-            arrival[i] = t
     return EpisodeTrace(
         label=label,
         free=np.asarray(scenario.grid.free, dtype=bool),
@@ -133,7 +128,7 @@ def trace_episode(
         positions=positions,
         active=active,
         actions=actions,
-        arrival=arrival,
+        arrival=recorder.arrival,
         metrics=dict(outcome.metrics),
         seed=int(seed),
         settings=settings,
