@@ -1108,6 +1108,29 @@ class LaCAMPolicy(AgentInterface):
             return self._pibt.act(source)
         return execution.decide()
 
+    def plan_ahead(self) -> np.ndarray | None:
+        """The plan from the configuration now on ((T + 1, n) flat cells, row 0 now), while a solved plan is being
+        played in lockstep (the soft rule) right after `act`; None otherwise (no plan, PIBT fallback, the
+        sequential rules' per-agent clocks)."""
+        execution = self._execution
+        if execution is None or self._fallback or not execution.lockstep or not self.last_plan_info.get("solved"):
+            return None
+        clock = np.unique(execution.clock)
+        return execution.plan[int(clock[0]) :] if len(clock) == 1 else None
+
+    def adopt_plan(self, cells: np.ndarray) -> np.ndarray:
+        """Play `cells` ((T + 1, n) flat cells, row 0 the configuration of the last `act`) instead of the plan
+        being played, in its place (the next `act` follows it); its first joint action."""
+        execution = self._execution
+        if execution is None or self.plan_ahead() is None:
+            raise PolicyError("adopt_plan needs a solved plan played in lockstep (call act first, soft rule)")
+        cells = np.ascontiguousarray(cells, dtype=np.int64)
+        if not np.array_equal(cells[0], execution.plan[execution.clock[0]]):
+            raise PolicyError("the plan to adopt must start at the configuration now")
+        self._execution = PlanExecution(cells, execution.goals, execution.cols, SOFT)
+        self.last_plan_info["adopted"] = self.last_plan_info.get("adopted", 0) + 1
+        return self._execution.decide()
+
     def _start_episode(self, world: Any) -> None:
         self._rng = new_rng(self.seed)
         self._pibt.reset()

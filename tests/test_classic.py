@@ -71,7 +71,7 @@ def test_classic_mamcts_plays_valid_reproducible_episodes(collision):
     sc = envs.pogema_scenario(size=12, density=0.2, num_agents=10, seed=3)
     runs = []
     for _ in range(2):
-        agent = hybrid.make_agent("classic_mamcts:iterations=60", seed=1, settings=settings)
+        agent = hybrid.make_agent("classic_mamcts:iterations=60,anchor=none", seed=1, settings=settings)
         env = envs.MAPFEnv(sc, observation_type="MAPF", **settings.env_kwargs())
         obs, _ = env.reset(seed=2)
         positions, active, kept, done = [], [], [], False
@@ -94,8 +94,10 @@ def test_the_default_check_keeps_the_policys_action_unless_beaten():
     env.reset(seed=0)
     kept = 0
     for _ in range(12):  # fresh agents at every state: the same first search with and without the check
-        unchecked = hybrid.make_agent("classic_mamcts:iterations=60,default_check_runs=0", seed=1, settings=settings)
-        checked = hybrid.make_agent("classic_mamcts:iterations=60", seed=1, settings=settings)
+        unchecked = hybrid.make_agent(
+            "classic_mamcts:iterations=60,default_check_runs=0,anchor=none", seed=1, settings=settings
+        )
+        checked = hybrid.make_agent("classic_mamcts:iterations=60,anchor=none", seed=1, settings=settings)
         searched, chosen = unchecked.act(env), checked.act(env)
         result = checked.last_result
         if result.kept_default:

@@ -28,6 +28,7 @@ EXPAND_ORDERS = ("random", "heuristic")
 FIRST_PLAY = ("zero", "parent")
 ROLLOUT_TAILS = (None, "distance")
 PIBT_PRIORITIES = ("random", "elapsed")
+ANCHORS = (None, "lacam", "lacam_lns")
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,10 @@ class SearchConfig:
     #                                  drawn at the episode's first decision) | "elapsed" (PIBT's own, as
     #                                  policies.PIBTPolicy: steps since each agent was last on its goal, at each
     #                                  decision; agents on their goals yield, which classic MAPF needs)
+    anchor: str | None = None  # None: search alone | "lacam_lns" ("lacam"): play a LaCAM*+LNS (plain LaCAM) plan
+    #                            and let the search change it only where an exact repair is cheaper
+    #                            (hybrid.mcts.anchored; classic MAPF under the soft rule, elsewhere the plan is
+    #                            played as it is)
 
     def __post_init__(self) -> None:
         _choice("tree", self.tree, tuple(TREE_KINDS))
@@ -82,6 +87,7 @@ class SearchConfig:
         _choice("first_play", self.first_play, FIRST_PLAY)
         _choice("rollout_tail", self.rollout_tail, ROLLOUT_TAILS)
         _choice("pibt_priorities", self.pibt_priorities, PIBT_PRIORITIES)
+        _choice("anchor", self.anchor, ANCHORS)
         _integer("iterations", self.iterations, 1)
         _integer("leaf_batch", self.leaf_batch, 1)
         _integer("default_check_runs", self.default_check_runs, 0)
@@ -224,10 +230,16 @@ PRESETS: Mapping[str, SearchConfig] = MappingProxyType(
         # nn_prior_mamcts made for 200 iterations: the DAgger net, a flatter prior and the distance tail
         # (docs/guidance.md, "The targets": level with subgoal_mamcts_plus at 1000 on labmaze, ahead on
         # cooperative, over 15 seeds)
-        # classic MAPF (agents stay on their goals, POGEMA's benchmark): PIBT's own priorities in the rollouts, the
-        # distance tail, and PIBT's joint action kept unless paired rollouts value the tree's higher (docs/benchmark.md)
+        # classic MAPF (agents stay on their goals, POGEMA's benchmark): a LaCAM*+LNS plan played, the tree's levels
+        # for its delayed agents, PIBT's own priorities in the rollouts, the distance tail, and a proposal kept only
+        # when an exact repair of the plan is cheaper (hybrid.mcts.anchored, docs/benchmark.md); with anchor=None
+        # (the search alone) PIBT's joint action is kept unless paired rollouts value the tree's higher
         "classic_mamcts": PLUS.replace(
-            iterations=200, pibt_priorities="elapsed", rollout_tail="distance", default_check_runs=16
+            iterations=200,
+            pibt_priorities="elapsed",
+            rollout_tail="distance",
+            default_check_runs=16,
+            anchor="lacam_lns",
         ),
         "dagger_mamcts": PLUS.replace(
             prior_fn=NetworkSlot("dagger_mamcts", PRIOR, checkpoint=DAGGER_NAME),

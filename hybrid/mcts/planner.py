@@ -50,6 +50,11 @@ class Planner(AgentInterface):
     def act(self, source) -> np.ndarray:
         """The joint action for the state an observation shows (or an env's current state)."""
         world, state = self._input.read(source)
+        return self.decide(world, state).action.copy()
+
+    def decide(self, world, state, agents: np.ndarray | None = None) -> SearchResult:
+        """Search from `state` of `world` (an env's World and EnvState); `agents`: the tree's level order (the
+        config's `agent_order` if None). For callers that read their input themselves (hybrid.mcts.anchored)."""
         seen = self._episodes.observe(world, state.step)
         if seen == Continuity.NEW_EPISODE or self._tracker is None:
             self._rng = new_rng(self.config.seed)  # an episode depends on the seed only, as the policies' do
@@ -71,10 +76,17 @@ class Planner(AgentInterface):
         reuse = self.config.reuse_tree and seen == Continuity.NEXT_STEP
         tree = self._reusable_tree(state) if reuse else None
         result = search(
-            world, state, self.config, self._rng, subgoals=self._tracker.subgoals, tree=tree, pibt_ranking=self._ranking
+            world,
+            state,
+            self.config,
+            self._rng,
+            subgoals=self._tracker.subgoals,
+            agents=agents if tree is None else None,
+            tree=tree,
+            pibt_ranking=self._ranking,
         )
         self.last_result = result
-        return result.action.copy()
+        return result
 
     def check_memory(self, num_agents: int) -> None:
         """A ConfigError now if a decision for `num_agents` agents would reserve more tree than this machine holds."""
@@ -101,7 +113,9 @@ def _permutation(n: int, rng: np.ndarray) -> np.ndarray:
     return order
 
 
-def make_planner(name: str, *, checkpoint=None, net=None, settings: EnvSettings | None = None, **overrides) -> Planner:
+def make_planner(
+    name: str, *, checkpoint=None, net=None, settings: EnvSettings | None = None, **overrides
+) -> AgentInterface:
     """The preset `name` (a key of `hybrid.PRESETS`) with `overrides` (any `SearchConfig` field); unknown
     names raise a ConfigError listing the valid ones.
 
@@ -119,4 +133,8 @@ def make_planner(name: str, *, checkpoint=None, net=None, settings: EnvSettings 
         raise ConfigError(
             f"planner {name!r} takes no network (checkpoint=/net=); the presets that do: {list(NETWORK_PRESETS)}"
         )
+    if config.anchor is not None:
+        from hybrid.mcts.anchored import AnchoredPlanner
+
+        return AnchoredPlanner(config, name=name, settings=settings)
     return Planner(config, name=name, settings=settings)
