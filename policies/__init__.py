@@ -1,5 +1,5 @@
 """Action choosers with no search tree: random, the paper's A* baseline, PIBT, and LaCAM (a whole plan, searched
-once, optionally shortened by LNS, and played step by step); re-exports envs.grid_tables' BFS distance tables.
+once, optionally shortened by LNS, and played step by step), the learned linear rollout policy; re-exports envs.grid_tables' BFS distance tables.
 
 Every policy follows `Policy`: `act(env)` gives the (n,) int64 joint action for the env's current
 state (reading only `env.world` and `env.get_state()`), `reset()` clears per-episode memory.
@@ -9,6 +9,7 @@ from envs.grid_tables import UNREACHABLE, distance_tables, goal_distances  # gri
 from policies.astar import AStarPolicy
 from policies.base import Policy, PolicyError
 from policies.lacam import LaCAMLNSPolicy, LaCAMPolicy, LaCAMResult, lacam_search
+from policies.linear_policy import LinearPolicy, load_linear, save_linear
 from policies.lns import LNSResult, refine_plan
 from policies.pibt import PIBTPolicy
 from policies.random_policy import RandomPolicy
@@ -18,6 +19,7 @@ __all__ = [
     "LaCAMLNSPolicy",
     "LaCAMPolicy",
     "LNSResult",
+    "LinearPolicy",
     "LaCAMResult",
     "PIBTPolicy",
     "Policy",
@@ -27,6 +29,8 @@ __all__ = [
     "distance_tables",
     "goal_distances",
     "lacam_search",
+    "load_linear",
+    "save_linear",
     "refine_plan",
 ]
 

@@ -1,7 +1,8 @@
 """The algorithm registry: every name `mapf-hybrid eval --algos` accepts, and how to build each one.
 
 An *agent* is anything with `act(observation) -> (n,) int64` and `reset()`: the tree-free policies of
-`policies` ("random", "astar", "pibt", "lacam", "lacam_lns", and "learned", the network alone) and every MCTS preset of `hybrid`
+`policies` ("random", "astar", "pibt", "lacam", "lacam_lns", "linear", the linear rollout policy alone, and
+"learned", the network alone) and every MCTS preset of `hybrid`
 (built with `hybrid.make_planner(name, seed=seed, settings=settings, **overrides)`). Each is built for
 the rules it plans for (`settings`, an `envs.EnvSettings`; the env defaults when left out), and also
 takes `act(env)`, `predict` (Stable-Baselines3) and `act_parallel` (PettingZoo): docs/agents.md. The
@@ -39,6 +40,7 @@ POLICY_CLASSES: Mapping[str, str] = MappingProxyType(
         "pibt": "PIBTPolicy",
         "lacam": "LaCAMPolicy",
         "lacam_lns": "LaCAMLNSPolicy",
+        "linear": "LinearPolicy",
         "learned": "LearnedPolicy",
     }
 )

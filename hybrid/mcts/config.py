@@ -8,12 +8,15 @@ override sets. Every field is validated here, at the edge, with a `ConfigError` 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import numbers
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
+
+import numpy as np
 
 from envs.settings import GAMMA
 from envs.state import World
@@ -22,12 +25,15 @@ from hybrid.mcts.ordering import ORDERS
 from hybrid.mcts.rollouts import POLICIES
 from hybrid.mcts.sim import Params
 from hybrid.mcts.tree import TREE_KINDS
-from policies.shipped import DAGGER_NAME
+from policies.base import PolicyError
+from policies.linear_policy import load_linear
+from policies.shipped import DAGGER_NAME, LINEAR_CHECKPOINT
 
 EXPAND_ORDERS = ("random", "heuristic")
 FIRST_PLAY = ("zero", "parent")
 ROLLOUT_TAILS = (None, "distance")
 PIBT_PRIORITIES = ("random", "elapsed")
+LINEAR = "linear"
 ANCHORS = (None, "lacam", "lacam_lns")
 
 
@@ -73,6 +79,8 @@ class SearchConfig:
     #                                  drawn at the episode's first decision) | "elapsed" (PIBT's own, as
     #                                  policies.PIBTPolicy: steps since each agent was last on its goal, at each
     #                                  decision; agents on their goals yield, which classic MAPF needs)
+    rollout_weights: str | None = None  # the "linear" policy's checkpoint (policies.linear_policy.save_linear);
+    #                                     None: the shipped one (policies.shipped, linear-v1)
     anchor: str | None = None  # None: search alone | "lacam_lns" ("lacam"): play a LaCAM*+LNS (plain LaCAM) plan
     #                            and let the search change it only where an exact repair is cheaper
     #                            (hybrid.mcts.anchored; classic MAPF under the soft rule, elsewhere the plan is
@@ -114,6 +122,10 @@ class SearchConfig:
         for name in ("normalize_values", "reuse_tree"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if self.rollout_weights is not None and not isinstance(self.rollout_weights, str):
+            raise ConfigError(f"rollout_weights must be a checkpoint path or None, got {self.rollout_weights!r}")
+        if LINEAR in (self.rollout_policy, self.fill_policy):
+            self.linear_weights()  # a missing or broken checkpoint is refused now, not at the first search
         for name in ("value_fn", "prior_fn"):
             fn = getattr(self, name)
             if fn is not None and not callable(fn):
@@ -125,6 +137,12 @@ class SearchConfig:
         if unknown:
             raise ConfigError(f"unknown planner option(s) {unknown}; valid options: {list(FIELD_NAMES)}")
         return dataclasses.replace(self, **overrides)
+
+    def linear_weights(self) -> np.ndarray | None:
+        """The "linear" policy's weights when the rollout or fill policy is "linear", else None."""
+        if LINEAR not in (self.rollout_policy, self.fill_policy):
+            return None
+        return _load_weights(self.rollout_weights or str(LINEAR_CHECKPOINT))
 
     def params(self, world: World) -> Params:
         """The kernel's scalar settings for this config in `world`."""
@@ -150,6 +168,16 @@ class SearchConfig:
             max_episode_steps=int(world.max_episode_steps),
             num_agents=int(world.num_agents),
         )
+
+
+@functools.lru_cache(maxsize=16)
+def _load_weights(path: str) -> np.ndarray:
+    try:
+        weights = load_linear(path)
+    except PolicyError as error:
+        raise ConfigError(f"rollout_weights: {error}") from None
+    weights.setflags(write=False)
+    return weights
 
 
 FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SearchConfig))
@@ -241,6 +269,9 @@ PRESETS: Mapping[str, SearchConfig] = MappingProxyType(
             default_check_runs=16,
             anchor="lacam_lns",
         ),
+        # subgoal_mamcts_plus rolling out with the learned linear policy (policies.linear_policy, compiled; the
+        # shipped linear-v1 imitates PIBT) instead of PIBT: docs/guidance.md, "A learned rollout"
+        "linear_rollout_mamcts": PLUS.replace(rollout_policy="linear"),
         "dagger_mamcts": PLUS.replace(
             prior_fn=NetworkSlot("dagger_mamcts", PRIOR, checkpoint=DAGGER_NAME),
             leaf_batch=16,

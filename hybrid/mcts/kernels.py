@@ -67,8 +67,16 @@ class Scratch(NamedTuple):
     policy: PolicyScratch  # the default policies' working arrays
 
 
-def make_scratch(num_agents: int, capacity: int, rows: int, cols: int, ranking: np.ndarray | None = None) -> Scratch:
-    """Scratch for a tree of `capacity` nodes; `ranking`: PIBT's priority order of all agents (see rollouts)."""
+def make_scratch(
+    num_agents: int,
+    capacity: int,
+    rows: int,
+    cols: int,
+    ranking: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
+) -> Scratch:
+    """Scratch for a tree of `capacity` nodes; `ranking`: PIBT's priority order of all agents, `weights` the
+    "linear" policy's (see rollouts)."""
     n = num_agents
     state = SimState(
         np.zeros((n, 2), np.int64), np.zeros(n, np.bool_), np.zeros((n, 2), np.int64), np.zeros(1, np.int64)
@@ -83,7 +91,7 @@ def make_scratch(num_agents: int, capacity: int, rows: int, cols: int, ranking: 
         np.zeros(capacity + 3),
         np.zeros(5, np.int64),
         np.zeros(2, np.int64),
-        make_policy_scratch(rows, cols, n, ranking),
+        make_policy_scratch(rows, cols, n, ranking, weights),
     )
 
 

@@ -120,7 +120,10 @@ class RolloutValue:
         sim_world = make_sim_world(world.free, world.goals, batch.dist)
         params = self.config.params(world)
         ranking = self.pibt_ranking if self.pibt_ranking is not None else batch.ranking
-        ws, ps = make_workspace(rows, cols, n), make_policy_scratch(rows, cols, n, ranking)
+        ws, ps = (
+            make_workspace(rows, cols, n),
+            make_policy_scratch(rows, cols, n, ranking, self.config.linear_weights()),
+        )
         scratch = sim_state(np.zeros((n, 2)), np.zeros(n), np.zeros((n, 2)), 0)
         actions, arrived, hit, counters = (
             np.zeros(n, np.int64),

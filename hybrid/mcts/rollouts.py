@@ -19,6 +19,9 @@ are not compiled (a torch network) plug in as the leaf value or the prior instea
   listed ones around them. Its draws
   are PIBT's (one 64-bit draw per candidate cell of every agent that picks). About twice the cost of
   the others.
+- "linear": the learned linear policy of `policies.linear_policy` (weights `PolicyScratch.weights`, from a
+  checkpoint: `SearchConfig.rollout_weights`): each active agent draws its action from the softmax of
+  its legal actions' scores, the other agents seen where they stand; one draw per agent with a choice.
 
 Random draws, in order, per agent: "random" draws one integer when more than one action is valid;
 "astar_subgoal" draws one float, then one integer among the candidates when there are several.
@@ -35,11 +38,12 @@ from envs.core import step_agents
 from envs.random import random_below, random_unit
 from envs.rules import NOTHING
 from hybrid.mcts.sim import copy_state, goal_reward
+from policies.linear_policy import NUM_FEATURES, linear_action, linear_joint_action
 from policies.pibt import PIBTScratch, make_pibt_scratch, pibt_step
 from policies.subgoals import update_subgoals
 
-RANDOM, ASTAR_SUBGOAL, PIBT = 0, 1, 2
-POLICIES = {"random": RANDOM, "astar_subgoal": ASTAR_SUBGOAL, "pibt": PIBT}
+RANDOM, ASTAR_SUBGOAL, PIBT, LINEAR = 0, 1, 2, 3
+POLICIES = {"random": RANDOM, "astar_subgoal": ASTAR_SUBGOAL, "pibt": PIBT, "linear": LINEAR}
 
 
 @njit(cache=True)
@@ -66,21 +70,33 @@ def astar_action(world, agent, r, c, epsilon, rng):
 
 
 class PolicyScratch(NamedTuple):
-    """Working arrays of the policies (only "pibt" needs any)."""
+    """Working arrays of the policies ("pibt" and "linear"; "linear" uses PIBT's `occupied_now` as its map)."""
 
     pibt: PIBTScratch  # policies.pibt's arrays
     ranking: np.ndarray  # (n,) int64, every agent from PIBT's highest priority down (fixed for a search)
     order: np.ndarray  # (n,) int64, the active agents of `ranking`
     plan: np.ndarray  # (n,) int64, PIBT's joint action
     fixed: np.ndarray  # (n,) bool, agents PIBT plans around (their actions are given)
+    weights: np.ndarray  # (NUM_FEATURES,) float64, the "linear" policy's weights (zeros: uniform)
+    scores: np.ndarray  # (5,) float64, its scratch
 
 
-def make_policy_scratch(rows: int, cols: int, num_agents: int, ranking: np.ndarray | None = None) -> PolicyScratch:
-    """Policy arrays; `ranking` is PIBT's priority order of all agents (agent index order if None)."""
+def make_policy_scratch(
+    rows: int, cols: int, num_agents: int, ranking: np.ndarray | None = None, weights: np.ndarray | None = None
+) -> PolicyScratch:
+    """Policy arrays; `ranking` is PIBT's priority order of all agents (agent index order if None), `weights`
+    the "linear" policy's (`policies.linear_policy`; zeros if None)."""
     n = num_agents
     ranking = np.arange(n, dtype=np.int64) if ranking is None else np.ascontiguousarray(ranking, dtype=np.int64)
+    weights = np.zeros(NUM_FEATURES) if weights is None else np.ascontiguousarray(weights, dtype=np.float64)
     return PolicyScratch(
-        make_pibt_scratch(rows, cols, n), ranking, np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.bool_)
+        make_pibt_scratch(rows, cols, n),
+        ranking,
+        np.zeros(n, np.int64),
+        np.zeros(n, np.int64),
+        np.zeros(n, np.bool_),
+        weights,
+        np.zeros(5),
     )
 
 
@@ -141,6 +157,34 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
             i = agents[start + t] if t < first else extra[t - first]
             actions[i] = ps.plan[i] if active[i] else 0
         return
+    if code == LINEAR:  # every active agent seen where it stands; the listed ones choose
+        cols = world.free.shape[1]
+        occupancy = ps.pibt.occupied_now
+        for i in range(active.shape[0]):
+            if active[i]:
+                occupancy[positions[i, 0] * cols + positions[i, 1]] = i
+        for t in range(total):
+            i = agents[start + t] if t < first else extra[t - first]
+            actions[i] = (
+                linear_action(
+                    world.free,
+                    world.dist,
+                    occupancy,
+                    positions,
+                    world.goals,
+                    i,
+                    ps.weights,
+                    False,
+                    rng,
+                    ps.scores,
+                )
+                if active[i]
+                else 0
+            )
+        for i in range(active.shape[0]):
+            if active[i]:
+                occupancy[positions[i, 0] * cols + positions[i, 1]] = -1
+        return
     for t in range(total):
         i = agents[start + t] if t < first else extra[t - first]
         if not active[i]:
@@ -182,6 +226,24 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
                 world.unfixed,
                 rng,
                 ps.pibt,
+                actions,
+            )
+        elif code == LINEAR:
+            for i in range(n):
+                m += active[i]
+            if m == 0:
+                break
+            linear_joint_action(
+                world.free,
+                world.dist,
+                ps.pibt.occupied_now,
+                positions,
+                world.goals,
+                active,
+                ps.weights,
+                False,
+                rng,
+                ps.scores,
                 actions,
             )
         else:  # every active agent by the same rule as policy_actions (a loop over all agents, no index lists)

@@ -180,7 +180,9 @@ def search(
             f"{config.iterations} iterations need that many"
         )
     params = config.params(world)
-    scratch = make_scratch(n, tree.capacity, world.free.shape[0], world.free.shape[1], pibt_ranking)
+    scratch = make_scratch(
+        n, tree.capacity, world.free.shape[0], world.free.shape[1], pibt_ranking, config.linear_weights()
+    )
     ws = make_workspace(world.free.shape[0], world.free.shape[1], n)
     joint = kind == JOINT_TREE
     if np.any(root.active):
@@ -256,9 +258,9 @@ def check_tree_memory(config: SearchConfig, kind: int, levels: int, num_agents: 
 
 
 def _regrown_scratch(old, num_agents: int, capacity: int, world: World):
-    """Scratch for a grown tree, carrying the counters and the "pibt" ranking over."""
+    """Scratch for a grown tree, carrying the counters, the "pibt" ranking and the "linear" weights over."""
     rows, cols = world.free.shape
-    new = make_scratch(num_agents, capacity, rows, cols, old.policy.ranking)
+    new = make_scratch(num_agents, capacity, rows, cols, old.policy.ranking, old.policy.weights)
     new.counters[:] = old.counters
     return new
 
