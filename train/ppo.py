@@ -1,9 +1,22 @@
 """PPO (Stable-Baselines3) for `policies.PolicyValueNet`: one agent learns in `train.single_agent.SingleAgentMAPFEnv`
-while the others follow PIBT (or random moves); the result exports to a checkpoint the planners load.
+while the others follow PIBT (or random moves), or (`--shared`) every agent of many episodes learns one shared
+policy in `train.agent_slots.AgentSlotsVecEnv`; the result exports to a checkpoint the planners load.
 
     python -m train.ppo --out runs/ppo --timesteps 50000
     python -m train.ppo --out runs/ppo --resume --timesteps 20000        # 20000 more
     python -m train.ppo --out runs/ppo2 --init runs/imitate/epoch_0010   # fine-tune an imitation net
+    python -m train.ppo --out runs/shared --shared --timesteps 2000000 --curriculum 1000000
+
+Shared mode (`--shared`, docs/ppo.md). The agents of as many episodes as fit in `--slots` VecEnv slots step
+together, one slot per agent (parameter sharing; a finished agent's slot goes to the next episode's agents, see
+train.agent_slots), so a timestep is one agent-step of one slot and the reward is each agent's own arrival
+(plus --shaping). With
+`--curriculum T` the largest agent count and map side drawn grow from the ranges' low ends to their high ends
+over the first T timesteps. Its evaluation (before training, at every checkpoint and at the end) plays the
+exported net alone, greedy, for every agent: --eval-episodes held-out training-distribution scenarios and the
+first --eval-maps maps of the paper's two suites at 16 agents (never trained on), into eval.csv (CSR, ISR,
+EL per set) and TensorBoard. The PPO defaults differ (--n-steps 32, --batch-size 2048: a rollout of
+32 * slots timesteps).
 
 Model. SB3's PPO with `MaskedPolicy` (a `MultiInputActorCriticPolicy`): the features extractor
 `PolicyValueExtractor` is the net's own conv, extra and joint modules, the policy and value MLPs are
@@ -95,6 +108,10 @@ CSV_COLUMNS = (
     "train/learning_rate",
 )
 EVAL_COLUMNS = ("timesteps", "episodes", "mean_reward", "success_rate", "mean_length")
+SHARED_EVAL_COLUMNS = ("timesteps", "set", "episodes", "CSR", "ISR", "EL")
+SHARED_EVAL_SUITES = ("cooperative-16x16", "labmaze-15x15")  # held out: the paper's suites at 16 agents
+SHARED_DEFAULTS = {"n_steps": 32, "batch_size": 2048}
+SINGLE_DEFAULTS = {"n_steps": 512, "batch_size": 64}
 EVAL_SEED = 777  # the evaluation env's reset seed: the same episodes before and after training
 
 
@@ -203,6 +220,95 @@ def make_env(config: TrainingEnv, seed_start: int) -> SingleAgentMAPFEnv:
     )
 
 
+def make_shared_env(config: TrainingEnv, args: argparse.Namespace) -> Any:
+    """The agent-slots VecEnv of `--shared`: --slots slots for the agents of the running episodes."""
+    from train.agent_slots import AgentSlotsVecEnv
+
+    return AgentSlotsVecEnv(
+        args.slots,
+        config.ranges,
+        replace(config.settings, on_target="finish"),
+        seed_start=args.seed_start,
+        seed_count=args.seed_count,
+        seed=config.seed,
+        shaping=config.shaping,
+        labmaze_fraction=args.labmaze_fraction,
+    )
+
+
+def evaluate_shared(net: PolicyValueNet, config: TrainingEnv, args: argparse.Namespace) -> list[dict[str, Any]]:
+    """The net alone (greedy, every agent) on --eval-episodes held-out training scenarios (the seed block after
+    training's) and on the first --eval-maps maps of the paper's suites at 16 agents: CSR, ISR, EL per set."""
+    import envs
+    from hybrid.eval.evaluate import run_episode
+    from policies.learned import LearnedPolicy
+    from train.scenarios import ScenarioSet
+
+    settings = replace(config.settings, on_target="finish")
+    agent = LearnedPolicy(net=net, settings=settings)
+    sets: dict[str, list[Any]] = {}
+    if args.eval_episodes:
+        specs = ScenarioSet(args.eval_episodes, args.seed_start + args.seed_count, args.seed, config.ranges).specs()
+        sets["held-out scenarios"] = [spec.scenario() for spec in specs]
+    for name in SHARED_EVAL_SUITES if args.eval_maps else ():
+        suite = envs.load_suite(name)
+        sets[name] = [sc.first(16) for sc in suite.scenarios[: args.eval_maps]]
+    rows = []
+    for name, scenarios in sets.items():
+        metrics = [run_episode(sc, agent, settings.env_kwargs(), 0).metrics for sc in scenarios]
+        rows.append(
+            {
+                "set": name,
+                "episodes": len(metrics),
+                **{key: float(np.mean([m[key] for m in metrics])) for key in ("CSR", "ISR", "EL")},
+            }
+        )
+    return rows
+
+
+SLOTS_FILE = "slots.json"  # --shared: the agent-slots env and the rollout's last dones, beside ppo.zip
+
+
+def save_slots(env: Any, model: PPO, path: Path) -> None:
+    """Write the agent-slots env's state and SB3's last episode starts to `path`/slots.json (plain JSON)."""
+    import json
+
+    body = {"env": env.state_dict(), "episode_starts": np.asarray(model._last_episode_starts).tolist()}
+    (path / SLOTS_FILE).write_text(json.dumps(body))
+
+
+def load_slots(env: Any, path: Path) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Restore `save_slots`' state into `env`; (the observations now, SB3's last episode starts), or a one-line
+    `UsageError`."""
+    import json
+
+    try:
+        body = json.loads((path / SLOTS_FILE).read_text())
+        obs = env.load_state_dict(body["env"])
+        starts = np.asarray(body["episode_starts"], dtype=bool)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise UsageError(f"--resume: {path / SLOTS_FILE}: {exc}") from None
+    if starts.shape != (env.num_envs,):
+        raise UsageError(
+            f"--resume: {path / SLOTS_FILE} was saved with {starts.shape[0]} slots, --slots is {env.num_envs}"
+        )
+    return obs, starts
+
+
+class Curriculum(BaseCallback):
+    """`--curriculum T`: the agent-slots env's difficulty follows the timesteps, 0 at 0 and 1 from T on."""
+
+    def __init__(self, span: int) -> None:
+        super().__init__()
+        self.span = span
+
+    def _on_rollout_start(self) -> None:
+        cast(Any, self.training_env).set_difficulty(min(1.0, self.model.num_timesteps / self.span))
+
+    def _on_step(self) -> bool:
+        return True
+
+
 class AppendingCSV(KVWriter):
     """SB3 logger output: one row per dump with fixed columns, appended (SB3's own CSV writer truncates)."""
 
@@ -240,11 +346,21 @@ def evaluate(model: PPO, env: SingleAgentMAPFEnv, episodes: int) -> dict[str, fl
 
 
 class ProgressAndCheckpoints(BaseCallback):
-    """A tqdm bar over this run's timesteps, and a checkpoint every `every` timesteps."""
+    """A tqdm bar over this run's timesteps, and a checkpoint every `every` timesteps: at once, or (`boundary`)
+    at the start of the next rollout, after an update, where `reseed(timesteps)` also re-seeds every generator
+    so that a run resumed from there goes on exactly as this one (--shared)."""
 
-    def __init__(self, every: int, save: Callable[[int], Path], quiet: bool) -> None:
+    def __init__(
+        self,
+        every: int,
+        save: Callable[[int], Path],
+        quiet: bool,
+        boundary: bool = False,
+        reseed: Callable[[int], None] | None = None,
+    ) -> None:
         super().__init__()
         self.every, self.save, self.quiet = every, save, quiet
+        self.boundary, self.reseed = boundary, reseed
         self.bar: Any = None
 
     def _on_training_start(self) -> None:
@@ -253,9 +369,16 @@ class ProgressAndCheckpoints(BaseCallback):
         self.bar = progress(total=total, desc="ppo", unit="step", disable=self.quiet)
         self.next = (self.model.num_timesteps // self.every + 1) * self.every
 
+    def _on_rollout_start(self) -> None:
+        if self.boundary and self.num_timesteps >= self.next:
+            self.save(self.num_timesteps)
+            self.next = (self.num_timesteps // self.every + 1) * self.every
+        if self.reseed is not None:
+            self.reseed(self.num_timesteps)
+
     def _on_step(self) -> bool:
         self.bar.update(self.training_env.num_envs)
-        if self.num_timesteps >= self.next:
+        if not self.boundary and self.num_timesteps >= self.next:
             self.save(self.num_timesteps)
             self.next += self.every
         return True
@@ -281,9 +404,10 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
     """Build or resume the PPO model, evaluate, learn for --timesteps with checkpoints, evaluate again."""
     from policies.network import CheckpointError, load_checkpoint, read_checkpoint_meta, save_checkpoint
 
-    set_torch_threads(args.threads)
+    set_torch_threads(args.threads or (2 if args.shared else 1))
     out = Path(args.out)
-    last = latest_checkpoint(out, CHECKPOINT_PATTERN, needs=[SB3_FILE]) if args.resume else None
+    needs = [SB3_FILE, SLOTS_FILE] if args.shared else [SB3_FILE]
+    last = latest_checkpoint(out, CHECKPOINT_PATTERN, needs=needs) if args.resume else None
     if args.resume and last is None:
         raise UsageError(f"--resume: no step_NNNNNNNN/{SB3_FILE} checkpoint in {out}")
     init_net = None
@@ -305,18 +429,26 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
     )
 
     out.mkdir(parents=True, exist_ok=True)
-    env = make_env(config, args.seed_start)
+    env = make_shared_env(config, args) if args.shared else make_env(config, args.seed_start)
     if last is not None:
-        settings, timesteps, updates = read_resume_meta(read_checkpoint_meta(last[0]), last[0])
+        saved_meta = read_checkpoint_meta(last[0])
+        if bool(saved_meta.get("extra", {}).get("shared", False)) != args.shared:
+            mode = "with" if args.shared else "without"
+            raise UsageError(f"--resume {mode} --shared: the run in {out} was trained the other way")
+        settings, timesteps, updates = read_resume_meta(saved_meta, last[0])
         model = new_model(env, settings, radius, args.seed)
         load_weights(model, last[0] / SB3_FILE)
         model.num_timesteps, model._n_updates = timesteps, updates
-        model.set_random_seed(args.seed + model.num_timesteps)  # fresh scenarios after the resume point
+        if args.shared:  # the env and the rollout's state as they were: the run goes on exactly
+            model._last_obs, model._last_episode_starts = load_slots(env, last[0])
+        else:
+            model.set_random_seed(args.seed + model.num_timesteps)  # fresh scenarios after the resume point
     else:
+        defaults = SHARED_DEFAULTS if args.shared else SINGLE_DEFAULTS
         settings = {
             "learning_rate": args.lr,
-            "n_steps": args.n_steps,
-            "batch_size": args.batch_size,
+            "n_steps": args.n_steps or defaults["n_steps"],
+            "batch_size": args.batch_size or defaults["batch_size"],
             "n_epochs": args.n_epochs,
             "gamma": args.gamma,
             "gae_lambda": args.gae_lambda,
@@ -342,17 +474,26 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
         "shaping": args.shaping,
         "trainer": "train.ppo",
         "ppo": settings,
+        "shared": args.shared,
     }
+    if args.shared:
+        base_meta.update(slots=args.slots, curriculum=args.curriculum)
 
     def checkpoint(timesteps: int) -> Path:
         meta = {**base_meta, "timesteps": timesteps, "n_updates": model._n_updates}
         path = save_checkpoint(out / f"step_{timesteps:08d}", export_net(model), extra_meta=meta)
         model.save(path / SB3_FILE)
+        if args.shared:
+            save_slots(env, model, path)
         return path
 
-    eval_env = make_env(config, args.seed_start + args.seed_count) if args.eval_episodes else None
+    eval_env = make_env(config, args.seed_start + args.seed_count) if args.eval_episodes and not args.shared else None
+    evaluated = [-1]  # the timesteps of the last shared evaluation (one row set per checkpoint)
 
     def run_eval() -> None:
+        if args.shared:
+            run_shared_eval()
+            return
         if eval_env is None:
             return
         result = {"timesteps": model.num_timesteps, **evaluate(model, eval_env, args.eval_episodes)}
@@ -369,12 +510,45 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
                 file=sys.stderr,
             )
 
-    callback = ProgressAndCheckpoints(args.checkpoint_every, checkpoint, args.quiet)
+    def run_shared_eval() -> None:
+        if evaluated[0] == model.num_timesteps:
+            return
+        evaluated[0] = model.num_timesteps
+        rows = evaluate_shared(export_net(model), config, args)
+        with CsvLog(out / "eval.csv", SHARED_EVAL_COLUMNS, append=True) as log:
+            for row in rows:
+                log.write({"timesteps": model.num_timesteps, **row})
+                for key in ("CSR", "ISR", "EL"):
+                    tensorboard.writer.add_scalar(f"eval/{row['set']}/{key}", row[key], model.num_timesteps)
+        tensorboard.writer.flush()
+        if not args.quiet:
+            shown = "; ".join(f"{r['set']} CSR {r['CSR']:.2f} ISR {r['ISR']:.3f}" for r in rows)
+            print(f"eval at {model.num_timesteps} timesteps: {shown}", file=sys.stderr)
+
+    def saving(timesteps: int) -> Path:
+        path = checkpoint(timesteps)
+        if args.shared:
+            run_shared_eval()
+        return path
+
+    def reseed(timesteps: int) -> None:
+        from stable_baselines3.common.utils import set_random_seed
+
+        set_random_seed(args.seed + timesteps)
+
+    callbacks: list[BaseCallback] = [
+        ProgressAndCheckpoints(
+            args.checkpoint_every, saving, args.quiet, boundary=args.shared, reseed=reseed if args.shared else None
+        )
+    ]
+    if args.shared and args.curriculum:
+        callbacks.append(Curriculum(args.curriculum))
+    callback = cast(ProgressAndCheckpoints, callbacks[0])
     began = time.perf_counter()
     try:
         if start == 0:
             run_eval()
-        model.learn(total_timesteps=args.timesteps, callback=callback, log_interval=1, reset_num_timesteps=False)
+        model.learn(total_timesteps=args.timesteps, callback=callbacks, log_interval=1, reset_num_timesteps=False)
     except KeyboardInterrupt:
         callback.close()
         path = checkpoint(model.num_timesteps)
@@ -390,7 +564,8 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
         model.logger.close()
     if not args.quiet:
         done = model.num_timesteps - start
-        print(f"timesteps {start}..{model.num_timesteps} ({done / seconds:.0f}/s), last checkpoint {final}")
+        live = f", {cast(Any, env).agent_steps / seconds:.0f} live agent-steps/s" if args.shared else ""
+        print(f"timesteps {start}..{model.num_timesteps} ({done / seconds:.0f}/s{live}), last checkpoint {final}")
     return 0
 
 
@@ -533,6 +708,15 @@ def build_parser() -> OneLineParser:
     g.add_argument("--quiet", action="store_true", help="no progress bar or summary lines")
     e = p.add_argument_group("environment")
     e.add_argument("--others", choices=OTHERS, default="pibt", help="policy of the agents that do not learn")
+    e.add_argument("--shared", action="store_true", help="every agent learns one shared policy (module docstring)")
+    e.add_argument("--slots", type=positive(int), default=256, help="--shared: agents stepped together (VecEnv slots)")
+    e.add_argument(
+        "--curriculum", type=int, default=0, help="--shared: timesteps over which agents and map side grow (0: off)"
+    )
+    e.add_argument("--labmaze-fraction", type=FRACTION, default=0.0, help="--shared: share of 15x15 maze episodes")
+    e.add_argument(
+        "--eval-maps", type=int, default=10, help="--shared: maps of each paper suite evaluated (16 agents; 0: none)"
+    )
     e.add_argument(
         "--seed-start",
         type=int,
@@ -557,15 +741,15 @@ def build_parser() -> OneLineParser:
     )
     e.add_argument("--radius", type=int, help="observation radius (default 5, or the --init / resumed net's)")
     t = p.add_argument_group("PPO (ignored with --resume: the run's own, from its model.json, are used)")
-    t.add_argument("--n-steps", type=positive(int), default=512, help="env steps per rollout")
-    t.add_argument("--batch-size", type=positive(int), default=64)
+    t.add_argument("--n-steps", type=positive(int), help="env steps per rollout (default 512; --shared: 32)")
+    t.add_argument("--batch-size", type=positive(int), help="minibatch (default 64; --shared: 2048)")
     t.add_argument("--n-epochs", type=positive(int), default=4, help="passes over each rollout")
     t.add_argument("--lr", type=positive(float), default=3e-4, help="Adam learning rate")
     t.add_argument("--gamma", type=DISCOUNT, default=GAMMA, help="discount (0.9 as train.imitate's value target)")
     t.add_argument("--gae-lambda", type=FRACTION, default=0.95)
     t.add_argument("--ent-coef", type=bounded(float, 0.0), default=0.01, help="entropy bonus")
     t.add_argument("--clip-range", type=positive(float), default=0.2)
-    t.add_argument("--threads", type=positive(int), default=1, help="torch CPU threads")
+    t.add_argument("--threads", type=positive(int), help="torch CPU threads (default 1; --shared: 2)")
     return p
 
 
@@ -577,8 +761,18 @@ def check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--gamma and --gae-lambda must be in [0, 1], got {args.gamma}, {args.gae_lambda}")
     if args.eval_episodes < 0:
         raise UsageError(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
-    if args.n_steps < 2 or not 2 <= args.batch_size <= args.n_steps:
-        raise UsageError(f"need 2 <= --batch-size <= --n-steps, got {args.n_steps}, {args.batch_size}")
+    defaults = SHARED_DEFAULTS if args.shared else SINGLE_DEFAULTS
+    n_steps, batch = args.n_steps or defaults["n_steps"], args.batch_size or defaults["batch_size"]
+    if args.shared:
+        slots = args.slots
+        if slots < args.max_agents:
+            raise UsageError(f"--slots ({slots}) must hold an episode's agents (--max-agents {args.max_agents})")
+        if n_steps < 2 or not 2 <= batch <= n_steps * slots:
+            raise UsageError(f"need 2 <= --batch-size <= --n-steps * slots ({n_steps} * {slots}), got {batch}")
+        if args.curriculum < 0 or args.eval_maps < 0:
+            raise UsageError(f"--curriculum and --eval-maps must be >= 0, got {args.curriculum}, {args.eval_maps}")
+    elif n_steps < 2 or not 2 <= batch <= n_steps:
+        raise UsageError(f"need 2 <= --batch-size <= --n-steps, got {n_steps}, {batch}")
     check_seeds_clear_of_suites([args.seed_start])
 
 

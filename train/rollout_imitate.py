@@ -22,6 +22,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 if __package__ in (None, ""):  # run as `python train/rollout_imitate.py`
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -49,14 +50,16 @@ EXPERTS = ("pibt", "lacam")
 LOG_COLUMNS = ("iteration", "loss", "train_agreement", "heldout_agreement", "seconds")
 
 
-def make_expert(name: str, seed: int, settings: EnvSettings):
+def make_expert(name: str, seed: int, settings: EnvSettings) -> Any:
     """The expert agent `name` ("pibt" or "lacam") for `settings`."""
     from policies import LaCAMPolicy, PIBTPolicy
 
     return PIBTPolicy(seed=seed, settings=settings) if name == "pibt" else LaCAMPolicy(seed=seed, settings=settings)
 
 
-def play(spec: ScenarioSpec, agent_name: str, settings: EnvSettings, weights: np.ndarray | None = None):
+def play(
+    spec: ScenarioSpec, agent_name: str, settings: EnvSettings, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
     """Play `spec` with the expert `agent_name` (or, with `weights`, the linear policy sampling); the samples
     (features, legal, expert or policy actions) of the agents with a choice and the episode's metrics."""
     import envs
@@ -95,7 +98,15 @@ def play(spec: ScenarioSpec, agent_name: str, settings: EnvSettings, weights: np
     )
 
 
-def fit(features, legal, labels, iterations: int, heldout, log: CsvLog | None, show: bool = False) -> np.ndarray:
+def fit(
+    features: np.ndarray,
+    legal: np.ndarray,
+    labels: np.ndarray,
+    iterations: int,
+    heldout: tuple[np.ndarray, ...],
+    log: CsvLog | None,
+    show: bool = False,
+) -> np.ndarray:
     """The maximum-likelihood weights (NUM_FEATURES,) of the softmax policy for (features, legal, labels)."""
     import torch
 
@@ -108,16 +119,16 @@ def fit(features, legal, labels, iterations: int, heldout, log: CsvLog | None, s
     optimizer = torch.optim.LBFGS([w], lr=1.0, max_iter=1, line_search_fn="strong_wolfe")
     started = time.perf_counter()
 
-    def loss_of(xs, ms, ys):
+    def loss_of(xs: torch.Tensor, ms: torch.Tensor, ys: torch.Tensor) -> torch.Tensor:
         scores = torch.where(ms, xs @ w, torch.tensor(-torch.inf, dtype=torch.float64))
         return torch.nn.functional.cross_entropy(scores, ys)
 
-    def agreement(xs, ms, ys) -> float:
+    def agreement(xs: torch.Tensor, ms: torch.Tensor, ys: torch.Tensor) -> float:
         with torch.no_grad():
             scores = torch.where(ms, xs @ w, torch.tensor(-torch.inf, dtype=torch.float64))
             return float((scores.argmax(dim=1) == ys).double().mean())
 
-    def closure():
+    def closure() -> torch.Tensor:
         optimizer.zero_grad()
         loss = loss_of(x, mask, y)
         loss.backward()
@@ -142,7 +153,9 @@ def fit(features, legal, labels, iterations: int, heldout, log: CsvLog | None, s
     return w.detach().numpy().copy()
 
 
-def gather(specs: list[ScenarioSpec], expert: str, settings: EnvSettings, desc: str, show: bool):
+def gather(
+    specs: list[ScenarioSpec], expert: str, settings: EnvSettings, desc: str, show: bool
+) -> tuple[tuple[np.ndarray, ...], list[dict[str, float]]]:
     """The samples of every spec's expert episode, concatenated, and the episodes' metrics."""
     parts, metrics = [], []
     for spec in progress(specs, total=len(specs), desc=desc, disable=not show):
@@ -194,7 +207,7 @@ def body(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with CsvLog(out / "log.csv", LOG_COLUMNS, append=False) as log:
-        weights = fit(*train, args.iterations, heldout, log, show)
+        weights = fit(train[0], train[1], train[2], args.iterations, heldout, log, show)
     alone = [play(spec, args.expert, settings, weights)[3] for spec in held_specs]
     summary = {
         "expert": args.expert,

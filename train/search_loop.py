@@ -254,8 +254,9 @@ class RoundPlan:
     def make_expert(self, net: PolicyValueNet, r: int) -> Planner:
         """The round's search expert: the preset guided by the current net."""
         import hybrid
+        from hybrid.mcts.planner import Planner
 
-        return hybrid.make_planner(
+        planner = hybrid.make_planner(
             self.preset,
             net=net,
             iterations=self.iterations,
@@ -263,6 +264,8 @@ class RoundPlan:
             gamma=self.gamma,
             settings=self.settings,
         )
+        assert isinstance(planner, Planner)  # a network preset: never anchored
+        return planner
 
     def record(self, r: int) -> dict[str, Any]:
         """Round r's settings as its dataset's metadata records them."""

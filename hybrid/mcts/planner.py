@@ -11,6 +11,8 @@ the last one (a restored snapshot) restarts the subgoal tracker and drops the ke
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from envs.random import new_rng, shuffle
@@ -23,6 +25,9 @@ from policies.base import Continuity, EpisodeTracker
 from policies.interface import AgentInput, AgentInterface
 from policies.pibt import ElapsedPriorities, priority_order
 from policies.subgoals import SubgoalTracker
+
+if TYPE_CHECKING:
+    from hybrid.mcts.anchored import AnchoredPlanner
 
 
 class Planner(AgentInterface):
@@ -115,7 +120,7 @@ def _permutation(n: int, rng: np.ndarray) -> np.ndarray:
 
 def make_planner(
     name: str, *, checkpoint=None, net=None, settings: EnvSettings | None = None, **overrides
-) -> AgentInterface:
+) -> Planner | AnchoredPlanner:
     """The preset `name` (a key of `hybrid.PRESETS`) with `overrides` (any `SearchConfig` field); unknown
     names raise a ConfigError listing the valid ones.
 
