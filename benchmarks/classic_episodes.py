@@ -1,5 +1,6 @@
 """Classic-MAPF episodes (soft collisions, agents stay on their goals, 128 steps) on POGEMA random maps:
-CSR, ISR, sum of costs, makespan and goal departures per episode, for the tuning of `classic_mamcts`.
+CSR, ISR, sum of costs, makespan, goal departures and (anchored planners) repairs kept and tried per episode,
+for the tuning of `classic_mamcts`.
 
     python benchmarks/classic_episodes.py pibt classic_mamcts --agents 16 --seeds 0 1 2 3       # tuning seeds
     python benchmarks/classic_episodes.py pibt classic_mamcts --agents 16 32 --seeds 4 5 6 7    # held out
@@ -33,8 +34,10 @@ def play(spec: str, agents: int, seed: int, size: int, settings: envs.EnvSetting
         departures += int((on_goal & ~now).sum())
         on_goal, done = now, terminated or truncated
     m = info["metrics"]
+    anchor = getattr(agent, "last_anchor_info", {})  # an anchored planner's repairs (hybrid.mcts.anchored)
     return {"CSR": m["CSR"], "ISR": m["ISR"], "SoC": m["SoC"], "makespan": m["makespan"],
-            "departures": departures, "seconds": time.perf_counter() - start}  # fmt: skip
+            "departures": departures, "seconds": time.perf_counter() - start,
+            "tried": anchor.get("tried", 0), "kept": anchor.get("kept", 0)}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -46,15 +49,16 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     settings = envs.EnvSettings(collision="soft", on_target="nothing", max_episode_steps=128)
     print(f"# classic MAPF, {args.size}x{args.size} density 0.15, seeds {args.seeds}; {time.strftime('%Y-%m-%d')}")
-    print("| algorithm | agents | CSR | ISR | SoC | makespan | goal departures | s/episode |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| algorithm | agents | CSR | ISR | SoC | makespan | goal departures | repairs kept / tried | s/episode |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for agents in args.agents:
         for spec in args.algos:
             rows = [play(spec, agents, s, args.size, settings) for s in args.seeds]
             mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
             print(
                 f"| {spec} | {agents} | {mean['CSR']:.2f} | {mean['ISR']:.3f} | {mean['SoC']:.1f} | "
-                f"{mean['makespan']:.1f} | {mean['departures']:.1f} | {mean['seconds']:.2f} |"
+                f"{mean['makespan']:.1f} | {mean['departures']:.1f} | {mean['kept']:.1f} / {mean['tried']:.1f} | "
+                f"{mean['seconds']:.2f} |"
             )
 
 

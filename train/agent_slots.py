@@ -84,6 +84,7 @@ class AgentSlotsVecEnv(VecEnv):
                 "legal": spaces.MultiBinary(NUM_ACTIONS),
             }
         )
+        self.render_mode = None  # read by SB3's VecEnv constructor (through get_attr)
         super().__init__(int(slots), observation_space, spaces.Discrete(NUM_ACTIONS))
         self.ranges, self.settings = ranges, settings
         self.seed_start, self.seed_count = int(seed_start), int(seed_count)
