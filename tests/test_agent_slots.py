@@ -121,6 +121,7 @@ def test_a_resumed_shared_run_ends_with_the_uninterrupted_runs_weights(tmp_path)
     a, b = (load_checkpoint(tmp_path / r / "step_00001536") for r in "ab")
     assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True))
     assert _eval_rows(tmp_path / "a") == _eval_rows(tmp_path / "b")
+    assert (tmp_path / "b" / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the learning curve
     meta = json.loads((tmp_path / "b" / "step_00001536" / "model.json").read_text())
     assert meta["extra"]["shared"] is True and meta["extra"]["timesteps"] == 1536
 

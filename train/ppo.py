@@ -15,7 +15,9 @@ train.agent_slots), so a timestep is one agent-step of one slot and the reward i
 over the first T timesteps. Its evaluation (before training, at every checkpoint and at the end) plays the
 exported net alone, greedy, for every agent: --eval-episodes held-out training-distribution scenarios and the
 first --eval-maps maps of the paper's two suites at 16 agents (never trained on), into eval.csv (CSR, ISR,
-EL per set) and TensorBoard. The PPO defaults differ (--n-steps 32, --batch-size 2048: a rollout of
+EL per set), TensorBoard and curve.png (the learning curve, redrawn each time: train.curves). Checkpoints
+fall on rollout boundaries and hold the VecEnv's state (slots.json), so a resumed run ends exactly as an
+uninterrupted one. The PPO defaults differ (--n-steps 32, --batch-size 2048, --threads 2: a rollout of
 32 * slots timesteps).
 
 Model. SB3's PPO with `MaskedPolicy` (a `MultiInputActorCriticPolicy`): the features extractor
@@ -521,6 +523,9 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
                 for key in ("CSR", "ISR", "EL"):
                     tensorboard.writer.add_scalar(f"eval/{row['set']}/{key}", row[key], model.num_timesteps)
         tensorboard.writer.flush()
+        from train.curves import plot_eval
+
+        plot_eval(out / "eval.csv", out / "curve.png", title=f"train.ppo --shared: {out.name}")
         if not args.quiet:
             shown = "; ".join(f"{r['set']} CSR {r['CSR']:.2f} ISR {r['ISR']:.3f}" for r in rows)
             print(f"eval at {model.num_timesteps} timesteps: {shown}", file=sys.stderr)
