@@ -5,10 +5,10 @@
 
 Each run is `train.ppo` from scratch with its defaults (paper rules, maps 8-20, 2-16 agents), no evaluation and
 no checkpoint but the last, timed around `main()` (model building and the final save included). Single agent:
-one learning agent among PIBT-driven ones, one env, 1 torch thread; every timestep is one agent-step.
+one learning agent among PIBT-driven ones, one env, 1 and 2 torch threads; every timestep is one agent-step.
 Shared: every agent learns, 256 agent slots, 1 and 2 torch threads; the agent-steps counted are the slots an
 agent held (`AgentSlotsVecEnv.agent_steps`), not the padding. The ratio is against the single-agent run made
-in the same invocation.
+in the same invocation with 1 thread (the single-agent default).
 """
 
 from __future__ import annotations
@@ -61,6 +61,7 @@ def main(argv: list[str] | None = None) -> None:
     base = None
     for label, flags, timesteps in (
         ("single agent (others PIBT)", ["--threads", "1"], args.single),
+        ("single agent (others PIBT)", ["--threads", "2"], args.single),
         ("shared, 256 slots", ["--shared", "--threads", "1", "--eval-maps", "0"], args.shared),
         ("shared, 256 slots", ["--shared", "--threads", "2", "--eval-maps", "0"], args.shared),
     ):

@@ -8,8 +8,8 @@ agents to the most.
 Classic MAPF (soft collisions, agents stay on their goals, 256 steps), `envs.pogema_scenario(size=64,
 density=0.2, num_agents=k, seed=0)`, every agent acting from the MAPF observation. PIBT and the MCTS preset
 are timed over the first `--steps` decisions of an episode (the first decision, which compiles or loads
-the numba cache, is untimed: a throwaway agent makes it first); for the MCTS preset the first decision's
-time is also printed (the anchored `classic_mamcts` plans with `lacam_lns` there); LaCAM's and `lacam_lns`'s figure is their one
+the numba cache, is untimed: a throwaway agent makes it first); for the anchored `classic_mamcts` the first decision
+(its `lacam_lns` plan) is printed apart and the mean is over the later decisions; LaCAM's and `lacam_lns`'s figure is their one
 plan (LaCAM* and LNS included; they then play the plan: their later decisions cost microseconds). Peak memory is `tracemalloc`'s peak of Python and
 numpy allocations during those decisions (numba's own scratch is allocated through numpy and counted).
 Growth: ms per decision at the most agents divided by ms at the fewest, beside the agent ratio (linear
@@ -32,7 +32,8 @@ import hybrid
 
 def measure(spec: str, sc: envs.Scenario, settings: envs.EnvSettings, steps: int) -> tuple[float, float, float]:
     """(ms of the first decision, mean ms per decision over the first `steps`, peak MiB) of `spec` (LaCAM: its
-    plan, the first decision)."""
+    plan, the first decision; an anchored planner, which plans at its first decision: the mean of the later
+    ones)."""
     warm = envs.MAPFEnv(sc, observation_type="MAPF", **settings.env_kwargs())
     hybrid.make_agent(spec, seed=1, settings=settings).act(warm.reset(seed=1)[0])  # compile / load caches
     env = envs.MAPFEnv(sc, observation_type="MAPF", **settings.env_kwargs())
@@ -49,7 +50,8 @@ def measure(spec: str, sc: envs.Scenario, settings: envs.EnvSettings, steps: int
             break
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    return times[0] * 1e3, float(np.mean(times)) * 1e3, peak / 2**20
+    later = times[1:] or times
+    return times[0] * 1e3, float(np.mean(later if spec.startswith("classic") else times)) * 1e3, peak / 2**20
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -72,7 +74,7 @@ def main(argv: list[str] | None = None) -> None:
         for k in args.agents:
             sc = envs.pogema_scenario(size=args.size, density=0.2, num_agents=k, seed=0)
             first, t, mib = measure(spec, sc, settings, args.steps)
-            plan = "" if spec.startswith("lacam") or spec == "pibt" else f" (first {first:.0f})"
+            plan = f" (first {first:.0f}, then)" if spec.startswith("classic") else ""
             cells.append(f"{t:.2f}{plan} / {mib:.1f}")
             ms.append(t)
         growth = ms[-1] / ms[0]

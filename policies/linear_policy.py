@@ -153,40 +153,36 @@ def linear_action(free, dist, occupancy, positions, goals, i, weights, greedy, r
     return last
 
 
+@njit(cache=True, inline="always")
+def mark_agents(occupancy, positions, active, cols, clear):
+    """occupancy[cell] = the active agent standing there (`clear`: back to NOBODY): the policy's view of the others."""
+    for i in range(positions.shape[0]):
+        if active[i]:
+            occupancy[positions[i, 0] * cols + positions[i, 1]] = NOBODY if clear else i
+
+
 @njit(cache=True)
 def linear_joint_action(free, dist, occupancy, positions, goals, active, weights, greedy, rng, scores, actions):
     """Every active agent's `linear_action` (inactive agents wait); `occupancy` all NOBODY, restored."""
-    cols = free.shape[1]
-    n = positions.shape[0]
-    for i in range(n):
-        if active[i]:
-            occupancy[positions[i, 0] * cols + positions[i, 1]] = i
-    for i in range(n):
+    mark_agents(occupancy, positions, active, free.shape[1], False)
+    for i in range(positions.shape[0]):
         actions[i] = (
             linear_action(free, dist, occupancy, positions, goals, i, weights, greedy, rng, scores) if active[i] else 0
         )
-    for i in range(n):
-        if active[i]:
-            occupancy[positions[i, 0] * cols + positions[i, 1]] = NOBODY
+    mark_agents(occupancy, positions, active, free.shape[1], True)
 
 
 @njit(cache=True)
 def joint_features(free, dist, positions, goals, active, occupancy, out, legal):
     """Every agent's action features at once (a dataset's rows): out (n, 5, NUM_FEATURES), legal (n, 5) bool
     (inactive agents: all False); `occupancy` all NOBODY, restored."""
-    cols = free.shape[1]
-    n = positions.shape[0]
-    for i in range(n):
-        if active[i]:
-            occupancy[positions[i, 0] * cols + positions[i, 1]] = i
-    for i in range(n):
+    mark_agents(occupancy, positions, active, free.shape[1], False)
+    for i in range(positions.shape[0]):
         for a in range(NUM_ACTIONS):
             legal[i, a] = active[i] and action_features(free, dist, occupancy, positions, goals, i, a, out[i, a])
             if not legal[i, a]:
                 out[i, a, :] = 0.0
-    for i in range(n):
-        if active[i]:
-            occupancy[positions[i, 0] * cols + positions[i, 1]] = NOBODY
+    mark_agents(occupancy, positions, active, free.shape[1], True)
 
 
 class LinearPolicy(AgentInterface):

@@ -517,6 +517,8 @@ def train(args: argparse.Namespace, argv: list[str]) -> int:
             return
         evaluated[0] = model.num_timesteps
         rows = evaluate_shared(export_net(model), config, args)
+        if not rows:  # --eval-episodes 0 and --eval-maps 0: nothing to evaluate
+            return
         with CsvLog(out / "eval.csv", SHARED_EVAL_COLUMNS, append=True) as log:
             for row in rows:
                 log.write({"timesteps": model.num_timesteps, **row})

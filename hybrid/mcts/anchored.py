@@ -100,10 +100,10 @@ class AnchoredPlanner(AgentInterface):
         target = _cells_after(state.positions, result.action, cols)
         movers = np.flatnonzero(result.decided & (target != planned))
         horizon = world.max_episode_steps - state.step
-        for group in _proposals(movers, result, state.positions, planned, cols):
-            cells = _cells_after(state.positions[group[0]], group[1], cols)
+        for agents, moves in _proposals(movers, result, state.positions, planned, cols):
             self.last_anchor_info["tried"] += 1
-            repair = repair_plan(plan, goals, dist, nbr, group[0], cells, horizon)
+            cells = _cells_after(state.positions[agents], moves, cols)
+            repair = repair_plan(plan, goals, dist, nbr, agents, cells, horizon)
             if repair is not None and repair.cost_after < repair.cost_before:
                 self.last_anchor_info["kept"] += 1
                 self.last_anchor_info["saved"] += repair.cost_before - repair.cost_after

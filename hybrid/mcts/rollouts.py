@@ -38,7 +38,7 @@ from envs.core import step_agents
 from envs.random import random_below, random_unit
 from envs.rules import NOTHING
 from hybrid.mcts.sim import copy_state, goal_reward
-from policies.linear_policy import NUM_FEATURES, linear_action, linear_joint_action
+from policies.linear_policy import NUM_FEATURES, linear_action, linear_joint_action, mark_agents
 from policies.pibt import PIBTScratch, make_pibt_scratch, pibt_step
 from policies.subgoals import update_subgoals
 
@@ -158,32 +158,18 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
             actions[i] = ps.plan[i] if active[i] else 0
         return
     if code == LINEAR:  # every active agent seen where it stands; the listed ones choose
-        cols = world.free.shape[1]
         occupancy = ps.pibt.occupied_now
-        for i in range(active.shape[0]):
-            if active[i]:
-                occupancy[positions[i, 0] * cols + positions[i, 1]] = i
+        mark_agents(occupancy, positions, active, world.free.shape[1], False)
         for t in range(total):
             i = agents[start + t] if t < first else extra[t - first]
             actions[i] = (
                 linear_action(
-                    world.free,
-                    world.dist,
-                    occupancy,
-                    positions,
-                    world.goals,
-                    i,
-                    ps.weights,
-                    False,
-                    rng,
-                    ps.scores,
+                    world.free, world.dist, occupancy, positions, world.goals, i, ps.weights, False, rng, ps.scores
                 )
                 if active[i]
                 else 0
             )
-        for i in range(active.shape[0]):
-            if active[i]:
-                occupancy[positions[i, 0] * cols + positions[i, 1]] = -1
+        mark_agents(occupancy, positions, active, world.free.shape[1], True)
         return
     for t in range(total):
         i = agents[start + t] if t < first else extra[t - first]
