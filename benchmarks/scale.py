@@ -74,8 +74,8 @@ def main(argv: list[str] | None = None) -> None:
         for k in args.agents:
             sc = envs.pogema_scenario(size=args.size, density=0.2, num_agents=k, seed=0)
             first, t, mib = measure(spec, sc, settings, args.steps)
-            plan = f" (first {first:.0f}, then)" if spec.startswith("classic") else ""
-            cells.append(f"{t:.2f}{plan} / {mib:.1f}")
+            plan = f"first {first:.0f}, then " if spec.startswith("classic") else ""
+            cells.append(f"{plan}{t:.2f} / {mib:.1f}")
             ms.append(t)
         growth = ms[-1] / ms[0]
         label = f"{spec} (per plan)" if spec.startswith("lacam") else spec
