@@ -10,9 +10,8 @@ policy in `train.agent_slots.AgentSlotsVecEnv`; the result exports to a checkpoi
 Shared mode (`--shared`, docs/ppo.md). The agents of as many episodes as fit in `--slots` VecEnv slots step
 together, one slot per agent (parameter sharing; a finished agent's slot goes to the next episode's agents, see
 train.agent_slots), so a timestep is one agent-step of one slot and the reward is each agent's own arrival
-(plus --shaping). With
-`--curriculum T` the largest agent count and map side drawn grow from the ranges' low ends to their high ends
-over the first T timesteps. Its evaluation (before training, at every checkpoint and at the end) plays the
+(plus --shaping). With `--curriculum T` the largest agent count and map side drawn grow from the ranges'
+low ends to their high ends over the first T timesteps. Its evaluation (before training, at every checkpoint and at the end) plays the
 exported net alone, greedy, for every agent: --eval-episodes held-out training-distribution scenarios and the
 first --eval-maps maps of the paper's two suites at 16 agents (never trained on), into eval.csv (CSR, ISR,
 EL per set), TensorBoard and curve.png (the learning curve, redrawn each time: train.curves). Checkpoints
