@@ -147,3 +147,13 @@ def test_resuming_in_the_other_mode_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         ppo.main(["--out", str(tmp_path / "a"), "--timesteps", "512", "--resume", "--quiet"])
     assert "trained the other way" in capsys.readouterr().err
+
+
+def test_a_damaged_slots_file_is_a_one_line_error_on_resume(tmp_path, capsys):
+    flags = ["--eval-episodes", "0", *SHARED]
+    assert ppo.main(["--out", str(tmp_path / "a"), "--timesteps", "512", *flags]) == 0
+    (tmp_path / "a" / "step_00000512" / "slots.json").write_text('{"env": {"owner": [1, 2]}}')
+    with pytest.raises(SystemExit) as exit_info:
+        ppo.main(["--out", str(tmp_path / "a"), "--timesteps", "512", "--resume", *flags])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "slots.json" in err and len(err.strip().splitlines()) == 1
