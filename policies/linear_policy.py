@@ -173,6 +173,22 @@ def linear_joint_action(free, dist, occupancy, positions, goals, active, weights
 
 
 @njit(cache=True)
+def linear_listed_actions(
+    free, dist, occupancy, positions, goals, active, agents, extra, weights, rng, scores, actions
+):
+    """actions[i] for i in `agents` and then in `extra`: the policy's action if agent i is active, else 0, every
+    active agent seen where it stands (the search's fill step; one compiled call, not inlined into the search's
+    kernels); `occupancy` all NOBODY, restored."""
+    mark_agents(occupancy, positions, active, free.shape[1], False)
+    for t in range(agents.shape[0] + extra.shape[0]):
+        i = agents[t] if t < agents.shape[0] else extra[t - agents.shape[0]]
+        actions[i] = (
+            linear_action(free, dist, occupancy, positions, goals, i, weights, False, rng, scores) if active[i] else 0
+        )
+    mark_agents(occupancy, positions, active, free.shape[1], True)
+
+
+@njit(cache=True)
 def joint_features(free, dist, positions, goals, active, occupancy, out, legal):
     """Every agent's action features at once (a dataset's rows): out (n, 5, NUM_FEATURES), legal (n, 5) bool
     (inactive agents: all False); `occupancy` all NOBODY, restored."""

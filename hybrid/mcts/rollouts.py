@@ -38,7 +38,7 @@ from envs.core import step_agents
 from envs.random import random_below, random_unit
 from envs.rules import NOTHING
 from hybrid.mcts.sim import copy_state, goal_reward
-from policies.linear_policy import NUM_FEATURES, linear_action, linear_joint_action, mark_agents
+from policies.linear_policy import NUM_FEATURES, linear_joint_action, linear_listed_actions
 from policies.pibt import PIBTScratch, make_pibt_scratch, pibt_step
 from policies.subgoals import update_subgoals
 
@@ -158,18 +158,20 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
             actions[i] = ps.plan[i] if active[i] else 0
         return
     if code == LINEAR:  # every active agent seen where it stands; the listed ones choose
-        occupancy = ps.pibt.occupied_now
-        mark_agents(occupancy, positions, active, world.free.shape[1], False)
-        for t in range(total):
-            i = agents[start + t] if t < first else extra[t - first]
-            actions[i] = (
-                linear_action(
-                    world.free, world.dist, occupancy, positions, world.goals, i, ps.weights, False, rng, ps.scores
-                )
-                if active[i]
-                else 0
-            )
-        mark_agents(occupancy, positions, active, world.free.shape[1], True)
+        linear_listed_actions(
+            world.free,
+            world.dist,
+            ps.pibt.occupied_now,
+            positions,
+            world.goals,
+            active,
+            agents[start:stop],
+            extra,
+            ps.weights,
+            rng,
+            ps.scores,
+            actions,
+        )
         return
     for t in range(total):
         i = agents[start + t] if t < first else extra[t - first]
