@@ -77,7 +77,9 @@ def _result(ray: Any, ref: Any) -> Any:
 
 
 def _cancel(ray: Any, refs: Sequence[Any], force: bool) -> None:
-    """Cancel the tasks still running (`force`: stop their worker processes)."""
+    """Cancel the tasks still running (`force`: stop their worker processes). Only on a cluster we joined: on
+    our own local Ray, `ray.shutdown()` stops them all, and cancelling tasks as their replies arrive can abort
+    Ray's core worker ("Tried to complete task that was not pending", seen once in CI with Ray 2.60)."""
     for ref in refs:
         try:
             ray.cancel(ref, force=force)
@@ -160,12 +162,13 @@ class RayPool:
     def __exit__(self, exc_type: type | None, *exc: object) -> None:
         ray = self._ray
         try:
-            if exc_type is not None:  # interrupted or failed: stop what still runs, keep what is done
-                _cancel(ray, list(self._refs), force=self._mode == "tasks")
-            for actor in self._actors:
-                ray.kill(actor)
+            if not self._started:  # a cluster we joined: stop what still runs there, keep what is done
+                if exc_type is not None:
+                    _cancel(ray, list(self._refs), force=self._mode == "tasks")
+                for actor in self._actors:
+                    ray.kill(actor)
         finally:
-            if self._started:
+            if self._started:  # our own local Ray: shutting it down stops every task and actor at once
                 ray.shutdown()
 
 
@@ -197,7 +200,8 @@ def ray_map(
                 if on_result is not None:
                     on_result(results[index[finished[0]]])
         except BaseException:
-            _cancel(ray, pending, force=True)
+            if not started:  # a joined cluster; our own local Ray stops everything when it shuts down
+                _cancel(ray, pending, force=True)
             raise
         return results
     finally:
