@@ -162,28 +162,17 @@ def mark_agents(occupancy, positions, active, cols, clear):
 
 
 @njit(cache=True)
-def linear_joint_action(free, dist, occupancy, positions, goals, active, weights, greedy, rng, scores, actions):
-    """Every active agent's `linear_action` (inactive agents wait); `occupancy` all NOBODY, restored."""
-    mark_agents(occupancy, positions, active, free.shape[1], False)
-    for i in range(positions.shape[0]):
-        actions[i] = (
-            linear_action(free, dist, occupancy, positions, goals, i, weights, greedy, rng, scores) if active[i] else 0
-        )
-    mark_agents(occupancy, positions, active, free.shape[1], True)
-
-
-@njit(cache=True)
-def linear_listed_actions(
-    free, dist, occupancy, positions, goals, active, agents, extra, weights, rng, scores, actions
+def linear_actions(
+    free, dist, occupancy, positions, goals, active, agents, extra, weights, greedy, rng, scores, actions
 ):
-    """actions[i] for i in `agents` and then in `extra`: the policy's action if agent i is active, else 0, every
-    active agent seen where it stands (the search's fill step; one compiled call, not inlined into the search's
-    kernels); `occupancy` all NOBODY, restored."""
+    """actions[i] for i in `agents` and then in `extra`: agent i's `linear_action` if it is active, else 0 (wait),
+    every active agent seen where it stands. One compiled call, not inlined into the search's kernels (the
+    search's rollouts pass every agent, its fill step the listed ones); `occupancy` all NOBODY, restored."""
     mark_agents(occupancy, positions, active, free.shape[1], False)
     for t in range(agents.shape[0] + extra.shape[0]):
         i = agents[t] if t < agents.shape[0] else extra[t - agents.shape[0]]
         actions[i] = (
-            linear_action(free, dist, occupancy, positions, goals, i, weights, False, rng, scores) if active[i] else 0
+            linear_action(free, dist, occupancy, positions, goals, i, weights, greedy, rng, scores) if active[i] else 0
         )
     mark_agents(occupancy, positions, active, free.shape[1], True)
 
@@ -241,13 +230,15 @@ class LinearPolicy(AgentInterface):
         n = world.num_agents
         out = np.zeros(n, dtype=np.int64)
         occupancy = np.full(world.free.size, NOBODY, dtype=np.int64)
-        linear_joint_action(
+        linear_actions(
             world.free,
             self._dist[1],
             occupancy,
             state.positions,
             world.goals,
             state.active,
+            np.arange(n, dtype=np.int64),
+            np.zeros(0, dtype=np.int64),
             self.weights,
             self.greedy,
             self._rng,

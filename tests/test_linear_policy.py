@@ -23,7 +23,7 @@ from policies.linear_policy import (
     NOBODY,
     NUM_FEATURES,
     joint_features,
-    linear_joint_action,
+    linear_actions,
     reference_features,
     reference_probabilities,
 )
@@ -32,6 +32,11 @@ from tests.test_mcts_kernels import _states
 from train import rollout_imitate
 
 WEIGHTS = st.lists(st.floats(-3.0, 3.0), min_size=NUM_FEATURES, max_size=NUM_FEATURES).map(np.array)
+
+
+def _everyone(n):
+    """The agent lists of "every agent, in index order": all of them, then none."""
+    return np.arange(n, dtype=np.int64), np.zeros(0, dtype=np.int64)
 
 
 def _occupancy(free):
@@ -47,8 +52,19 @@ def test_compiled_features_and_greedy_actions_equal_the_numpy_and_torch_evaluati
     out, legal = np.zeros((n, 5, NUM_FEATURES)), np.zeros((n, 5), dtype=bool)
     joint_features(free, dist, positions, goals, active, _occupancy(free), out, legal)
     actions = np.full(n, 9, dtype=np.int64)
-    linear_joint_action(
-        free, dist, _occupancy(free), positions, goals, active, weights, True, new_rng(0), np.zeros(5), actions
+    linear_actions(
+        free,
+        dist,
+        _occupancy(free),
+        positions,
+        goals,
+        active,
+        *_everyone(n),
+        weights,
+        True,
+        new_rng(0),
+        np.zeros(5),
+        actions,
     )
     for i in range(n):
         if not active[i]:
@@ -72,8 +88,8 @@ def test_sampled_actions_follow_the_softmax_with_the_plain_python_generator(case
     n = len(goals)
     rng = new_rng(seed)
     actions = np.zeros(n, dtype=np.int64)
-    linear_joint_action(
-        free, dist, _occupancy(free), positions, goals, active, weights, False, rng, np.zeros(5), actions
+    linear_actions(
+        free, dist, _occupancy(free), positions, goals, active, *_everyone(n), weights, False, rng, np.zeros(5), actions
     )
     twin = [int(new_rng(seed)[0])]
     for i in range(n):
@@ -103,13 +119,14 @@ def test_the_searchs_policy_code_gives_the_listed_agents_the_policys_actions(cas
     ps = make_policy_scratch(*free.shape, n, None, weights)
     policy_actions(LINEAR, world, positions, active, agents, 0, n, world.nobody, 0.0, new_rng(seed), ps, got)
     expected = np.zeros(n, dtype=np.int64)
-    linear_joint_action(
+    linear_actions(
         free,
         world.dist,
         _occupancy(free),
         positions,
         goals,
         active,
+        *_everyone(n),
         weights,
         False,
         new_rng(seed),

@@ -38,7 +38,7 @@ from envs.core import step_agents
 from envs.random import random_below, random_unit
 from envs.rules import NOTHING
 from hybrid.mcts.sim import copy_state, goal_reward
-from policies.linear_policy import NUM_FEATURES, linear_joint_action, linear_listed_actions
+from policies.linear_policy import NUM_FEATURES, linear_actions
 from policies.pibt import PIBTScratch, make_pibt_scratch, pibt_step
 from policies.subgoals import update_subgoals
 
@@ -158,7 +158,7 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
             actions[i] = ps.plan[i] if active[i] else 0
         return
     if code == LINEAR:  # every active agent seen where it stands; the listed ones choose
-        linear_listed_actions(
+        linear_actions(
             world.free,
             world.dist,
             ps.pibt.occupied_now,
@@ -168,6 +168,7 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
             agents[start:stop],
             extra,
             ps.weights,
+            False,
             rng,
             ps.scores,
             actions,
@@ -221,13 +222,15 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
                 m += active[i]
             if m == 0:
                 break
-            linear_joint_action(
+            linear_actions(
                 world.free,
                 world.dist,
                 ps.pibt.occupied_now,
                 positions,
                 world.goals,
                 active,
+                world.everyone,
+                world.nobody,
                 ps.weights,
                 False,
                 rng,
