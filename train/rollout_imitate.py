@@ -22,7 +22,6 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 if __package__ in (None, ""):  # run as `python train/rollout_imitate.py`
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -43,18 +42,12 @@ from train.common import (
     run_main,
     scenario_ranges,
 )
+from train.experts import ExpertConfig
 from train.run import CsvLog, command_line, progress, set_torch_threads
 from train.scenarios import ScenarioSet, ScenarioSpec
 
 EXPERTS = ("pibt", "lacam")
 LOG_COLUMNS = ("iteration", "loss", "train_agreement", "heldout_agreement", "seconds")
-
-
-def make_expert(name: str, seed: int, settings: EnvSettings) -> Any:
-    """The expert agent `name` ("pibt" or "lacam") for `settings`."""
-    from policies import LaCAMPolicy, PIBTPolicy
-
-    return PIBTPolicy(seed=seed, settings=settings) if name == "pibt" else LaCAMPolicy(seed=seed, settings=settings)
 
 
 def play(
@@ -69,7 +62,7 @@ def play(
     env = envs.MAPFEnv(scenario, **settings.env_kwargs())
     env.reset(seed=spec.seed)
     if weights is None:
-        agent = make_expert(agent_name, spec.seed, settings)
+        agent = ExpertConfig(expert=agent_name, seed=spec.seed).make_expert(settings)
     else:
         agent = LinearPolicy(seed=spec.seed, settings=settings, weights=weights)
     world = env.world
