@@ -1,4 +1,5 @@
-"""Our episodes on the POGEMA benchmark's classic-MAPF sets beside its recorded LaCAM and SCRIMP, as markdown.
+"""Our episodes on the POGEMA benchmark's classic-MAPF sets beside its recorded LaCAM and SCRIMP, as markdown;
+also on MovingAI's sets (`movingai-*`), which have no recorded results: there SoC is compared with our `lacam`.
 
     python benchmarks/pogema_benchmark_table.py /tmp/pogema-bench/base-random /tmp/pogema-bench/mcts-random ...
 
@@ -46,12 +47,16 @@ from typing import Any
 import numpy as np
 
 import envs
-from envs.suites.pogema_benchmark import RECORDED_ALGORITHMS, SUITE_NAMES, recorded_results
+from envs.suites import MOVINGAI_SUITE_NAMES
+from envs.suites.pogema_benchmark import RECORDED_ALGORITHMS, recorded_results
+from envs.suites.pogema_benchmark import SUITE_NAMES as POGEMA_SUITE_NAMES
 from hybrid.eval.paired import read_folders
 from hybrid.eval.report import Interval, t_interval, wilson_interval
 
 METRICS = ("CSR", "ISR", "SoC", "makespan")
 RESULT_FIELDS = ("CSR", "ISR", "SoC", "makespan", "steps")
+SUITE_NAMES = POGEMA_SUITE_NAMES + MOVINGAI_SUITE_NAMES  # MovingAI's have no recorded results: ours vs our lacam
+OWN_REFERENCE = "lacam"  # the SoC reference where nothing was recorded
 
 
 class TableError(Exception):
@@ -78,7 +83,7 @@ def load_records(folders: Sequence[str]) -> dict[str, dict[str, dict[tuple[int, 
     for record in records:
         suite = record["suite"]
         if suite not in SUITE_NAMES:
-            skipped[f"{suite} (not a POGEMA benchmark set)"] += 1
+            skipped[f"{suite} (not a POGEMA or MovingAI benchmark set)"] += 1
             continue
         rules = envs.load_suite(suite).settings
         played = (record.get("collision"), record.get("on_target"), record.get("max_steps"))
@@ -98,7 +103,7 @@ def load_records(folders: Sequence[str]) -> dict[str, dict[str, dict[tuple[int, 
     for what, count in sorted(skipped.items()):
         print(f"note: skipped {count} records of {what}", file=sys.stderr)
     if not out:
-        raise TableError("no episode played under a POGEMA benchmark set's rules in " + ", ".join(folders))
+        raise TableError("no episode played under a benchmark set's rules in " + ", ".join(folders))
     return out
 
 
@@ -140,7 +145,7 @@ def markdown(header: Sequence[str], body: Sequence[Sequence[str]]) -> str:
 
 def suite_tables(suite: str, played: Mapping[str, Mapping[tuple[int, int], Mapping[str, Any]]]) -> str:
     counts = envs.load_suite(suite).agent_counts
-    recorded = {a: recorded_results(suite, a) for a in RECORDED_ALGORITHMS}
+    recorded = {a: recorded_results(suite, a) for a in RECORDED_ALGORITHMS} if suite in POGEMA_SUITE_NAMES else {}
     algos = list(played)
     out = [f"### {suite}", ""]
 
@@ -153,7 +158,7 @@ def suite_tables(suite: str, played: Mapping[str, Mapping[tuple[int, int], Mappi
         return played[source][key]
 
     def table(title: str, keys_at: Mapping[int, Sequence[tuple[int, int]]], per_algo: bool) -> str:
-        header = ["Agents", *algos, *(f"{a} (recorded)" for a in RECORDED_ALGORITHMS)]
+        header = ["Agents", *algos, *(f"{a} (recorded)" for a in recorded)]
         body = []
         for k in counts:
             union = keys_at.get(k, [])
@@ -163,7 +168,7 @@ def suite_tables(suite: str, played: Mapping[str, Mapping[tuple[int, int], Mappi
             for a in algos:
                 keys = [key for key in union if key in played[a]] if per_algo else union
                 row.append(cell([metrics_of(a, key) for key in keys]))
-            for a in RECORDED_ALGORITHMS:
+            for a in recorded:
                 row.append(cell([metrics_of(a, key) for key in union]))
             body.append(row)
         return f"{title}\n\n{markdown(header, body)}\n"
@@ -185,26 +190,35 @@ def suite_tables(suite: str, played: Mapping[str, Mapping[tuple[int, int], Mappi
     if any(len(common_at.get(k, [])) != len(union_at[k]) for k in union_at) and any(common_at.values()):
         out.append(table("Common instances (played by every one of our algorithms).", common_at, per_algo=False))
 
-    header = ["Agents", "ours", "vs", "both solved", "SoC ours", "SoC recorded", "ours / recorded - 1"]
+    references = list(recorded) or ([OWN_REFERENCE] if OWN_REFERENCE in played else [])
+    header = ["Agents", "ours", "vs", "both solved", "SoC ours", "SoC reference", "ours / reference - 1"]
     body = []
     for k in counts:
         for a in algos:
             keys = [key for key in union_at.get(k, []) if key in played[a]]
             if not keys:
                 continue
-            for ref in RECORDED_ALGORITHMS:
-                both = [key for key in keys if played[a][key]["CSR"] == 1 and recorded[ref][key].CSR == 1]
+            for ref in references:
+                if ref == a:
+                    continue
+                both = [
+                    key
+                    for key in keys
+                    if played[a][key]["CSR"] == 1
+                    and key in played.get(ref, recorded.get(ref, {}))
+                    and metrics_of(ref, key)["CSR"] == 1
+                ]
                 if not both:
                     body.append([str(k), a, ref, f"0 of {len(keys)}", "–", "–", "–"])
                     continue
                 ours = np.array([played[a][key]["SoC"] for key in both], dtype=float)
-                theirs = np.array([recorded[ref][key].SoC for key in both], dtype=float)
+                theirs = np.array([metrics_of(ref, key)["SoC"] for key in both], dtype=float)
                 ratio = t_interval(ours / theirs - 1)
                 body.append(
                     [
                         str(k),
                         a,
-                        ref,
+                        ref if ref in played else f"{ref} (recorded)",
                         f"{len(both)} of {len(keys)}",
                         f"{ours.mean():.1f}",
                         f"{theirs.mean():.1f}",

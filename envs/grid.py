@@ -159,7 +159,13 @@ class Grid:
     def from_movingai(cls, path: str | Path) -> Grid:
         """Load a MovingAI `.map` file (header `type`, `height`, `width`, then `map`)."""
         path = Path(path)
-        lines = read_text(path, GridError).splitlines()
+        return cls.from_movingai_text(read_text(path, GridError), name=path.stem, source=str(path))
+
+    @classmethod
+    def from_movingai_text(cls, text: str, name: str = "", source: str = "") -> Grid:
+        """Parse a MovingAI `.map` file's text; `source` names it in errors (default: `name`)."""
+        source = source or name or "MovingAI map text"
+        lines = text.splitlines()
         header: dict[str, str] = {}
         body_start = None
         for i, line in enumerate(lines):
@@ -170,17 +176,17 @@ class Grid:
             if key:
                 header[key.lower()] = value.strip()
         if body_start is None:
-            raise GridError(f"{path}: no 'map' line: not a MovingAI .map file")
+            raise GridError(f"{source}: no 'map' line: not a MovingAI .map file")
         try:
             height, width = int(header["height"]), int(header["width"])
         except (KeyError, ValueError):
-            raise GridError(f"{path}: the header needs integer 'height' and 'width' lines, got {header}") from None
+            raise GridError(f"{source}: the header needs integer 'height' and 'width' lines, got {header}") from None
         rows = [line.rstrip("\r\n") for line in lines[body_start:] if line.strip()]
         if len(rows) != height:
-            raise GridError(f"{path}: header says height {height}, the map has {len(rows)} rows")
-        grid = cls(_parse_rows(rows, _MOVINGAI_FREE, _MOVINGAI_BLOCKED, str(path)), name=path.stem)
+            raise GridError(f"{source}: header says height {height}, the map has {len(rows)} rows")
+        grid = cls(_parse_rows(rows, _MOVINGAI_FREE, _MOVINGAI_BLOCKED, source), name=name)
         if grid.cols != width:
-            raise GridError(f"{path}: header says width {width}, the map rows have {grid.cols} cells")
+            raise GridError(f"{source}: header says width {width}, the map rows have {grid.cols} cells")
         return grid
 
     @classmethod

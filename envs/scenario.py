@@ -90,36 +90,50 @@ class Scenario:
         """
         grid = Grid.from_movingai(map_path)
         scen_path = Path(scen_path)
+        text = read_text(scen_path, ScenarioError)
+        return cls.from_movingai_text(grid, Path(map_path).name, text, num_agents, scen_path.stem, str(scen_path))
+
+    @classmethod
+    def from_movingai_text(
+        cls,
+        grid: Grid,
+        map_file: str,
+        scen_text: str,
+        num_agents: int | None = None,
+        name: str = "",
+        source: str = "",
+    ) -> Scenario:
+        """The scenario of a MovingAI `.scen` file's text on `grid`, the map its lines name `map_file`
+        (a file name); the first `num_agents` lines (all if None). `source` names the text in errors."""
+        source = source or name or "MovingAI scenario text"
         if num_agents is not None and (
             isinstance(num_agents, bool) or not isinstance(num_agents, int) or num_agents < 1
         ):
             raise ScenarioError(f"num_agents must be None or an integer >= 1, got {num_agents!r}")
         starts, goals = [], []
-        for lineno, line in enumerate(read_text(scen_path, ScenarioError).splitlines(), start=1):
+        for lineno, line in enumerate(scen_text.splitlines(), start=1):
             parts = line.split()
             if not parts or parts[0].lower() == "version":
                 continue
             if len(parts) < 8:
-                raise ScenarioError(f"{scen_path}:{lineno}: expected 9 fields, got {len(parts)}: {line!r}")
+                raise ScenarioError(f"{source}:{lineno}: expected 9 fields, got {len(parts)}: {line!r}")
             try:
                 width, height, sx, sy, gx, gy = (int(p) for p in parts[2:8])
             except ValueError:
-                raise ScenarioError(f"{scen_path}:{lineno}: non-integer size or coordinates: {line!r}") from None
-            if Path(parts[1]).name != Path(map_path).name:
-                raise ScenarioError(
-                    f"{scen_path}:{lineno}: the scenario names map {parts[1]!r}, not {Path(map_path).name!r}"
-                )
+                raise ScenarioError(f"{source}:{lineno}: non-integer size or coordinates: {line!r}") from None
+            if Path(parts[1]).name != map_file:
+                raise ScenarioError(f"{source}:{lineno}: the scenario names map {parts[1]!r}, not {map_file!r}")
             if (height, width) != grid.shape:
                 raise ScenarioError(
-                    f"{scen_path}:{lineno}: scenario is for a {height}x{width} map, {map_path} is {grid.rows}x{grid.cols}"
+                    f"{source}:{lineno}: scenario is for a {height}x{width} map, {map_file} is {grid.rows}x{grid.cols}"
                 )
             starts.append((sy, sx))
             goals.append((gy, gx))
             if num_agents is not None and len(starts) == num_agents:
                 break
         if num_agents is not None and len(starts) < num_agents:
-            raise ScenarioError(f"{scen_path}: asked for {num_agents} agents, the file has {len(starts)}")
-        return cls(grid, np.asarray(starts, dtype=np.int64), np.asarray(goals, dtype=np.int64), name=scen_path.stem)
+            raise ScenarioError(f"{source}: asked for {num_agents} agents, the file has {len(starts)}")
+        return cls(grid, np.asarray(starts, dtype=np.int64), np.asarray(goals, dtype=np.int64), name=name)
 
     def to_dict(self) -> dict:
         """JSON-ready form: the map text and the cells as lists."""

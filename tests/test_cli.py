@@ -367,7 +367,10 @@ def test_render_gif_and_png(capsys, tiny, tmp_path):
 def test_suites_and_algos(capsys, tiny):
     code, out, _ = run_cli(capsys, "suites")
     assert code == 0
-    assert "cooperative-16x16: 100 maps, 16x16, 16 agents per map; the paper's Table 1" in out
+    assert (
+        "cooperative-16x16: 100 maps, 16x16, agent counts 4 8 16 (the first k agents of each map's scenario); the paper's Table 1"
+        in out
+    )
     assert "labmaze-15x15: 100 maps, 15x15" in out and "tiny: 3 maps, 5x5, 4 agents per map" in out
     assert (
         "pogema-random: 128 maps, 17x17 to 21x21, agent counts 8 16 24 32 48 64 (each its own instance); "

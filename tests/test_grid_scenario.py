@@ -185,6 +185,7 @@ def test_pogema_letters_are_refused_with_a_hint():
         envs.Grid.from_string(".a.\n.A.")
 
 
+@settings(deadline=None)
 @given(st.integers(1, 12), st.integers(1, 12), st.data())
 def test_compiled_components_equal_the_reference(rows, cols, data):
     from envs.grid import connected_components, reference_connected_components

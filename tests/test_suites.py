@@ -40,6 +40,12 @@ def test_names_are_exported() -> None:
             "pogema-warehouse",
             "pogema-movingai",
             "pogema-puzzles",
+            "movingai-random-32-32-10",
+            "movingai-random-32-32-20",
+            "movingai-room-32-32-4",
+            "movingai-maze-32-32-2",
+            "movingai-warehouse-10-20-10-2-1",
+            "movingai-den520d",
         )
     )
     assert envs.load_suite is load_suite

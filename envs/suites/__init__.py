@@ -6,10 +6,13 @@ rebuilds them, and the POGEMA benchmark's five classic-MAPF sets (`envs.suites.p
 - `labmaze-15x15`: 100 labmaze mazes (seeds 0..99, the paper's parameters) with POGEMA's placement of
   16 agents (placement seed = maze seed);
 - `pogema-random`, `pogema-mazes`, `pogema-warehouse`, `pogema-movingai`, `pogema-puzzles`: the
-  benchmark's maps, agent counts, seeds and rules (soft collisions, agents stay on their goals).
+  benchmark's maps, agent counts, seeds and rules (soft collisions, agents stay on their goals);
+- `movingai-<map>` (e.g. `movingai-random-32-32-10`, `movingai-den520d`): MovingAI's MAPF benchmark maps
+  with their 25 random scenarios each, under the same classic-MAPF rules (`envs.suites.movingai_benchmark`).
 
 Rebuild the paper's (bit for bit) with `python -m envs.suites regenerate [--suite NAME] [--out DIR] [--check]`;
-re-import the benchmark's with `python -m envs.suites import-pogema-benchmark --repo DIR [--check]`.
+re-import the benchmark's with `python -m envs.suites import-pogema-benchmark --repo DIR [--check]` and
+MovingAI's with `python -m envs.suites import-movingai --repo DIR [--check]`.
 See docs/suites.md.
 """
 
@@ -32,7 +35,7 @@ from envs.generators import labmaze_maps
 from envs.grid import Grid
 from envs.scenario import Scenario
 from envs.settings import PAPER_SETTINGS
-from envs.suites import pogema_benchmark
+from envs.suites import movingai_benchmark, pogema_benchmark
 from envs.suites.suite import FIRST_AGENTS as FIRST_AGENTS  # re-exported: the suite machinery's public names
 from envs.suites.suite import POGEMA_PLACEMENT as POGEMA_PLACEMENT
 from envs.suites.suite import Suite, SuiteError, read_json_object, write_or_check
@@ -44,7 +47,8 @@ COOPERATIVE = "cooperative-16x16"
 LABMAZE = "labmaze-15x15"
 PAPER_SUITE_NAMES: tuple[str, ...] = (COOPERATIVE, LABMAZE)  # built from seeds here: `regenerate` rebuilds them
 BENCHMARK_SUITE_NAMES: tuple[str, ...] = pogema_benchmark.SUITE_NAMES  # copied from the POGEMA benchmark
-SUITE_NAMES: tuple[str, ...] = PAPER_SUITE_NAMES + BENCHMARK_SUITE_NAMES
+MOVINGAI_SUITE_NAMES: tuple[str, ...] = movingai_benchmark.SUITE_NAMES  # MovingAI's maps and random scenarios
+SUITE_NAMES: tuple[str, ...] = PAPER_SUITE_NAMES + BENCHMARK_SUITE_NAMES + MOVINGAI_SUITE_NAMES
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 GENERATED_ON = "2026-12-12"
 FORMAT_VERSION = 1
@@ -86,10 +90,12 @@ def _first_seed_in(seeds: Iterable[int], used: range) -> int | None:
 
 def suite_path(name: str, data_dir: str | Path | None = None) -> Path:
     """Where the file of suite `name` lives (in `data_dir`, default the package's `envs/data/`, or
-    `envs/data/pogema-benchmark/` for a benchmark suite)."""
+    `envs/data/pogema-benchmark/` or `envs/data/movingai/` for a benchmark suite)."""
     _check_name(name)
     if name in BENCHMARK_SUITE_NAMES:
         return pogema_benchmark.set_path(name, data_dir)
+    if name in MOVINGAI_SUITE_NAMES:
+        return movingai_benchmark.set_path(name, data_dir)
     return Path(data_dir if data_dir is not None else DATA_DIR) / f"{name}.json"
 
 
@@ -113,6 +119,8 @@ def load_suite(name: str, data_dir: str | Path | None = None) -> Suite:
     _check_name(name)
     if name in BENCHMARK_SUITE_NAMES:
         return pogema_benchmark.load_benchmark_suite(name, data_dir)
+    if name in MOVINGAI_SUITE_NAMES:
+        return movingai_benchmark.load_movingai_suite(name, data_dir)
     path = suite_path(name, data_dir).resolve()
     try:
         stamp = path.stat().st_mtime_ns
@@ -335,6 +343,27 @@ def _parser() -> argparse.ArgumentParser:
         help="folder to write into (default: the package's envs/data/pogema-benchmark/)",
     )
     bench.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file in --out differs")
+    movingai = commands.add_parser(
+        "import-movingai",
+        help="copy MovingAI's benchmark maps and random scenarios into envs/data/movingai/",
+        description=f"Read the maps and random scenarios of MovingAI's MAPF benchmark from the mirror "
+        f"{movingai_benchmark.MIRROR} at commit {movingai_benchmark.COMMIT[:7]} and write the movingai-* suite files.",
+    )
+    movingai.add_argument(
+        "--repo",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help=f"a checkout of {movingai_benchmark.MIRROR}, or its git directory (read at the commit with git show)",
+    )
+    movingai.add_argument(
+        "--out",
+        type=Path,
+        default=movingai_benchmark.DATA_DIR,
+        metavar="DIR",
+        help="folder to write into (default: the package's envs/data/movingai/)",
+    )
+    movingai.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file in --out differs")
     commands.add_parser("list", help="print the known suites and their sizes")
     return parser
 
@@ -352,6 +381,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.command == "import-pogema-benchmark":
         return pogema_benchmark.import_benchmark(args.repo, args.out, check=args.check)
+    if args.command == "import-movingai":
+        return movingai_benchmark.import_movingai(args.repo, args.out, check=args.check)
     texts = {
         suite_path(name, args.out): regenerate(name, progress=not args.quiet)
         for name in args.suite or PAPER_SUITE_NAMES

@@ -493,6 +493,9 @@ def _run_suites(args: argparse.Namespace) -> int:
         if isinstance(scenarios, Suite) and scenarios.placement != "first":
             counts = " ".join(str(k) for k in scenarios.agent_counts)
             agents = f"agent counts {counts} (each its own instance)"
+        elif isinstance(scenarios, Suite) and scenarios.agent_counts:
+            counts = " ".join(str(k) for k in scenarios.agent_counts)
+            agents = f"agent counts {counts} (the first k agents of each map's scenario)"
         else:
             agents = f"{min(sc.num_agents for sc in scenarios)} agents per map"
         print(f"{name}: {len(scenarios)} maps, {describe_shapes(scenarios)}, {agents}{extra}")
