@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 import envs
+from envs.generators import shortest_path_lengths
 from envs.suites import MOVINGAI_SUITE_NAMES
 from envs.suites.pogema_benchmark import RECORDED_ALGORITHMS, recorded_results
 from envs.suites.pogema_benchmark import SUITE_NAMES as POGEMA_SUITE_NAMES
@@ -57,6 +58,7 @@ METRICS = ("CSR", "ISR", "SoC", "makespan")
 RESULT_FIELDS = ("CSR", "ISR", "SoC", "makespan", "steps")
 SUITE_NAMES = POGEMA_SUITE_NAMES + MOVINGAI_SUITE_NAMES  # MovingAI's have no recorded results: ours vs our lacam
 OWN_REFERENCE = "lacam"  # the SoC reference where nothing was recorded
+COLUMN_ORDER = ("pibt", "lacam", "lacam_lns", "classic_mamcts")  # our columns in this order, any others after
 
 
 class TableError(Exception):
@@ -146,7 +148,7 @@ def markdown(header: Sequence[str], body: Sequence[Sequence[str]]) -> str:
 def suite_tables(suite: str, played: Mapping[str, Mapping[tuple[int, int], Mapping[str, Any]]]) -> str:
     counts = envs.load_suite(suite).agent_counts
     recorded = {a: recorded_results(suite, a) for a in RECORDED_ALGORITHMS} if suite in POGEMA_SUITE_NAMES else {}
-    algos = list(played)
+    algos = sorted(played, key=lambda a: (COLUMN_ORDER.index(a) if a in COLUMN_ORDER else len(COLUMN_ORDER), a))
     out = [f"### {suite}", ""]
 
     def metrics_of(source: str, key: tuple[int, int]) -> Mapping[str, float]:
@@ -226,7 +228,37 @@ def suite_tables(suite: str, played: Mapping[str, Mapping[tuple[int, int], Mappi
                     ]
                 )
     out.append(f"SoC on the instances both solved.\n\n{markdown(header, body)}\n")
+    out.append(lower_bound_table(suite, counts, algos, played, union_at))
     return "\n".join(out)
+
+
+def lower_bound_table(
+    suite: str,
+    counts: Sequence[int],
+    algos: Sequence[str],
+    played: Mapping[str, Mapping[tuple[int, int], Mapping[str, Any]]],
+    union_at: Mapping[int, Sequence[tuple[int, int]]],
+) -> str:
+    """Each algorithm's SoC over the instance's lower bound (the sum of shortest paths, others ignored), mean
+    ± 95% t over the instances it solved: how far from optimal its solutions can be at most."""
+    loaded = envs.load_suite(suite)
+    header = ["Agents", "lower bound (mean)", *algos]
+    body = []
+    for k in counts:
+        keys = union_at.get(k, [])
+        if not keys:
+            continue
+        bound = {key: int(shortest_path_lengths(loaded.instance(*key)).sum()) for key in keys}
+        row = [str(k), f"{np.mean(list(bound.values())):.1f}"]
+        for a in algos:
+            solved = [key for key in keys if key in played[a] and played[a][key]["CSR"] == 1]
+            if not solved:
+                row.append("–")
+                continue
+            ratio = t_interval([played[a][key]["SoC"] / bound[key] for key in solved])
+            row.append(f"{ratio.mean:.3f} ± {_n(ratio.half, 3)} (n={len(solved)})")
+        body.append(row)
+    return f"SoC / lower bound on the instances each solved.\n\n{markdown(header, body)}\n"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

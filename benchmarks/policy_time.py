@@ -10,7 +10,7 @@ timed); then the decisions of `--steps` env steps are timed, playing POGEMA scen
 
 The second table times `hybrid.mcts.rollouts.rollout_value` itself (no Python per step): `--rollouts` rollouts
 of up to `--steps` joint steps from the start of each of the same scenarios, per policy code ("random",
-"astar_subgoal", "pibt", and "linear" with the shipped weights), as microseconds per simulated joint step
+"astar_subgoal", "pibt", "linear" and "linear_pibt" with the shipped weights), as microseconds per simulated joint step
 (the step's transition included) and as a multiple of PIBT's.
 """
 

@@ -178,6 +178,36 @@ def linear_actions(
 
 
 @njit(cache=True)
+def linear_keys(free, dist, occupancy, positions, goals, active, weights, keys):
+    """keys[i, a] = -(w . phi(a)) for every active agent i and legal action a (+inf if illegal): the policy's
+    preference as `policies.pibt.pibt_step`'s candidate order, best first (rollout "linear_pibt"). No draw.
+    `occupancy` all NOBODY, restored."""
+    mark_agents(occupancy, positions, active, free.shape[1], False)
+    w = weights
+    for i in range(positions.shape[0]):
+        if not active[i]:
+            continue
+        for a in range(NUM_ACTIONS):
+            ok, f0, f1, f2, f3, f4, f5, f6, f7, f8 = _features(free, dist, occupancy, positions, goals, i, a)
+            keys[i, a] = (
+                -(
+                    w[0] * f0
+                    + w[1] * f1
+                    + w[2] * f2
+                    + w[3] * f3
+                    + w[4] * f4
+                    + w[5] * f5
+                    + w[6] * f6
+                    + w[7] * f7
+                    + w[8] * f8
+                )
+                if ok
+                else math.inf
+            )
+    mark_agents(occupancy, positions, active, free.shape[1], True)
+
+
+@njit(cache=True)
 def joint_features(free, dist, positions, goals, active, occupancy, out, legal):
     """Every agent's action features at once (a dataset's rows): out (n, 5, NUM_FEATURES), legal (n, 5) bool
     (inactive agents: all False); `occupancy` all NOBODY, restored."""

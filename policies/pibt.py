@@ -44,6 +44,7 @@ from policies.base import Continuity, EpisodeTracker, check_seed
 from policies.interface import AgentInput, AgentInterface
 
 NOBODY = -1  # no agent in a cell / no next cell picked yet
+DISTANCE_ORDER = np.zeros((0, NUM_ACTIONS), dtype=np.float64)  # `pibt_step`'s keys for PIBT's own candidate order
 
 
 class PIBTScratch(NamedTuple):
@@ -54,6 +55,7 @@ class PIBTScratch(NamedTuple):
     next_cell: np.ndarray  # (n,) int64, the cell each agent picked (row * cols + col), or NOBODY
     candidates: np.ndarray  # (n, 5) int64, an agent's candidate cells, best first
     tie: np.ndarray  # (5,) uint64, random tie-break keys of the candidates being sorted
+    rank: np.ndarray  # (5,) float64, the sort keys (distance, or a given preference) of the candidates being sorted
     stack: np.ndarray  # (n,) int64, the agents whose pick is under way, the one asked first at the bottom
     next_k: np.ndarray  # (n,) int64, the index in `candidates` of the next cell each agent on the stack tries
 
@@ -67,15 +69,20 @@ def make_pibt_scratch(rows: int, cols: int, num_agents: int) -> PIBTScratch:
         next_cell=np.full(num_agents, NOBODY, dtype=np.int64),
         candidates=np.zeros((num_agents, NUM_ACTIONS), dtype=np.int64),
         tie=np.zeros(NUM_ACTIONS, dtype=np.uint64),
+        rank=np.zeros(NUM_ACTIONS, dtype=np.float64),
         stack=np.zeros(num_agents, dtype=np.int64),
         next_k=np.zeros(num_agents, dtype=np.int64),
     )
 
 
 @njit(cache=True)
-def pibt_step(free, dist, moves, num_moves, positions, active, order, fixed, rng, scratch, actions):
+def pibt_step(free, dist, moves, num_moves, positions, active, order, fixed, rng, scratch, actions, keys):
     """One PIBT step for the active agents in priority `order` ((m,) agent indices, highest first): writes
     the joint action to `actions` (n,) int64, 0 for inactive agents.
+
+    `keys` orders each agent's candidates: (0, 5) for PIBT's own order (BFS distance to the goal), or
+    (n, 5) float64 with `keys[i, a]` the key of agent i's action a, smallest first (a learned preference:
+    `policies.linear_policy.linear_keys`); equal keys are ordered by the random draws either way.
 
     `dist` is (n, rows, cols) BFS distances to each goal, `moves` / `num_moves` the grid's `envs.grid_tables.move_table`,
     `scratch` a `PIBTScratch`. Agents with `fixed[i]` (active, not in `order`) keep the action already in
@@ -86,7 +93,8 @@ def pibt_step(free, dist, moves, num_moves, positions, active, order, fixed, rng
     rows, cols = free.shape
     n = positions.shape[0]
     now, nxt, picked = scratch.occupied_now, scratch.occupied_next, scratch.next_cell
-    cand_all, tie, stack, next_k = scratch.candidates, scratch.tie, scratch.stack, scratch.next_k
+    cand_all, tie, rank, stack, next_k = scratch.candidates, scratch.tie, scratch.rank, scratch.stack, scratch.next_k
+    given = keys.shape[0] > 0
     for i in range(n):
         picked[i] = NOBODY
         if active[i]:
@@ -111,23 +119,24 @@ def pibt_step(free, dist, moves, num_moves, positions, active, order, fixed, rng
             agent = stack[top]
             r0, c0 = positions[agent, 0], positions[agent, 1]
             here = r0 * cols + c0
-            if fresh:  # candidates: own cell and free neighbours, one draw each, sorted on (distance, draw)
+            if fresh:  # candidates: own cell and free neighbours, one draw each, sorted on (key, draw)
                 for j in range(num_moves[r0, c0]):
                     a = moves[r0, c0, j]
                     r, c = r0 + MOVES[a, 0], c0 + MOVES[a, 1]
-                    key_d = dist[agent, r, c]
+                    key_d = keys[agent, a] if given else float(dist[agent, r, c])
                     key_t = random_u64(rng)
                     k = j  # insertion sort
                     while k > 0:
-                        prev = cand_all[agent, k - 1]
-                        prev_d = dist[agent, prev // cols, prev % cols]
+                        prev_d = rank[k - 1]
                         if prev_d < key_d or (prev_d == key_d and tie[k - 1] < key_t):
                             break
-                        cand_all[agent, k] = prev
+                        cand_all[agent, k] = cand_all[agent, k - 1]
                         tie[k] = tie[k - 1]
+                        rank[k] = prev_d
                         k -= 1
                     cand_all[agent, k] = r * cols + c
                     tie[k] = key_t
+                    rank[k] = key_d
                 next_k[agent] = 0
                 fresh = False
             if child_result == 1:  # the occupant it displaced could move: so does this agent
@@ -245,7 +254,7 @@ def reference_pibt_step(
 
 
 @njit(cache=True)
-def _proposals(free, dist, moves, num_moves, positions, active, scratch, out):
+def _proposals(free, dist, moves, num_moves, positions, active, scratch, out, no_keys):
     """`pibt_proposals` over the B states: each state's PIBT step, farthest agents first, tie draws from
     one fixed seed (so the proposal is a function of the state)."""
     states, n = positions.shape[0], positions.shape[1]
@@ -259,7 +268,9 @@ def _proposals(free, dist, moves, num_moves, positions, active, scratch, out):
         for i in range(n):
             m += active[b, i]
         rng = np.zeros(1, dtype=np.uint64)
-        pibt_step(free, dist, moves, num_moves, positions[b], active[b], order_all[:m], unfixed, rng, scratch, out[b])
+        pibt_step(
+            free, dist, moves, num_moves, positions[b], active[b], order_all[:m], unfixed, rng, scratch, out[b], no_keys
+        )
 
 
 def pibt_proposals(free: np.ndarray, dist: np.ndarray, positions: np.ndarray, active: np.ndarray) -> np.ndarray:
@@ -280,6 +291,7 @@ def pibt_proposals(free: np.ndarray, dist: np.ndarray, positions: np.ndarray, ac
         active,
         make_pibt_scratch(rows, cols, active.shape[1]),
         out,
+        DISTANCE_ORDER,
     )
     return out
 
@@ -351,6 +363,7 @@ class PIBTPolicy(AgentInterface):
             self._rng,
             self._scratch,
             out,
+            DISTANCE_ORDER,
         )
         return out
 

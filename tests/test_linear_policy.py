@@ -16,7 +16,7 @@ import envs
 import hybrid
 from envs.grid_tables import goal_distances
 from envs.random import new_rng, py_random_u64
-from hybrid.mcts.rollouts import LINEAR, make_policy_scratch, policy_actions
+from hybrid.mcts.rollouts import LINEAR, LINEAR_PIBT, PIBT, make_policy_scratch, policy_actions
 from hybrid.mcts.sim import make_sim_world
 from policies import LinearPolicy, PolicyError, load_linear, save_linear
 from policies.linear_policy import (
@@ -24,6 +24,7 @@ from policies.linear_policy import (
     NUM_FEATURES,
     joint_features,
     linear_actions,
+    linear_keys,
     reference_features,
     reference_probabilities,
 )
@@ -135,6 +136,68 @@ def test_the_searchs_policy_code_gives_the_listed_agents_the_policys_actions(cas
     )
     assert np.array_equal(got, expected)
     assert (ps.pibt.occupied_now == NOBODY).all()  # the scratch map is left clean
+
+
+@settings(max_examples=100, deadline=None)
+@given(_states(), WEIGHTS)
+def test_linear_pibt_keys_are_the_negated_scores_of_the_numpy_twin(case, weights):
+    free, goals, positions, active, _ = case
+    n = len(goals)
+    dist = goal_distances(free, goals)
+    keys = np.full((n, 5), 7.0)
+    occupancy = _occupancy(free)
+    linear_keys(free, dist, occupancy, positions, goals, active, weights, keys)
+    assert (occupancy == NOBODY).all()
+    for i in range(n):
+        if not active[i]:
+            assert (keys[i] == 7.0).all()  # inactive agents are not scored
+            continue
+        table = reference_features(free, dist, positions, goals, active, i)
+        legal = ~np.isnan(table[:, 0])
+        assert np.allclose(keys[i, legal], -(table[legal] @ weights)) and np.isinf(keys[i, ~legal]).all()
+
+
+PROGRESS_ONLY = np.eye(NUM_FEATURES)[0]  # score = distance progress: PIBT's own candidate order
+
+
+@settings(max_examples=60, deadline=None)
+@given(_states(), st.integers(0, 2**32), st.integers(0, 3))
+def test_linear_pibt_with_progress_only_weights_is_pibt_move_for_move_and_draw_for_draw(case, seed, listed):
+    """Scores w . phi = distance progress order candidates as PIBT's distance does, and equal keys draw alike."""
+    free, goals, positions, active, _ = case
+    n = len(goals)
+    world = make_sim_world(free, goals, goal_distances(free, goals))
+    agents = np.arange(min(listed, n) if listed else n, dtype=np.int64)
+    ranking = np.random.default_rng(seed).permutation(n).astype(np.int64)
+    out = {}
+    for code in (PIBT, LINEAR_PIBT):
+        actions = np.arange(n, dtype=np.int64) % 5  # the unlisted agents' given actions
+        rng = new_rng(seed)
+        ps = make_policy_scratch(*free.shape, n, ranking, PROGRESS_ONLY)
+        policy_actions(code, world, positions, active, agents, 0, len(agents), world.nobody, 0.0, rng, ps, actions)
+        out[code] = (actions, rng.copy())
+        assert (ps.pibt.occupied_now == NOBODY).all() and (ps.pibt.occupied_next == NOBODY).all()
+    assert np.array_equal(out[PIBT][0], out[LINEAR_PIBT][0]) and np.array_equal(out[PIBT][1], out[LINEAR_PIBT][1])
+
+
+def _trajectory(sc, agent):
+    env = envs.MAPFEnv(sc, **agent.settings.env_kwargs())
+    env.reset(seed=0)
+    steps = []
+    while True:
+        _, _, terminated, truncated, info = env.step(agent.act(env))
+        steps.append(info["positions"].tolist())
+        if terminated or truncated:
+            return steps
+
+
+def test_linear_pibt_search_with_progress_only_weights_equals_the_pibt_search(tmp_path):
+    save_linear(tmp_path / "progress", PROGRESS_ONLY)
+    sc = envs.pogema_scenario(size=10, density=0.3, num_agents=8, seed=4)
+    pibt = _trajectory(sc, hybrid.make_agent("subgoal_mamcts_plus:iterations=60", seed=2))
+    learned = f"linear_pibt_mamcts:iterations=60,rollout_weights={tmp_path / 'progress'}"
+    assert _trajectory(sc, hybrid.make_agent(learned, seed=2)) == pibt
+    assert _trajectory(sc, hybrid.make_agent("linear_pibt_mamcts:iterations=60", seed=2)) != pibt  # linear-v1's
 
 
 def test_the_shipped_weights_load_and_bad_checkpoints_are_refused(tmp_path):

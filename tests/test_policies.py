@@ -28,7 +28,7 @@ from policies.astar import (
     stuck_agents,
 )
 from policies.interface import RulesError
-from policies.pibt import make_pibt_scratch, pibt_step, priority_order, reference_pibt_step
+from policies.pibt import DISTANCE_ORDER, make_pibt_scratch, pibt_step, priority_order, reference_pibt_step
 from policies.random_policy import random_actions, reference_random_actions
 from tests.conftest import random_scenario
 
@@ -198,7 +198,7 @@ def test_pibt_step_agrees_with_reference_and_is_conflict_free(situation, plan_ar
     py = [int(rng[0])]
     expected = reference_pibt_step(free, dist, starts, active, order, py, given_actions)
     scratch = make_pibt_scratch(*free.shape, n)
-    pibt_step(free, dist, *move_table(free), starts, active, order, fixed, rng, scratch, out)
+    pibt_step(free, dist, *move_table(free), starts, active, order, fixed, rng, scratch, out, DISTANCE_ORDER)
     assert out.tolist() == expected.tolist()
     assert int(rng[0]) == py[0]
     assert np.all(scratch.occupied_now == -1) and np.all(scratch.occupied_next == -1)

@@ -22,7 +22,7 @@ from envs.settings import GAMMA
 from envs.state import World
 from hybrid.errors import ConfigError
 from hybrid.mcts.ordering import ORDERS
-from hybrid.mcts.rollouts import POLICIES
+from hybrid.mcts.rollouts import LEARNED_POLICIES, POLICIES
 from hybrid.mcts.sim import Params
 from hybrid.mcts.tree import TREE_KINDS
 from policies.base import PolicyError
@@ -33,7 +33,6 @@ EXPAND_ORDERS = ("random", "heuristic")
 FIRST_PLAY = ("zero", "parent")
 ROLLOUT_TAILS = (None, "distance")
 PIBT_PRIORITIES = ("random", "elapsed")
-LINEAR = "linear"
 ANCHORS = (None, "lacam", "lacam_lns")
 
 
@@ -50,7 +49,8 @@ class SearchConfig:
     r_target: float = 1.0  # reward for an agent reaching its goal (divided by n, eq. 2)
     r_subgoal: float = 0.0  # reward for an agent reaching its subgoal (divided by n); 0 turns subgoals off
     rollout_depth: int | None = None  # joint steps simulated by the default policies; None: to the episode's end
-    rollout_policy: str = "random"  # default policy of the simulation: "random" | "astar_subgoal" | "pibt"
+    rollout_policy: str = "random"  # default policy of the simulation: "random" | "astar_subgoal" | "pibt" |
+    #                                 "linear" | "linear_pibt" (hybrid.mcts.rollouts)
     rollout_tail: str | None = None  # what a rollout adds at its end: None (nothing) | "distance" (each active
     #                                  agent's goal reward discounted by its shortest-path distance, as if unhindered)
     fill_policy: str = "random"  # the same choice, for the actions the tree did not decide (MAMCTS: levels below
@@ -79,7 +79,9 @@ class SearchConfig:
     #                                  drawn at the episode's first decision) | "elapsed" (PIBT's own, as
     #                                  policies.PIBTPolicy: steps since each agent was last on its goal, at each
     #                                  decision; agents on their goals yield, which classic MAPF needs)
-    rollout_weights: str | None = None  # the "linear" policy's checkpoint (policies.linear_policy.save_linear);
+    rollout_weights: str | None = (
+        None  # the "linear" and "linear_pibt" policies' checkpoint (policies.linear_policy.save_linear);
+    )
     #                                     None: the shipped one (policies.shipped, linear-v1)
     anchor: str | None = None  # None: search alone | "lacam_lns" ("lacam"): play a LaCAM*+LNS (plain LaCAM) plan
     #                            and let the search change it only where an exact repair is cheaper
@@ -124,8 +126,7 @@ class SearchConfig:
                 raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.rollout_weights is not None and not isinstance(self.rollout_weights, str):
             raise ConfigError(f"rollout_weights must be a checkpoint path or None, got {self.rollout_weights!r}")
-        if LINEAR in (self.rollout_policy, self.fill_policy):
-            self.linear_weights()  # a missing or broken checkpoint is refused now, not at the first search
+        self.linear_weights()  # a missing or broken checkpoint is refused now, not at the first search
         for name in ("value_fn", "prior_fn"):
             fn = getattr(self, name)
             if fn is not None and not callable(fn):
@@ -139,8 +140,8 @@ class SearchConfig:
         return dataclasses.replace(self, **overrides)
 
     def linear_weights(self) -> np.ndarray | None:
-        """The "linear" policy's weights when the rollout or fill policy is "linear", else None."""
-        if LINEAR not in (self.rollout_policy, self.fill_policy):
+        """The learned policies' weights when the rollout or fill policy is "linear" or "linear_pibt", else None."""
+        if self.rollout_policy not in LEARNED_POLICIES and self.fill_policy not in LEARNED_POLICIES:
             return None
         return _load_weights(self.rollout_weights or str(LINEAR_CHECKPOINT))
 
@@ -255,9 +256,6 @@ PRESETS: Mapping[str, SearchConfig] = MappingProxyType(
         ),
         "nn_prior_mamcts": PLUS.replace(prior_fn=NetworkSlot("nn_prior_mamcts", PRIOR), leaf_batch=16),
         "nn_rollout_mamcts": PLUS.replace(value_fn=NetworkSlot("nn_rollout_mamcts", ROLLOUT), leaf_batch=16),
-        # nn_prior_mamcts made for 200 iterations: the DAgger net, a flatter prior and the distance tail
-        # (docs/guidance.md, "The issue's targets": level with subgoal_mamcts_plus at 1000 on labmaze, ahead on
-        # cooperative, over 15 seeds)
         # classic MAPF (agents stay on their goals, POGEMA's benchmark): a LaCAM*+LNS plan played, the tree's levels
         # for its delayed agents, PIBT's own priorities in the rollouts, the distance tail, and a proposal kept only
         # when an exact repair of the plan is cheaper (hybrid.mcts.anchored, docs/benchmark.md); with anchor=None
@@ -270,8 +268,14 @@ PRESETS: Mapping[str, SearchConfig] = MappingProxyType(
             anchor="lacam_lns",
         ),
         # subgoal_mamcts_plus rolling out with the learned linear policy (policies.linear_policy, compiled; the
-        # shipped linear-v1 imitates PIBT) instead of PIBT: docs/guidance.md, "A learned rollout"
+        # shipped linear-v1 imitates LaCAM) instead of PIBT: docs/guidance.md, "A learned rollout"
         "linear_rollout_mamcts": PLUS.replace(rollout_policy="linear"),
+        # subgoal_mamcts_plus rolling out with PIBT whose candidates are ordered by linear-v1's scores instead of
+        # the distance ("linear_pibt"; the tree's fill stays PIBT): docs/guidance.md, "A learned rollout"
+        "linear_pibt_mamcts": PLUS.replace(rollout_policy="linear_pibt"),
+        # nn_prior_mamcts made for 200 iterations: the DAgger net, a flatter prior and the distance tail
+        # (docs/guidance.md, "The issue's targets": level with subgoal_mamcts_plus at 1000 on labmaze, ahead on
+        # cooperative, over 15 seeds)
         "dagger_mamcts": PLUS.replace(
             prior_fn=NetworkSlot("dagger_mamcts", PRIOR, checkpoint=DAGGER_NAME),
             leaf_batch=16,

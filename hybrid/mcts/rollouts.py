@@ -19,6 +19,9 @@ are not compiled (a torch network) plug in as the leaf value or the prior instea
   listed ones around them. Its draws
   are PIBT's (one 64-bit draw per candidate cell of every agent that picks). About twice the cost of
   the others.
+- "linear_pibt": PIBT (as "pibt") whose candidate cells are ordered by the learned linear policy's scores
+  (`policies.linear_policy.linear_keys`, the same weights as "linear") instead of the goal distance: learned
+  preferences, PIBT's conflict resolution. PIBT's draws (ties of equal score).
 - "linear": the learned linear policy of `policies.linear_policy` (weights `PolicyScratch.weights`, from a
   checkpoint: `SearchConfig.rollout_weights`): each active agent draws its action from the softmax of
   its legal actions' scores, the other agents seen where they stand; one draw per agent with a choice.
@@ -36,14 +39,21 @@ from numba import njit
 
 from envs.core import step_agents
 from envs.random import random_below, random_unit
-from envs.rules import NOTHING
+from envs.rules import NOTHING, NUM_ACTIONS
 from hybrid.mcts.sim import copy_state, goal_reward
-from policies.linear_policy import NUM_FEATURES, linear_actions
+from policies.linear_policy import NUM_FEATURES, linear_actions, linear_keys
 from policies.pibt import PIBTScratch, make_pibt_scratch, pibt_step
 from policies.subgoals import update_subgoals
 
-RANDOM, ASTAR_SUBGOAL, PIBT, LINEAR = 0, 1, 2, 3
-POLICIES = {"random": RANDOM, "astar_subgoal": ASTAR_SUBGOAL, "pibt": PIBT, "linear": LINEAR}
+RANDOM, ASTAR_SUBGOAL, PIBT, LINEAR, LINEAR_PIBT = 0, 1, 2, 3, 4
+POLICIES = {
+    "random": RANDOM,
+    "astar_subgoal": ASTAR_SUBGOAL,
+    "pibt": PIBT,
+    "linear": LINEAR,
+    "linear_pibt": LINEAR_PIBT,
+}
+LEARNED_POLICIES = ("linear", "linear_pibt")  # the policies that read `PolicyScratch.weights`
 
 
 @njit(cache=True)
@@ -70,7 +80,8 @@ def astar_action(world, agent, r, c, epsilon, rng):
 
 
 class PolicyScratch(NamedTuple):
-    """Working arrays of the policies ("pibt" and "linear"; "linear" uses PIBT's `occupied_now` as its map)."""
+    """Working arrays of the policies ("pibt", "linear", "linear_pibt"; the learned ones use PIBT's `occupied_now`
+    as their map of the agents)."""
 
     pibt: PIBTScratch  # policies.pibt's arrays
     ranking: np.ndarray  # (n,) int64, every agent from PIBT's highest priority down (fixed for a search)
@@ -79,6 +90,7 @@ class PolicyScratch(NamedTuple):
     fixed: np.ndarray  # (n,) bool, agents PIBT plans around (their actions are given)
     weights: np.ndarray  # (NUM_FEATURES,) float64, the "linear" policy's weights (zeros: uniform)
     scores: np.ndarray  # (5,) float64, its scratch
+    keys: np.ndarray  # (n, 5) float64, "linear_pibt"'s candidate keys (pibt_step's `keys`; [:0] for "pibt")
 
 
 def make_policy_scratch(
@@ -97,6 +109,7 @@ def make_policy_scratch(
         np.zeros(n, np.bool_),
         weights,
         np.zeros(5),
+        np.zeros((n, NUM_ACTIONS)),
     )
 
 
@@ -128,7 +141,7 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
     total = first + extra.shape[0]
     if total == 0:
         return
-    if code == PIBT:  # the active agents not listed keep their actions and are planned around
+    if code == PIBT or code == LINEAR_PIBT:  # the active agents not listed keep their actions, planned around
         for i in range(active.shape[0]):
             ps.fixed[i] = True
             ps.plan[i] = actions[i]
@@ -140,6 +153,10 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
             if active[i] and not ps.fixed[i]:
                 ps.order[m] = i
                 m += 1
+        if code == LINEAR_PIBT:
+            linear_keys(
+                world.free, world.dist, ps.pibt.occupied_now, positions, world.goals, active, ps.weights, ps.keys
+            )
         pibt_step(
             world.free,
             world.dist,
@@ -152,6 +169,7 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
             rng,
             ps.pibt,
             ps.plan,
+            ps.keys if code == LINEAR_PIBT else ps.keys[:0],
         )
         for t in range(total):
             i = agents[start + t] if t < first else extra[t - first]
@@ -197,13 +215,17 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
     done = 0
     while done < last:
         m = 0
-        if code == PIBT:
+        if code == PIBT or code == LINEAR_PIBT:
             for k in range(n):
                 if active[ps.ranking[k]]:
                     ps.order[m] = ps.ranking[k]
                     m += 1
             if m == 0:
                 break
+            if code == LINEAR_PIBT:
+                linear_keys(
+                    world.free, world.dist, ps.pibt.occupied_now, positions, world.goals, active, ps.weights, ps.keys
+                )
             pibt_step(
                 world.free,
                 world.dist,
@@ -216,6 +238,7 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
                 rng,
                 ps.pibt,
                 actions,
+                ps.keys if code == LINEAR_PIBT else ps.keys[:0],
             )
         elif code == LINEAR:
             for i in range(n):
