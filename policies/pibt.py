@@ -197,10 +197,12 @@ def reference_pibt_step(
     order: np.ndarray,
     rng: list[int],
     fixed: dict[int, int] | None = None,
+    keys: np.ndarray | None = None,
 ) -> np.ndarray:
     """Plain-Python twin of `pibt_step` (recursive, over tuples and dicts); returns the joint action (n,).
 
-    `fixed` maps the agents PIBT plans around to their actions (returned as given).
+    `fixed` maps the agents PIBT plans around to their actions (returned as given); `keys` (n, 5), if given,
+    orders the candidates instead of the distance, as `pibt_step`'s.
     """
     fixed = {} if fixed is None else fixed
     rows, cols = free.shape
@@ -225,7 +227,8 @@ def reference_pibt_step(
         for a in range(len(steps)):
             cell, ok = target(i, a)
             if ok:
-                keyed.append((int(dist[i][cell]), py_random_u64(rng), cell))
+                key = float(keys[i][a]) if keys is not None else float(dist[i][cell])
+                keyed.append((key, py_random_u64(rng), cell))
         return [cell for _, _, cell in sorted(keyed)]
 
     def pick(i: int) -> bool:

@@ -179,11 +179,12 @@ def test_stuck_rule():
 
 
 @settings(max_examples=300, deadline=None)
-@given(situations(max_side=7, max_agents=10), st.booleans(), st.data())
-def test_pibt_step_agrees_with_reference_and_is_conflict_free(situation, plan_around, data):
+@given(situations(max_side=7, max_agents=10), st.booleans(), st.booleans(), st.data())
+def test_pibt_step_agrees_with_reference_and_is_conflict_free(situation, plan_around, learned, data):
     """The kernel moves and draws as its twin, and the agents it plans have no vertex or swap conflict. With
     `plan_around`, some agents' actions are given (the search tree's): they keep them, and the others are
-    planned around the cells they aim at (one boxed in by them stays, as any agent with no free candidate)."""
+    planned around the cells they aim at (one boxed in by them stays, as any agent with no free candidate).
+    With `learned`, given keys (few values, so ties happen) order the candidates instead of the distance."""
     free, starts, goals, active, seed = situation
     n = len(starts)
     dist = reference_distance_tables(free, goals)
@@ -196,9 +197,13 @@ def test_pibt_step_agrees_with_reference_and_is_conflict_free(situation, plan_ar
     order = priority_order(priorities, active & ~fixed)
     rng = new_rng(seed)
     py = [int(rng[0])]
-    expected = reference_pibt_step(free, dist, starts, active, order, py, given_actions)
+    keys = DISTANCE_ORDER
+    if learned:
+        keys = np.array(data.draw(st.lists(st.sampled_from([-1.0, 0.0, 0.5, 2.0]), min_size=5 * n, max_size=5 * n)))
+        keys = keys.reshape(n, 5)
+    expected = reference_pibt_step(free, dist, starts, active, order, py, given_actions, keys if learned else None)
     scratch = make_pibt_scratch(*free.shape, n)
-    pibt_step(free, dist, *move_table(free), starts, active, order, fixed, rng, scratch, out, DISTANCE_ORDER)
+    pibt_step(free, dist, *move_table(free), starts, active, order, fixed, rng, scratch, out, keys)
     assert out.tolist() == expected.tolist()
     assert int(rng[0]) == py[0]
     assert np.all(scratch.occupied_now == -1) and np.all(scratch.occupied_next == -1)
