@@ -38,7 +38,7 @@ from envs.settings import PAPER_SETTINGS
 from envs.suites import movingai_benchmark, pogema_benchmark
 from envs.suites.suite import FIRST_AGENTS as FIRST_AGENTS  # re-exported: the suite machinery's public names
 from envs.suites.suite import POGEMA_PLACEMENT as POGEMA_PLACEMENT
-from envs.suites.suite import Suite, SuiteError, read_json_object, write_or_check
+from envs.suites.suite import Suite, SuiteError, file_stamp, read_json_object, write_or_check
 from envs.suites.suite import suite_agent_counts as suite_agent_counts
 from envs.suites.suite import suite_instance as suite_instance
 from envs.suites.suite import suite_settings as suite_settings
@@ -122,11 +122,7 @@ def load_suite(name: str, data_dir: str | Path | None = None) -> Suite:
     if name in MOVINGAI_SUITE_NAMES:
         return movingai_benchmark.load_movingai_suite(name, data_dir)
     path = suite_path(name, data_dir).resolve()
-    try:
-        stamp = path.stat().st_mtime_ns
-    except FileNotFoundError:
-        stamp = -1
-    return _load_cached(str(path), name, stamp)
+    return _load_cached(str(path), name, file_stamp(path))
 
 
 @functools.lru_cache(maxsize=8)
@@ -322,50 +318,46 @@ def _parser() -> argparse.ArgumentParser:
         "--check", action="store_true", help="write nothing; exit 1 if a file in --out differs from a fresh build"
     )
     regen.add_argument("--quiet", action="store_true", help="no progress bars")
-    bench = commands.add_parser(
+    _import_command(
+        commands,
         "import-pogema-benchmark",
-        help="copy the POGEMA benchmark's classic-MAPF maps and recorded results into envs/data/pogema-benchmark/",
-        description="Read the maps, configs and LaCAM/SCRIMP results of the POGEMA benchmark at commit "
+        "copy the POGEMA benchmark's classic-MAPF maps and recorded results into envs/data/pogema-benchmark/",
+        "Read the maps, configs and LaCAM/SCRIMP results of the POGEMA benchmark at commit "
         f"{pogema_benchmark.COMMIT[:7]} and write the benchmark suites' files and recorded-results.json.",
+        pogema_benchmark.REPOSITORY,
+        pogema_benchmark.DATA_DIR,
     )
-    bench.add_argument(
-        "--repo",
-        type=Path,
-        required=True,
-        metavar="DIR",
-        help=f"a checkout of {pogema_benchmark.REPOSITORY}, or its git directory (read at the commit with git show)",
-    )
-    bench.add_argument(
-        "--out",
-        type=Path,
-        default=pogema_benchmark.DATA_DIR,
-        metavar="DIR",
-        help="folder to write into (default: the package's envs/data/pogema-benchmark/)",
-    )
-    bench.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file in --out differs")
-    movingai = commands.add_parser(
+    _import_command(
+        commands,
         "import-movingai",
-        help="copy MovingAI's benchmark maps and random scenarios into envs/data/movingai/",
-        description=f"Read the maps and random scenarios of MovingAI's MAPF benchmark from the mirror "
-        f"{movingai_benchmark.MIRROR} at commit {movingai_benchmark.COMMIT[:7]} and write the movingai-* suite files.",
+        "copy MovingAI's benchmark maps and random scenarios into envs/data/movingai/",
+        f"Read the maps and random scenarios of MovingAI's MAPF benchmark from the mirror {movingai_benchmark.MIRROR} "
+        f"at commit {movingai_benchmark.COMMIT[:7]} and write the movingai-* suite files.",
+        movingai_benchmark.MIRROR,
+        movingai_benchmark.DATA_DIR,
     )
-    movingai.add_argument(
-        "--repo",
-        type=Path,
-        required=True,
-        metavar="DIR",
-        help=f"a checkout of {movingai_benchmark.MIRROR}, or its git directory (read at the commit with git show)",
-    )
-    movingai.add_argument(
-        "--out",
-        type=Path,
-        default=movingai_benchmark.DATA_DIR,
-        metavar="DIR",
-        help="folder to write into (default: the package's envs/data/movingai/)",
-    )
-    movingai.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file in --out differs")
     commands.add_parser("list", help="print the known suites and their sizes")
     return parser
+
+
+def _import_command(commands: Any, name: str, summary: str, description: str, repository: str, out: Path) -> None:
+    """A subcommand that copies a benchmark's files from a checkout of `repository` into `out`."""
+    command = commands.add_parser(name, help=summary, description=description)
+    command.add_argument(
+        "--repo",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help=f"a checkout of {repository}, or its git directory (read at the commit with git show)",
+    )
+    command.add_argument(
+        "--out",
+        type=Path,
+        default=out,
+        metavar="DIR",
+        help=f"folder to write into (default: the package's envs/data/{out.name}/)",
+    )
+    command.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file in --out differs")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

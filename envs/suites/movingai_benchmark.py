@@ -32,7 +32,7 @@ from envs.generators.cooperative import shortest_path_lengths
 from envs.grid import Grid
 from envs.scenario import Scenario
 from envs.settings import EnvSettings
-from envs.suites.suite import FIRST_AGENTS, Suite, SuiteError, read_json_object, write_or_check
+from envs.suites.suite import FIRST_AGENTS, Suite, SuiteError, file_stamp, read_json_object, write_or_check
 
 MIRROR = "Chengxixu1204/MAPF-Chengxi"  # a fork of MAPF-LNS2 that carries the benchmark's maps and scenarios
 COMMIT = "6fb10c1811edc21508a378fcafd9720632534e8a"  # 2023-09-18
@@ -93,11 +93,7 @@ def step_limit(longest_path: int) -> int:
 def load_movingai_suite(name: str, data_dir: str | Path | None = None) -> Suite:
     """The suite of MovingAI map set `name`, read from its file (cached per file and modification time)."""
     path = set_path(name, data_dir).resolve()
-    try:
-        stamp = path.stat().st_mtime_ns
-    except FileNotFoundError:
-        stamp = -1
-    return _load_cached(str(path), name, stamp)
+    return _load_cached(str(path), name, file_stamp(path))
 
 
 @functools.lru_cache(maxsize=8)

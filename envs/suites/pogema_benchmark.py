@@ -29,7 +29,7 @@ from typing import Any
 from envs.generators.pogema import pogema_scenario
 from envs.grid import Grid
 from envs.settings import EnvSettings
-from envs.suites.suite import POGEMA_PLACEMENT, Suite, SuiteError, read_json_object, write_or_check
+from envs.suites.suite import POGEMA_PLACEMENT, Suite, SuiteError, file_stamp, read_json_object, write_or_check
 
 REPOSITORY = "Cognitive-AI-Systems/pogema-benchmark"
 COMMIT = "c5dd4fd55499de9fefec4d2033f4c027aece86fd"  # 2025-06-23, "Merge pull request #4"
@@ -126,14 +126,7 @@ def entry_name(suite: str, index: int, map_name: str, seed: int) -> str:
 def load_benchmark_suite(name: str, data_dir: str | Path | None = None) -> Suite:
     """The suite of benchmark set `name`, read from its file (cached per file and modification time)."""
     path = set_path(name, data_dir).resolve()
-    return _load_cached(str(path), name, _stamp(path))
-
-
-def _stamp(path: Path) -> int:
-    try:
-        return path.stat().st_mtime_ns
-    except FileNotFoundError:
-        return -1
+    return _load_cached(str(path), name, file_stamp(path))
 
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:
@@ -213,7 +206,7 @@ def recorded_results(
     if algorithm not in RECORDED_ALGORITHMS:
         raise SuiteError(f"no recorded results for {algorithm!r}; recorded: {', '.join(RECORDED_ALGORITHMS)}")
     path = (Path(data_dir) if data_dir is not None else DATA_DIR) / RESULTS_FILE
-    return _results_cached(str(path.resolve()), _stamp(path), suite, algorithm, str(set_path(suite, data_dir)))
+    return _results_cached(str(path.resolve()), file_stamp(path), suite, algorithm, str(set_path(suite, data_dir)))
 
 
 @functools.lru_cache(maxsize=16)

@@ -113,6 +113,14 @@ def suite_agent_counts(scenarios: Sequence[Scenario], fallback: Sequence[int] = 
     return tuple(counts) or tuple(fallback)
 
 
+def file_stamp(path: Path) -> int:
+    """`path`'s modification time in ns (-1 if missing): the cache key that makes a rewritten suite file reload."""
+    try:
+        return path.stat().st_mtime_ns
+    except FileNotFoundError:
+        return -1
+
+
 def read_json_object(path: Path, what: str, rebuild: str) -> dict[str, Any]:
     """The JSON object in `path`, or a SuiteError naming `what` is wrong (missing: how to `rebuild` it)."""
     try:
