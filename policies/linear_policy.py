@@ -183,7 +183,7 @@ def linear_keys(free, dist, occupancy, positions, goals, active, weights, keys):
     preference as `policies.pibt.pibt_step`'s candidate order, best first (rollout "linear_pibt"). No draw.
     `occupancy` all NOBODY, restored."""
     mark_agents(occupancy, positions, active, free.shape[1], False)
-    w = weights
+    w = weights  # the score spelled out as in linear_action: these loops run once per simulated step
     for i in range(positions.shape[0]):
         if not active[i]:
             continue
