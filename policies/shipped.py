@@ -15,6 +15,9 @@ SHIPPED_CHECKPOINT = DATA / "guided-v1"
 # at 200 iterations, worse at 1000 (docs/guidance.md), so the default stays guided-v1.
 DAGGER_NAME = "dagger-v1"
 DAGGER_CHECKPOINT = DATA / DAGGER_NAME
+# The shared-policy PPO net (train.ppo --shared, docs/ppo.md "As the search's prior"): the prior of ppo_prior_mamcts.
+PPO_NAME = "ppo-shared-v1"
+PPO_CHECKPOINT = DATA / PPO_NAME
 # The linear rollout policy (policies.linear_policy, train.rollout_imitate): the "linear" policy's weights.
 LINEAR_CHECKPOINT = DATA / "linear-v1"
 

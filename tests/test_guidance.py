@@ -24,7 +24,7 @@ from hybrid.mcts.parts import LeafBatch  # noqa: E402
 from policies import shipped  # noqa: E402
 from policies.network import CheckpointError, NetConfig, PolicyValueNet, load_checkpoint, save_checkpoint  # noqa: E402
 
-GUIDED = ["guided_mamcts", "nn_prior_mamcts", "nn_rollout_mamcts", "dagger_mamcts"]
+GUIDED = ["guided_mamcts", "nn_prior_mamcts", "nn_rollout_mamcts", "dagger_mamcts", "ppo_prior_mamcts"]
 
 
 def _scenario(agents: int = 6) -> envs.Scenario:
@@ -152,6 +152,17 @@ def test_guided_presets_play_valid_reproducible_episodes(name, checkpoint):
         assert isinstance(config.value_fn.__self__, NetworkEvaluator)
     else:
         assert config.value_fn is None  # rollouts kept
+
+
+def test_ppo_prior_mamcts_is_nn_prior_mamcts_with_the_shipped_ppo_net():
+    env = envs.MAPFEnv(envs.load_suite("cooperative-16x16")[1].first(6))
+    env.reset(seed=0)
+    preset = hybrid.make_planner("ppo_prior_mamcts", iterations=40, seed=0)
+    meta = json.loads((shipped.PPO_CHECKPOINT / "model.json").read_text())
+    assert "--shared" in meta["extra"]["command"]  # a net trained by train.ppo's shared mode
+    same = hybrid.make_planner("nn_prior_mamcts", checkpoint=shipped.PPO_CHECKPOINT, iterations=40, seed=0)
+    assert np.array_equal(preset.act(env), same.act(env))
+    assert np.array_equal(preset.last_result.tree.prior, same.last_result.tree.prior)
 
 
 def test_a_net_object_works_like_its_checkpoint(checkpoint):

@@ -27,7 +27,7 @@ from hybrid.mcts.sim import Params
 from hybrid.mcts.tree import TREE_KINDS
 from policies.base import PolicyError
 from policies.linear_policy import load_linear
-from policies.shipped import DAGGER_NAME, LINEAR_CHECKPOINT
+from policies.shipped import DAGGER_NAME, LINEAR_CHECKPOINT, PPO_NAME
 
 EXPAND_ORDERS = ("random", "heuristic")
 FIRST_PLAY = ("zero", "parent")
@@ -276,6 +276,10 @@ PRESETS: Mapping[str, SearchConfig] = MappingProxyType(
         # nn_prior_mamcts made for 200 iterations: the DAgger net, a flatter prior and the distance tail
         # (docs/guidance.md, "The targets": level with subgoal_mamcts_plus at 1000 on labmaze, ahead on
         # cooperative, over 15 seeds)
+        # nn_prior_mamcts with the shared-policy PPO net as its prior (docs/guidance.md, "A prior from PPO")
+        "ppo_prior_mamcts": PLUS.replace(
+            prior_fn=NetworkSlot("ppo_prior_mamcts", PRIOR, checkpoint=PPO_NAME), leaf_batch=16
+        ),
         "dagger_mamcts": PLUS.replace(
             prior_fn=NetworkSlot("dagger_mamcts", PRIOR, checkpoint=DAGGER_NAME),
             leaf_batch=16,

@@ -125,9 +125,10 @@ def make_planner(
     names raise a ConfigError listing the valid ones.
 
     The network-guided presets (`hybrid.mcts.config.NETWORK_PRESETS`: "nn_prior_mamcts", "guided_mamcts",
-    "nn_rollout_mamcts", "dagger_mamcts") take `checkpoint` (a policies.save_checkpoint directory) or `net`
-    (a policies.PolicyValueNet), else a shipped checkpoint (policies.shipped: guided-v1, or dagger-v1 for
-    dagger_mamcts); see docs/guidance.md. The other presets take neither.
+    "nn_rollout_mamcts", "dagger_mamcts", "ppo_prior_mamcts") take `checkpoint` (a policies.save_checkpoint
+    directory) or `net` (a policies.PolicyValueNet), else a shipped checkpoint (policies.shipped: guided-v1,
+    dagger-v1 for dagger_mamcts, ppo-shared-v1 for ppo_prior_mamcts); see docs/guidance.md. The other presets
+    take neither.
     """
     config = preset(name).replace(**overrides)
     if needs_network(config):
