@@ -19,7 +19,6 @@ import functools
 import hashlib
 import json
 import math
-import subprocess
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +31,15 @@ from envs.generators.cooperative import shortest_path_lengths
 from envs.grid import Grid
 from envs.scenario import Scenario
 from envs.settings import EnvSettings
-from envs.suites.suite import FIRST_AGENTS, Suite, SuiteError, file_stamp, read_json_object, write_or_check
+from envs.suites.suite import (
+    FIRST_AGENTS,
+    RepositoryFiles,
+    Suite,
+    SuiteError,
+    file_stamp,
+    read_json_object,
+    write_or_check,
+)
 
 MIRROR = "Chengxixu1204/MAPF-Chengxi"  # a fork of MAPF-LNS2 that carries the benchmark's maps and scenarios
 COMMIT = "6fb10c1811edc21508a378fcafd9720632534e8a"  # 2023-09-18
@@ -125,34 +132,22 @@ def _load_cached(path: str, name: str, stamp: int) -> Suite:
 # --- importing from the mirror ------------------------------------------------------------------
 
 
-def _read(repo: Path, path: str) -> str:
-    """A file of the mirror at `COMMIT`: from a checkout folder, or from a git directory with `git show`."""
-    if (repo / MAP_DIR).is_dir():
-        return (repo / path).read_text()
-    try:
-        return subprocess.run(
-            ["git", "--git-dir", str(repo), "show", f"{COMMIT}:{path}"], check=True, capture_output=True, text=True
-        ).stdout
-    except (OSError, subprocess.CalledProcessError) as exc:
-        raise SuiteError(f"cannot read {path} at {COMMIT[:7]} from {repo}: {exc}") from None
-
-
 def _sha256(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def build_document(repo: Path, name: str) -> dict[str, Any]:
+def build_document(source: RepositoryFiles, name: str) -> dict[str, Any]:
     """The file content of MovingAI suite `name`, read from the mirror."""
     spec = MAPS[name]
     map_path = f"{MAP_DIR}/{spec.map_name}.map"
-    map_text = _read(repo, map_path)
+    map_text = source.read(map_path)
     grid = Grid.from_movingai_text(map_text, name=spec.map_name, source=map_path)
     largest = max(spec.agent_counts)
     entries, sources, longest = [], {map_path: _sha256(map_text)}, 0
     for number in range(1, SCENARIOS_PER_MAP + 1):
         scen = f"{spec.map_name}-random-{number}"
         scen_path = f"{SCEN_DIR}/{scen}.scen"
-        text = _read(repo, scen_path)
+        text = source.read(scen_path)
         scenario = Scenario.from_movingai_text(grid, f"{spec.map_name}.map", text, largest, scen, scen_path)
         sources[scen_path] = _sha256(text)
         longest = max(longest, int(np.max(shortest_path_lengths(scenario))))
@@ -193,5 +188,6 @@ def dumps_document(document: Mapping[str, Any]) -> str:
 def import_movingai(repo: str | Path, out_dir: str | Path | None = None, check: bool = False) -> int:
     """Write (or with `check`, compare) every MovingAI suite file; 1 if a checked file differs."""
     out = Path(out_dir) if out_dir is not None else DATA_DIR
-    texts = {set_path(name, out): dumps_document(build_document(Path(repo), name)) for name in MAPS}
+    source = RepositoryFiles(repo, COMMIT, MAP_DIR)
+    texts = {set_path(name, out): dumps_document(build_document(source, name)) for name in MAPS}
     return write_or_check(texts, check, f"{MIRROR}@{COMMIT[:7]}")

@@ -19,7 +19,6 @@ from __future__ import annotations
 import functools
 import json
 import re
-import subprocess
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,15 @@ from typing import Any
 from envs.generators.pogema import pogema_scenario
 from envs.grid import Grid
 from envs.settings import EnvSettings
-from envs.suites.suite import POGEMA_PLACEMENT, Suite, SuiteError, file_stamp, read_json_object, write_or_check
+from envs.suites.suite import (
+    POGEMA_PLACEMENT,
+    RepositoryFiles,
+    Suite,
+    SuiteError,
+    file_stamp,
+    read_json_object,
+    write_or_check,
+)
 
 REPOSITORY = "Cognitive-AI-Systems/pogema-benchmark"
 COMMIT = "c5dd4fd55499de9fefec4d2033f4c027aece86fd"  # 2025-06-23, "Merge pull request #4"
@@ -244,26 +251,11 @@ def _results_cached(
 # --- importing from the benchmark repository ----------------------------------------------------
 
 
-class BenchmarkSource:
+class BenchmarkSource(RepositoryFiles):
     """Files of the benchmark repository at `COMMIT`: a checkout folder, or a git directory read with `git show`."""
 
     def __init__(self, repo: str | Path, commit: str = COMMIT):
-        self.repo = Path(repo)
-        self.commit = commit
-        self._git = not (self.repo / "raw_data_MAPF").is_dir()
-
-    def read(self, path: str) -> str:
-        if not self._git:
-            return (self.repo / path).read_text()
-        try:
-            return subprocess.run(
-                ["git", "--git-dir", str(self.repo), "show", f"{self.commit}:{path}"],
-                check=True,
-                capture_output=True,
-                text=True,
-            ).stdout
-        except (OSError, subprocess.CalledProcessError) as exc:
-            raise SuiteError(f"cannot read {path} at {self.commit[:7]} from {self.repo}: {exc}") from None
+        super().__init__(repo, commit, "raw_data_MAPF")
 
 
 def parse_maps_yaml(text: str, source: str) -> dict[str, list[str]]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import subprocess
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -111,6 +112,29 @@ def suite_agent_counts(scenarios: Sequence[Scenario], fallback: Sequence[int] = 
     """A suite's agent counts (`Suite.agent_counts`), else `fallback` (the paper's 4, 8, 16)."""
     counts = scenarios.agent_counts if isinstance(scenarios, Suite) else ()
     return tuple(counts) or tuple(fallback)
+
+
+class RepositoryFiles:
+    """Files of a benchmark's repository at `commit`: a checkout folder (one holding the folder `marker`), or a git
+    directory read with `git show`. What the import commands read the shipped suite files from."""
+
+    def __init__(self, repo: str | Path, commit: str, marker: str):
+        self.repo = Path(repo)
+        self.commit = commit
+        self._git = not (self.repo / marker).is_dir()
+
+    def read(self, path: str) -> str:
+        if not self._git:
+            return (self.repo / path).read_text()
+        try:
+            return subprocess.run(
+                ["git", "--git-dir", str(self.repo), "show", f"{self.commit}:{path}"],
+                check=True,
+                capture_output=True,
+                text=True,
+            ).stdout
+        except (OSError, subprocess.CalledProcessError) as exc:
+            raise SuiteError(f"cannot read {path} at {self.commit[:7]} from {self.repo}: {exc}") from None
 
 
 def file_stamp(path: Path) -> int:
