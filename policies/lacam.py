@@ -67,6 +67,7 @@ from policies.base import (
     checked_map_and_goals,
 )
 from policies.interface import AgentInput, AgentInterface
+from policies.linear_policy import checked_weights, linear_keys, load_linear
 from policies.lns import check_refine_budget, refine_plan
 from policies.pibt import PIBTPolicy
 from policies.plan_execution import PlanExecution
@@ -163,6 +164,21 @@ class SearchScratch(NamedTuple):
     cells: np.ndarray  # (5,) int64, the shuffled cells of a new constraint level
 
 
+class LearnedOrder(NamedTuple):
+    """A linear policy's candidate order for PIBT (`lacam_search`'s `weights`) and its working arrays. Apart from
+    SearchWorld and SearchScratch, which the generator's helpers take by value: every array more in those
+    made the distance-ordered search slower (benchmarks/lacam_time.py)."""
+
+    weights: np.ndarray  # (W,) float64, the policy's weights; W = 0: the distance order
+    free: np.ndarray  # (rows, cols) bool, the map
+    dist: np.ndarray  # (n, rows, cols) int64, BFS distances to the goals
+    goals: np.ndarray  # (n, 2) int64
+    keys: np.ndarray  # (n, 5) float64, every agent's key per action in the configuration being expanded
+    positions: np.ndarray  # (n, 2) int64, that configuration as (row, col)
+    active: np.ndarray  # (n,) bool, the agents on the grid in it
+    occupancy: np.ndarray  # (cells,) int64, all NOBODY between calls
+
+
 def make_world(free: np.ndarray, goals: np.ndarray, dist: np.ndarray, starts: np.ndarray) -> SearchWorld:
     """The `SearchWorld` of a map (`free`), goals ((n, 2)), their BFS tables ((n, rows, cols)) and a start config
     (flat cells, GONE for agents off the grid): its distances decide the root's tie order."""
@@ -178,6 +194,22 @@ def make_world(free: np.ndarray, goals: np.ndarray, dist: np.ndarray, starts: np
     rank = np.empty(len(goals), dtype=np.int64)
     rank[by_rank] = np.arange(len(goals))
     return SearchWorld(targets, num_targets, flat, goal_cells, rank)
+
+
+def make_order(free: np.ndarray, goals: np.ndarray, dist: np.ndarray, weights: np.ndarray | None) -> LearnedOrder:
+    """The `LearnedOrder` of `weights` (None: the distance order, empty arrays) on a map, its goals and BFS tables."""
+    n = len(goals) if weights is not None else 0
+    cells = free.size if weights is not None else 0
+    return LearnedOrder(
+        weights=np.zeros(0) if weights is None else np.ascontiguousarray(weights, dtype=np.float64),
+        free=np.ascontiguousarray(free, dtype=np.bool_),
+        dist=np.ascontiguousarray(dist, dtype=np.int64),
+        goals=np.ascontiguousarray(goals, dtype=np.int64),
+        keys=np.zeros((n, 5), dtype=np.float64),
+        positions=np.zeros((n, 2), dtype=np.int64),
+        active=np.zeros(n, dtype=np.bool_),
+        occupancy=np.full(cells, NOBODY, dtype=np.int64),
+    )
 
 
 @njit(cache=True)
@@ -435,6 +467,45 @@ def _load_order(world, tree, scratch, node):
 
 
 @njit(cache=True, inline="always")
+def _action_to(here, cell, cols):
+    """The action (`envs.rules.MOVES` order: wait, up, down, left, right) that moves from `here` to its neighbour
+    or own cell `cell`."""
+    step = cell - here
+    if step == 0:
+        return 0
+    if step == -cols:
+        return 1
+    if step == cols:
+        return 2
+    return 3 if step == -1 else 4
+
+
+@njit(cache=True)
+def _learned_keys(world, order, here_of):
+    """order.keys[i, j]: minus the linear policy's score of agent i moving to `world.targets[cell, j]`, its cell
+    in the configuration `here_of` (the policy's features read there; GONE agents are off the grid)."""
+    cols = order.free.shape[1]
+    n = here_of.shape[0]
+    for i in range(n):
+        order.active[i] = here_of[i] != GONE
+        order.positions[i, 0] = max(here_of[i], 0) // cols
+        order.positions[i, 1] = max(here_of[i], 0) % cols
+    linear_keys(
+        order.free, order.dist, order.occupancy, order.positions, order.goals, order.active, order.weights, order.keys
+    )
+    by_target = np.empty(5)
+    for i in range(n):  # from action order to the order of world.targets
+        here = here_of[i]
+        if here == GONE:
+            continue
+        count = world.num_targets[here]
+        for j in range(count):
+            by_target[j] = order.keys[i, _action_to(here, world.targets[here, j], cols)]
+        for j in range(count):
+            order.keys[i, j] = by_target[j]
+
+
+@njit(cache=True, inline="always")
 def _claimed_by(scratch, cell, stamp):
     return scratch.claimed[cell] if scratch.claimed_stamp[cell] == stamp else NOBODY
 
@@ -563,13 +634,15 @@ def _pull(here_of, scratch, stamp, rotations, agent):
 
 
 @njit(cache=True)
-def _pibt(world, here_of, scratch, stamp, rng, params, root):
+def _pibt(world, here_of, scratch, keys, stamp, rng, params, root):
     """PIBT's pick for `root` and those it pushes (explicit stack, as in `policies.pibt.pibt_step`); here_of is
     the node's configuration. Without `params.rotations` no pick may close a cycle of agents each moving into
     the next one's cell; with `params.swap`, an agent that must swap with another in a corridor backs away
-    and pulls it along (`_swap_partner`). False if `root` found no cell (then it stays, on a cell someone else
+    and pulls it along (`_swap_partner`). `keys` (n, 5): the learned order's key of each agent's actions, or
+    (0, 5) for the distance order. False if `root` found no cell (then it stays, on a cell someone else
     claimed)."""
     cand, tie, stack, next_k, picked = scratch.candidates, scratch.tie, scratch.stack, scratch.next_k, scratch.next_cell
+    learned = keys.shape[0] > 0
     top = 0
     stack[0] = root
     fresh = True  # the agent on top was just pushed: sort its candidates first
@@ -578,21 +651,25 @@ def _pibt(world, here_of, scratch, stamp, rng, params, root):
         agent = stack[top]
         here = np.int64(here_of[agent])
         count = world.num_targets[here]
-        if fresh:  # own cell and free neighbours, one draw each, sorted on (distance, draw)
-            for j in range(count):
+        if fresh:  # own cell and free neighbours, one draw each, sorted on (distance or learned key, draw)
+            for j in range(count):  # (learned: keys[agent] is sorted along, in place; read once per generation)
                 cell = world.targets[here, j]
-                key_d = world.dist[agent, cell]
+                key_d = keys[agent, j] if learned else float(world.dist[agent, cell])
                 key_t = random_u64(rng)
                 k = j
                 while k > 0:
                     prev = cand[agent, k - 1]
-                    prev_d = world.dist[agent, prev]
+                    prev_d = keys[agent, k - 1] if learned else float(world.dist[agent, prev])
                     if prev_d < key_d or (prev_d == key_d and tie[k - 1] < key_t):
                         break
                     cand[agent, k] = prev
+                    if learned:
+                        keys[agent, k] = prev_d
                     tie[k] = tie[k - 1]
                     k -= 1
                 cand[agent, k] = cell
+                if learned:
+                    keys[agent, k] = key_d
                 tie[k] = key_t
             next_k[agent] = 0
             fresh = False
@@ -648,8 +725,9 @@ def _pibt(world, here_of, scratch, stamp, rng, params, root):
 
 
 @njit(cache=True)
-def _generate(world, tree, scratch, rng, node, constraint, params):
-    """The configuration PIBT reaches from `node` under `constraint`, in scratch.next_cell; False if none."""
+def _generate(world, tree, scratch, order, rng, node, constraint, params):
+    """The configuration PIBT reaches from `node` under `constraint`, in scratch.next_cell; False if none.
+    `order`: the `LearnedOrder` (empty weights: the distance order)."""
     counts = tree.counts
     counts[STAMP] += 1
     stamp = counts[STAMP]
@@ -663,6 +741,9 @@ def _generate(world, tree, scratch, rng, node, constraint, params):
             picked[i] = UNSET
             scratch.now[here_of[i]] = i
             scratch.now_stamp[here_of[i]] = stamp
+    keys = order.keys
+    if order.weights.shape[0] > 0:  # the learned order scores every agent's moves in this configuration
+        _learned_keys(world, order, here_of)
     c = constraint
     while tree.c_depth[c] > 0:  # the constrained agents' cells, no two the same
         cell = tree.c_cell[c]
@@ -682,7 +763,7 @@ def _generate(world, tree, scratch, rng, node, constraint, params):
         c = tree.c_parent[c]
     for q in range(counts[ORDER_SIZE]):
         agent = scratch.order[q]
-        if picked[agent] == UNSET and not _pibt(world, here_of, scratch, stamp, rng, params, agent):
+        if picked[agent] == UNSET and not _pibt(world, here_of, scratch, keys, stamp, rng, params, agent):
             return False
     if params.finish:
         for i in range(n):
@@ -733,7 +814,7 @@ def _rewire(world, tree, start):
 
 
 @njit(cache=True)
-def _iterate(world, tree, scratch, rng, params):
+def _iterate(world, tree, scratch, order, rng, params):
     """One iteration of the search (module docstring); returns RUNNING or why the search stops."""
     counts = tree.counts
     size = counts[OPEN_SIZE]
@@ -773,7 +854,7 @@ def _iterate(world, tree, scratch, rng, params):
             else:
                 tree.c_next[tree.queue_tail[node]] = child
             tree.queue_tail[node] = child
-    if not _generate(world, tree, scratch, rng, node, c, params):
+    if not _generate(world, tree, scratch, order, rng, node, c, params):
         return RUNNING
     cells = scratch.next_cell
     key = _hash(cells)
@@ -795,12 +876,12 @@ def _iterate(world, tree, scratch, rng, params):
 
 
 @njit(cache=True)
-def _search(world, tree, scratch, rng, params, iterations):
+def _search(world, tree, scratch, order, rng, params, iterations):
     """Up to `iterations` iterations; returns RUNNING, NEED_ROOM (nothing done in the last one) or a stop."""
     for _ in range(iterations):
         if _shortage(tree) != 0:
             return NEED_ROOM
-        status = _iterate(world, tree, scratch, rng, params)
+        status = _iterate(world, tree, scratch, order, rng, params)
         if status != RUNNING:
             return status
     return RUNNING
@@ -922,6 +1003,7 @@ def lacam_search(
     priority: np.ndarray | None = None,
     dist: np.ndarray | None = None,
     extra_nodes: int | None = None,
+    weights: np.ndarray | None = None,
 ) -> LaCAMResult:
     """Plan every agent on the grid from `positions` ((n, 2)) to `goals` on map `free` with LaCAM (LaCAM* with
     `anytime`: go on improving the sum of loss until the budget ends or the cost is optimal).
@@ -935,7 +1017,11 @@ def lacam_search(
     an agent that replans mid-episode passes how long each agent has been away from its goal, so that PIBT's
     order goes on where it was). `dist` is `goal_distances(free, goals)` when the caller has it. `extra_nodes`
     (LaCAM*): stop once that many more configurations were made after the first solution (status
-    "node_limit"; checked every 256 iterations, so the same on every machine).
+    "node_limit"; checked every 256 iterations, so the same on every machine). `weights`: a linear policy's
+    (`policies.linear_policy`, e.g. `load_linear(policies.shipped.LINEAR_CLASSIC_CHECKPOINT)`): PIBT tries each
+    agent's moves in the order of the policy's scores in the node's configuration instead of by distance
+    (the learned order; the draws break ties as before). Weights that score progress alone give the
+    distance order, draw for draw.
     """
     began = time.perf_counter()
     node_limit, time_budget = check_budget(node_limit, time_budget)
@@ -976,7 +1062,10 @@ def lacam_search(
         raise PolicyError(f"priority must be {n} non-negative integers")
     start_search(world, tree, cells.astype(np.int32), root_priority)
     params = SearchParams(bool(finish), bool(anytime), bool(rotations), bool(swap), node_limit)
-    status = int(_search(world, tree, scratch, generator, params, 0))  # compiles (or loads) it before the clock runs
+    order = make_order(free, goals, dist, None if weights is None else checked_weights(weights))
+    status = int(
+        _search(world, tree, scratch, order, generator, params, 0)
+    )  # compiles (or loads) it before the clock runs
     clock = time.perf_counter()
     first_nodes = None  # LaCAM* with extra_nodes: the node count when the first solution was seen
     while status in (RUNNING, NEED_ROOM):
@@ -984,7 +1073,7 @@ def lacam_search(
             tree = _grow(tree)
         elif time_budget is not None and time.perf_counter() - clock > time_budget:
             break
-        status = int(_search(world, tree, scratch, generator, params, CHUNK))
+        status = int(_search(world, tree, scratch, order, generator, params, CHUNK))
         if extra_nodes is not None and status == RUNNING and tree.counts[GOAL] != NO_NODE:
             first_nodes = int(tree.counts[NODES]) if first_nodes is None else first_nodes
             if tree.counts[NODES] - first_nodes >= extra_nodes:
@@ -1034,20 +1123,24 @@ class LaCAMPolicy(AgentInterface):
 
     `last_plan_info` describes the last search (status, solved, nodes, iterations, seconds, cost, length, the
     step it planned at, and `fallback`: None, or "pibt" once the agent plays PIBT); `plans` counts the
-    searches of this episode. `time_budget` (seconds, or None) and `node_limit` bound each search; `anytime`
+    searches of this episode. `node_limit` bounds each search (and `time_budget` seconds, if given: a wall
+    clock, so a search it stops depends on the machine and its load); `anytime`
     runs LaCAM* (the search goes on improving the plan's sum of loss until the budget ends); `swap=False`
     leaves PIBT's swap technique out of the generator. `anytime_work` (LaCAM*): after the first solution,
     search on for `anytime_work / n` more configurations (n agents on the grid; a budget of about the same
     work at every team size, the same plan on every machine). `refine` > 0 shortens a solved plan with that many
-    iterations of LNS (`policies.lns.refine_plan`, `neighbourhood` agents each, at most `refine_time`
-    seconds), within the steps left in the episode; under the sequential rules without following.
+    iterations of LNS (`policies.lns.refine_plan`, `neighbourhood` agents each, at most `refine_work` A*
+    expansions and `refine_time` seconds), within the steps left in the episode; under the sequential rules
+    without following. `order`: how PIBT orders each agent's moves inside the search, "distance" (LaCAM's
+    own), "learned" (the shipped linear-classic-v1's scores) or the path of a linear-rollout checkpoint
+    (`lacam_search`'s `weights`).
     """
 
     def __init__(
         self,
         seed: int = 0,
         settings: EnvSettings | None = None,
-        time_budget: float | None = 10.0,
+        time_budget: float | None = None,
         node_limit: int = 100_000,
         anytime: bool = False,
         swap: bool = True,
@@ -1055,6 +1148,8 @@ class LaCAMPolicy(AgentInterface):
         refine_time: float | None = None,
         neighbourhood: int = 8,
         anytime_work: int | None = None,
+        refine_work: int | None = None,
+        order: str = "distance",
     ):
         self.seed = check_seed(seed)
         self.node_limit, self.time_budget = check_budget(node_limit, time_budget)
@@ -1063,8 +1158,11 @@ class LaCAMPolicy(AgentInterface):
         self.anytime_work = anytime_work
         self.anytime = bool(anytime)
         self.swap = bool(swap)
-        check_refine_budget(refine, refine_time, neighbourhood)
+        check_refine_budget(refine, refine_time, neighbourhood, refine_work)
         self.refine, self.refine_time, self.neighbourhood = int(refine), refine_time, int(neighbourhood)
+        self.refine_work = None if refine_work is None else int(refine_work)
+        self.order = order
+        self._weights = order_weights(order)
         self._input = AgentInput(settings)
         self._tracker = EpisodeTracker()
         self._pibt = PIBTPolicy(seed=seed, settings=self._input.settings)
@@ -1159,6 +1257,7 @@ class LaCAMPolicy(AgentInterface):
             priority=state.step - self._last_on_goal,
             dist=self._dist,
             extra_nodes=None if self.anytime_work is None else max(1, self.anytime_work // max(int(on_grid), 1)),
+            weights=self._weights,
         )
         self.plans += 1
         self.last_plan_info = {
@@ -1184,6 +1283,7 @@ class LaCAMPolicy(AgentInterface):
                 rng=self._rng,
                 iterations=self.refine,
                 time_budget=self.refine_time,
+                work_limit=self.refine_work,
                 size=self.neighbourhood,
                 dist=self._dist,
             )
@@ -1194,6 +1294,7 @@ class LaCAMPolicy(AgentInterface):
                 "iterations": refined.iterations,
                 "accepted": refined.accepted,
                 "seconds": refined.seconds,
+                "expansions": refined.expansions,
             }
             self.last_plan_info["length"] = len(plan) - 1
         cols = world.free.shape[1]
@@ -1202,13 +1303,29 @@ class LaCAMPolicy(AgentInterface):
         return self._execution
 
 
+def order_weights(order: object) -> np.ndarray | None:
+    """The weights of a `LaCAMPolicy` `order`: None for "distance", the shipped linear-classic-v1 for "learned",
+    else those of the linear-rollout checkpoint at that path (a one-line PolicyError if it is none)."""
+    if order == "distance":
+        return None
+    if not isinstance(order, str) or not order:
+        raise PolicyError(f"order must be 'distance', 'learned' or a linear-rollout checkpoint path, got {order!r}")
+    from policies.shipped import LINEAR_CLASSIC_CHECKPOINT, shipped_linear
+
+    return load_linear(LINEAR_CLASSIC_CHECKPOINT if order == "learned" else shipped_linear(order))
+
+
+REFINE_WORK = 400_000_000  # lacam_lns's LNS work budget: about 60 s at the 3-10 M expansions/s measured here
+
+
 class LaCAMLNSPolicy(LaCAMPolicy):
     """LaCAM* whose solved plan is shortened by LNS before it is played (`lacam_lns`): LaCAM* goes on for
-    200,000 / n configurations after its first solution, then 5000 LNS iterations of 8 agents, at most 60 s
-    (`policies.lns`). Our strongest planner for classic MAPF's sum of costs: docs/benchmark.md. Any
+    200,000 / n configurations after its first solution, then 5000 LNS iterations of 8 agents, none begun after
+    `REFINE_WORK` A* expansions (`policies.lns`; about a minute here; no clock, so the same plan on every
+    machine and under any load). Our strongest planner for classic MAPF's sum of costs: docs/benchmark.md. Any
     `LaCAMPolicy` option overrides these defaults."""
 
-    DEFAULTS: dict[str, Any] = {"anytime": True, "anytime_work": 200_000, "refine": 5000, "refine_time": 60.0}
+    DEFAULTS: dict[str, Any] = {"anytime": True, "anytime_work": 200_000, "refine": 5000, "refine_work": REFINE_WORK}
 
     def __init__(self, seed: int = 0, settings: EnvSettings | None = None, **options: Any):
         super().__init__(seed, settings, **{**self.DEFAULTS, **options})

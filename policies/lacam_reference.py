@@ -16,7 +16,9 @@ import numpy as np
 
 from envs.grid_tables import UNREACHABLE, reference_distance_tables
 from envs.random import new_rng, py_random_below, py_random_u64
+from envs.rules import MOVES
 from policies.lacam import RANDOM_RESTART, RANDOM_TOP
+from policies.linear_policy import reference_features
 
 GONE = -1
 
@@ -59,9 +61,10 @@ def reference_lacam(
     rotations: bool = True,
     swap: bool = True,
     priority: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
 ) -> ReferenceResult:
     """`lacam_search(free, goals, positions, active, finish=, rng=seed, node_limit=, anytime=, rotations=, swap=,
-    priority=)` step by step."""
+    priority=, weights=)` step by step."""
     free = np.asarray(free, dtype=bool)
     rows, cols = free.shape
     goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
@@ -157,8 +160,19 @@ def reference_lacam(
                 if picked.get(other) == here[agent] or (not rotations and closes_cycle(agent, other)):
                     return None
 
+        def order_key(i: int, cell: int) -> float:
+            """Distance to the goal, or (learned order) minus the linear policy's score of the move."""
+            if weights is None:
+                return float(dist[i][cell])
+            stands = np.array([c != GONE for c in here])
+            where = np.array([divmod(max(c, 0), cols) for c in here], dtype=np.int64).reshape(n, 2)
+            table_i = reference_features(free, table, where, goals, stands, i)
+            move = (divmod(cell, cols)[0] - divmod(here[i], cols)[0], divmod(cell, cols)[1] - divmod(here[i], cols)[1])
+            a = [tuple(int(v) for v in m) for m in MOVES].index(move)
+            return -sum(float(w) * float(f) for w, f in zip(weights, table_i[a], strict=True))
+
         def candidates(i: int) -> list[int]:
-            keyed = [(dist[i][cell], py_random_u64(rng), cell) for cell in targets(here[i])]
+            keyed = [(order_key(i, cell), py_random_u64(rng), cell) for cell in targets(here[i])]
             return [cell for _, _, cell in sorted(keyed)]
 
         def open_ways(cell: int, came_from: int) -> tuple[int, int | None]:

@@ -18,8 +18,9 @@ learned it from the paper and wrote our own compiled version.
   *agent-based*, a delayed agent (drawn by its delay, steps beyond its shortest path) with the agents whose
   paths cross a shortest path of its own; *intersection*, the agents whose paths pass nearest to a random
   cell with three or more ways; *random*, agents drawn uniformly.
-- Deterministic: one `envs.random` generator draws every choice; an iteration limit gives the same plan on
-  every machine, a time budget stops earlier where the machine is slower.
+- Deterministic: one `envs.random` generator draws every choice; an iteration limit and a work limit (states
+  expanded by the single-agent searches) give the same plan on every machine, a time budget stops earlier
+  where the machine is slower or busier.
 
 `policies.lns_reference` holds the plain-Python twin of the single-agent search (the oracle of its tests).
 """
@@ -45,8 +46,8 @@ AGENT_BASED, INTERSECTION, RANDOM = 0, 1, 2
 NUM_STRATEGIES = 3
 REACTION = 0.1  # how fast a neighbourhood's weight follows the improvements it brings
 CHUNK = 16  # iterations per compiled call between two looks at the clock
-# counts: iterations, accepted, failed replans, cost now
-ITERATIONS, ACCEPTED, FAILED, COST = 0, 1, 2, 3
+# counts: iterations, accepted, failed replans, cost now, A* states expanded
+ITERATIONS, ACCEPTED, FAILED, COST, EXPANSIONS = 0, 1, 2, 3, 4
 
 
 # --- tables ----------------------------------------------------------------------------------------
@@ -105,7 +106,7 @@ def agent_cost(cells, goals, i, finish):
 
 
 @njit(cache=True)
-def space_time_astar(occ, nbr, h, start, goal, finish, no_follow, seen, stamp, parent, heap, out):
+def space_time_astar(occ, nbr, h, start, goal, finish, no_follow, seen, stamp, parent, heap, out, work):
     """Earliest arrival of one agent from `start` (at step 0) to `goal`, avoiding the agents in `occ`.
 
     occ (T + 1, cells) int32: the agent holding each cell at each step (NOBODY free; the agent itself must not
@@ -113,7 +114,8 @@ def space_time_astar(occ, nbr, h, start, goal, finish, no_follow, seen, stamp, p
     step T, so it arrives only after the last step anyone else holds the goal. Returns the arrival step and
     writes the path to out (T + 1,) (the goal after arrival; GONE from the arrival on under `finish`), or NO_PATH. Scratch: seen
     and parent ((T + 1) * cells, int32; seen entries equal to `stamp` count as seen, so no reset is needed),
-    heap ((T + 1) * cells, int64). Ties go to the later step (deeper first), then the lower key.
+    heap ((T + 1) * cells, int64). Ties go to the later step (deeper first), then the lower key. Adds the
+    states it expands to work[0] (int64): the machine-independent measure of LNS's work budget.
     """
     horizon = occ.shape[0] - 1
     cells = nbr.shape[0]
@@ -132,6 +134,7 @@ def space_time_astar(occ, nbr, h, start, goal, finish, no_follow, seen, stamp, p
     parent[start] = -1
     while size > 0:
         key, size = heap_pop(heap, size)
+        work[0] += 1
         cell = key % cells
         t = horizon - (key // cells) % span
         if cell == goal and (finish or t > last_busy):
@@ -290,15 +293,34 @@ def _choose(weights, rng):
 
 @njit(cache=True)
 def lns_iterations(
-    cells, goals, dist, nbr, occ, costs, movable, finish, no_follow, size, rng, weights, counts, scratch, iterations
+    cells,
+    goals,
+    dist,
+    nbr,
+    occ,
+    costs,
+    movable,
+    finish,
+    no_follow,
+    size,
+    rng,
+    weights,
+    counts,
+    scratch,
+    iterations,
+    work_limit,
 ):
-    """Run `iterations` LNS iterations on `cells` ((T + 1, n) flat cells, changed in place), `occ` matching it.
+    """Run `iterations` LNS iterations on `cells` ((T + 1, n) flat cells, changed in place), `occ` matching it;
+    none begins once counts[EXPANSIONS] has reached `work_limit` (< 0: no limit).
 
     scratch: (seen, parent, heap, members, pool, mark, old, new, stamp, queue, reached) as `make_scratch` builds them.
     """
     seen, parent, heap, members, pool, mark, old, new, stamp, queue, reached = scratch
     horizon = cells.shape[0] - 1
+    work = counts[EXPANSIONS:]
     for _ in range(iterations):
+        if 0 <= work_limit <= work[0]:
+            return
         strategy = _choose(weights, rng)
         count = 0
         if strategy == AGENT_BASED:
@@ -324,7 +346,7 @@ def lns_iterations(
             i = members[k]
             stamp[0] += 1
             arrival = space_time_astar(
-                occ, nbr, dist[i], old[k, 0], goals[i], finish, no_follow, seen, stamp[0], parent, heap, new[k]
+                occ, nbr, dist[i], old[k, 0], goals[i], finish, no_follow, seen, stamp[0], parent, heap, new[k], work
             )
             if arrival == NO_PATH:
                 break
@@ -386,6 +408,7 @@ class LNSResult:
     accepted: int  # iterations whose new paths were kept
     failed: int  # iterations where an agent found no path within the horizon
     seconds: float
+    expansions: int  # states the single-agent searches expanded (what `work_limit` bounds)
 
 
 def plan_cost(cells: np.ndarray, goals_flat: np.ndarray, finish: bool) -> int:
@@ -421,10 +444,15 @@ def checked_plan(free: np.ndarray, cells: object, num_agents: int) -> np.ndarray
     return plan
 
 
-def check_refine_budget(iterations: object, time_budget: object, size: object) -> None:
-    """One-line `PolicyError`s for an iteration limit, a time budget or a neighbourhood size out of range."""
+def check_refine_budget(iterations: object, time_budget: object, size: object, work_limit: object = None) -> None:
+    """One-line `PolicyError`s for an iteration limit, a time budget, a work limit or a neighbourhood size out of
+    range."""
     if isinstance(iterations, (bool, np.bool_)) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
         raise PolicyError(f"iterations must be an integer >= 0, got {iterations!r}")
+    if work_limit is not None and (
+        isinstance(work_limit, (bool, np.bool_)) or not isinstance(work_limit, (int, np.integer)) or work_limit < 1
+    ):
+        raise PolicyError(f"the LNS work limit (A* expansions) must be an integer >= 1 or None, got {work_limit!r}")
     if time_budget is not None and (
         isinstance(time_budget, bool) or not isinstance(time_budget, (int, float)) or not time_budget > 0
     ):
@@ -444,11 +472,14 @@ def refine_plan(
     rng: np.ndarray | int = 0,
     iterations: int = 1000,
     time_budget: float | None = None,
+    work_limit: int | None = None,
     size: int = 8,
     dist: np.ndarray | None = None,
 ) -> LNSResult:
     """Shorten the conflict-free plan `cells` ((T + 1, n) flat cells of map `free`, GONE off the grid, every
-    agent on its goal, or gone, at the end) with LNS; at most `iterations` iterations and `time_budget` seconds.
+    agent on its goal, or gone, at the end) with LNS; at most `iterations` iterations and `time_budget` seconds,
+    and no iteration begins after `work_limit` states expanded by the single-agent searches (a bound on the
+    work that, unlike seconds, gives the same plan on every machine and under any load).
 
     `horizon`: the last step a new path may use (default and minimum: the plan's length T); the result is cut
     back to its makespan. `goals` (n, 2); `finish` and `no_follow` as in the module docstring; `rng` a seed
@@ -456,7 +487,7 @@ def refine_plan(
     `goal_distances(free, goals)` when the caller has it.
     """
     began = time.perf_counter()
-    check_refine_budget(iterations, time_budget, size)
+    check_refine_budget(iterations, time_budget, size, work_limit)
     free, goals = checked_map_and_goals(free, goals)
     plan = checked_plan(free, cells, len(goals))
     n = len(goals)
@@ -482,7 +513,7 @@ def refine_plan(
     movable = work[0] != GONE
     size = int(min(size, max(int(movable.sum()), 1)))
     weights = np.ones(NUM_STRATEGIES, dtype=np.float64)
-    counts = np.zeros(4, dtype=np.int64)
+    counts = np.zeros(5, dtype=np.int64)
     counts[COST] = costs.sum()
     before = int(counts[COST])
     scratch = make_scratch(steps, rows * cols, n, size)
@@ -502,12 +533,13 @@ def refine_plan(
         counts,
         scratch,
     )
-    lns_iterations(*args, 0)  # compiles (or loads) it before the clock runs
+    limit = -1 if work_limit is None else int(work_limit)
+    lns_iterations(*args, 0, limit)  # compiles (or loads) it before the clock runs
     clock = time.perf_counter()
-    while counts[ITERATIONS] < iterations and movable.any():
+    while counts[ITERATIONS] < iterations and movable.any() and not 0 <= limit <= counts[EXPANSIONS]:
         if time_budget is not None and time.perf_counter() - clock > time_budget:
             break
-        lns_iterations(*args, int(min(CHUNK, iterations - counts[ITERATIONS])))
+        lns_iterations(*args, int(min(CHUNK, iterations - counts[ITERATIONS])), limit)
     makespan = int(costs.max()) if n else 0
     return LNSResult(
         cells=work[: makespan + 1].copy(),
@@ -517,4 +549,5 @@ def refine_plan(
         accepted=int(counts[ACCEPTED]),
         failed=int(counts[FAILED]),
         seconds=time.perf_counter() - began,
+        expansions=int(counts[EXPANSIONS]),
     )

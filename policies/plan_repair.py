@@ -71,12 +71,13 @@ def repair_plan(
     seen = np.zeros(states, dtype=np.int32)
     parent = np.zeros(states, dtype=np.int32)
     heap = np.zeros(states, dtype=np.int64)
+    expanded = np.zeros(1, dtype=np.int64)  # not bounded here: a repair is one A* per mover
     out = np.zeros(steps, dtype=np.int64)
     after = 0
     for stamp, (i, cell) in enumerate(zip(movers, first_cells, strict=True), start=1):
         occ[0, cell] = NOBODY
         arrival = space_time_astar(
-            occ, nbr, dist[i], int(cell), int(goals[i]), False, False, seen, stamp, parent, heap, out
+            occ, nbr, dist[i], int(cell), int(goals[i]), False, False, seen, stamp, parent, heap, out, expanded
         )
         if arrival == NO_PATH:
             return None

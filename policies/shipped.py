@@ -20,6 +20,17 @@ PPO_NAME = "ppo-shared-v1"
 PPO_CHECKPOINT = DATA / PPO_NAME
 # The linear rollout policy (policies.linear_policy, train.rollout_imitate): the "linear" policy's weights.
 LINEAR_CHECKPOINT = DATA / "linear-v1"
+# The same features trained on lacam_lns's plans under classic MAPF (train.rollout_imitate --expert lacam_lns):
+# the learned candidate order of LaCAM's PIBT in lacam_learned and classic_guided_mamcts (docs/benchmark.md).
+LINEAR_CLASSIC_NAME = "linear-classic-v1"
+LINEAR_CLASSIC_CHECKPOINT = DATA / LINEAR_CLASSIC_NAME
+
+
+def shipped_linear(name: str | Path) -> Path:
+    """A linear-rollout checkpoint by the name of a shipped one (a folder of DATA, e.g. "linear-classic-v1") or
+    by its path."""
+    path = Path(name)
+    return DATA / path if len(path.parts) == 1 and (DATA / path).is_dir() else path
 
 
 def shipped_checkpoint(name: str | None = None) -> Path | None:

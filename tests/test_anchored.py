@@ -132,3 +132,15 @@ def test_adopting_a_plan_needs_a_plan_that_starts_now():
 def test_an_unknown_anchor_is_refused():
     with pytest.raises(hybrid.ConfigError, match="anchor must be one of"):
         hybrid.make_planner("classic_mamcts", anchor="pibt")
+
+
+def test_the_learned_guided_preset_plays_valid_episodes_never_worse_than_its_learned_anchor():
+    sc = envs.pogema_scenario(size=12, density=0.2, num_agents=12, seed=5)
+    agent = hybrid.make_agent("classic_guided_mamcts:iterations=40", seed=1, settings=CLASSIC)
+    assert isinstance(agent, AnchoredPlanner) and agent.config.anchor_order == "learned"
+    assert agent.config.rollout_policy == "linear_pibt" and agent.config.linear_weights() is not None
+    searched, info = _episode(agent, sc)  # validated
+    anchor, _ = _episode(LaCAMLNSPolicy(seed=1, settings=CLASSIC, order="learned"), sc)
+    assert searched["CSR"] == 1.0 and searched["SoC"] == anchor["SoC"] - info["saved"] <= anchor["SoC"]
+    with pytest.raises(hybrid.ConfigError, match="anchor_order"):
+        hybrid.make_planner("classic_mamcts", anchor_order="no/such/checkpoint")

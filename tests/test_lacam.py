@@ -19,6 +19,8 @@ from envs.validate import validate_episode
 from policies import LaCAMPolicy, PolicyError, lacam_search
 from policies.lacam import GONE
 from policies.lacam_reference import reference_lacam
+from policies.linear_policy import FEATURE_NAMES, NUM_FEATURES, load_linear, save_linear
+from policies.shipped import LINEAR_CLASSIC_CHECKPOINT
 from tests.conftest import random_scenario
 from tests.test_policies import situations
 
@@ -130,6 +132,39 @@ def test_the_kernel_agrees_with_the_reference(situation, switches, node_limit, d
         check_plan(free, goals, starts, got, switches["finish"])
 
 
+WEIGHTS = st.lists(st.floats(-3, 3, allow_nan=False, width=32), min_size=NUM_FEATURES, max_size=NUM_FEATURES)
+
+
+@settings(max_examples=120, deadline=None)
+@given(situations(max_side=6, max_agents=8), SWITCHES, st.integers(1, 300), WEIGHTS)
+def test_the_learned_order_agrees_with_the_reference(situation, switches, node_limit, weights):
+    free, starts, goals, active, seed = situation
+    options = dict(node_limit=node_limit, weights=np.array(weights), **switches)
+    rng = new_rng(seed)
+    got = lacam_search(free, goals, starts, active, rng=rng, **options)
+    ref = reference_lacam(free, goals, starts, active, seed=seed, **options)
+    fields = ("status", "solved", "nodes", "iterations", "cost")
+    assert [getattr(got, f) for f in fields] == [getattr(ref, f) for f in fields]
+    assert np.array_equal(got.cells, ref.cells) and int(rng[0]) == ref.rng
+    if active.all() and got.status != "unreachable":
+        check_plan(free, goals, starts, got, switches["finish"])
+
+
+@settings(max_examples=60, deadline=None)
+@given(situations(max_side=7, max_agents=10), SWITCHES)
+def test_weights_on_progress_alone_give_the_distance_order_draw_for_draw(situation, switches):
+    free, starts, goals, active, seed = situation
+    progress = np.zeros(NUM_FEATURES)
+    progress[FEATURE_NAMES.index("progress")] = 1.0
+    runs = []
+    for weights in (None, progress):
+        rng = new_rng(seed)
+        runs.append((lacam_search(free, goals, starts, active, rng=rng, weights=weights, **switches), int(rng[0])))
+    (plain, plain_rng), (learned, learned_rng) = runs
+    assert np.array_equal(plain.cells, learned.cells) and plain_rng == learned_rng
+    assert (plain.nodes, plain.iterations, plain.cost) == (learned.nodes, learned.iterations, learned.cost)
+
+
 # --- plans: valid, complete, LaCAM* optimal ---------------------------------------------------------------
 
 
@@ -141,6 +176,8 @@ def test_complete_and_anytime_optimal_on_tiny_instances(situation, finish, rotat
     best, states = optimal_cost(free, goals, starts, finish, rotations)
     limit = 10 * states + 10
     options = dict(finish=finish, rotations=rotations, swap=swap, rng=seed, node_limit=limit)
+    learned = lacam_search(free, goals, starts, weights=load_linear(LINEAR_CLASSIC_CHECKPOINT), **options)
+    assert learned.solved == (best is not None)  # any candidate order keeps LaCAM complete
     plain = lacam_search(free, goals, starts, **options)
     assert plain.solved == (best is not None), (plain.status, best)
     if best is None:
@@ -337,3 +374,21 @@ def test_the_benchmark_random_set_is_solved(collision, on_target):
         sc = envs.pogema_scenario(size=32, density=0.2, num_agents=64, seed=seed)
         agent = LaCAMPolicy(seed=0, settings=rules)
         assert play(sc, agent)["CSR"] == 1.0 and agent.plans == 1, seed
+
+
+def test_the_learned_order_plays_valid_episodes_and_bad_orders_are_refused(tmp_path):
+    rules = envs.EnvSettings(collision="soft", on_target="nothing", max_episode_steps=128)
+    sc = envs.pogema_scenario(size=14, density=0.25, num_agents=20, seed=3)
+    learned = hybrid.make_agent("lacam:order=learned", seed=0, settings=rules)
+    assert learned.order == "learned" and play(sc, learned)["CSR"] == 1.0  # validated
+    plain = play(sc, hybrid.make_agent("lacam", seed=0, settings=rules))
+    progress = np.zeros(NUM_FEATURES)
+    progress[FEATURE_NAMES.index("progress")] = 1.0
+    save_linear(tmp_path / "progress", progress)
+    same = play(sc, LaCAMPolicy(seed=0, settings=rules, order=str(tmp_path / "progress")))
+    assert same == plain  # an order by progress alone is LaCAM's own
+    for bad, match in ((3, "order must be"), ("", "order must be"), (str(tmp_path / "none"), "cannot read")):
+        with pytest.raises(PolicyError, match=match):
+            LaCAMPolicy(order=bad)
+    with pytest.raises(PolicyError, match="finite"):
+        lacam_search(sc.grid.free, sc.goals, sc.starts, weights=np.full(NUM_FEATURES, np.nan))

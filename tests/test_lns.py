@@ -12,7 +12,9 @@ import envs
 import hybrid
 from envs.rules import FINISH, NOTHING
 from envs.validate import validate_episode
+from hybrid.eval.agents import AlgorithmError
 from policies import LaCAMPolicy, PolicyError, goal_distances, lacam_search, lns
+from policies.lacam import REFINE_WORK
 from policies.lns import GONE, NO_PATH, NOBODY, plan_cost, refine_plan, space_time_astar
 from policies.lns_reference import reference_earliest_arrival
 from tests.conftest import random_scenario
@@ -59,9 +61,11 @@ def test_the_space_time_search_finds_the_earliest_arrival(seed, finish, no_follo
     dist = goal_distances(sc.grid.free, sc.goals).reshape(n, -1)
     scratch = lns.make_scratch(len(cells) - 1, sc.grid.free.size, n, 1)
     out = np.zeros(len(cells), dtype=np.int64)
+    work = np.zeros(1, dtype=np.int64)
     got = space_time_astar(
-        occ, nbr, dist[i], cells[0, i], goals[i], finish, no_follow, *scratch[:1], 1, *scratch[1:3], out
+        occ, nbr, dist[i], cells[0, i], goals[i], finish, no_follow, *scratch[:1], 1, *scratch[1:3], out, work
     )
+    assert work[0] >= (0 if got == NO_PATH else got + 1)  # each step of the path it found was expanded
     want = reference_earliest_arrival(occ, nbr, int(cells[0, i]), int(goals[i]), finish, no_follow)
     assert (None if got == NO_PATH else got) == want
     if not no_follow:
@@ -111,10 +115,35 @@ def test_refinement_cuts_the_cost_of_a_benchmark_plan_toward_the_lower_bound():
     _check(sc, refined.cells, False)
 
 
+def test_a_work_limit_stops_the_refinement_at_the_same_plan_on_any_machine():
+    sc = envs.pogema_scenario(size=20, density=0.3, num_agents=40, seed=3)
+    result = lacam_search(sc.grid.free, sc.goals, sc.starts, rng=0)
+    args = (sc.grid.free, sc.goals, result.cells)
+    free_run = refine_plan(*args, horizon=128, rng=0, iterations=400)
+    limit = free_run.expansions // 3
+    limited = [refine_plan(*args, horizon=128, rng=0, iterations=400, work_limit=limit) for _ in range(2)]
+    assert limited[0].expansions >= limit > 0 and limited[0].iterations < free_run.iterations
+    assert np.array_equal(limited[0].cells, limited[1].cells) and limited[0].iterations == limited[1].iterations
+    assert free_run.cost <= limited[0].cost <= limited[0].cost_before
+    # the work limit stops between iterations: the limited run is the free run's beginning
+    prefix = refine_plan(*args, horizon=128, rng=0, iterations=limited[0].iterations)
+    assert np.array_equal(prefix.cells, limited[0].cells) and prefix.expansions == limited[0].expansions
+    loose = refine_plan(*args, horizon=128, rng=0, iterations=400, work_limit=free_run.expansions + 1)
+    assert np.array_equal(loose.cells, free_run.cells)
+
+
 def test_bad_plans_and_budgets_are_refused():
     sc, result = _plan(1, False)
     args = (sc.grid.free, sc.goals, result.cells)
-    for bad in ({"iterations": -1}, {"iterations": 1.5}, {"time_budget": 0}, {"size": 0}, {"size": True}):
+    for bad in (
+        {"iterations": -1},
+        {"iterations": 1.5},
+        {"time_budget": 0},
+        {"size": 0},
+        {"size": True},
+        {"work_limit": 0},
+        {"work_limit": 2.5},
+    ):
         with pytest.raises(PolicyError):
             refine_plan(*args, **bad)
     with pytest.raises(PolicyError, match="only a solved plan"):
@@ -159,3 +188,9 @@ def test_the_refining_agent_plays_its_shorter_plan(collision, on_target):
 def test_the_registry_has_lacam_lns():
     agent = hybrid.make_agent("lacam_lns", seed=1, settings=envs.EnvSettings(collision="soft", on_target="nothing"))
     assert isinstance(agent, LaCAMPolicy) and agent.refine > 0
+    # every default budget is work, not seconds: the same plan on any machine and under any load
+    assert agent.time_budget is None and agent.refine_time is None and agent.refine_work == REFINE_WORK
+    lighter = hybrid.make_agent("lacam_lns:refine_work=1000", seed=1)
+    assert lighter.refine_work == 1000 and lighter.refine == agent.refine
+    with pytest.raises(AlgorithmError, match="work limit"):
+        hybrid.make_agent("lacam_lns:refine_work=0")

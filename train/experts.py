@@ -16,13 +16,14 @@ from train.scenarios import ScenarioSpec
 if TYPE_CHECKING:
     from policies.base import Policy
 
-EXPERTS = ("pibt", "lacam", "mcts")
+EXPERTS = ("pibt", "lacam", "lacam_lns", "mcts")
 
 
 @dataclass(frozen=True)
 class ExpertConfig:
     """Who labels the states (`expert`: "pibt", "lacam" (`policies.LaCAMPolicy`: a whole plan, played step by
-    step, searched again where the roll-in leaves it) or "mcts", a hybrid preset with optional iterations and
+    step, searched again where the roll-in leaves it), "lacam_lns" (the same, LaCAM* and LNS: classic MAPF's
+    shortest plans) or "mcts", a hybrid preset with optional iterations and
     checkpoint overrides) and who moves (`roll_in`: an algorithm spec of `mapf-hybrid eval`, or the expert)."""
 
     expert: str = "pibt"
@@ -38,10 +39,11 @@ class ExpertConfig:
             from policies import PIBTPolicy
 
             return PIBTPolicy(seed=self.seed, settings=settings)
-        if self.expert == "lacam":
-            from policies import LaCAMPolicy
+        if self.expert in ("lacam", "lacam_lns"):
+            from policies import LaCAMLNSPolicy, LaCAMPolicy
 
-            return LaCAMPolicy(seed=self.seed, settings=settings)
+            kind = LaCAMPolicy if self.expert == "lacam" else LaCAMLNSPolicy
+            return kind(seed=self.seed, settings=settings)
         import hybrid  # optional and slow: only for the mcts expert
 
         overrides: dict[str, Any] = {"seed": self.seed}

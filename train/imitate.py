@@ -8,7 +8,7 @@ Dataset. Scenario i (i = 0 .. --scenarios - 1) is `envs.pogema_scenario(size=, d
 seed=--seed-start + i)`; its size (8..20), density (0.1..0.35) and agent count (2..16, at most one agent
 per 8 cells) are drawn from a generator seeded with --seed. The seeds start at 1,000,000 and must stay
 clear of the evaluation suites' (POGEMA seeds 0..1999, labmaze seeds 0..99; `docs/suites.md`): a
---seed-start below 2000 is refused. The expert ("pibt": `policies.PIBTPolicy`; "lacam": `policies.LaCAMPolicy`; "mcts": the planner
+--seed-start below 2000 is refused. The expert ("pibt": `policies.PIBTPolicy`; "lacam": `policies.LaCAMPolicy`; "lacam_lns": `policies.LaCAMLNSPolicy`; "mcts": the planner
 --mcts-preset of `hybrid`, default "subgoal_mamcts_plus", whose root visit counts give a soft target)
 plays one episode per scenario (in --workers processes; the rows do not depend on how many; with
 --roll-in ALGO that algorithm moves the agents and the expert only labels the states, DAgger); for every

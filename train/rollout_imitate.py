@@ -2,8 +2,10 @@
 
     python -m train.rollout_imitate --out runs/linear                       # LaCAM's moves, paper rules
     python -m train.rollout_imitate --out runs/linear-pibt --expert pibt --episodes 100     # PIBT's
+    python -m train.rollout_imitate --out runs/classic --expert lacam_lns --collision soft --on-target nothing \
+        --max-steps 128 --labmaze-fraction 0.3 --min-size 17 --max-size 24 --max-agents 64   # classic MAPF
 
-The expert (PIBT, or LaCAM playing its plan) plays `--episodes` fresh training scenarios (seeds from
+The expert (PIBT, or LaCAM or LaCAM*+LNS playing its plan) plays `--episodes` fresh training scenarios (seeds from
 --seed-start, clear of the suites'); every state gives one sample per agent with two or more legal actions:
 its action features (`joint_features`) and the expert's action. The weights maximise the likelihood of the
 expert's actions under the policy's softmax (a convex problem: full-batch L-BFGS, `--iterations` steps,
@@ -46,7 +48,7 @@ from train.experts import ExpertConfig
 from train.run import CsvLog, command_line, progress, set_torch_threads
 from train.scenarios import ScenarioSet, ScenarioSpec
 
-EXPERTS = ("pibt", "lacam")
+EXPERTS = ("pibt", "lacam", "lacam_lns")
 LOG_COLUMNS = ("iteration", "loss", "train_agreement", "heldout_agreement", "seconds")
 
 

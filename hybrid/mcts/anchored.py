@@ -49,7 +49,7 @@ class AnchoredPlanner(AgentInterface):
         self._input = AgentInput(settings)
         self._episodes = EpisodeTracker()
         anchor = LaCAMLNSPolicy if config.anchor == "lacam_lns" else LaCAMPolicy
-        self._anchor = anchor(seed=config.seed, settings=settings)
+        self._anchor = anchor(seed=config.seed, settings=settings, order=config.anchor_order)
         # the repair judges the proposals exactly: the search's own check against PIBT has nothing to add
         self._search = Planner(config.replace(anchor=None, default_check_runs=0), name=name, settings=settings)
         self.reset()

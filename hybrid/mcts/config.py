@@ -26,8 +26,9 @@ from hybrid.mcts.rollouts import LEARNED_POLICIES, POLICIES
 from hybrid.mcts.sim import Params
 from hybrid.mcts.tree import TREE_KINDS
 from policies.base import PolicyError
+from policies.lacam import order_weights
 from policies.linear_policy import load_linear
-from policies.shipped import DAGGER_NAME, LINEAR_CHECKPOINT, PPO_NAME
+from policies.shipped import DAGGER_NAME, LINEAR_CHECKPOINT, LINEAR_CLASSIC_NAME, PPO_NAME, shipped_linear
 
 EXPAND_ORDERS = ("random", "heuristic")
 FIRST_PLAY = ("zero", "parent")
@@ -82,11 +83,15 @@ class SearchConfig:
     rollout_weights: str | None = (
         None  # the "linear" and "linear_pibt" policies' checkpoint (policies.linear_policy.save_linear);
     )
-    #                                     None: the shipped one (policies.shipped, linear-v1)
+    #                                     None: the shipped one (policies.shipped, linear-v1); a shipped
+    #                                     checkpoint's name (e.g. "linear-classic-v1") also works
     anchor: str | None = None  # None: search alone | "lacam_lns" ("lacam"): play a LaCAM*+LNS (plain LaCAM) plan
     #                            and let the search change it only where an exact repair is cheaper
     #                            (hybrid.mcts.anchored; classic MAPF under the soft rule, elsewhere the plan is
     #                            played as it is)
+    anchor_order: str = "distance"  # the anchor's LaCAM: PIBT's candidate order, "distance" | "learned" (the
+    #                                 shipped linear-classic-v1) | a linear-rollout checkpoint path
+    #                                 (policies.LaCAMPolicy's `order`)
 
     def __post_init__(self) -> None:
         _choice("tree", self.tree, tuple(TREE_KINDS))
@@ -127,6 +132,10 @@ class SearchConfig:
         if self.rollout_weights is not None and not isinstance(self.rollout_weights, str):
             raise ConfigError(f"rollout_weights must be a checkpoint path or None, got {self.rollout_weights!r}")
         self.linear_weights()  # a missing or broken checkpoint is refused now, not at the first search
+        try:
+            order_weights(self.anchor_order)
+        except PolicyError as error:
+            raise ConfigError(f"anchor_order: {error}") from None
         for name in ("value_fn", "prior_fn"):
             fn = getattr(self, name)
             if fn is not None and not callable(fn):
@@ -143,7 +152,7 @@ class SearchConfig:
         """The learned policies' weights when the rollout or fill policy is "linear" or "linear_pibt", else None."""
         if self.rollout_policy not in LEARNED_POLICIES and self.fill_policy not in LEARNED_POLICIES:
             return None
-        return _load_weights(self.rollout_weights or str(LINEAR_CHECKPOINT))
+        return _load_weights(str(shipped_linear(self.rollout_weights or LINEAR_CHECKPOINT)))
 
     def params(self, world: World) -> Params:
         """The kernel's scalar settings for this config in `world`."""
@@ -243,6 +252,9 @@ PLUS = PAPER.replace(
     agent_order="conflicts",
     tree_agents=4,
 )
+CLASSIC = PLUS.replace(
+    iterations=200, pibt_priorities="elapsed", rollout_tail="distance", default_check_runs=16, anchor="lacam_lns"
+)
 PRESETS: Mapping[str, SearchConfig] = MappingProxyType(
     {
         "joint_mcts": PAPER.replace(tree="joint"),
@@ -260,12 +272,13 @@ PRESETS: Mapping[str, SearchConfig] = MappingProxyType(
         # for its delayed agents, PIBT's own priorities in the rollouts, the distance tail, and a proposal kept only
         # when an exact repair of the plan is cheaper (hybrid.mcts.anchored, docs/benchmark.md); with anchor=None
         # (the search alone) PIBT's joint action is kept unless paired rollouts value the tree's higher
-        "classic_mamcts": PLUS.replace(
-            iterations=200,
-            pibt_priorities="elapsed",
-            rollout_tail="distance",
-            default_check_runs=16,
-            anchor="lacam_lns",
+        "classic_mamcts": CLASSIC,
+        # classic_mamcts guided by the linear policy trained on lacam_lns's plans (linear-classic-v1): its scores order
+        # PIBT's candidates in the anchor's LaCAM* and in the tree's rollouts (docs/benchmark.md, "A learned order")
+        "classic_guided_mamcts": CLASSIC.replace(
+            anchor_order="learned",
+            rollout_policy="linear_pibt",
+            rollout_weights=LINEAR_CLASSIC_NAME,
         ),
         # subgoal_mamcts_plus rolling out with the learned linear policy (policies.linear_policy, compiled; the
         # shipped linear-v1 imitates LaCAM) instead of PIBT: docs/guidance.md, "A learned rollout"

@@ -1,0 +1,71 @@
+"""train.order_search: the cross-entropy search for LaCAM's candidate order keeps the best vector (never worse
+than the distance order on its training instances), is deterministic, writes a checkpoint LaCAM takes, and
+refuses bad flags in one line."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from policies.linear_policy import load_linear
+from train import order_search
+
+TINY = [
+    "--instances",
+    "6",
+    "--heldout",
+    "3",
+    "--generations",
+    "2",
+    "--population",
+    "4",
+    "--elite",
+    "2",
+    "--max-size",
+    "18",
+    "--max-agents",
+    "24",
+    "--no-progress",
+]
+
+
+def test_a_small_search_is_deterministic_and_never_worse_than_the_distance_order(tmp_path, capsys):
+    runs = []
+    for k, workers in enumerate(("1", "2")):
+        out = tmp_path / f"run{k}"
+        assert order_search.main(["--out", str(out), "--workers", workers, *TINY]) == 0
+        runs.append((load_linear(out), json.loads((out / "model.json").read_text())["meta"], out))
+    (w1, meta1, out1), (w2, meta2, _) = runs
+    assert np.array_equal(w1, w2) and meta1["train_cost_ratio"] == meta2["train_cost_ratio"]  # any worker count
+    assert meta1["train_cost_ratio"] <= 1.0  # the distance order is where it starts, and the best is kept
+    rows = (out1 / "log.csv").read_text().splitlines()
+    assert rows[0].startswith("generation,best_train") and len(rows) == 3
+    assert "held out" in capsys.readouterr().out
+    import envs
+    from policies import lacam_search
+
+    sc = envs.pogema_scenario(size=12, density=0.2, num_agents=10, seed=1)
+    assert lacam_search(sc.grid.free, sc.goals, sc.starts, weights=w1).solved
+
+
+def test_the_score_of_the_distance_order_is_one():
+    import envs
+
+    scenarios = [envs.pogema_scenario(size=14, density=0.2, num_agents=12, seed=s) for s in range(3)]
+    instances = order_search.Instances(scenarios, node_limit=1000)
+    assert instances.left_out == 0 and instances.score(order_search.distance_weights()) == 1.0
+
+
+def test_bad_flags_are_one_line_errors(tmp_path, capsys):
+    for flags, message in (
+        (["--elite", "5", "--population", "4"], "--elite"),
+        (["--seed-start", "5"], "seed"),
+        (["--labmaze-fraction", "2"], "labmaze"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            order_search.main(["--out", str(tmp_path / "x"), *flags])
+        assert exit_info.value.code == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1
