@@ -7,9 +7,11 @@ The orders are `policies.lacam_search`'s `weights`: "distance" (LaCAM's own), "l
 linear-classic-v1) or a linear-rollout checkpoint's path. Each instance is planned once per order from its
 starts (plain LaCAM: the first solution, no refinement; `--anytime-work W`: LaCAM* for W / n more
 configurations, as `lacam_lns` runs it before LNS), seed 0, `--node-limit` configurations. Printed per agent count:
-instances solved within the node limit, then over the instances every order solved the sum of costs (sum of
-loss, POGEMA's SoC of the plan) and makespan, the configurations made and the milliseconds per plan, and each
-order's SoC against the distance order's, paired (mean of the per-instance ratios - 1, 95% t interval).
+instances solved within the node limit, then over the instances every order solved the plan's sum of loss
+(the search's cost: per step, the agents not resting on their goals; POGEMA's SoC also counts the steps an
+agent rests on its goal before it leaves it again, so it is never lower) and makespan, the configurations
+made and the milliseconds per plan, and each order's sum of loss against the distance order's, paired (mean
+of the per-instance ratios - 1, 95% t interval).
 """
 
 from __future__ import annotations
@@ -83,7 +85,7 @@ def main(argv: list[str] | None = None) -> None:
                 runs[order].append((r.solved, r.cost, r.length, r.nodes, 1000 * (time.perf_counter() - start)))
         both = [i for i in range(len(scenarios)) if all(runs[o][i][0] for o in args.orders)]
         print(f"\n{k} agents, {len(scenarios)} instances, {len(both)} solved by every order")
-        print("| order | solved | SoC | makespan | nodes | ms / plan | SoC vs distance |")
+        print("| order | solved | sum of loss | makespan | nodes | ms / plan | vs distance |")
         print("|---|---|---|---|---|---|---|")
         base = runs[args.orders[0]]
         for order in args.orders:

@@ -360,6 +360,11 @@ def load_linear(path: str | Path) -> np.ndarray:
     return checked_weights(body.get("weights"))
 
 
+def format_weights(weights: np.ndarray) -> str:
+    """The weights as one line, name=value per feature (what the training scripts print)."""
+    return " ".join(f"{name}={w:+.3f}" for name, w in zip(FEATURE_NAMES, weights, strict=True))
+
+
 def checked_weights(weights: object) -> np.ndarray:
     """`weights` as (NUM_FEATURES,) finite float64, or a one-line PolicyError."""
     try:

@@ -69,3 +69,19 @@ def test_bad_flags_are_one_line_errors(tmp_path, capsys):
         assert exit_info.value.code == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_order_benchmark_compares_the_orders_on_the_same_instances(capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks/lacam_order.py"
+    spec = importlib.util.spec_from_file_location("lacam_order", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.main(["--generated", "3", "--size", "10", "--agents", "6", "--orders", "distance", "learned"])
+    out = capsys.readouterr().out
+    assert "6 agents, 3 instances, 3 solved by every order" in out
+    distance = next(line for line in out.splitlines() if line.startswith("| distance"))
+    learned = next(line for line in out.splitlines() if line.startswith("| learned"))
+    assert distance.split("|")[2].strip() == "3/3" and "%" in learned.split("|")[7]

@@ -1,17 +1,18 @@
 """Learn LaCAM's candidate order: the linear policy's weights that give LaCAM the shortest first plans.
 
-    python -m train.order_search --out runs/order                        # about 5 minutes here
-    python -m train.order_search --out policies/data/linear-classic-v1 --generations 30
+    python -m train.order_search --out runs/order                     # under a minute here
+    python -m train.order_search --out policies/data/linear-classic-v1 --instances 160 --heldout 80 \
+        --population 24 --elite 6 --generations 25                    # the shipped one: 4 minutes
 
 LaCAM's configuration generator, PIBT, tries each agent's moves in distance order; `policies.lacam_search`'s
 `weights` order them by a linear policy's scores instead (docs/lacam.md, "A learned candidate order").
 Imitating a strong planner's moves (`train.rollout_imitate --expert lacam_lns`) learns what that planner
 does, not what helps PIBT: its plans keep agents on their goals, and an order that copies that makes PIBT
-wait and detour (docs/benchmark.md, "A learned order"). So here the weights are learned against the quantity
+wait and detour (docs/training.md, "LaCAM's candidate order"). So here the weights are learned against the quantity
 itself, by the cross-entropy method: each generation draws `--population` weight vectors from a diagonal
 Gaussian, plans every training instance with each (plain LaCAM, seed 0, `--node-limit` configurations),
-scores a vector by the mean over the instances of its plan's sum of costs over the distance order's (an
-unsolved instance counts `UNSOLVED`), and moves the Gaussian to the best `--elite` vectors. It starts at
+scores a vector by the mean over the instances of its plan's sum of loss (LaCAM's cost) over the distance
+order's (an unsolved instance counts `UNSOLVED`), and moves the Gaussian to the best `--elite` vectors. It starts at
 the distance order itself (progress alone; `--start` for another checkpoint), and the best vector seen is
 kept, so the result is never worse than the distance order on the training instances.
 
@@ -35,7 +36,7 @@ if __package__ in (None, ""):  # run as `python train/order_search.py`
 
 import numpy as np
 
-from policies.linear_policy import FEATURE_NAMES, NUM_FEATURES, load_linear, save_linear
+from policies.linear_policy import FEATURE_NAMES, NUM_FEATURES, format_weights, load_linear, save_linear
 from train.common import (
     SEED_START,
     OneLineParser,
@@ -216,7 +217,7 @@ def body(args: argparse.Namespace) -> int:
             show,
         )
     meta = {
-        "trained_by": "train.order_search (cross-entropy method on LaCAM's first-plan sum of costs)",
+        "trained_by": "train.order_search (cross-entropy method on LaCAM's first-plan sum of loss)",
         "train_cost_ratio": train_score,
         "heldout_cost_ratio": held_score,
         "scenarios": {"seed_start": args.seed_start, "instances": args.instances, "heldout": args.heldout},
@@ -226,9 +227,9 @@ def body(args: argparse.Namespace) -> int:
         "date": time.strftime("%Y-%m-%d"),
     }
     save_linear(out, weights, meta)
-    print(" ".join(f"{name}={w:+.3f}" for name, w in zip(FEATURE_NAMES, weights, strict=True)))
+    print(format_weights(weights))
     print(
-        f"sum of costs over the distance order's: {train_score:.4f} (training), {held_score:.4f} (held out); "
+        f"sum of loss over the distance order's: {train_score:.4f} (training), {held_score:.4f} (held out); "
         f"wrote {out / 'model.json'}"
     )
     return 0

@@ -31,7 +31,7 @@ if __package__ in (None, ""):  # run as `python train/rollout_imitate.py`
 import numpy as np
 
 from envs.settings import PAPER_SETTINGS, EnvSettings
-from policies.linear_policy import FEATURE_NAMES, NOBODY, NUM_FEATURES, joint_features, save_linear
+from policies.linear_policy import NOBODY, NUM_FEATURES, format_weights, joint_features, save_linear
 from train.common import (
     SEED_START,
     OneLineParser,
@@ -222,7 +222,7 @@ def body(args: argparse.Namespace) -> int:
         "date": time.strftime("%Y-%m-%d"),
     }
     save_linear(out, weights, summary)
-    print(" ".join(f"{name}={w:+.3f}" for name, w in zip(FEATURE_NAMES, weights, strict=True)))
+    print(format_weights(weights))
     print(
         f"held out: CSR {summary['heldout_csr']['linear']:.2f} alone vs {summary['heldout_csr']['expert']:.2f} "
         f"{args.expert}; ISR {summary['heldout_isr']['linear']:.3f} vs {summary['heldout_isr']['expert']:.3f}; "
