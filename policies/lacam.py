@@ -482,8 +482,8 @@ def _action_to(here, cell, cols):
 
 @njit(cache=True)
 def _learned_keys(world, order, here_of):
-    """order.keys[i, j]: minus the linear policy's score of agent i moving to `world.targets[cell, j]`, its cell
-    in the configuration `here_of` (the policy's features read there; GONE agents are off the grid)."""
+    """order.keys[i, j]: minus the linear policy's score of agent i moving to `world.targets[here_of[i], j]`, in
+    the configuration `here_of` (the policy's features read there; GONE agents are off the grid)."""
     cols = order.free.shape[1]
     n = here_of.shape[0]
     for i in range(n):
@@ -1063,9 +1063,8 @@ def lacam_search(
     start_search(world, tree, cells.astype(np.int32), root_priority)
     params = SearchParams(bool(finish), bool(anytime), bool(rotations), bool(swap), node_limit)
     order = make_order(free, goals, dist, None if weights is None else checked_weights(weights))
-    status = int(
-        _search(world, tree, scratch, order, generator, params, 0)
-    )  # compiles (or loads) it before the clock runs
+    # compiles (or loads) the search before the clock runs
+    status = int(_search(world, tree, scratch, order, generator, params, 0))
     clock = time.perf_counter()
     first_nodes = None  # LaCAM* with extra_nodes: the node count when the first solution was seen
     while status in (RUNNING, NEED_ROOM):

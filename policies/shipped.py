@@ -20,8 +20,8 @@ PPO_NAME = "ppo-shared-v1"
 PPO_CHECKPOINT = DATA / PPO_NAME
 # The linear rollout policy (policies.linear_policy, train.rollout_imitate): the "linear" policy's weights.
 LINEAR_CHECKPOINT = DATA / "linear-v1"
-# The same features trained on lacam_lns's plans under classic MAPF (train.rollout_imitate --expert lacam_lns):
-# the learned candidate order of LaCAM's PIBT in lacam_learned and classic_guided_mamcts (docs/benchmark.md).
+# The same features as LaCAM's candidate order, learned against LaCAM's plan cost (train.order_search): what
+# `lacam:order=learned` and classic_guided_mamcts use (docs/training.md, docs/benchmark.md).
 LINEAR_CLASSIC_NAME = "linear-classic-v1"
 LINEAR_CLASSIC_CHECKPOINT = DATA / LINEAR_CLASSIC_NAME
 

@@ -273,8 +273,9 @@ PRESETS: Mapping[str, SearchConfig] = MappingProxyType(
         # when an exact repair of the plan is cheaper (hybrid.mcts.anchored, docs/benchmark.md); with anchor=None
         # (the search alone) PIBT's joint action is kept unless paired rollouts value the tree's higher
         "classic_mamcts": CLASSIC,
-        # classic_mamcts guided by the linear policy trained on lacam_lns's plans (linear-classic-v1): its scores order
-        # PIBT's candidates in the anchor's LaCAM* and in the tree's rollouts (docs/benchmark.md, "A learned order")
+        # classic_mamcts guided by linear-classic-v1, the linear policy learned against LaCAM's plan cost
+        # (train.order_search): its scores order PIBT's candidates in the anchor's LaCAM* and in the tree's rollouts
+        # (docs/benchmark.md, "A learned order and the learned-guided preset")
         "classic_guided_mamcts": CLASSIC.replace(
             anchor_order="learned",
             rollout_policy="linear_pibt",
