@@ -10,8 +10,9 @@ configurations, as `lacam_lns` runs it before LNS), seed 0, `--node-limit` confi
 instances solved within the node limit, then over the instances every order solved the plan's sum of loss
 (the search's cost: per step, the agents not resting on their goals; POGEMA's SoC also counts the steps an
 agent rests on its goal before it leaves it again, so it is never lower) and makespan, the configurations
-made and the milliseconds per plan, and each order's sum of loss against the distance order's, paired (mean
-of the per-instance ratios - 1, 95% t interval).
+made and the milliseconds per plan (the search's: the BFS tables are computed once per instance, outside
+it), and each order's sum of loss against the first order's, paired (mean of the per-instance ratios - 1,
+95% t interval).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 
 import envs
 from hybrid.eval.report import t_interval
+from policies import goal_distances
 from policies.lacam import lacam_search, order_weights
 
 
@@ -33,10 +35,10 @@ def instances(args: argparse.Namespace) -> list[tuple[int, list[envs.Scenario]]]
         counts = args.agents or list(suite.agent_counts)
         last = min(len(suite), args.first_map + args.maps)
         return [(k, [suite.instance(m, k) for m in range(args.first_map, last)]) for k in counts]
+    seeds = range(args.first_map, args.first_map + args.generated)
     return [
         (k, [envs.pogema_scenario(size=args.size, density=args.density, num_agents=k, seed=s) for s in seeds])
         for k in args.agents or [32]
-        for seeds in [range(args.first_map, args.first_map + args.generated)]
     ]
 
 
@@ -68,9 +70,10 @@ def main(argv: list[str] | None = None) -> None:
     print(f"# {args.suite or 'generated'}; orders {args.orders}; node limit {args.node_limit}")
     for k, scenarios in instances(args):
         runs: dict[str, list] = {order: [] for order in args.orders}
+        extra = None if args.anytime_work is None else max(1, args.anytime_work // k)
         for sc in scenarios:
+            dist = goal_distances(sc.grid.free, sc.goals)  # once per instance, outside the timing
             for order, w in weights.items():
-                extra = None if args.anytime_work is None else max(1, args.anytime_work // k)
                 start = time.perf_counter()
                 r = lacam_search(
                     sc.grid.free,
@@ -81,11 +84,12 @@ def main(argv: list[str] | None = None) -> None:
                     weights=w,
                     anytime=extra is not None,
                     extra_nodes=extra,
+                    dist=dist,
                 )
                 runs[order].append((r.solved, r.cost, r.length, r.nodes, 1000 * (time.perf_counter() - start)))
         both = [i for i in range(len(scenarios)) if all(runs[o][i][0] for o in args.orders)]
         print(f"\n{k} agents, {len(scenarios)} instances, {len(both)} solved by every order")
-        print("| order | solved | sum of loss | makespan | nodes | ms / plan | vs distance |")
+        print(f"| order | solved | sum of loss | makespan | nodes | ms / plan | vs {args.orders[0]} |")
         print("|---|---|---|---|---|---|---|")
         base = runs[args.orders[0]]
         for order in args.orders:

@@ -160,16 +160,17 @@ def reference_lacam(
                 if picked.get(other) == here[agent] or (not rotations and closes_cycle(agent, other)):
                     return None
 
+        stands = np.array([c != GONE for c in here])  # the configuration as the linear policy's features read it
+        where = np.array([divmod(max(c, 0), cols) for c in here], dtype=np.int64).reshape(n, 2)
+
         def order_key(i: int, cell: int) -> float:
             """Distance to the goal, or (learned order) minus the linear policy's score of the move."""
             if weights is None:
                 return float(dist[i][cell])
-            stands = np.array([c != GONE for c in here])
-            where = np.array([divmod(max(c, 0), cols) for c in here], dtype=np.int64).reshape(n, 2)
-            table_i = reference_features(free, table, where, goals, stands, i)
-            move = (divmod(cell, cols)[0] - divmod(here[i], cols)[0], divmod(cell, cols)[1] - divmod(here[i], cols)[1])
-            a = [tuple(int(v) for v in m) for m in MOVES].index(move)
-            return -sum(float(w) * float(f) for w, f in zip(weights, table_i[a], strict=True))
+            (r, c), (to_r, to_c) = divmod(here[i], cols), divmod(cell, cols)
+            a = [tuple(int(v) for v in m) for m in MOVES].index((to_r - r, to_c - c))
+            features = reference_features(free, table, where, goals, stands, i)[a]
+            return -sum(float(w) * float(f) for w, f in zip(weights, features, strict=True))
 
         def candidates(i: int) -> list[int]:
             keyed = [(order_key(i, cell), py_random_u64(rng), cell) for cell in targets(here[i])]

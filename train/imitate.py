@@ -437,8 +437,6 @@ def build_parser() -> OneLineParser:
 def check_args(args: argparse.Namespace) -> None:
     check_scenario_flags(args)
     check_gamma_and_radius(args)
-    if not 0.0 <= args.labmaze_fraction <= 1.0:
-        raise UsageError(f"--labmaze-fraction must be in [0, 1], got {args.labmaze_fraction}")
     if args.val_scenarios < 0:
         raise UsageError(f"--val-scenarios must be >= 0, got {args.val_scenarios}")
     check_expert_flags(args)

@@ -38,6 +38,7 @@ import numpy as np
 
 from policies.linear_policy import FEATURE_NAMES, NUM_FEATURES, format_weights, load_linear, save_linear
 from train.common import (
+    FRACTION,
     SEED_START,
     OneLineParser,
     UsageError,
@@ -174,7 +175,7 @@ def build_parser() -> OneLineParser:
     parser.add_argument("--start", default=None, help="a linear-rollout checkpoint to start at (default: distance)")
     parser.add_argument("--seed", type=int, default=0, help="draws the scenario parameters and the samples")
     parser.add_argument("--seed-start", type=int, default=SEED_START)
-    parser.add_argument("--labmaze-fraction", type=float, default=0.25, help="share of 15x15 mazes (default 0.25)")
+    parser.add_argument("--labmaze-fraction", type=FRACTION, default=0.25, help="share of 15x15 mazes (default 0.25)")
     parser.add_argument("--no-progress", action="store_true")
     group = parser.add_argument_group("training scenarios")
     add_scenario_flags(group)
@@ -184,8 +185,6 @@ def build_parser() -> OneLineParser:
 
 def check(args: argparse.Namespace) -> None:
     check_scenario_flags(args)
-    if not 0.0 <= args.labmaze_fraction <= 1.0:
-        raise UsageError(f"--labmaze-fraction must be in [0, 1], got {args.labmaze_fraction}")
     if args.elite > args.population:
         raise UsageError(f"--elite ({args.elite}) must be at most --population ({args.population})")
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.instances + args.heldout))

@@ -33,6 +33,7 @@ import numpy as np
 from envs.settings import PAPER_SETTINGS, EnvSettings
 from policies.linear_policy import NOBODY, NUM_FEATURES, format_weights, joint_features, save_linear
 from train.common import (
+    FRACTION,
     SEED_START,
     OneLineParser,
     UsageError,
@@ -169,7 +170,7 @@ def build_parser() -> OneLineParser:
     parser.add_argument("--iterations", type=positive(int), default=60, help="L-BFGS steps (default 60)")
     parser.add_argument("--seed", type=int, default=0, help="draws the scenario parameters")
     parser.add_argument("--seed-start", type=int, default=SEED_START)
-    parser.add_argument("--labmaze-fraction", type=float, default=0.5, help="share of 15x15 mazes (default 0.5)")
+    parser.add_argument("--labmaze-fraction", type=FRACTION, default=0.5, help="share of 15x15 mazes (default 0.5)")
     parser.add_argument("--collision", default=PAPER_SETTINGS.collision)
     parser.add_argument("--on-target", default=PAPER_SETTINGS.on_target)
     parser.add_argument("--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps)
@@ -180,8 +181,6 @@ def build_parser() -> OneLineParser:
 
 def check(args: argparse.Namespace) -> None:
     check_scenario_flags(args)
-    if not 0.0 <= args.labmaze_fraction <= 1.0:
-        raise UsageError(f"--labmaze-fraction must be in [0, 1], got {args.labmaze_fraction}")
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.episodes + args.eval_episodes))
     try:
         EnvSettings(collision=args.collision, on_target=args.on_target, max_episode_steps=args.max_steps)

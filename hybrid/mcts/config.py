@@ -132,10 +132,7 @@ class SearchConfig:
         if self.rollout_weights is not None and not isinstance(self.rollout_weights, str):
             raise ConfigError(f"rollout_weights must be a checkpoint path or None, got {self.rollout_weights!r}")
         self.linear_weights()  # a missing or broken checkpoint is refused now, not at the first search
-        try:
-            order_weights(self.anchor_order)
-        except PolicyError as error:
-            raise ConfigError(f"anchor_order: {error}") from None
+        _check_anchor_order(self.anchor_order)
         for name in ("value_fn", "prior_fn"):
             fn = getattr(self, name)
             if fn is not None and not callable(fn):
@@ -188,6 +185,22 @@ def _load_weights(path: str) -> np.ndarray:
         raise ConfigError(f"rollout_weights: {error}") from None
     weights.setflags(write=False)
     return weights
+
+
+def _check_anchor_order(order: object) -> None:
+    """A ConfigError unless `order` names a LaCAM candidate order (checkpoints read once, as `_load_weights`)."""
+    try:
+        if isinstance(order, str):
+            _read_anchor_order(order)
+        else:
+            order_weights(order)
+    except PolicyError as error:
+        raise ConfigError(f"anchor_order: {error}") from None
+
+
+@functools.lru_cache(maxsize=16)
+def _read_anchor_order(order: str) -> None:
+    order_weights(order)
 
 
 FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SearchConfig))
