@@ -24,7 +24,7 @@ import numpy as np
 
 import envs
 from hybrid.eval.report import t_interval
-from policies import goal_distances
+from policies import PolicyError, goal_distances
 from policies.lacam import lacam_search, order_weights
 
 
@@ -63,12 +63,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--node-limit", type=int, default=100_000)
     parser.add_argument("--anytime-work", type=int, default=None, help="LaCAM*: W / n configurations more")
     args = parser.parse_args(argv)
-    weights = {order: order_weights(order) for order in args.orders}
+    try:
+        weights = {order: order_weights(order) for order in args.orders}
+    except PolicyError as error:
+        parser.error(f"--orders: {error}")
     warm = envs.pogema_scenario(size=8, density=0.2, num_agents=4, seed=0)
     for w in weights.values():  # compiles or loads: not timed
         lacam_search(warm.grid.free, warm.goals, warm.starts, weights=w)
+    try:
+        planned = instances(args)
+    except envs.EnvsError as error:  # an unknown suite, an agent count it does not hold, a map too small
+        parser.error(str(error))
     print(f"# {args.suite or 'generated'}; orders {args.orders}; node limit {args.node_limit}")
-    for k, scenarios in instances(args):
+    for k, scenarios in planned:
         runs: dict[str, list] = {order: [] for order in args.orders}
         extra = None if args.anytime_work is None else max(1, args.anytime_work // k)
         for sc in scenarios:

@@ -63,6 +63,7 @@ def test_bad_flags_are_one_line_errors(tmp_path, capsys):
         (["--elite", "5", "--population", "4"], "--elite"),
         (["--seed-start", "5"], "seed"),
         (["--labmaze-fraction", "2"], "labmaze"),
+        (["--start", str(tmp_path / "no-checkpoint")], "--start: cannot read"),
     ):
         with pytest.raises(SystemExit) as exit_info:
             order_search.main(["--out", str(tmp_path / "x"), *flags])

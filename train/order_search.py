@@ -36,6 +36,7 @@ if __package__ in (None, ""):  # run as `python train/order_search.py`
 
 import numpy as np
 
+from policies.base import PolicyError
 from policies.linear_policy import FEATURE_NAMES, NUM_FEATURES, format_weights, load_linear, save_linear
 from train.common import (
     FRACTION,
@@ -191,7 +192,10 @@ def check(args: argparse.Namespace) -> None:
 
 
 def body(args: argparse.Namespace) -> int:
-    start = distance_weights() if args.start is None else load_linear(args.start)
+    try:
+        start = distance_weights() if args.start is None else load_linear(args.start)
+    except PolicyError as error:
+        raise UsageError(f"--start: {error}") from None
     specs = ScenarioSet(
         args.instances + args.heldout, args.seed_start, args.seed, scenario_ranges(args), args.labmaze_fraction
     ).specs()
