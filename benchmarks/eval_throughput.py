@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---|---|---|---|")
     for algo in args.algos:
         plan = EvalPlan(suite=SUITE, maps=args.maps, agents=(args.agents,), algos=(algo,))
-        warm_up(algo, suite_instance(scenarios, 0, args.agents), plan.env, 0)
+        warm_up(algo, suite_instance(scenarios, 0, args.agents), plan.settings, 0)
         rates: dict[str, float] = {}
         for backend, workers, mode in BACKENDS:
             label = f"{backend} {workers} worker{'s' * (workers > 1)}" if backend == "local" else f"ray {mode} (2 CPUs)"

@@ -10,7 +10,8 @@ sets and algorithms), joins them per (suite, map entry, agents) with
 1. **All instances played**: rows = agent counts, columns = our algorithms (their `--algos` labels), then
    the recorded LaCAM and SCRIMP on the union of the instances our algorithms played at that count. Each
    cell is `CSR / ISR / SoC / makespan`, mean with a 95% interval (CSR: Wilson score interval of the
-   binomial proportion, `[low, high]`; the others: Student's t, `± half-width`), and `n` instances. Our
+   binomial proportion; ISR: `hybrid.eval.report.rate_interval`, as eval's tables; both `[low, high]`;
+   the costs: Student's t, `± half-width`), and `n` instances. Our
    algorithms may have played different subsets, so compare a column with the recorded ones only through
    the next table.
 2. **Common instances**: the same, on the instances every one of our algorithms played (printed only
@@ -52,7 +53,7 @@ from envs.suites import MOVINGAI_SUITE_NAMES
 from envs.suites.pogema_benchmark import RECORDED_ALGORITHMS, recorded_results
 from envs.suites.pogema_benchmark import SUITE_NAMES as POGEMA_SUITE_NAMES
 from hybrid.eval.paired import read_folders
-from hybrid.eval.report import Interval, t_interval, wilson_interval
+from hybrid.eval.report import Interval, rate_interval, t_interval, wilson_interval
 
 METRICS = ("CSR", "ISR", "SoC", "makespan")
 RESULT_FIELDS = ("CSR", "ISR", "SoC", "makespan", "steps")
@@ -116,23 +117,26 @@ def _n(x: float, digits: int) -> str:
     return "n/a" if math.isnan(x) else f"{x:.{digits}f}"
 
 
-def interval(metric: str, values: Sequence[float]) -> Interval:
+def interval(metric: str, values: Sequence[float], agents: int) -> Interval:
+    """The 95% interval of `metric` over instances of `agents` agents: the rates' (CSR, ISR) as the eval report
+    computes them, inside [0, 1]; Student's t for the costs."""
     if metric == "CSR":
         return wilson_interval(int(round(sum(values))), len(values))
+    if metric == "ISR":
+        return rate_interval(values, agents)
     return t_interval(values)
 
 
 def fmt(metric: str, iv: Interval) -> str:
-    digits = 2 if metric in ("CSR", "ISR") else 1
-    if metric == "CSR":
+    if metric in ("CSR", "ISR"):
         return f"{_n(iv.mean, 2)} [{_n(iv.low, 2)}, {_n(iv.high, 2)}]"
-    return f"{_n(iv.mean, digits)} ± {_n(iv.half, digits)}"
+    return f"{_n(iv.mean, 1)} ± {_n(iv.half, 1)}"
 
 
-def cell(rows: Sequence[Mapping[str, float]]) -> str:
+def cell(rows: Sequence[Mapping[str, float]], agents: int) -> str:
     if not rows:
         return "–"
-    parts = [fmt(m, interval(m, [float(r[m]) for r in rows])) for m in METRICS]
+    parts = [fmt(m, interval(m, [float(r[m]) for r in rows], agents)) for m in METRICS]
     return " / ".join(parts) + f" (n={len(rows)})"
 
 
@@ -169,9 +173,9 @@ def suite_tables(suite: str, played: Mapping[str, Mapping[tuple[int, int], Mappi
             row = [str(k)]
             for a in algos:
                 keys = [key for key in union if key in played[a]] if per_algo else union
-                row.append(cell([metrics_of(a, key) for key in keys]))
+                row.append(cell([metrics_of(a, key) for key in keys], k))
             for a in recorded:
-                row.append(cell([metrics_of(a, key) for key in union]))
+                row.append(cell([metrics_of(a, key) for key in union], k))
             body.append(row)
         return f"{title}\n\n{markdown(header, body)}\n"
 
@@ -272,7 +276,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not names:
             raise TableError(f"none of {args.suites} was played in the folders given")
         print(
-            "Cells: CSR [95% Wilson] / ISR ± 95% t / SoC ± 95% t / makespan ± 95% t (n instances). "
+            "Cells: CSR [95% Wilson] / ISR [95% Wilson at the effective number of agents, as eval's] / SoC ± 95% t / makespan ± 95% t (n instances). "
             "SoC counts max_steps for every agent off its goal at the end (ours and POGEMA's alike).\n"
         )
         for suite in names:

@@ -13,11 +13,12 @@ from envs.errors import ActionError
 from envs.mapf_observation import MAPFObserver, check_observation_type, joint_space
 from envs.metrics import episode_metrics
 from envs.observation import local_observations
+from envs.pogema_config import pogema_fields
 from envs.random import new_rng
 from envs.render import render_ansi, render_rgb
-from envs.rules import NUM_ACTIONS, collision_code, on_target_code
+from envs.rules import NUM_ACTIONS
 from envs.scenario import Scenario
-from envs.settings import PAPER_SETTINGS, EnvSettings
+from envs.settings import EnvSettings, resolve_settings
 from envs.state import EnvState, World, advance, checked_state, initial_state, is_solved
 
 
@@ -35,31 +36,33 @@ class MAPFEnv(gymnasium.Env):
     def __init__(
         self,
         scenario: Scenario,
-        collision: str = PAPER_SETTINGS.collision,
-        on_target: str = PAPER_SETTINGS.on_target,
-        max_episode_steps: int = PAPER_SETTINGS.max_episode_steps,
-        obs_radius: int = PAPER_SETTINGS.obs_radius,
+        collision: str | None = None,
+        on_target: str | None = None,
+        max_episode_steps: int | None = None,
+        obs_radius: int | None = None,
         render_mode: str | None = None,
         r_target: float = 1.0,
         observation_type: str = "default",
+        *,
+        settings: EnvSettings | None = None,
     ):
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be an envs.Scenario, got {type(scenario).__name__}")
-        rules = EnvSettings(collision, on_target, max_episode_steps, obs_radius)  # validates each of them
+        self.settings = resolve_settings(
+            settings,
+            collision=collision,
+            on_target=on_target,
+            max_episode_steps=max_episode_steps,
+            obs_radius=obs_radius,
+        )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.scenario = scenario
-        self.collision, self.on_target = rules.collision, rules.on_target
-        self.max_episode_steps, self.obs_radius = rules.max_episode_steps, rules.obs_radius
         self.render_mode = render_mode
         self.observation_type = check_observation_type(observation_type)
         self.r_target = float(r_target)
-        self.world = World(
-            free=np.ascontiguousarray(scenario.grid.free),
-            goals=np.array(scenario.goals, dtype=np.int64),
-            collision=collision_code(rules.collision),
-            on_target=on_target_code(rules.on_target),
-            max_episode_steps=self.max_episode_steps,
+        self.world = World.for_settings(
+            np.ascontiguousarray(scenario.grid.free), np.array(scenario.goals, dtype=np.int64), self.settings
         )
         n = scenario.num_agents
         size = 2 * self.obs_radius + 1
@@ -76,6 +79,19 @@ class MAPFEnv(gymnasium.Env):
         self._obs = np.zeros((n, 3, size, size), dtype=np.float32)
         self._state: EnvState | None = None
         self._finished = False
+
+    @classmethod
+    def from_pogema(cls, *, render_mode: str | None = None, r_target: float = 1.0, **grid_config: Any) -> MAPFEnv:
+        """The env of the episode POGEMA 1.4.0 builds for `GridConfig(**grid_config)`, with its field names.
+
+        `size`, `density`, `num_agents`, `seed`, `map` (text or 0/1 rows; letters place agents), `agents_xy`,
+        `targets_xy`, `collision_system`, `on_target`, `max_episode_steps`, `obs_radius`, `observation_type`,
+        with POGEMA's defaults; `from_pogema(**grid_config.dict())` works too (`envs.pogema_config`).
+        """
+        scenario, settings, observation_type = pogema_fields(grid_config)
+        return cls(
+            scenario, settings=settings, observation_type=observation_type, render_mode=render_mode, r_target=r_target
+        )
 
     # --- Gymnasium API -------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -122,10 +138,22 @@ class MAPFEnv(gymnasium.Env):
         """The live state (read it, do not mutate it; use get_state() for a copy)."""
         return self._require_state()
 
+    # The rules, read from `self.settings` (the one object that carries them; what an agent must be built for).
     @property
-    def settings(self) -> EnvSettings:
-        """The rules this env plays under (what an agent planning for it must be built for)."""
-        return EnvSettings(self.collision, self.on_target, self.max_episode_steps, self.obs_radius)
+    def collision(self) -> str:
+        return self.settings.collision
+
+    @property
+    def on_target(self) -> str:
+        return self.settings.on_target
+
+    @property
+    def max_episode_steps(self) -> int:
+        return self.settings.max_episode_steps
+
+    @property
+    def obs_radius(self) -> int:
+        return self.settings.obs_radius
 
     # --- helpers ------------------------------------------------------------------------------
     def _require_state(self) -> EnvState:

@@ -17,3 +17,7 @@ class ScenarioError(EnvsError, ValueError):
 
 class ActionError(EnvsError, ValueError):
     """A joint action of the wrong shape or with values outside 0..4."""
+
+
+class SettingsError(EnvsError, ValueError):
+    """The rules of an episode (`EnvSettings`) are not valid: an unknown rule name or an out-of-range number."""

@@ -9,6 +9,8 @@ either (`Grid.possible_starts` / `possible_goals` are None).
 
 from __future__ import annotations
 
+import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,16 +30,112 @@ _MOVINGAI_FREE = frozenset(".GS")
 _MOVINGAI_BLOCKED = frozenset("@OTW")
 _TEXT_FREE = frozenset(FREE_CHAR) | SPECIAL_CHARS
 _TEXT_BLOCKED = frozenset(BLOCKED_CHAR)
+# The most bytes a map, scenario or benchmark file may hold: 16 MiB, far above the largest real one (MovingAI's
+# largest maps are about 1 MB, den520d.map 66 KB, the POGEMA benchmark's largest file read 0.6 MB). A larger file
+# is refused before it is read, so that /dev/zero or a huge sparse file cannot exhaust memory.
+MAX_FILE_BYTES = 16 * 2**20
+MAX_COORDINATE = 2**62  # cells past this are refused before int64 arithmetic could overflow
+_HUGE = "must be (row, col) pairs of integers under 2**62 in size (a cell that far is off any grid)"
+_FILE_KINDS = (
+    (stat.S_ISDIR, "a folder"),
+    (stat.S_ISFIFO, "a FIFO"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+    (stat.S_ISLNK, "a symbolic link"),
+)
 
 
-def read_text(path: Path, error: type[Exception]) -> str:
-    """The UTF-8 text of `path`, or `error` in one line (missing, unreadable, not UTF-8)."""
+def one_line(text: str) -> str:
+    """`text` with its newlines and other unprintable characters escaped, so that a message stays on one line."""
+    return text if text.isprintable() else text.encode("unicode_escape").decode("ascii")
+
+
+def excerpt(text: str, limit: int = 80) -> str:
+    """`repr` of `text`, cut to about `limit` characters: a file's line quoted in a one-line message."""
+    return repr(text) if len(text) <= limit else f"{text[:limit]!r}..."
+
+
+def require_str(value: object, what: str, error: type[Exception]) -> str:
+    """`value` if it is a str, else `error` saying what `what` must be."""
+    if not isinstance(value, str):
+        raise error(f"{what} must be a str, got {type(value).__name__}")
+    return value
+
+
+def file_path(path: object, error: type[Exception]) -> Path:
+    """`path` (a str or a str `os.PathLike`) as a Path, or `error` in one line."""
     try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise error(f"{path}: not UTF-8 text (byte {exc.start})") from None
+        name = os.fspath(path)  # type: ignore[call-overload]
+    except TypeError:
+        name = None
+    if not isinstance(name, str):
+        raise error(f"a file path must be a str or a pathlib.Path, got {type(path).__name__}")
+    if "\0" in name:
+        raise error(f"{one_line(name)}: a file path cannot hold a NUL character")
+    return Path(name)
+
+
+def _not_regular(info: os.stat_result, label: str, limit: int) -> str | None:
+    """Why a file of status `info` is refused (not a regular file, over `limit` bytes), or None."""
+    for test, kind in _FILE_KINDS:
+        if test(info.st_mode):
+            return f"{label}: {kind}, not a regular file; give the path of a file"
+    if not stat.S_ISREG(info.st_mode):
+        return f"{label}: not a regular file; give the path of a file"
+    if info.st_size > limit:
+        return too_large(label, limit)
+    return None
+
+
+def too_large(label: str, limit: int = MAX_FILE_BYTES) -> str:
+    """The message refusing file `label` for holding more than `limit` bytes."""
+    return (
+        f"{label}: larger than {limit} bytes (envs.grid.MAX_FILE_BYTES), far more than any real map, scenario or "
+        "benchmark file; refused unread"
+    )
+
+
+def read_bytes(path: object, error: type[Exception], limit: int = MAX_FILE_BYTES, follow_links: bool = True) -> bytes:
+    """The bytes of the regular file `path`, at most `limit`, or `error` in one line: missing, unreadable, larger,
+    or not a regular file. A folder, FIFO or device is refused from its status before it is opened (a FIFO would
+    block, /dev/zero never ends); the file is opened non-blocking and the opened file checked again, so that one
+    swapped in between is caught too. With `follow_links` False a symbolic link is refused as well."""
+    where = file_path(path, error)
+    label = one_line(str(where))
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    if not follow_links:
+        flags |= getattr(os, "O_NOFOLLOW", 0)
+    try:
+        reason = _not_regular(os.stat(where) if follow_links else os.lstat(where), label, limit)
+        if reason is None:
+            with os.fdopen(os.open(where, flags), "rb") as handle:
+                reason = _not_regular(os.fstat(handle.fileno()), label, limit)
+                data = b"" if reason else handle.read(limit + 1)
     except OSError as exc:
-        raise error(f"{path}: cannot read it ({exc.strerror or type(exc).__name__})") from None
+        raise error(f"{label}: cannot read it ({exc.strerror or type(exc).__name__})") from None
+    if reason is None and len(data) > limit:
+        reason = too_large(label, limit)
+    if reason is not None:
+        raise error(reason)
+    return data
+
+
+def decode_text(data: bytes, label: str, error: type[Exception]) -> str:
+    """`data` as UTF-8 text, or `error` in one line: not UTF-8, or binary (a NUL byte, which no text file holds)."""
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{one_line(label)}: not UTF-8 text (byte {exc.start}); give a text file") from None
+    nul = text.find("\0")
+    if nul >= 0:
+        raise error(f"{one_line(label)}: a binary file (a NUL character at {nul}), not text")
+    return text
+
+
+def read_text(path: object, error: type[Exception], limit: int = MAX_FILE_BYTES) -> str:
+    """The UTF-8 text of the regular file `path`, or `error` in one line (see `read_bytes` and `decode_text`)."""
+    return decode_text(read_bytes(path, error, limit), str(file_path(path, error)), error)
 
 
 def _parse_rows(rows: list[str], free_chars: frozenset, blocked_chars: frozenset, source: str) -> np.ndarray:
@@ -74,18 +172,50 @@ def _possible_cells(rows: list[str], allowed: str) -> np.ndarray:
     return np.asarray(cells, dtype=np.int64).reshape(-1, 2)
 
 
+def cell_array(cells: object, what: str, error: type[Exception]) -> np.ndarray:
+    """`cells` as a fresh (n, 2) int64 array (never the caller's own), or `error` in one line: (row, col) pairs of
+    integers below `MAX_COORDINATE` in size. An integral float is accepted (0.7 is not truncated to 0); bools,
+    strings, nan, infinities, huge integers, ragged or nested lists and anything else are refused."""
+    try:
+        raw = np.array(cells)
+        items = None if isinstance(cells, np.ndarray) else np.array(cells, dtype=object)
+    except (TypeError, ValueError, OverflowError, RecursionError):
+        raise error(f"{what} must be a sequence of (row, col) pairs of integers") from None
+    if raw.size == 0:
+        raw = raw.reshape(0, 2)
+    if raw.ndim != 2 or raw.shape[1] != 2:
+        raise error(f"{what} must be a sequence of (row, col) pairs, got an array of shape {raw.shape}")
+    if items is not None and any(isinstance(x, (bool, np.bool_)) for x in items.flat):
+        raise error(f"{what} must be (row, col) pairs of integers, got a bool")
+    if raw.dtype.kind == "O" and all(isinstance(x, int) for x in raw.flat):
+        raise error(f"{what} {_HUGE}")  # Python ints past int64
+    if raw.dtype.kind not in "iuf":
+        raise error(f"{what} must be (row, col) pairs of integers, got {raw.dtype} values")
+    if raw.dtype.kind == "f":
+        bad = ~(np.isfinite(raw) & (raw == np.round(raw))).all(axis=1)
+        if bad.any():
+            raise error(f"{what} must be integer cells, got {raw[bad][0].tolist()}")
+    if raw.size and ((raw >= MAX_COORDINATE) | (raw <= -MAX_COORDINATE)).any():
+        raise error(f"{what} {_HUGE}")
+    return raw.astype(np.int64)
+
+
+def _bool_cells(cells: object, what: str, meaning: str) -> np.ndarray:
+    """`cells` as a fresh bool array (any shape), or `GridError`: bools, or numbers that are each 0 or 1."""
+    try:
+        arr = np.asarray(cells)
+    except (TypeError, ValueError, OverflowError, RecursionError):
+        raise GridError(f"{what} must be a 2-D array of bools ({meaning}), not a ragged or odd sequence") from None
+    if arr.dtype.kind not in "biuf" or (arr.dtype.kind != "b" and not np.isin(arr, (0, 1)).all()):
+        raise GridError(f"{what} must be bool ({meaning}) or 0/1, got {arr.dtype}; for map text use Grid.from_string")
+    return np.array(arr, dtype=bool, copy=True)
+
+
 def _checked_cells(cells: object, free: np.ndarray, what: str) -> np.ndarray | None:
     """`cells` as a read-only (n, 2) int64 array of distinct free cells, or None; `GridError` if it is not."""
     if cells is None:
         return None
-    try:
-        arr = np.array(cells, dtype=np.int64, copy=True)
-    except (TypeError, ValueError):
-        raise GridError(f"{what} must be a sequence of (row, col) pairs of integers") from None
-    if arr.size == 0:
-        arr = arr.reshape(0, 2)
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise GridError(f"{what} must be a sequence of (row, col) pairs, got an array of shape {arr.shape}")
+    arr = cell_array(cells, what, GridError)
     rows, cols = free.shape
     seen: set[tuple[int, int]] = set()
     for r, c in arr.tolist():
@@ -116,17 +246,10 @@ class Grid:
     possible_goals: np.ndarray | None = None  # (m, 2) int64, read-only; None: unrestricted
 
     def __post_init__(self) -> None:
-        try:
-            arr = np.asarray(self.free)
-        except (TypeError, ValueError):
-            raise GridError("a grid needs a 2-D array of cells (True = free)") from None
+        require_str(self.name, "a grid's name", GridError)
+        arr = _bool_cells(self.free, "a grid's cells", "True = free")
         if arr.ndim != 2 or arr.size == 0:
             raise GridError(f"a grid needs a non-empty 2-D array of cells, got shape {arr.shape}")
-        if arr.dtype.kind not in "biuf" or (arr.dtype.kind != "b" and not np.isin(arr, (0, 1)).all()):
-            raise GridError(
-                f"a grid's cells must be bool (True = free) or 0/1, got {arr.dtype}; for map text use Grid.from_string"
-            )
-        arr = np.array(arr, dtype=bool, copy=True)
         arr.flags.writeable = False
         object.__setattr__(self, "free", arr)
         starts = _checked_cells(self.possible_starts, arr, "possible_starts")
@@ -145,10 +268,10 @@ class Grid:
         row by row, as POGEMA 1.4's `GridConfig.str_map_to_list` does; without one both are None.
         Blank lines and surrounding whitespace on each line are ignored.
         """
-        if not isinstance(text, str):
-            raise GridError(f"map text must be a str (one line per row), got {type(text).__name__}")
+        require_str(text, "map text", GridError)
+        require_str(name, "a grid's name", GridError)
         rows = [line.strip() for line in text.strip().splitlines() if line.strip()]
-        free = _parse_rows(rows, _TEXT_FREE, _TEXT_BLOCKED, name or "map text")
+        free = _parse_rows(rows, _TEXT_FREE, _TEXT_BLOCKED, one_line(name or "map text"))
         if not any(ch in SPECIAL_CHARS for line in rows for ch in line):
             return cls(free, name=name)
         starts = _possible_cells(rows, FREE_CHAR + START_ONLY_CHAR)
@@ -156,15 +279,22 @@ class Grid:
         return cls(free, name=name, possible_starts=starts, possible_goals=goals)
 
     @classmethod
-    def from_movingai(cls, path: str | Path) -> Grid:
-        """Load a MovingAI `.map` file (header `type`, `height`, `width`, then `map`)."""
-        path = Path(path)
-        return cls.from_movingai_text(read_text(path, GridError), name=path.stem, source=str(path))
+    def from_movingai(cls, path: str | os.PathLike[str]) -> Grid:
+        """Load a MovingAI `.map` file (header `type`, `height`, `width`, then `map`).
+
+        Only a regular file of at most `MAX_FILE_BYTES` bytes of UTF-8 text is read (`read_text`); anything
+        else (missing, a folder, a FIFO, a device, binary) is a one-line `GridError`.
+        """
+        text = read_text(path, GridError)
+        where = file_path(path, GridError)
+        return cls.from_movingai_text(text, name=where.stem, source=str(where))
 
     @classmethod
     def from_movingai_text(cls, text: str, name: str = "", source: str = "") -> Grid:
         """Parse a MovingAI `.map` file's text; `source` names it in errors (default: `name`)."""
-        source = source or name or "MovingAI map text"
+        require_str(text, "MovingAI map text", GridError)
+        require_str(name, "a grid's name", GridError)
+        source = one_line(require_str(source, "source", GridError) or name or "MovingAI map text")
         lines = text.splitlines()
         header: dict[str, str] = {}
         body_start = None
@@ -180,7 +310,10 @@ class Grid:
         try:
             height, width = int(header["height"]), int(header["width"])
         except (KeyError, ValueError):
-            raise GridError(f"{source}: the header needs integer 'height' and 'width' lines, got {header}") from None
+            got = ", ".join(f"{key} {excerpt(header[key], 20)}" for key in ("height", "width") if key in header)
+            raise GridError(
+                f"{source}: the header needs integer 'height' and 'width' lines, got {got or 'neither'}"
+            ) from None
         rows = [line.rstrip("\r\n") for line in lines[body_start:] if line.strip()]
         if len(rows) != height:
             raise GridError(f"{source}: header says height {height}, the map has {len(rows)} rows")
@@ -192,7 +325,7 @@ class Grid:
     @classmethod
     def from_obstacles(cls, obstacles: np.ndarray, name: str = "") -> Grid:
         """Build from a 0/1 array where 1 marks a blocked cell (POGEMA's `obstacles`)."""
-        return cls(np.asarray(obstacles) == 0, name=name)
+        return cls(~_bool_cells(obstacles, "obstacles", "1 = blocked"), name=name)
 
     def to_string(self) -> str:
         """POGEMA's text form; `Grid.from_string(g.to_string())` equals `g` for a grid read from text.

@@ -50,7 +50,77 @@ PER_AGENT_KEYS = (
 
 
 class ObservationError(EnvsError, ValueError):
-    """An observation an agent cannot read: wrong type or shape, another map, radius or team size."""
+    """An observation an agent cannot read: wrong type or shape, another map, radius or team size.
+
+    Its message is always one line: any line break (a numpy repr, an embedded value) is folded into a space.
+    """
+
+    def __init__(self, message: object = "") -> None:
+        super().__init__(" ".join(str(message).split()))
+
+
+REQUIRED_KEYS = ("global_obstacles", "global_xy", "global_target_xy")  # what every agent reads
+FAR = 2**40  # no map is this large: a coordinate beyond it is refused before any int64 arithmetic on it
+
+
+def describe(value: Any) -> str:
+    """A short one-line description of `value` for an error message (never a multi-line numpy repr)."""
+    if isinstance(value, np.ndarray):
+        article = "an" if str(value.dtype)[0] in "aeiou" else "a"
+        return f"{article} {value.dtype} array of shape {value.shape}"
+    if isinstance(value, (list, tuple)):
+        return f"a {type(value).__name__} of {len(value)}"
+    try:
+        text = " ".join(repr(value).split())
+    except Exception:  # noqa: BLE001 - a hostile __repr__ must not replace the error being reported
+        text = type(value).__name__
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def as_array(value: Any, name: str) -> np.ndarray:
+    """`np.asarray(value)`, or an `ObservationError` where numpy cannot make one array of it (ragged nesting)."""
+    if type(value) is np.ndarray:
+        return value
+    try:
+        return np.asarray(value)
+    except (ValueError, TypeError, OverflowError):
+        raise ObservationError(f"{name} must be an array of numbers, got {describe(value)} (ragged?)") from None
+
+
+def integer_cells(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """`value` as int64 cells of `shape` (-1: any length), or an `ObservationError`. Integers, or floats with
+    integral values (POGEMA's tuples, a float copy), are cells; fractions, NaN, bools and text are not. The
+    one check every observation form goes through (`SceneReader`, `stack_cells`, `act_parallel`)."""
+    if type(value) is np.ndarray and value.dtype == np.int64 and value.shape == shape:
+        array = value
+    else:
+        array = as_array(value, name)
+        if len(array.shape) != len(shape) or any(want not in (-1, got) for want, got in zip(shape, array.shape)):
+            expected = str(shape).replace("-1", "n")
+            raise ObservationError(f"{name} must have shape {expected} for this team, got {array.shape}")
+        kind = array.dtype.kind
+        if kind not in "iuf" or (kind == "f" and not (np.isfinite(array).all() and (array == np.round(array)).all())):
+            raise ObservationError(f"{name} must hold integer cells, got {describe(array)} with non-integers")
+    if array.size and (array.min() < -FAR or array.max() > FAR):
+        raise ObservationError(f"{name} holds a cell far off any map ({describe(array)})")
+    return array.astype(np.int64, copy=False)
+
+
+def stack_cells(values: Sequence[Any], key: str, labels: Sequence[str]) -> np.ndarray:
+    """(m, 2) int64: each agent's `key` (one (row, col) cell per agent, `labels[i]` naming agent i in errors)."""
+    try:
+        stacked = np.array(values)
+    except (ValueError, TypeError, OverflowError):
+        stacked = None
+    if stacked is not None and stacked.shape == (len(values), 2) and stacked.dtype.kind in "iu":
+        return integer_cells(stacked, key, (len(values), 2))  # the common case: one call for the team
+    cells = [integer_cells(value, f"{label}'s {key}", (2,)) for value, label in zip(values, labels)]
+    return np.stack(cells) if cells else np.zeros((0, 2), dtype=np.int64)
+
+
+def missing_keys(view: Mapping[str, Any], keys: Sequence[str]) -> list[str]:
+    """The `keys` that `view` lacks."""
+    return [key for key in keys if key not in view]
 
 
 def check_observation_type(name: object) -> str:
@@ -255,6 +325,29 @@ def _unpad_positions(free, global_xy, active_in, radius, positions, active):
     return bad
 
 
+@njit(cache=True)
+def first_shared_cell(positions, active, rows, cols):
+    """(j, i), j < i, the first two active agents on one cell of a rows x cols map (cells on it), or (-1, -1)."""
+    seen = np.full(rows * cols, -1, dtype=np.int64)
+    for i in range(positions.shape[0]):
+        if active[i]:
+            cell = positions[i, 0] * cols + positions[i, 1]
+            if seen[cell] >= 0:
+                return seen[cell], i
+            seen[cell] = i
+    return -1, -1
+
+
+def check_shared_cells(positions: np.ndarray, active: np.ndarray, shape: tuple[int, int], error: type) -> None:
+    """An `error` naming two active agents on one cell (no env state has them: `MAPFEnv.set_state` refuses it)."""
+    j, i = first_shared_cell(positions, active, shape[0], shape[1])
+    if i >= 0:
+        raise error(
+            f"agents {j} and {i} are both active on cell {tuple(positions[i].tolist())}: "
+            f"no env puts two agents on one cell"
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class _Static:
     """The static arrays last decoded (their bytes, to recognise them cheaply) and what they decoded to."""
@@ -293,18 +386,17 @@ class SceneReader:
         raise ObservationError(_not_an_observation(observation))
 
     def _read_joint(self, obs: Mapping[str, Any]) -> Scene:
-        try:
-            obstacles, targets, xy = obs["global_obstacles"], obs["global_target_xy"], obs["global_xy"]
-        except KeyError:
-            missing = [key for key in ("global_obstacles", "global_xy", "global_target_xy") if key not in obs]
+        missing = missing_keys(obs, REQUIRED_KEYS)
+        if missing:
             raise ObservationError(
                 f"the observation lacks {', '.join(missing)}: agents read observation_type='MAPF' "
                 f"(got keys {sorted(map(str, obs))[:9]})"
-            ) from None
+            )
+        obstacles, targets, xy = obs["global_obstacles"], obs["global_target_xy"], obs["global_xy"]
         windows = obs.get("obstacles")
         size = 2 * self.radius + 1
-        shape = () if windows is None else np.shape(windows)
-        if windows is not None and shape[1:] != (size, size):
+        shape = () if windows is None else as_array(windows, "obstacles").shape
+        if windows is not None and (len(shape) != 3 or shape[1:] != (size, size)):
             raise ObservationError(
                 f"local views of shape {shape} are not of obs_radius={self.radius} "
                 f"(expected (n, {size}, {size})): an env of another obs radius?"
@@ -314,13 +406,15 @@ class SceneReader:
     def _read_list(self, views: Sequence[Any]) -> Scene:
         if not views or not all(isinstance(v, Mapping) for v in views):
             raise ObservationError(_not_an_observation(views))
-        missing = [k for k in ("global_obstacles", "global_xy", "global_target_xy") if k not in views[0]]
-        if missing:
-            raise ObservationError(
-                f"agent 0's observation lacks {', '.join(missing)}: agents read POGEMA's observation_type='MAPF'"
-            )
-        targets = np.array([v["global_target_xy"] for v in views])
-        xy = np.array([v["global_xy"] for v in views])
+        for i, view in enumerate(views):
+            missing = missing_keys(view, REQUIRED_KEYS)
+            if missing:
+                raise ObservationError(
+                    f"agent {i}'s observation lacks {', '.join(missing)}: agents read POGEMA's observation_type='MAPF'"
+                )
+        labels = [f"agent {i}" for i in range(len(views))]
+        targets = stack_cells([v["global_target_xy"] for v in views], "global_target_xy", labels)
+        xy = stack_cells([v["global_xy"] for v in views], "global_xy", labels)
         active = views[0].get("active")
         if active is None:  # POGEMA's list does not say; with "finish" an agent leaves on reaching its goal
             active = ~np.all(xy == targets, axis=1) if self.agents_leave else np.ones(len(views), dtype=np.bool_)
@@ -333,32 +427,28 @@ class SceneReader:
             and type(obstacles) is np.ndarray
             and type(targets) is np.ndarray
             and obstacles.shape == known.obstacles_shape
+            and obstacles.dtype == known.obstacles_dtype
             and targets.dtype == np.int64
             and obstacles.tobytes() == known.obstacles
             and targets.tobytes() == known.targets
         ):
             known = self._decode_static(obstacles, targets)
         n = len(known.goals)
-        if not (type(xy) is np.ndarray and xy.dtype == np.int64 and xy.shape == (n, 2)):
-            xy = _int_array(xy, "global_xy", (n, 2))
+        xy = integer_cells(xy, "global_xy", (n, 2))
         if not (type(active) is np.ndarray and active.dtype == np.bool_ and active.shape == (n,)):
             active = np.ones(n, dtype=np.bool_) if active is None else _bool_array(active, "active", n)
         positions, flags = np.empty((n, 2), dtype=np.int64), np.empty(n, dtype=np.bool_)
         bad = _unpad_positions(known.free, xy, active, self.radius, positions, flags)
         if bad >= 0:
             raise ObservationError(f"agent {bad} is at {tuple(xy[bad].tolist())} (padded), not a free cell of this map")
+        check_shared_cells(positions, flags, known.free.shape, ObservationError)
         return Scene(known.free, known.goals, positions, flags, step)
 
     def _decode_static(self, obstacles: Any, targets: Any) -> _Static:
         """(free, goals) from the padded map and the padded goals, remembered for the next steps."""
-        grid = np.asarray(obstacles)
+        grid = as_array(obstacles, "global_obstacles")
         free = self._unpad_map(grid)
-        padded_goals = np.asarray(targets)
-        if padded_goals.ndim != 2 or padded_goals.shape[1:] != (2,) or padded_goals.dtype.kind not in "iu":
-            raise ObservationError(
-                f"global_target_xy must be (n, 2) integer cells, got {padded_goals.dtype} {padded_goals.shape}"
-            )
-        padded_goals = padded_goals.astype(np.int64)
+        padded_goals = integer_cells(targets, "global_target_xy", (-1, 2))
         goals = padded_goals - self.radius
         i = first_off_map(free, goals)
         if i >= 0:
@@ -390,24 +480,24 @@ class SceneReader:
         return free
 
 
-def _int_array(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    if type(value) is np.ndarray and value.dtype == np.int64 and value.shape == shape:
-        return value
-    array = np.asarray(value)
-    if array.shape != shape:
-        raise ObservationError(f"{name} must have shape {shape} for this team, got {array.shape}")
-    if array.dtype.kind not in "iu" and not (array.dtype.kind == "f" and np.all(array == np.round(array))):
-        raise ObservationError(f"{name} must hold integer cells, got dtype {array.dtype}")
-    return array.astype(np.int64)
-
-
-def _bool_array(value: Any, name: str, n: int) -> np.ndarray:
+def _bool_array(value: Any, name: str, n: int | None) -> np.ndarray:
     if type(value) is np.ndarray and value.dtype == np.bool_ and value.shape == (n,):
         return value
-    array = np.asarray(value)
-    if array.shape != (n,) or array.dtype.kind not in "biuf" or not np.isin(array, (0, 1)).all():
-        raise ObservationError(f"{name} must be ({n},) flags (0/1) for this team, got {array.dtype} {array.shape}")
+    array = as_array(value, name)
+    shape = "(n,)" if n is None else f"({n},)"
+    if (
+        array.ndim != 1
+        or (n is not None and array.shape != (n,))
+        or array.dtype.kind not in "biuf"
+        or not np.isin(array, (0, 1)).all()
+    ):
+        raise ObservationError(f"{name} must be {shape} flags (0/1) for this team, got {describe(array)}")
     return array.astype(np.bool_)
+
+
+def team_flags(value: Any, name: str = "active") -> np.ndarray:
+    """(n,) bool: the team's `active` flags of one agent's view (any length n), or an `ObservationError`."""
+    return _bool_array(value, name, None)
 
 
 def _step(value: Any) -> int | None:
@@ -415,10 +505,15 @@ def _step(value: Any) -> int | None:
         return int(value[0])
     if value is None:
         return None
-    array = np.asarray(value)
+    array = as_array(value, "step")
     if array.size != 1 or array.dtype.kind not in "iu" or int(array.reshape(-1)[0]) < 0:
-        raise ObservationError(f"step must be one non-negative integer, got {value!r}")
+        raise ObservationError(f"step must be one non-negative integer, got {describe(value)}")
     return int(array.reshape(-1)[0])
+
+
+def read_step(value: Any) -> int | None:
+    """The `step` of an observation (None if absent), or an `ObservationError`."""
+    return _step(value)
 
 
 def _not_an_observation(value: Any) -> str:

@@ -20,6 +20,7 @@ from envs.env import MAPFEnv
 from envs.mapf_observation import agent_space, agent_view
 from envs.rules import NUM_ACTIONS
 from envs.scenario import Scenario
+from envs.settings import EnvSettings
 
 
 class MAPFParallelEnv(ParallelEnv):
@@ -41,6 +42,11 @@ class MAPFParallelEnv(ParallelEnv):
                 scenario.num_agents, rows, cols, self._env.obs_radius, self._env.max_episode_steps
             )
         self._act_space = spaces.Discrete(NUM_ACTIONS)
+
+    @property
+    def settings(self) -> EnvSettings:
+        """The rules of the episode (the joint env's `settings`, kept whole)."""
+        return self._env.settings
 
     @property
     def env(self) -> MAPFEnv:

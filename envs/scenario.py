@@ -2,32 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from envs.errors import ScenarioError
-from envs.grid import Grid, read_text
-
-
-def _as_cells(cells: Sequence[Sequence[int]] | np.ndarray, what: str) -> np.ndarray:
-    """`cells` as a fresh (n, 2) int64 array (never the caller's own), or a ScenarioError: integers only
-    (an integral float is accepted, 0.7 is not truncated to 0), within int64."""
-    try:
-        raw = np.array(cells)
-    except (TypeError, ValueError, OverflowError):
-        raise ScenarioError(f"{what} must be a sequence of (row, col) pairs of integers") from None
-    if raw.size == 0:
-        raw = raw.reshape(0, 2)
-    if raw.ndim != 2 or raw.shape[1] != 2:
-        raise ScenarioError(f"{what} must be a sequence of (row, col) pairs, got an array of shape {raw.shape}")
-    if raw.dtype.kind == "f" and raw.size and not (np.isfinite(raw).all() and (raw == np.round(raw)).all()):
-        raise ScenarioError(f"{what} must be integer cells, got {raw[~(raw == np.round(raw)).all(axis=1)][0].tolist()}")
-    if raw.dtype.kind not in "iuf" or (raw.size and np.abs(raw).max() >= 2**62):
-        raise ScenarioError(f"{what} must be (row, col) pairs of integers, got {raw.dtype} values")
-    return raw.astype(np.int64)
+from envs.grid import Grid, cell_array, excerpt, file_path, one_line, read_text, require_str
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,10 +22,10 @@ class Scenario:
     name: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.grid, Grid):
-            raise ScenarioError(f"grid must be an envs.Grid, got {type(self.grid).__name__}")
-        starts = _as_cells(self.starts, "starts")
-        goals = _as_cells(self.goals, "goals")
+        _check_grid(self.grid)
+        require_str(self.name, "a scenario's name", ScenarioError)
+        starts = cell_array(self.starts, "starts", ScenarioError)
+        goals = cell_array(self.goals, "goals", ScenarioError)
         if len(starts) != len(goals):
             raise ScenarioError(f"starts and goals differ in length: {len(starts)} starts, {len(goals)} goals")
         if len(starts) == 0:
@@ -78,20 +60,24 @@ class Scenario:
 
     def first(self, k: int) -> Scenario:
         """The same scenario with only its first `k` agents (the paper's 4- and 8-agent variants)."""
-        if not 1 <= k <= self.num_agents:
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= self.num_agents:
             raise ScenarioError(f"first(k) needs 1 <= k <= {self.num_agents}, got {k}")
         return Scenario(self.grid, self.starts[:k], self.goals[:k], name=self.name)
 
     @classmethod
-    def from_movingai(cls, map_path: str | Path, scen_path: str | Path, num_agents: int | None = None) -> Scenario:
+    def from_movingai(
+        cls, map_path: str | os.PathLike[str], scen_path: str | os.PathLike[str], num_agents: int | None = None
+    ) -> Scenario:
         """Load a MovingAI `.map` and `.scen` pair; the first `num_agents` lines of the scenario (all if None).
 
         A `.scen` line is `bucket map width height start_x start_y goal_x goal_y optimal`, x being the column.
+        Both files are read as `Grid.from_movingai` reads a map (regular files, bounded, UTF-8 text).
         """
         grid = Grid.from_movingai(map_path)
-        scen_path = Path(scen_path)
         text = read_text(scen_path, ScenarioError)
-        return cls.from_movingai_text(grid, Path(map_path).name, text, num_agents, scen_path.stem, str(scen_path))
+        where = file_path(scen_path, ScenarioError)
+        map_file = file_path(map_path, ScenarioError).name
+        return cls.from_movingai_text(grid, map_file, text, num_agents, where.stem, str(where))
 
     @classmethod
     def from_movingai_text(
@@ -105,7 +91,11 @@ class Scenario:
     ) -> Scenario:
         """The scenario of a MovingAI `.scen` file's text on `grid`, the map its lines name `map_file`
         (a file name); the first `num_agents` lines (all if None). `source` names the text in errors."""
-        source = source or name or "MovingAI scenario text"
+        _check_grid(grid)
+        require_str(map_file, "map_file", ScenarioError)
+        require_str(scen_text, "MovingAI scenario text", ScenarioError)
+        require_str(name, "a scenario's name", ScenarioError)
+        source = one_line(require_str(source, "source", ScenarioError) or name or "MovingAI scenario text")
         if num_agents is not None and (
             isinstance(num_agents, bool) or not isinstance(num_agents, int) or num_agents < 1
         ):
@@ -115,18 +105,22 @@ class Scenario:
             parts = line.split()
             if not parts or parts[0].lower() == "version":
                 continue
+            where = f"{source}:{lineno}"
             if len(parts) < 8:
-                raise ScenarioError(f"{source}:{lineno}: expected 9 fields, got {len(parts)}: {line!r}")
+                raise ScenarioError(f"{where}: expected 9 fields, got {len(parts)}: {excerpt(line)}")
             try:
                 width, height, sx, sy, gx, gy = (int(p) for p in parts[2:8])
             except ValueError:
-                raise ScenarioError(f"{source}:{lineno}: non-integer size or coordinates: {line!r}") from None
+                raise ScenarioError(f"{where}: non-integer size or coordinates: {excerpt(line)}") from None
             if Path(parts[1]).name != map_file:
-                raise ScenarioError(f"{source}:{lineno}: the scenario names map {parts[1]!r}, not {map_file!r}")
+                raise ScenarioError(f"{where}: the scenario names map {excerpt(parts[1])}, not {map_file!r}")
             if (height, width) != grid.shape:
                 raise ScenarioError(
-                    f"{source}:{lineno}: scenario is for a {height}x{width} map, {map_file} is {grid.rows}x{grid.cols}"
+                    f"{where}: scenario is for a {height}x{width} map, {map_file} is {grid.rows}x{grid.cols}"
                 )
+            for what, x, y in (("start", sx, sy), ("goal", gx, gy)):
+                if not grid.in_bounds(y, x):
+                    raise ScenarioError(f"{where}: {what} x {x}, y {y} is off the {width}x{height} map")
             starts.append((sy, sx))
             goals.append((gy, gx))
             if num_agents is not None and len(starts) == num_agents:
@@ -171,3 +165,8 @@ class Scenario:
     def __repr__(self) -> str:
         label = f" {self.name!r}" if self.name else ""
         return f"Scenario{label}({self.grid.rows}x{self.grid.cols}, {self.num_agents} agents)"
+
+
+def _check_grid(grid: object) -> None:
+    if not isinstance(grid, Grid):
+        raise ScenarioError(f"grid must be an envs.Grid, got {type(grid).__name__}")

@@ -10,6 +10,7 @@ from numba import njit
 from envs.core import Workspace, make_workspace, step_agents
 from envs.errors import EnvsError
 from envs.rules import FINISH, NOT_ARRIVED
+from envs.settings import EnvSettings
 
 
 class StateError(EnvsError, ValueError):
@@ -25,6 +26,19 @@ class World:
     collision: int  # envs.rules.RANDOM_PRIORITY / PRIORITY / SOFT
     on_target: int  # envs.rules.FINISH / NOTHING
     max_episode_steps: int
+
+    @classmethod
+    def for_settings(cls, free: np.ndarray, goals: np.ndarray, settings: EnvSettings) -> World:
+        """The world of `free` and `goals` under `settings`, its kernel codes derived from them (here only)."""
+        collision, on_target = settings.codes
+        return cls(free, goals, collision, on_target, settings.max_episode_steps)
+
+    def plays(self, settings: EnvSettings) -> bool:
+        """Whether this world's rules are `settings`' (the observation radius is not the world's)."""
+        return (
+            self.collision,
+            self.on_target,
+        ) == settings.codes and self.max_episode_steps == settings.max_episode_steps
 
     @property
     def num_agents(self) -> int:

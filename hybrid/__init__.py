@@ -12,7 +12,8 @@ from hybrid.eval.agents import algorithm_names, make_agent
 from hybrid.mcts.config import NETWORK_PRESETS, PRESETS, SearchConfig
 from hybrid.mcts.guidance import NetworkEvaluator, NetworkRollout
 from hybrid.mcts.parts import LeafBatch, PriorFn, RolloutValue, ValueFn
-from hybrid.mcts.planner import Planner, make_planner
+from hybrid.mcts.planner import Planner
+from hybrid.mcts.presets import make_planner
 from hybrid.mcts.search import SearchResult, search
 from hybrid.mcts.tree import Tree
 

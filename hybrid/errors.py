@@ -17,3 +17,7 @@ class EvaluatorError(HybridError, ValueError):
 
 class SearchInputError(HybridError, ValueError):
     """An argument of `hybrid.search` (state, generator, subgoals, agent order, ranking, tree) is malformed."""
+
+
+class RunStopped(HybridError, RuntimeError):
+    """The run stopped for a reason outside its episodes (a full disk, a lost Ray); what was finished is kept."""

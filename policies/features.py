@@ -39,6 +39,8 @@ from envs.state import EnvState, World
 from policies.pibt import pibt_proposals
 
 FEATURES_VERSION = 2  # 2: the pibt_<action> columns
+MAX_RADIUS = 32  # the largest observation radius a net may have (here, torch-free, for the training flags)
+MAX_LAYER = 4096  # the widest layer a net may ask for (policies.network.NetConfig)
 OBS_CHANNELS = 3
 EXTRA_NAMES = (
     "goal_distance",

@@ -22,10 +22,23 @@ from typing import Any
 import numpy as np
 
 from envs.env import MAPFEnv
-from envs.mapf_observation import MAPFObservation, ObservationError, Scene, SceneReader
-from envs.rules import NOT_ARRIVED, collision_code, on_target_code
+from envs.mapf_observation import (
+    REQUIRED_KEYS,
+    MAPFObservation,
+    ObservationError,
+    Scene,
+    SceneReader,
+    as_array,
+    check_shared_cells,
+    describe,
+    missing_keys,
+    read_step,
+    stack_cells,
+    team_flags,
+)
+from envs.rules import NOT_ARRIVED
 from envs.settings import PAPER_SETTINGS, EnvSettings
-from envs.state import EnvState, World, check_cells
+from envs.state import EnvState, StateError, World, check_cells
 from policies.base import PolicyError, same_scenario
 
 
@@ -55,7 +68,6 @@ class AgentInput:
     def __init__(self, settings: EnvSettings | None):
         self.settings = check_settings(settings)
         s = self.settings
-        self._rules = (collision_code(s.collision), on_target_code(s.on_target), s.max_episode_steps)
         self._reader = SceneReader(s.obs_radius, s.on_target == "finish")
         self._world: World | None = None  # the world of the last observation
         self._env_world: World | None = None  # the last env world whose rules were checked
@@ -91,7 +103,7 @@ class AgentInput:
                     raise PolicyError(
                         f"{type(source).__name__}.get_state() gave a {type(state).__name__}, not an EnvState"
                     )
-                check_cells(world, state.positions)
+                _check_outside_state(world, state)
             return world, state
         if any(hasattr(source, name) for name in ("world", "get_state", "possible_agents")):
             raise PolicyError(
@@ -102,9 +114,9 @@ class AgentInput:
 
     def _check_env(self, env: Any, world: World) -> None:
         s = self.settings
-        theirs = (world.collision, world.on_target, world.max_episode_steps)
         radius = getattr(env, "obs_radius", s.obs_radius)
-        if theirs != self._rules or radius != s.obs_radius:
+        if not world.plays(s) or radius != s.obs_radius:
+            theirs = (world.collision, world.on_target, world.max_episode_steps)
             other = getattr(env, "settings", None)
             got = other if isinstance(other, EnvSettings) else f"rule codes {theirs}, obs_radius {radius}"
             raise RulesError(f"this agent plans for {s} but the env plays {got}; build it with settings=env.settings")
@@ -124,7 +136,7 @@ class AgentInput:
                     f"the observation at step {scene.step} is of {_differs(world, scene)} than the one before it "
                     f"(an observation of another env? call agent.reset() between episodes)"
                 )
-            world = self._world = World(scene.free, scene.goals, *self._rules)
+            world = self._world = World.for_settings(scene.free, scene.goals, self.settings)
             self._arrival = np.full(len(scene.goals), NOT_ARRIVED, dtype=np.int64)
         assert world is not None
         return self._state(world, scene, self._count(scene, same) if scene.step is None else scene.step)
@@ -145,6 +157,16 @@ class AgentInput:
         if (moved > 1).any() or (scene.active & ~last.active).any():
             return 0
         return self._step + 1
+
+
+def _check_outside_state(world: World, state: EnvState) -> None:
+    """A `StateError` unless a state from outside a `MAPFEnv` is one an env could show: cells on free cells, (n,)
+    bool flags, no two active agents on one cell (the checks an observation gets, `MAPFEnv.set_state`'s)."""
+    check_cells(world, state.positions)
+    active = state.active
+    if not (isinstance(active, np.ndarray) and active.dtype == np.bool_ and active.shape == (world.num_agents,)):
+        raise StateError(f"the state's active flags must be a ({world.num_agents},) bool array, got {describe(active)}")
+    check_shared_cells(np.asarray(state.positions, dtype=np.int64), active, world.free.shape, StateError)
 
 
 def _differs(world: World, scene: Scene) -> str:
@@ -185,14 +207,15 @@ class AgentInterface:
 
         Takes one observation, or a batch of one from a VecEnv (then the actions come back as (1, n)).
         An agent keeps one episode's memory, so it drives one env: a batch of more is refused.
+        `episode_start`: None, one flag, or SB3's array of one flag per env (so of one).
         `deterministic` changes nothing: the actions are those the agent's seed decides.
         """
         batched = _batch_size(observation)
         if batched is not None:
             if batched != 1:
                 raise PolicyError(f"one agent drives one env; got a batch of {batched} observations (use n_envs=1)")
-            observation = {key: value[0] for key, value in observation.items()}
-        if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
+            observation = _first_of_batch(observation)
+        if _starts_episode(episode_start):
             self.reset()
         actions = self.act(observation)
         return (actions[None] if batched is not None else actions), None
@@ -203,50 +226,75 @@ class AgentInterface:
         The observations are `MAPFParallelEnv(..., observation_type="MAPF")`'s (each carries the team's
         `active` flags, so the agents that left are known); an agent absent from the dict waits, and one the
         dict still holds but that has left (PettingZoo returns the last observation of an agent that just
-        finished) gets no action, so the dict `step` returns can be passed straight back.
+        finished) gets no action, so the dict `step` returns can be passed straight back. An empty dict (no
+        agent in play) gets an empty dict. Each view's cells are checked as `act` checks a joint observation's.
         """
-        if not isinstance(observations, Mapping) or not observations:
-            raise ObservationError(
-                f"act_parallel needs a non-empty dict of per-agent observations, got {type(observations).__name__}"
-            )
-        index = {name: _agent_index(name) for name in observations}
+        if not isinstance(observations, Mapping):
+            raise ObservationError(f"act_parallel needs a dict of per-agent observations, got {describe(observations)}")
+        if not observations:
+            return {}
+        index = _agent_indices(observations)
+        names = [str(name) for name in observations]
         views = list(observations.values())
-        if not all(isinstance(view, Mapping) and "active" in view for view in views):
-            raise ObservationError("act_parallel reads MAPFParallelEnv(..., observation_type='MAPF') observations")
+        for name, view in zip(names, views):
+            if not isinstance(view, Mapping):
+                raise ObservationError(f"{name}'s observation is {describe(view)}, not a dict: {PARALLEL_INPUT}")
+            missing = missing_keys(view, PARALLEL_KEYS)
+            if missing:
+                raise ObservationError(f"{name}'s observation lacks {', '.join(missing)}: {PARALLEL_INPUT}")
         first = views[0]
-        n = len(first["active"])
-        if max(index.values()) >= n:
-            raise ObservationError(f"agent names {sorted(index)} do not fit a team of {n}")
-        joint = self._joint_from(first, n)
-        for name, view in observations.items():
-            joint["global_xy"][index[name]] = view["global_xy"]
-            joint["global_target_xy"][index[name]] = view["global_target_xy"]
+        active = team_flags(first["active"], f"{names[0]}'s active")
+        n, rows = len(active), list(index.values())
+        if max(rows) >= n:
+            raise ObservationError(f"agent names {sorted(names)} do not fit a team of {n}")
+        xy = stack_cells([view["global_xy"] for view in views], "global_xy", names)
+        targets = stack_cells([view["global_target_xy"] for view in views], "global_target_xy", names)
+        joint = self._joint_from(first, n, read_step(first["step"]) == 0)
+        joint["global_xy"][rows], joint["global_target_xy"][rows], joint["active"] = xy, targets, active
+        seen = self._parallel_seen
+        seen[rows] = True
+        unseen = np.flatnonzero(active & ~seen)
+        if len(unseen):
+            raise ObservationError(
+                f"agent_{unseen[0]} is active but absent from the dict and not seen before in this episode: "
+                f"pass every agent in play (env.agents)"
+            )
         actions = self.act(joint)
-        active = joint["active"]
         return {name: int(actions[i]) for name, i in index.items() if active[i]}
 
-    def _joint_from(self, first: Mapping[str, Any], n: int) -> dict[str, Any]:
+    def _joint_from(self, first: Mapping[str, Any], n: int, new_episode: bool) -> dict[str, Any]:
         """A joint observation to fill in: the agents absent from the dict keep the cells they were last seen
-        on in this episode (or, never seen, the first agent's goal: they are off the grid and matter to no one)."""
+        on in this episode (`_parallel_seen` says which were seen; a new episode or team forgets them)."""
         known = getattr(self, "_parallel_cells", None)
-        target = np.asarray(first["global_target_xy"], dtype=np.int64)
-        if known is None or len(known[0]) != n or int(np.asarray(first["step"]).reshape(-1)[0]) == 0:
-            known = (np.tile(target, (n, 1)), np.tile(target, (n, 1)))
+        if known is None or len(known[0]) != n or new_episode:
+            known = (np.zeros((n, 2), dtype=np.int64), np.zeros((n, 2), dtype=np.int64))
+            self._parallel_seen = np.zeros(n, dtype=np.bool_)
         joint = {
             "global_obstacles": first["global_obstacles"],
             "global_xy": known[0].copy(),
             "global_target_xy": known[1].copy(),
-            "active": np.asarray(first["active"], dtype=np.bool_),
             "step": first["step"],
         }
         self._parallel_cells = (joint["global_xy"], joint["global_target_xy"])
         return joint
 
 
+PARALLEL_KEYS = (*REQUIRED_KEYS, "active", "step")
+PARALLEL_INPUT = "act_parallel reads MAPFParallelEnv(..., observation_type='MAPF') observations"
+
+
+def _agent_indices(observations: Mapping[Any, Any]) -> dict[Any, int]:
+    """name -> agent index for PettingZoo's names 'agent_<i>', each index once."""
+    index = {name: _agent_index(name) for name in observations}
+    if len(set(index.values())) < len(index):
+        raise ObservationError(f"agent names {sorted(map(str, index))} name one agent twice")
+    return index
+
+
 def _agent_index(name: object) -> int:
     prefix, _, number = str(name).rpartition("_")
-    if prefix != "agent" or not number.isdigit():
-        raise ObservationError(f"act_parallel reads MAPFParallelEnv's agent names 'agent_<i>', got {name!r}")
+    if prefix != "agent" or not (number.isascii() and number.isdigit()) or str(int(number)) != number:
+        raise ObservationError(f"act_parallel reads MAPFParallelEnv's agent names 'agent_<i>', got {describe(name)}")
     return int(number)
 
 
@@ -254,5 +302,31 @@ def _batch_size(observation: Any) -> int | None:
     """The leading batch size of a VecEnv's dict of stacked observations, or None for a single one."""
     if not isinstance(observation, Mapping) or "global_obstacles" not in observation:
         return None
-    obstacles = np.asarray(observation["global_obstacles"])
+    obstacles = as_array(observation["global_obstacles"], "global_obstacles")
     return int(obstacles.shape[0]) if obstacles.ndim == 3 else None
+
+
+def _first_of_batch(observation: Mapping[str, Any]) -> dict[str, Any]:
+    """The one observation of a VecEnv batch of one: every key's first row."""
+    out = {}
+    for key, value in observation.items():
+        array = as_array(value, str(key))
+        if array.ndim == 0 or array.shape[0] != 1:
+            raise ObservationError(
+                f"a batch of one observation stacks every key on a first axis of 1; {key!s} is {describe(array)}"
+            )
+        out[key] = array[0]
+    return out
+
+
+def _starts_episode(episode_start: Any) -> bool:
+    """`predict`'s `episode_start` as one bool: None, one flag, or an array of one flag (SB3's, one per env)."""
+    if episode_start is None:
+        return False
+    try:
+        flags = np.asarray(episode_start)
+    except (ValueError, TypeError, OverflowError):
+        flags = np.asarray(None)
+    if flags.size != 1 or flags.dtype.kind not in "biuf" or flags.reshape(-1)[0] not in (0, 1):
+        raise PolicyError(f"episode_start must be one flag (or SB3's array of one), got {describe(episode_start)}")
+    return bool(flags.reshape(-1)[0])

@@ -58,6 +58,7 @@ FEATURE_NAMES = (
 NUM_FEATURES = len(FEATURE_NAMES)
 LINEAR_VERSION = 1  # the feature layout; a checkpoint made for another is refused
 KIND = "linear-rollout"
+MAX_FILE_BYTES = 4 * 2**20  # the largest model.json `load_linear` reads (the shipped ones are under 30 KB)
 NOBODY = -1
 
 
@@ -350,8 +351,10 @@ def load_linear(path: str | Path) -> np.ndarray:
     if file.is_dir():
         file = file / "model.json"
     try:
+        if file.stat().st_size > MAX_FILE_BYTES:  # checked before reading: the file is parsed whole
+            raise PolicyError(f"{file} holds more than {MAX_FILE_BYTES:,} bytes: not a linear rollout checkpoint")
         body = json.loads(file.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as error:
         raise PolicyError(f"cannot read a linear rollout checkpoint at {file}: {error}") from None
     if not isinstance(body, dict) or body.get("kind") != KIND:
         raise PolicyError(f"{file} is not a linear rollout checkpoint (kind {KIND!r})")

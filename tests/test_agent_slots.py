@@ -83,6 +83,26 @@ def test_the_same_seed_gives_the_same_stream_and_a_saved_env_goes_on_exactly():
         _env(slots=8).load_state_dict(saved)
 
 
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"size": 10**6},  # a tampered slots.json asked for a million-cell-wide map before it was checked
+        {"size": 11},
+        {"num_agents": 10**6},
+        {"kind": "maze"},
+        {"size": "8"},
+    ],
+)
+def test_a_saved_episode_outside_the_envs_ranges_is_refused_before_it_is_built(change, monkeypatch):
+    env = _env()
+    env.reset()
+    saved = json.loads(json.dumps(env.state_dict()))
+    saved["running"][0]["spec"].update(change)
+    monkeypatch.setattr(AgentSlotsVecEnv, "_episode", lambda self, spec: pytest.fail(f"built {spec}"))
+    with pytest.raises(ValueError, match="not one of this env's scenario ranges|not a saved agent-slots env"):
+        env.load_state_dict(saved)
+
+
 def test_bad_slot_settings_are_refused():
     with pytest.raises(ValueError, match="need that many slots"):
         AgentSlotsVecEnv(4, RANGES, PAPER_SETTINGS, seed_start=1_000_000, seed_count=10)
@@ -113,14 +133,31 @@ def test_a_short_shared_run_improves_held_out_success(tmp_path):
     assert float(rows[-1]["ISR"]) > float(rows[0]["ISR"]) + 0.2
 
 
+def _log_rows(out):
+    with open(out / "log.csv") as f:
+        return list(csv.DictReader(f))
+
+
 def test_a_resumed_shared_run_ends_with_the_uninterrupted_runs_weights(tmp_path):
+    """b's newest checkpoint (1024) is one a killed save left incomplete: the resume goes on from 512, and the
+    rows b's first run wrote after 512 are replaced, so b's logs are a's (log.csv: the columns a resume can
+    reproduce; the first resumed row's train/ statistics come from the update the first run did)."""
     flags = ["--eval-episodes", "2", *SHARED]
     assert ppo.main(["--out", str(tmp_path / "a"), "--timesteps", "1536", *flags]) == 0
-    assert ppo.main(["--out", str(tmp_path / "b"), "--timesteps", "512", *flags]) == 0
+    assert ppo.main(["--out", str(tmp_path / "b"), "--timesteps", "1024", *flags]) == 0
+    (tmp_path / "b" / "step_00001024" / "slots.json").unlink()
     assert ppo.main(["--out", str(tmp_path / "b"), "--timesteps", "1024", "--resume", *flags]) == 0
     a, b = (load_checkpoint(tmp_path / r / "step_00001536") for r in "ab")
     assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True))
     assert _eval_rows(tmp_path / "a") == _eval_rows(tmp_path / "b")
+    rows_a, rows_b = _log_rows(tmp_path / "a"), _log_rows(tmp_path / "b")
+    for key, expected in (("time/total_timesteps", ["512", "1024", "1536"]), ("time/iterations", ["1", "2", "3"])):
+        assert [r[key] for r in rows_a] == [r[key] for r in rows_b] == expected
+    trained = [k for k in rows_a[0] if k.startswith("train/")]
+    for ra, rb in zip(rows_a, rows_b, strict=True):
+        if rb["time/total_timesteps"] != "1024":
+            assert [ra[k] for k in trained] == [rb[k] for k in trained]
+    assert any(rows_b[-1][k] for k in trained)
     assert (tmp_path / "b" / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the learning curve
     meta = json.loads((tmp_path / "b" / "step_00001536" / "model.json").read_text())
     assert meta["extra"]["shared"] is True and meta["extra"]["timesteps"] == 1536

@@ -337,3 +337,89 @@ def test_a_state_from_outside_an_env_is_checked_before_any_kernel():
             hybrid.make_agent(spec(name, 8)).act(duck)
     with pytest.raises(hybrid.SearchInputError, match="not a free cell"):
         hybrid.search(env.world, state, hybrid.SearchConfig(iterations=4), envs.random.new_rng(0))
+
+
+# --- an agent does not depend on what ran before it (issue 25, item 10) ---------------------------------
+
+POGEMA_SETTINGS = EnvSettings("soft", "nothing", 16, 5)
+
+
+def pogema_like(size: int = 10) -> envs.Scenario:
+    """POGEMA's own map and placement for the issue's GridConfig seed, made small."""
+    return envs.pogema_scenario(size=size, density=0.3, num_agents=5, seed=59689)
+
+
+def pogemas_own_list(obs) -> list[dict]:
+    """What POGEMA 1.4.0 gives: per-agent dicts without our active and step, cells as tuples of ints."""
+    return [
+        {
+            k: (tuple(int(x) for x in v) if k.endswith("xy") else v)
+            for k, v in view.items()
+            if k not in ("active", "step")
+        }
+        for view in pogema_list(obs)
+    ]
+
+
+def play_scribbled(agent, sc: envs.Scenario, view, reset: bool = True) -> list[np.ndarray]:
+    """Joint actions of an episode in which the caller then writes into every array the agent returned, as
+    POGEMA's soft collisions write 0 into the action list it is given for a refused move."""
+    env = envs.MAPFEnv(sc, observation_type="MAPF", **POGEMA_SETTINGS.env_kwargs())
+    obs, _ = env.reset(seed=0)
+    if reset:
+        agent.reset()
+    out, done = [], False
+    while not done:
+        action = agent.act(view(obs))
+        out.append(action.copy())
+        obs, _, terminated, truncated, _ = env.step(action.copy())
+        action[:] = 0
+        done = terminated or truncated
+    return out
+
+
+CHEAP_LNS = {"lacam_lns": "lacam_lns:refine=20,anytime_work=2000"}  # the anchored presets' own LNS cannot be cut
+# classic_guided_mamcts is classic_mamcts (one AnchoredPlanner) with another order inside LaCAM: one of them is enough
+ANCHORED = [name for name in ALGORITHMS if name in hybrid.PRESETS and hybrid.PRESETS[name].anchor is not None]
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(name, marks=pytest.mark.slow) if name in ANCHORED else name
+        for name in ALGORITHMS
+        if name != "classic_guided_mamcts"
+    ],
+)
+def test_an_agent_on_pogemas_lists_does_not_depend_on_what_ran_before(name):
+    label = CHEAP_LNS.get(name, spec(name, 16))
+    make = lambda: hybrid.make_agent(label, seed=0, settings=POGEMA_SETTINGS)  # noqa: E731
+    y, x = pogema_like(), scenario(agents=5)
+    fresh = play_scribbled(make(), y, pogemas_own_list)
+    used = make()
+    play_scribbled(used, x, lambda obs: obs)  # another episode first, on our env's joint form
+    runs = {
+        "the same agent after another episode, without reset()": play_scribbled(used, y, pogemas_own_list, False),
+        "a new agent after another agent's episode": play_scribbled(make(), y, pogemas_own_list),
+    }
+    for label, actions in runs.items():
+        assert len(actions) == len(fresh) and all(np.array_equal(a, b) for a, b in zip(actions, fresh)), label
+
+
+@pytest.mark.slow
+def test_an_episode_in_a_fresh_process_equals_one_after_other_episodes():
+    """The issue's case, small: a fresh interpreter plays POGEMA's list as this one does after other runs."""
+    import json
+    import subprocess
+    import sys
+
+    code = (
+        "import json, tests.test_agents as t, hybrid\n"
+        "agent = hybrid.make_agent(t.spec('subgoal_mamcts_plus', 16), seed=0, settings=t.POGEMA_SETTINGS)\n"
+        "print(json.dumps([a.tolist() for a in t.play_scribbled(agent, t.pogema_like(), t.pogemas_own_list)]))\n"
+    )
+    here = hybrid.make_agent(spec("subgoal_mamcts_plus", 16), seed=0, settings=POGEMA_SETTINGS)
+    play_scribbled(here, scenario(agents=5), lambda obs: obs)
+    expected = [a.tolist() for a in play_scribbled(here, pogema_like(), pogemas_own_list)]
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    assert json.loads(done.stdout.strip().splitlines()[-1]) == expected

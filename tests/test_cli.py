@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import io
 import json
 import os
@@ -148,15 +149,28 @@ def test_an_empty_out_is_refused(capsys, tmp_path, monkeypatch):
             "agent count 17 is out of range: suite 'cooperative-16x16' has 16 agents per map",
         ),
         (COOP + ["--algos", "random", "--maps", "101"], "maps must be in 1..100"),
-        (COOP + ["--algos", "random", "--maps", "0"], "argument --maps: must be >= 1, got 0"),
+        (COOP + ["--algos", "random", "--maps", "0"], "argument --maps: must be an integer in 1..1,000, got 0"),
         (COOP + ["--algos", "random", "--first-map", "100"], "the first map must be in 0..99"),
         (COOP + ["--algos", "random", "--first-map", "98", "--maps", "3"], "maps must be in 1..2"),
-        (COOP + ["--algos", "random", "--workers", "0"], "--workers must be >= 1, got 0"),
+        (COOP + ["--algos", "random", "--workers", "0"], "argument --workers: must be an integer in 1..1,024, got 0"),
         (COOP + ["--algos", "random", "--agents", "x"], "argument --agents: not an integer: 'x'"),
         (COOP + ["--algos", "random", "--bogus"], "unrecognized arguments: --bogus"),
         (COOP + ["--algos", "random", "--collision", "bump"], "argument --collision: invalid choice: 'bump'"),
-        (COOP + ["--algos", "random:bogus=1"], "cannot build 'random:bogus=1'"),
+        (
+            COOP + ["--algos", "random:bogus=1"],
+            "'random:bogus=1': random has no option 'bogus'; valid: avoid_obstacles",
+        ),
         (COOP + ["--algos", "random:bogus"], "is not key=value"),
+        (COOP + ["--algos", "pibt:foo=1"], "pibt has no option 'foo'; valid: none"),
+        (COOP + ["--algos", "lacam:node_limit=1e24"], "node_limit must be an integer"),
+        (COOP + ["--algos", "random", "--max-steps", "1e24"], "argument --max-steps: not an integer: '1e24'"),
+        (COOP + ["--algos", "random", "--max-steps", str(10**23)], "argument --max-steps: "),
+        (COOP + ["--algos", "random", "--max-steps", "100001"], "must be an integer in 1..100,000"),
+        (COOP + ["--algos", "random", "--seed", str(2**70)], "argument --seed: "),
+        (COOP + ["--algos", "random", "--seed", "-1"], "argument --seed: must be an integer in 0..999,999,999"),
+        (COOP + ["--algos", "random", "--agents", "1000"], "argument --agents: must be an integer in 1..999"),
+        (COOP + ["--algos", "random", "--first-map", "nan"], "argument --first-map: not an integer: 'nan'"),
+        (COOP + ["--algos", "random", "--workers", "inf"], "argument --workers: not an integer: 'inf'"),
         (COOP + ["--algos", "mamcts:iterations=1000000000000"], "iterations=1000000000000 reserves a tree of"),
         (
             ["render", "--suite", "cooperative-16x16", "--algo", "random", "--out", "{tmp}/x.mp4"],
@@ -382,8 +396,112 @@ def test_suites_and_algos(capsys, tiny):
     assert "256 steps" in out
     code, out, _ = run_cli(capsys, "algos")
     assert code == 0
-    names = [line.split(":")[0] for line in out.splitlines()]
+    names = [line.split(":")[0] for line in out.splitlines() if not line.startswith(" ")]
     assert names[:3] == ["random", "astar", "pibt"] and "subgoal_mamcts" in names and "greedy" in names
+    assert "    options: time_budget, node_limit, anytime" in out and "default 100,000" in out
+
+
+def test_eval_help_lists_every_registered_suite(capsys, tiny):
+    assert cli.main(["eval", "--help"]) == 0
+    text = "".join(capsys.readouterr().out.split())  # argparse may wrap a name at its hyphen
+    for name in evaluate.suite_names():
+        assert name in text, name
+
+
+HOSTILE = ["1e24", "-1", "nan", "inf", str(2**70), "abc", "true", "2**70"]
+
+
+def _one_line(exc: BaseException) -> bool:
+    return len(str(exc).splitlines()) == 1
+
+
+@pytest.mark.parametrize("name", [n for n in agents.algorithm_names() if n != "learned"])
+def test_every_override_key_takes_hostile_values_at_parse_or_make_time(name):
+    """Every key of every algorithm, fed 1e24, -1, nan, inf, 2**70, text and true: a one-line AlgorithmError when
+    the spec is parsed or the agent built, or a built agent (a value in range, e.g. -1 for r_target); never later."""
+    from hybrid.mcts.config import NETWORK_PRESETS
+
+    options = agents.algorithm_options(name)
+    for key, kind in options.items():
+        if not {"int", "float", "bool"} & set(kind.replace("|", " ").split()):
+            continue
+        for value in HOSTILE:
+            label = f"{name}:{key}={value}"
+            try:
+                agents.parse_spec(label)
+            except agents.AlgorithmError as exc:
+                assert _one_line(exc), label
+                continue
+            assert value in ("-1", "true"), f"{label} passed the parser"
+            if name in NETWORK_PRESETS:  # built on the same SearchConfig as the other presets (a network load each)
+                continue
+            try:
+                agents.make_agent(label)
+            except agents.AlgorithmError as exc:
+                assert _one_line(exc), label
+
+
+@pytest.mark.parametrize("flag", ["--agents", "--maps", "--first-map", "--workers", "--max-steps", "--seed"])
+def test_every_numeric_eval_flag_refuses_hostile_values_in_one_line(capsys, tiny, tmp_path, flag):
+    for value in ["1e24", "-1", "nan", "inf", str(2**70), "abc", "true", "0x10", "2**70"]:
+        argv = ["eval", "--suite", "tiny", "--algos", "random", flag, value, "--out", tmp_path / "x", "--no-progress"]
+        code, out, err = run_cli(capsys, *argv)
+        assert code == 2, (flag, value, err)
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and f"argument {flag}" in err
+        assert not (tmp_path / "x").exists()
+
+
+def _full_disk_after(monkeypatch, budget: int) -> None:
+    """os.write of episodes.jsonl writes `budget` bytes in all (the last write short), then raises ENOSPC."""
+    import errno
+
+    left = [budget]
+
+    def write(fd, data):
+        if left[0] <= 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        n = min(len(data), left[0])
+        left[0] -= n
+        return os.write(fd, bytes(data[:n]))
+
+    monkeypatch.setattr(evaluate.EpisodeLog, "_write", staticmethod(write))
+
+
+def test_a_full_disk_keeps_whole_lines_says_so_in_one_line_and_the_rerun_resumes(capsys, tiny, tmp_path, monkeypatch):
+    code, clean, _ = run_cli(capsys, *eval_args(tmp_path / "clean"))
+    assert code == 0
+    size = (tmp_path / "clean" / evaluate.EPISODES_FILE).stat().st_size
+    with monkeypatch.context() as patch:
+        _full_disk_after(patch, size // 3)  # a third of the records' bytes: the last write is cut short
+        code, out, err = run_cli(capsys, *eval_args(tmp_path / "full"))
+    assert code == 1 and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert "the disk is full (ENOSPC" in err and "rerun the same command to resume" in err
+    data = (tmp_path / "full" / evaluate.EPISODES_FILE).read_bytes()
+    assert 0 < len(data) < size and data.endswith(b"\n")
+    assert all(json.loads(line) for line in data.splitlines())
+    code, out, err = run_cli(capsys, *eval_args(tmp_path / "full"))
+    assert code == 0 and "resumed:" in err
+    assert csv_without_timings(tmp_path / "full" / "results.csv") == csv_without_timings(
+        tmp_path / "clean" / "results.csv"
+    )
+
+
+def test_a_full_disk_while_writing_the_tables_leaves_them_whole_or_absent(capsys, tiny, tmp_path, monkeypatch):
+    import errno
+
+    def full_plot(report_, path):
+        Path(path).write_bytes(b"\x89PNG half")
+        raise OSError(errno.EDQUOT, os.strerror(errno.EDQUOT), str(path))
+
+    with monkeypatch.context() as patch:
+        patch.setattr(report, "plot", full_plot)
+        code, out, err = run_cli(capsys, *eval_args(tmp_path))
+    assert code == 1 and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert "the disk is full (EDQUOT" in err and "every episode is kept" in err
+    assert not (tmp_path / "results.png").exists() and not (tmp_path / "results.csv").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [evaluate.EPISODES_FILE]
+    code, out, err = run_cli(capsys, *eval_args(tmp_path))
+    assert code == 0 and (tmp_path / "results.png").read_bytes().startswith(b"\x89PNG\r\n")
 
 
 def _records(folder: Path) -> list[dict]:
@@ -587,6 +705,181 @@ def test_sigkill_of_a_worker_is_one_line_and_resumes(tmp_path):
     done = subprocess.run(argv, env={**os.environ, "SLOW": "0"}, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert log.read_text().startswith(kept) and log.read_text().count("\n") == 6
+
+
+# --- eval on the user's own MovingAI files (--map-file, --scen) --------------------------------
+
+USER_MAP = "type octile\nheight 4\nwidth 5\nmap\n.....\n.@@..\n.....\n..T..\n"  # 5 wide, 4 high, 17 free cells
+USER_LINES = [(0, 0, 4, 3), (4, 0, 0, 3), (0, 2, 4, 2)]  # start x, y, goal x, y (x: the column)
+
+
+def scen_text(lines=USER_LINES, map_file="tiny.map", width=5, height=4) -> str:
+    rows = [f"0\t{map_file}\t{width}\t{height}\t{sx}\t{sy}\t{gx}\t{gy}\t0" for sx, sy, gx, gy in lines]
+    return "version 1\n" + "\n".join(rows) + "\n"
+
+
+@pytest.fixture
+def user_files(tmp_path) -> tuple[Path, Path]:
+    """A tiny MovingAI map and a three-agent scenario of it, written to tmp_path."""
+    (tmp_path / "tiny.map").write_text(USER_MAP)
+    (tmp_path / "tiny.scen").write_text(scen_text())
+    return tmp_path / "tiny.map", tmp_path / "tiny.scen"
+
+
+def user_eval(out: Path, map_file: Path, *extra) -> list:
+    return ["eval", "--map-file", map_file, "--algos", "pibt", "astar", "--out", out, "--no-progress", *extra]
+
+
+def test_a_map_and_scen_file_play_the_first_k_lines_under_classic_rules_and_resume(capsys, user_files, tmp_path):
+    from envs.suites import user_files as uf
+
+    map_file, scen = user_files
+    code, out, err = run_cli(capsys, *user_eval(tmp_path / "a", map_file, "--scen", scen, scen, "--agents", 2, 3))
+    assert code == 0, err
+    records = _records(tmp_path / "a")
+    label = uf.read_user_files(map_file, [scen, scen]).label
+    assert label.startswith("file:tiny@") and {r["suite"] for r in records} == {label} and len(records) == 8
+    assert {(r["map"], r["agents"]) for r in records} == {(m, k) for m in (0, 1) for k in (2, 3)}  # a file per map
+    assert {(r["collision"], r["on_target"], r["max_steps"], r["scenario"]) for r in records} == {
+        ("soft", "nothing", 64, "tiny")
+    }
+    assert label in out and "Decision time per step" in out and (tmp_path / "a" / "results.csv").exists()
+    suite = evaluate.load_named_suite(label, folder=tmp_path / "a")  # what view --from replays: the kept copy
+    assert suite.instance(1, 2).starts.tolist() == [[0, 0], [0, 4]]  # the first 2 lines, (row, col) = (y, x)
+    assert suite.instance(0, 3).goals.tolist() == [[3, 4], [3, 0], [2, 4]]
+
+    code, again, err = run_cli(capsys, *user_eval(tmp_path / "a", map_file, "--scen", scen, scen, "--agents", 2, 3))
+    assert code == 0 and "resumed: 8 of 8 episodes" in err and main_table(again) == main_table(out)
+    code, out, err = run_cli(
+        capsys, "view", "--from", tmp_path / "a", "--map", 1, "--agents", 2, "--out", tmp_path / "v.html"
+    )
+    assert code == 0 and "pibt: CSR" in out and "astar: CSR" in out, err
+    code, out, err = run_cli(capsys, "compare", tmp_path / "a", "--a", "pibt", "--b", "astar")
+    assert code == 0 and label in out, err
+
+
+def test_without_agents_a_scen_plays_all_its_lines_or_asks_for_agents(capsys, user_files, tmp_path):
+    map_file, scen = user_files
+    code, _, err = run_cli(capsys, *user_eval(tmp_path / "a", map_file, "--scen", scen))
+    assert code == 0, err
+    assert {r["agents"] for r in _records(tmp_path / "a")} == {3}
+    big = tmp_path / "big.map"
+    big.write_text("type octile\nheight 12\nwidth 12\nmap\n" + "............\n" * 12)
+    cells = [(x, y) for y in range(12) for x in range(12)][: cli.MAX_DEFAULT_AGENTS + 1]
+    (tmp_path / "big.scen").write_text(scen_text([(x, y, 11 - x, 11 - y) for x, y in cells], "big.map", 12, 12))
+    code, _, err = run_cli(capsys, *user_eval(tmp_path / "b", big, "--scen", tmp_path / "big.scen"))
+    assert code == 2 and f"over {cli.MAX_DEFAULT_AGENTS} to play at once by default: choose --agents" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "b").exists()
+
+
+def test_without_scen_pogema_places_the_agents_seeded_by_the_map_index(capsys, user_files, tmp_path):
+    map_file, _ = user_files
+    argv = ["--agents", 2, 4, "--maps", 3, "--first-map", 1]
+    code, out, err = run_cli(capsys, *user_eval(tmp_path / "a", map_file, *argv))
+    assert code == 0, err
+    records = _records(tmp_path / "a")
+    assert {(r["map"], r["agents"]) for r in records} == {(m, k) for m in (1, 2, 3) for k in (2, 4)}
+    grid = envs.Grid.from_movingai(map_file)
+    label = records[0]["suite"]
+    suite = evaluate.load_named_suite(label, folder=tmp_path / "a")
+    for m, k in ((1, 2), (3, 4)):
+        placed = envs.pogema_scenario(grid=grid, num_agents=k, seed=m)  # POGEMA's placement, seed = map index
+        assert suite.instance(m, k).starts.tolist() == placed.starts.tolist()
+        assert suite.instance(m, k).goals.tolist() == placed.goals.tolist()
+    code, again, err = run_cli(capsys, *user_eval(tmp_path / "a", map_file, *argv))  # resume
+    assert code == 0 and "resumed: 12 of 12 episodes" in err and main_table(again) == main_table(out)
+    code, fresh, err = run_cli(capsys, *user_eval(tmp_path / "b", map_file, *argv))  # from scratch: the same
+    assert code == 0 and main_table(fresh) == main_table(out)
+    assert csv_without_timings(tmp_path / "b" / "results.csv") == csv_without_timings(tmp_path / "a" / "results.csv")
+    code, out, err = run_cli(capsys, *user_eval(tmp_path / "a", map_file, "--agents", 2, "--max-steps", 30))
+    assert code == 2 and "holds episodes run with" in err  # a rule flag overrides, so it is another run's
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        lambda root: (root / "tiny.map").write_text(USER_MAP.replace("..T..", "..@..")),
+        lambda root: (root / "tiny.scen").write_text(scen_text(USER_LINES[::-1])),
+        lambda root: (root / "tiny.map").write_text(USER_MAP + "\n"),  # any byte: it is another file
+    ],
+    ids=["map", "scen", "one-byte"],
+)
+@pytest.mark.parametrize("kept", [True, False], ids=["kept-copy", "records-only"])
+def test_a_changed_file_is_refused_in_one_line(capsys, user_files, tmp_path, change, kept):
+    from envs.suites import user_files as uf
+
+    map_file, scen = user_files
+    argv = user_eval(tmp_path / "a", map_file, "--scen", scen)
+    assert run_cli(capsys, *argv)[0] == 0
+    if not kept:
+        uf.folder_file(tmp_path / "a").unlink()
+    before = (tmp_path / "a" / "episodes.jsonl").read_bytes()
+    change(tmp_path)
+    code, _, err = run_cli(capsys, *argv)
+    assert code == 2 and "a map or scenario file changed, or these are others; use another --out" in err, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert (tmp_path / "a" / "episodes.jsonl").read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--map-file", "{tmp}/nope.map", "--agents", "2"], "nope.map: cannot read it (No such file or directory)"),
+        (["--map-file", "{tmp}", "--agents", "2"], "a folder, not a regular file"),
+        (["--map-file", "{tmp}/bad.map", "--agents", "2"], "bad.map: header says height 4, the map has 2 rows"),
+        (["--map-file", "{tmp}/binary.map", "--agents", "2"], "binary.map: a binary file"),
+        (["--map-file", "{map}", "--scen", "{tmp}/nope.scen"], "nope.scen: cannot read it"),
+        (["--map-file", "{map}", "--scen", "{tmp}/other.scen"], "the scenario names map 'other.map', not 'tiny.map'"),
+        (["--map-file", "{map}", "--scen", "{tmp}/size.scen"], "scenario is for a 4x6 map, tiny.map is 4x5"),
+        (["--map-file", "{map}", "--scen", "{scen}", "--agents", "4"], "tiny.scen: asked for 4 agents, the file has 3"),
+        (["--map-file", "{map}", "--scen", "{scen}", "--maps", "2"], "maps must be in 1..1"),
+        (["--map-file", "{map}", "--scen", "{tmp}/empty.scen"], "empty.scen: a scenario needs at least one agent"),
+        (["--map-file", "{map}", "--scen", "{tmp}/wall.scen"], "wall.scen: agent 1: start (1, 1) is on an obstacle"),
+        (["--map-file", "{map}", "--scen", "{tmp}/twice.scen"], "twice.scen: agents 0 and 1 share the goal cell"),
+        (["--map-file", "{map}", "--scen", "{tmp}/short.scen"], "short.scen:2: expected 9 fields, got 4"),
+        (["--map-file", "{map}"], "--map-file without --scen needs --agents K"),
+        (["--map-file", "{map}", "--agents", "30"], "tiny.map: cannot place 30 agents"),
+        (
+            ["--map-file", "{map}", "--agents", "2", "--first-map", "999", "--maps", "2"],
+            "1001 placements, at most 1000",
+        ),
+        (["--map-file", "{map}", "--scen"], "argument --scen: expected at least one argument"),
+        (["--suite", "cooperative-16x16", "--scen", "{scen}"], "--scen needs --map-file"),
+        (
+            ["--suite", "cooperative-16x16", "--map-file", "{map}"],
+            "argument --map-file: not allowed with argument --suite",
+        ),
+        ([], "one of the arguments --suite --map-file is required"),
+    ],
+)
+def test_bad_user_files_are_one_line_exit_2(capsys, user_files, tmp_path, argv, message):
+    (tmp_path / "bad.map").write_text("type octile\nheight 4\nwidth 5\nmap\n.....\n.....\n")
+    (tmp_path / "binary.map").write_bytes(b"type octile\0\n")
+    (tmp_path / "other.scen").write_text(scen_text(map_file="other.map"))
+    (tmp_path / "size.scen").write_text(scen_text(width=6))
+    (tmp_path / "empty.scen").write_text("version 1\n")
+    (tmp_path / "wall.scen").write_text(scen_text([(0, 0, 4, 3), (1, 1, 0, 3)]))
+    (tmp_path / "twice.scen").write_text(scen_text([(0, 0, 4, 3), (4, 0, 4, 3)]))
+    (tmp_path / "short.scen").write_text("version 1\n0\ttiny.map\t5\t4\n")
+    paths = {"{tmp}": str(tmp_path), "{map}": str(user_files[0]), "{scen}": str(user_files[1])}
+    argv = [functools.reduce(lambda a, kv: a.replace(*kv), paths.items(), arg) for arg in argv]
+    out = tmp_path / "out"
+    code, stdout, err = run_cli(capsys, "eval", *argv, "--algos", "pibt", "--out", out, "--no-progress")
+    assert code == 2 and message in err, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and not stdout
+    assert not out.exists()
+
+
+def test_a_user_suite_needs_its_eval_folder(capsys, user_files, tmp_path):
+    map_file, scen = user_files
+    assert run_cli(capsys, *user_eval(tmp_path / "a", map_file, "--scen", scen))[0] == 0
+    label = _records(tmp_path / "a")[0]["suite"]
+    code, _, err = run_cli(capsys, "render", "--suite", label, "--algo", "pibt", "--out", tmp_path / "x.gif")
+    assert code == 2 and "is a user's own map (eval --map-file): replay its episodes with view --from DIR" in err
+    (tmp_path / "a" / "user-files.json").unlink()
+    code, _, err = run_cli(capsys, "view", "--from", tmp_path / "a", "--algos", "pibt", "--out", tmp_path / "v.html")
+    assert code == 2 and "user-files.json (written by eval --map-file) is missing" in err
+    assert len(err.strip().splitlines()) == 1
 
 
 # --- the docs -----------------------------------------------------------------------------------

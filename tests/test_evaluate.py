@@ -202,11 +202,12 @@ def test_plan_check_errors(tiny, kw, match):
     [
         (dict(collision="bumper"), "unknown collision rule 'bumper'"),
         (dict(on_target="vanish"), "unknown on_target mode 'vanish'"),
-        (dict(max_episode_steps=0), "max_episode_steps must be an integer >= 1"),
-        (dict(obs_radius=-1), "obs_radius must be an integer >= 0"),
-        (dict(max_episode_steps=1.7), "max_episode_steps must be an integer >= 1, got 1.7"),
-        (dict(max_episode_steps="10"), "max_episode_steps must be an integer >= 1, got '10'"),
-        (dict(obs_radius=2.5), "obs_radius must be an integer >= 0, got 2.5"),
+        (dict(max_episode_steps=0), r"max_episode_steps must be an integer in \[1, 2\*\*62\]"),
+        (dict(obs_radius=-1), r"obs_radius must be an integer in \[0, 2\*\*62\]"),
+        (dict(max_episode_steps=1.7), r"max_episode_steps must be an integer in \[1, 2\*\*62\], got 1.7"),
+        (dict(max_episode_steps="10"), r"max_episode_steps must be an integer in \[1, 2\*\*62\], got '10'"),
+        (dict(obs_radius=2.5), r"obs_radius must be an integer in \[0, 2\*\*62\], got 2.5"),
+        (dict(max_episode_steps=10**24), r"max_episode_steps must be an integer in \[1, 2\*\*62\]"),
     ],
 )
 def test_env_settings_refuse_bad_values(kw, match):
@@ -219,11 +220,65 @@ def test_unknown_suite_lists_known():
         evaluate.load_named_suite("nope")
 
 
+def test_register_suite_refuses_a_built_in_name_unless_replace(tiny):
+    with pytest.raises(EvaluationError, match="'cooperative-16x16' is a built-in suite; pass replace=True"):
+        evaluate.register_suite("cooperative-16x16", tiny_suite)
+    assert len(evaluate.load_named_suite("cooperative-16x16")) == 100
+    evaluate.register_suite("cooperative-16x16", tiny_suite, replace=True)
+    try:
+        assert len(evaluate.load_named_suite("cooperative-16x16")) == 3
+    finally:
+        evaluate.unregister_suite("cooperative-16x16")
+    with pytest.raises(EvaluationError, match="must be callable"):
+        evaluate.register_suite("mine", 3)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "loader, message",
+    [
+        (lambda: {}["key"], "the loader of suite 'broken' failed: KeyError: 'key'"),
+        (lambda: open("/nonexistent/x"), "the loader of suite 'broken' failed: FileNotFoundError: "),
+        (lambda: 1 / 0, "the loader of suite 'broken' failed: ZeroDivisionError: division by zero"),
+        (lambda: None, "the loader of suite 'broken' must return a non-empty sequence"),
+        (lambda: [], "the loader of suite 'broken' must return a non-empty sequence"),
+    ],
+)
+def test_a_loaders_exception_is_one_line_naming_the_suite(loader, message):
+    evaluate.register_suite("broken", loader)
+    try:
+        with pytest.raises(EvaluationError) as caught:
+            evaluate.load_named_suite("broken")
+    finally:
+        evaluate.unregister_suite("broken")
+    assert message in str(caught.value) and len(str(caught.value).splitlines()) == 1
+
+
+def test_a_short_write_is_cut_back_so_the_log_holds_whole_lines(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    log = evaluate.EpisodeLog(tmp_path / "episodes.jsonl")
+    log.append({"a": 1})
+    calls = []
+
+    def short_then_full(fd, data):
+        calls.append(len(data))
+        if len(calls) > 1:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return os.write(fd, bytes(data[:3]))
+
+    monkeypatch.setattr(evaluate.EpisodeLog, "_write", staticmethod(short_then_full))
+    with pytest.raises(evaluate.RunStopped, match="the disk is full .ENOSPC"):
+        log.append({"b": 2, "long": "x" * 100})
+    log.close()
+    assert (tmp_path / "episodes.jsonl").read_bytes() == b'{"a":1}\n'
+
+
 # --- one episode --------------------------------------------------------------------------------
 
 
 def test_run_episode_greedy_solves_and_times_each_step(tiny):
-    outcome = run_episode(tiny[2], GreedyPolicy(seed=1), EnvSettings().env_kwargs(), seed=7)
+    outcome = run_episode(tiny[2], GreedyPolicy(seed=1), EnvSettings(), seed=7)
     m = outcome.metrics
     assert m["CSR"] == 1.0 and m["ISR"] == 1.0
     assert m["steps"] == m["makespan"] == len(outcome.decision_times) >= 8
@@ -232,13 +287,15 @@ def test_run_episode_greedy_solves_and_times_each_step(tiny):
 
 
 def test_run_episode_truncates_at_max_steps(tiny):
-    outcome = run_episode(tiny[0], agents.make_agent("random", seed=0), {"max_episode_steps": 3}, seed=0)
+    outcome = run_episode(tiny[0], agents.make_agent("random", seed=0), EnvSettings(max_episode_steps=3), seed=0)
     assert outcome.metrics["steps"] == len(outcome.decision_times) == 3
 
 
 def test_run_episode_observer_sees_every_state(tiny):
     seen = []
-    outcome = run_episode(tiny[0], GreedyPolicy(), {}, seed=0, observer=lambda env: seen.append(env.state.step))
+    outcome = run_episode(
+        tiny[0], GreedyPolicy(), EnvSettings(), seed=0, observer=lambda env: seen.append(env.state.step)
+    )
     assert seen == list(range(outcome.metrics["steps"] + 1))
 
 
@@ -344,7 +401,7 @@ def test_foreign_json_line_is_an_error(tiny, tmp_path):
 def test_mixed_env_settings_refused(tiny, tmp_path):
     run_evaluation(plan(maps=1), tmp_path, progress=False)
     with pytest.raises(EvaluationError, match="use another --out"):
-        run_evaluation(plan(maps=1, env=EnvSettings(max_episode_steps=32)), tmp_path, progress=False)
+        run_evaluation(plan(maps=1, settings=EnvSettings(max_episode_steps=32)), tmp_path, progress=False)
 
 
 def test_log_is_exclusive(tmp_path):
@@ -377,10 +434,18 @@ def test_registry_names_and_specs():
     names = agents.algorithm_names()
     assert names[:3] == ("random", "astar", "pibt")
     assert {"joint_mcts", "mamcts", "subgoal_mamcts", "subgoal_mamcts_plus"} <= set(names)
-    spec = agents.parse_spec("subgoal_mamcts_plus:iterations=200,reuse_tree=false,c=1.5,mode=fast,x=none")
+    spec = agents.parse_spec("subgoal_mamcts_plus:iterations=200,reuse_tree=false,c_p=1.5,tree=joint,tree_agents=none")
     assert spec.name == "subgoal_mamcts_plus"
-    assert spec.label == "subgoal_mamcts_plus:iterations=200,reuse_tree=false,c=1.5,mode=fast,x=none"
-    assert dict(spec.overrides) == {"iterations": 200, "reuse_tree": False, "c": 1.5, "mode": "fast", "x": None}
+    assert spec.label == "subgoal_mamcts_plus:iterations=200,reuse_tree=false,c_p=1.5,tree=joint,tree_agents=none"
+    assert dict(spec.overrides) == {
+        "iterations": 200,
+        "reuse_tree": False,
+        "c_p": 1.5,
+        "tree": "joint",
+        "tree_agents": None,
+    }
+    with agents.registered("anykeys", lambda seed, **kw: GreedyPolicy(seed)):  # **kw: its keys are its own
+        assert dict(agents.parse_spec("anykeys:c=1.5,mode=fast").overrides) == {"c": 1.5, "mode": "fast"}
 
 
 @pytest.mark.parametrize(
@@ -391,6 +456,12 @@ def test_registry_names_and_specs():
         ("random:avoid", "is not key=value"),
         ("random:a=1,a=2", "given twice"),
         ("random:seed=3", "the seed comes from --seed"),
+        ("pibt:foo=1", "pibt has no option 'foo'; valid: none"),
+        ("lacam:bogus=1", "lacam has no option 'bogus'; valid: time_budget, node_limit, anytime"),
+        ("lacam:node_limit=1e24", "node_limit must be an integer"),
+        ("lacam:anytime=1", "anytime must be true or false, got 1"),
+        ("mamcts:c_p=nan", "c_p must be a finite number, got nan"),
+        ("mamcts:iterations=1180591620717411303424", "iterations must be at most 1e\\+12 in size"),
     ],
 )
 def test_bad_specs(spec, match):
@@ -416,8 +487,10 @@ def test_make_agent_overrides_and_errors():
         with pytest.raises(agents.AlgorithmError, match="already registered"):
             agents.register("probe", factory)
     assert "probe" not in agents.ALGORITHMS
-    with pytest.raises(agents.AlgorithmError, match="cannot build 'random:bogus=1'"):
+    with pytest.raises(agents.AlgorithmError, match="random has no option 'bogus'; valid: avoid_obstacles"):
         agents.make_agent("random:bogus=1", seed=0)
+    with pytest.raises(agents.AlgorithmError, match="node_limit must be an integer"):
+        agents.make_agent("lacam", seed=0, node_limit=2.5)  # keyword overrides are checked as the spec's
     with agents.registered("broken", lambda seed: object()):
         with pytest.raises(agents.AlgorithmError, match="lacks act"):
             agents.make_agent("broken", seed=0)

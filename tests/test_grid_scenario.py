@@ -2,12 +2,23 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import envs
+from envs.grid import read_text
+from tests.hostile_files import POSIX, make_hostile, unblocked_fifo
+
+try:
+    import resource
+except ImportError:  # not on Windows
+    resource = None  # type: ignore[assignment]
 
 MAP = "..#.\n....\n#..."
 
@@ -286,3 +297,177 @@ def test_fuzz_movingai_files_only_raise_envs_errors(tmp_path_factory, map_bytes,
             envs.Scenario.from_movingai(folder / "m.map", folder / "m.scen")
         except envs.EnvsError:
             pass
+
+
+# --- hostile files and values: one-line errors of the project's own types (issue 24, items 3 and 5) --------------
+
+
+def _one_line_error(error: type[Exception], call, match: str) -> str:
+    """Run `call`, which must raise `error` with a one-line message matching `match`; the message."""
+    with pytest.raises(error, match=match) as caught:
+        call()
+    message = str(caught.value)
+    assert message and "\n" not in message and "\r" not in message
+    return message
+
+
+FILE_KINDS = {
+    "symlink-inside": None,  # any link is followed: containment is the importers' business
+    "symlink-loop": r"cannot read it \(Too many levels of symbolic links\)",
+    "fifo": "a FIFO, not a regular file",
+    "huge-sparse": r"larger than 16777216 bytes \(envs.grid.MAX_FILE_BYTES\)",
+    "folder": "a folder, not a regular file",
+    "missing": r"cannot read it \(No such file or directory\)",
+    "binary": "a binary file",
+    "not-utf8": "not UTF-8 text",
+}
+
+
+@pytest.mark.skipif(not POSIX, reason="needs FIFOs, symbolic links and /dev/zero (POSIX)")
+@pytest.mark.parametrize("which", ["map", "scen"])
+@pytest.mark.parametrize("kind", FILE_KINDS)
+def test_file_loaders_refuse_what_is_not_a_small_text_file_in_one_line(tmp_path, kind, which):
+    (tmp_path / "m.map").write_text("type octile\nheight 1\nwidth 2\nmap\n..\n")
+    (tmp_path / "m.scen").write_text("version 1\n0\tm.map\t2\t1\t0\t0\t1\t0\t1\n")
+    (tmp_path / "outside").mkdir()
+    make_hostile(tmp_path / f"m.{which}", kind, tmp_path / "outside")
+    with unblocked_fifo(tmp_path / f"m.{which}") as fired:
+        load = lambda: envs.Scenario.from_movingai(tmp_path / "m.map", tmp_path / "m.scen")  # noqa: E731
+        if FILE_KINDS[kind] is None:
+            assert load().num_agents == 1
+        else:
+            _one_line_error(envs.GridError if which == "map" else envs.ScenarioError, load, FILE_KINDS[kind])
+    assert not fired, "the loader blocked on a FIFO"
+
+
+@pytest.mark.skipif(not POSIX or resource is None, reason="needs /dev/zero and resource limits (POSIX)")
+def test_dev_zero_is_refused_unread():
+    """In a process of at most 4 GiB, so that a loader reading /dev/zero fails this test, not the machine."""
+    code = (
+        "import envs\ntry:\n    envs.Grid.from_movingai('/dev/zero')\nexcept envs.GridError as exc:\n    print(exc)\n"
+    )
+    cap = 4 * 2**30
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).resolve().parent.parent,
+        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (cap, cap)),
+    )
+    assert (
+        done.returncode == 0
+        and done.stdout == "/dev/zero: a character device, not a regular file; give the path of a file\n"
+    )
+
+
+def test_a_file_path_is_named_on_one_line(tmp_path):
+    path = tmp_path / "no\nsuch.map"
+    _one_line_error(envs.GridError, lambda: envs.Grid.from_movingai(path), r"no\\nsuch.map: cannot read it")
+
+
+def test_read_text_reads_at_most_the_limit(tmp_path):
+    path = tmp_path / "m.map"
+    path.write_text("x" * 11)
+    assert read_text(path, envs.GridError, limit=11) == "x" * 11
+    _one_line_error(envs.GridError, lambda: read_text(path, envs.GridError, limit=10), "larger than 10 bytes")
+    path.write_text("type octile\nheight 1\nwidth 2\nmap\n..\n")
+    for bad in (None, 3, b"m.map", ["m.map"], "a\0b"):
+        _one_line_error(envs.GridError, lambda bad=bad: envs.Grid.from_movingai(bad), "file path")
+        _one_line_error(envs.ScenarioError, lambda bad=bad: envs.Scenario.from_movingai(path, bad), "file path")
+
+
+@pytest.mark.parametrize(
+    "starts, message",
+    [
+        ([[2**70, 0]], "under 2..62 in size"),
+        ([[-(2**63), 0]], "under 2..62 in size"),
+        (np.array([[-(2**63), 0]]), "under 2..62 in size"),
+        (np.array([[2**63, 0]], dtype=np.uint64), "under 2..62 in size"),
+        ([[float("nan"), 0]], "integer cells"),
+        ([[float("inf"), 0]], "integer cells"),
+        ([[0.5, 0]], "integer cells"),
+        ([[True, 0]], "got a bool"),
+        (np.array([[True, False]]), "got bool values"),
+        ([["0", "1"]], "got <U1 values"),
+        ([[b"0", 1]], "got |S21 values"),
+        ([[0, 1], [2]], "pairs of integers"),
+        ([[[0, 1]]], r"shape \(1, 1, 2\)"),
+        ([[1j, 0]], "complex128"),
+        ("01", r"shape \(\)"),
+        ({"a": 1}, r"shape \(\)"),
+    ],
+)
+def test_cells_of_every_wrong_kind_are_refused_by_grids_and_scenarios(starts, message):
+    free = np.ones((2, 2), dtype=bool)
+    _one_line_error(envs.GridError, lambda: envs.Grid(free, possible_starts=starts, possible_goals=[[0, 0]]), message)
+    _one_line_error(envs.ScenarioError, lambda: envs.Scenario(envs.Grid(free), starts, [[0, 0]]), message)
+
+
+def test_integral_floats_stay_accepted_as_cells():
+    grid = envs.Grid(np.ones((2, 2), dtype=bool), possible_starts=[[1.0, 0.0]], possible_goals=np.array([[0, 1]]))
+    assert grid.possible_starts.tolist() == [[1, 0]]
+    assert envs.Scenario(grid, [[0.0, 1.0]], [[1, 1]]).starts.tolist() == [[0, 1]]
+
+
+def test_scen_coordinates_of_any_size_name_their_line():
+    grid = envs.Grid.from_string("...\n...")
+    for value in ("9" * 20, "-1", "3"):
+        _one_line_error(
+            envs.ScenarioError,
+            lambda value=value: envs.Scenario.from_movingai_text(grid, "m.map", f"0 m.map 3 2 {value} 0 1 1 1"),
+            rf"text:1: start x {value}, y 0 is off the 3x2 map",
+        )
+    _one_line_error(
+        envs.ScenarioError,
+        lambda: envs.Scenario.from_movingai_text(grid, "m.map", "0 m.map 3 2 0 0 1 " + "9" * 5000 + " 1"),
+        "non-integer size or coordinates",  # past Python's 4300-digit limit of int()
+    )
+
+
+_ANY = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.integers(-(2**80), 2**80)
+    | st.floats()
+    | st.text(max_size=8)
+    | st.binary(max_size=8)
+    | st.complex_numbers(),
+    lambda inner: st.lists(inner, max_size=4) | st.tuples(inner, inner) | st.dictionaries(st.text(max_size=2), inner),
+    max_leaves=12,
+)
+_SCEN_TOKENS = st.sampled_from(["0", "1", "2", "3", "m.map", "x.map", "9" * 20, "-1", "1.5", "version", "", "\x00"])
+_SCEN_TEXT = st.lists(st.lists(_SCEN_TOKENS, max_size=10).map("\t".join), max_size=4).map("\n".join)
+_GRID = envs.Grid.from_string("...\n.#.")
+
+
+def _only_envs_errors(call) -> None:
+    """`call` either works or raises an `envs` error whose message is one line."""
+    try:
+        call()
+    except envs.EnvsError as exc:
+        assert "\n" not in str(exc) and "\r" not in str(exc), str(exc)
+
+
+@settings(deadline=None, max_examples=200)  # the first example compiles (or loads) numba kernels
+@given(_ANY, _ANY, _ANY)
+def test_fuzz_grid_constructors_take_any_value(a, b, c):
+    free = np.ones((2, 3), dtype=bool)
+    _only_envs_errors(lambda: envs.Grid(a))
+    _only_envs_errors(lambda: envs.Grid(free, name=c, possible_starts=a, possible_goals=b))
+    _only_envs_errors(lambda: envs.Grid.from_string(a, name=b))
+    _only_envs_errors(lambda: envs.Grid.from_movingai_text(a, name=b, source=c))
+    _only_envs_errors(lambda: envs.Grid.from_obstacles(a))
+    _only_envs_errors(lambda: envs.Grid.from_movingai(a))  # a str: a path, read only if a small regular file
+
+
+@settings(deadline=None, max_examples=200)
+@given(_ANY, _ANY, _ANY, st.one_of(_ANY, _SCEN_TEXT))
+def test_fuzz_scenario_constructors_take_any_value(a, b, c, text):
+    _only_envs_errors(lambda: envs.Scenario(_GRID, a, b, name=c))
+    _only_envs_errors(lambda: envs.Scenario(a, [[0, 0]], [[0, 2]]))
+    _only_envs_errors(lambda: envs.Scenario.from_movingai_text(_GRID, "m.map", text, a))
+    _only_envs_errors(lambda: envs.Scenario.from_movingai_text(c, a, text, None, b, c))
+    _only_envs_errors(lambda: envs.Scenario(_GRID, [[0, 0]], [[0, 2]]).first(a))
+    _only_envs_errors(lambda: envs.Scenario.from_dict({"map": "...", "starts": a, "goals": b, "name": c}))

@@ -389,7 +389,7 @@ from envs.settings import EnvSettings
 from hybrid.eval.evaluate import EvalPlan, run_evaluation
 spec = "nn_prior_mamcts:checkpoint=" + sys.argv[1] + ",iterations=10"
 make_agent(spec, seed=0)  # what `mapf-hybrid eval` does before the workers fork
-plan = EvalPlan(suite="cooperative-16x16", maps=2, agents=(3,), algos=(spec,), seed=0, env=EnvSettings())
+plan = EvalPlan(suite="cooperative-16x16", maps=2, agents=(3,), algos=(spec,), seed=0, settings=EnvSettings())
 print(len(run_evaluation(plan, sys.argv[2], workers=2, progress=False).records))
 """
 

@@ -121,7 +121,7 @@ def test_seeds_never_overlap_suites():
     for seed in (0, 99, 1999):
         with pytest.raises(imitate.UsageError):
             imitate.check_seeds_clear_of_suites([seed])
-    args = imitate.build_parser().parse_args(["--out", "x", "--scenarios", "50"])
+    args = imitate.build_parser().parse(["--out", "x", "--scenarios", "50"])
     specs = imitate.training_scenarios(args).specs()
     assert min(s.seed for s in specs) == imitate.SEED_START
     assert all(8 <= s.size <= 20 and 0.1 <= s.density <= 0.35 and 1 <= s.num_agents <= 16 for s in specs)
@@ -192,7 +192,7 @@ def test_workers_give_the_same_dataset_and_a_network_expert_plays(tmp_path):
             ["--mcts-preset", "nn_prior_mamcts", "--mcts-checkpoint", "/absent", "--workers", "2"],
             "checkpoint /absent is not a directory",
         ),
-        (["--roll-in", "learned:foo=1", "--workers", "2"], "cannot build 'learned:foo=1'"),
+        (["--roll-in", "learned:foo=1", "--workers", "2"], "'learned:foo=1'"),
     ],
 )
 def test_bad_expert_flags_are_refused_before_any_play(flags, message, tmp_path, capsys):
@@ -393,3 +393,46 @@ def test_resume_drops_log_rows_its_checkpoints_do_not_hold_and_passes_over_a_cor
     rows = [r.split(",")[0] for r in (out / "log.csv").read_text().splitlines()[1:]]
     assert rows == ["1", "2"]  # resumed from epoch 1: its epoch 2 replaces both stale rows
     assert (out / "epoch_0002" / "model.pt").read_bytes() != b"garbage"
+
+
+def _forged_npz(path: Path, declared: tuple[int, ...]) -> Path:
+    """An .npz whose obs.npy header declares a `declared` float32 array over 16 bytes of data."""
+    import io
+    import zipfile
+
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f4", "fortran_order": False, "shape": declared})
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("obs.npy", header.getvalue() + bytes(16))
+    return path
+
+
+def test_a_dataset_is_bounded_before_numpy_reads_it(run, tmp_path, monkeypatch, capsys):
+    """A dataset whose entries unpack past MAX_DATASET_BYTES, or whose .npy header declares an array larger than
+    its entry (numpy would allocate it first), is one line, exit 2; within the bound it loads as before."""
+    from train import data
+
+    base = ["--out", str(tmp_path / "out"), "--dataset", str(run / "dataset.npz"), "--epochs", "1", *TINY]
+    cases = [
+        ([], "MAX_DATASET_BYTES", 1000, "more than it can need"),
+        (["--add-dataset", str(_forged_npz(tmp_path / "huge.npz", (10**12,)))], None, 0, "declares a (1000000000000,)"),
+        (["--add-dataset", str(_forged_npz(tmp_path / "five.npz", (5,)))], None, 0, "declares a (5,)"),
+    ]
+    for flags, name, value, message in cases:
+        with monkeypatch.context() as patch:
+            if name is not None:
+                patch.setattr(data, name, value)
+            with pytest.raises(SystemExit) as info:
+                imitate.main([*base, *flags])
+        err = capsys.readouterr().err
+        assert info.value.code == 2 and err.count("\n") == 1 and message in err, err
+    assert imitate.main(base) == 0  # the real dataset is well within the bound
+
+
+def test_a_net_too_large_for_netconfig_is_refused_before_any_dataset(tmp_path, capsys):
+    out = tmp_path / "out"
+    flags = ["--radius", "32", "--hidden", "4096", "--conv-channels", "4096", "4096", *TINY]
+    with pytest.raises(SystemExit) as info:
+        imitate.main(["--out", str(out), *flags])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1 and "MAX_PARAMETERS" in err and not out.exists()

@@ -18,7 +18,7 @@ from envs.rules import FINISH, NOTHING
 from envs.validate import validate_episode
 from policies import LaCAMPolicy, PolicyError, lacam_search
 from policies.lacam import GONE
-from policies.lacam_reference import reference_lacam
+from policies.lacam.reference import reference_lacam
 from policies.linear_policy import FEATURE_NAMES, NUM_FEATURES, load_linear, save_linear
 from policies.shipped import LINEAR_CLASSIC_CHECKPOINT
 from tests.conftest import random_scenario
@@ -392,3 +392,39 @@ def test_the_learned_order_plays_valid_episodes_and_bad_orders_are_refused(tmp_p
             LaCAMPolicy(order=bad)
     with pytest.raises(PolicyError, match="finite"):
         lacam_search(sc.grid.free, sc.goals, sc.starts, weights=np.full(NUM_FEATURES, np.nan))
+
+
+def test_the_default_node_limit_binds_only_where_configurations_are_expensive():
+    """100,000 on every instance of every shipped suite (their plans are those of the old fixed default); far fewer
+    on a packed map (a 16x16 map full of 181 agents: ~6 s per 1,000 configurations, ~10 minutes at 100,000)."""
+    from envs.suites import suite_agent_counts
+    from policies.lacam import DEFAULT_NODE_LIMIT, MIN_NODE_LIMIT, default_node_limit
+
+    for name in ("cooperative-16x16", "labmaze-15x15", "pogema-random", "pogema-mazes", "pogema-warehouse"):
+        suite = envs.load_suite(name)
+        for scenario in suite:
+            for k in suite_agent_counts(suite):
+                assert default_node_limit(k, int(scenario.grid.free.sum())) == DEFAULT_NODE_LIMIT, (name, k)
+    assert MIN_NODE_LIMIT <= default_node_limit(181, 181) <= 2_000
+    assert default_node_limit(10_000, 10_000) == MIN_NODE_LIMIT
+    assert default_node_limit(0, 0) == DEFAULT_NODE_LIMIT
+
+
+def test_lacam_policy_without_a_node_limit_plans_with_the_default_one(monkeypatch):
+    import policies.lacam.policy as lacam
+
+    seen = []
+
+    def spy(agents: int, free_cells: int) -> int:
+        seen.append((agents, free_cells))
+        return 2
+
+    monkeypatch.setattr(lacam, "default_node_limit", spy)
+    scenario = random_scenario(np.random.default_rng(3), rows=6, cols=6, density=0.1, num_agents=4)
+    env = envs.MAPFEnv(scenario, observation_type="MAPF", on_target="nothing", collision="soft")
+    obs, _ = env.reset(seed=0)
+    agent = LaCAMPolicy(seed=0)
+    assert agent.node_limit is None
+    agent.act(obs)
+    assert seen == [(4, int(scenario.grid.free.sum()))] and agent.last_plan_info["nodes"] <= 2 + 1
+    assert LaCAMPolicy(seed=0, node_limit=7).node_limit == 7

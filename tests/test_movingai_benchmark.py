@@ -4,6 +4,10 @@ their rules and step limits, the text parsers, and the import from the mirror.""
 from __future__ import annotations
 
 import os
+import re
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +18,8 @@ from envs.errors import ScenarioError
 from envs.generators import shortest_path_lengths
 from envs.suites import SuiteError, load_suite
 from envs.suites import movingai_benchmark as mb
+from envs.suites import suite as suite_module
+from tests.hostile_files import POSIX, make_hostile, unblocked_fifo
 
 MIRROR = Path(os.environ.get("MOVINGAI_MIRROR_REPO", "/work/.mirror/Chengxixu1204+MAPF-Chengxi/repo"))
 
@@ -110,3 +116,141 @@ def test_import_writes_then_checks_a_suite_from_a_checkout(tmp_path: Path, monke
 @pytest.mark.skipif(not MIRROR.exists(), reason=f"the mirror {mb.MIRROR} is not fetched at {MIRROR}")
 def test_shipped_files_equal_a_fresh_import_from_the_mirror(tmp_path: Path) -> None:
     assert mb.import_movingai(MIRROR, check=True) == 0
+
+
+# --- hostile repositories: the importer reads only small regular text files inside --repo (issue 24, item 3) -------
+
+
+HOSTILE = {
+    "symlink-out": "leads to .*/outside/empty-8-8.*, outside the repository",
+    "symlink-inside": None,  # a link to another file of the repository is read: exit 0
+    "symlink-dev-zero": "leads to /dev/zero, outside the repository",
+    "symlink-loop": "symbolic link|cannot read it",
+    "fifo": "a FIFO, not a regular file",
+    "huge-sparse": "larger than 16777216 bytes",
+    "folder": "a folder, not a regular file",
+    "missing": r"cannot read it \(No such file or directory\)",
+    "binary": "a binary file",
+    "not-utf8": "not UTF-8 text",
+    "bad-text": "ragged rows: row 1 has 8 cells, row 0 has 7|start x 9{20}, y [0-9]+ is off the 8x8 map",
+}
+
+
+@pytest.mark.skipif(not POSIX, reason="needs FIFOs, symbolic links and /dev/zero (POSIX)")
+@pytest.mark.parametrize("which", ["map", "scen"])
+@pytest.mark.parametrize("kind", HOSTILE)
+def test_import_refuses_what_lies_outside_or_is_no_small_text_file_in_one_line(
+    tmp_path: Path, monkeypatch, capsys, kind: str, which: str
+) -> None:
+    spec = mb.MovingAIMap("empty-8-8", (2, 4))
+    monkeypatch.setattr(mb, "MAPS", {spec.suite: spec})
+    repo, outside = tmp_path / "repo", tmp_path / "outside"
+    outside.mkdir()
+    _fake_mirror(repo, "empty-8-8", 5)
+    target = repo / (f"{mb.MAP_DIR}/empty-8-8.map" if which == "map" else f"{mb.SCEN_DIR}/empty-8-8-random-7.scen")
+    if kind == "bad-text":  # a map row one cell short, or a scenario coordinate of 20 digits
+        text = target.read_text()
+        bad = ("........\n", ".......\n") if which == "map" else ("\t0\t", "\t" + "9" * 20 + "\t")
+        target.write_text(text.replace(*bad, 1))
+    else:
+        make_hostile(target, kind, outside)
+    with unblocked_fifo(target) as fired:
+        code = envs.suites.main(["import-movingai", "--repo", str(repo), "--out", str(tmp_path / "out")])
+    assert not fired, "the importer blocked on a FIFO"
+    out, err = capsys.readouterr()
+    if HOSTILE[kind] is None:
+        assert code == 0 and not err and (tmp_path / "out" / f"{spec.suite}.json").is_file()
+        return
+    assert code == 2 and err.endswith("\n") and err.count("\n") == 1, err
+    assert err.startswith("python -m envs.suites import-movingai: error: ") and re.search(HOSTILE[kind], err), err
+    assert not (tmp_path / "out").exists()  # nothing written: every file is read before any is written
+
+
+@pytest.mark.skipif(not POSIX, reason="needs FIFOs (POSIX)")
+@pytest.mark.parametrize("check", [False, True])
+def test_import_refuses_an_out_file_that_is_not_a_regular_file(tmp_path: Path, monkeypatch, capsys, check) -> None:
+    spec = mb.MovingAIMap("empty-8-8", (2, 4))
+    monkeypatch.setattr(mb, "MAPS", {spec.suite: spec})
+    _fake_mirror(tmp_path / "repo", "empty-8-8", 5)
+    (tmp_path / "out").mkdir()
+    os.mkfifo(tmp_path / "out" / f"{spec.suite}.json")  # neither written through (it would block) nor read
+    argv = ["import-movingai", "--repo", str(tmp_path / "repo"), "--out", str(tmp_path / "out")]
+    with unblocked_fifo(tmp_path / "out" / f"{spec.suite}.json") as fired:
+        code = envs.suites.main(argv + ["--check"] * check)
+    err = capsys.readouterr().err
+    assert not fired and code == 2 and err.count("\n") == 1 and "json: not a regular file; remove it" in err, err
+
+
+def test_the_command_answers_in_one_line_without_a_traceback(tmp_path: Path) -> None:
+    (tmp_path / mb.MAP_DIR).mkdir(parents=True)
+    (tmp_path / mb.MAP_DIR / f"{mb.MAPS['movingai-den520d'].map_name}.map").symlink_to("/etc/passwd")
+    for repo in (tmp_path, tmp_path / "nowhere"):
+        done = subprocess.run(
+            [sys.executable, "-m", "envs.suites", "import-movingai", "--repo", str(repo), "--check"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=Path(__file__).resolve().parent.parent,
+        )
+        assert done.returncode == 2 and done.stderr.count("\n") == 1 and "Traceback" not in done.stderr, done.stderr
+    assert "neither a checkout" in done.stderr
+
+
+@pytest.fixture
+def git_repo(tmp_path: Path) -> tuple[Path, str]:
+    """A small git repository (its .git folder and commit) holding a regular file, a binary one, a symbolic link
+    out, a folder and a submodule entry: what a git directory given to --repo may hold."""
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    work = tmp_path / "work"
+    (work / "folder").mkdir(parents=True)
+    (work / "folder" / "inner.txt").write_text("inside\n")
+    (work / "text.txt").write_text("a line\n" * 20)
+    (work / "binary.bin").write_bytes(b"\x00\xff" * 10)
+    (work / "link").symlink_to("/etc/passwd")
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", "-C", str(work), "-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false", *args],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+
+    git("init", "-q")
+    git("add", "-A")
+    git("update-index", "--add", "--cacheinfo", f"160000,{'1' * 40},submodule")
+    git("commit", "-q", "-m", "hostile")
+    return work / ".git", git("rev-parse", "HEAD")
+
+
+@pytest.mark.parametrize(
+    "path, message",
+    [
+        ("text.txt", None),
+        ("link", "a symbolic link, not a regular file; refused"),
+        ("folder", "a folder, not a regular file; refused"),
+        ("submodule", "a submodule, not a regular file; refused"),
+        ("missing.txt", "no such file in the repository"),
+        ("binary.bin", "not UTF-8 text"),
+        ("text.txt@small-limit", r"larger than 100 bytes \(envs.grid.MAX_FILE_BYTES\)"),
+    ],
+)
+def test_git_directory_reads_only_regular_blobs_within_the_limit(git_repo, monkeypatch, path: str, message) -> None:
+    repo, commit = git_repo
+    path, _, limit = path.partition("@")
+    if limit:
+        monkeypatch.setattr(suite_module, "MAX_FILE_BYTES", 100)
+    files = suite_module.RepositoryFiles(repo, commit, "no-such-marker")
+    if message is None:
+        assert files.read(path) == "a line\n" * 20
+        return
+    with pytest.raises(SuiteError, match=message) as caught:
+        files.read(path)
+    assert "\n" not in str(caught.value) and f"{path} at {commit[:7]} in {repo}" in str(caught.value)
+
+
+def test_a_git_directory_without_the_commit_is_refused_at_once(git_repo) -> None:
+    repo, _ = git_repo
+    with pytest.raises(SuiteError, match=f"{repo}: neither a checkout .* nor a git directory holding commit 6fb10c1"):
+        suite_module.RepositoryFiles(repo, mb.COMMIT, mb.MAP_DIR)

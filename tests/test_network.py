@@ -5,11 +5,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 torch = pytest.importorskip("torch")
@@ -421,3 +422,174 @@ def test_docs_example_runs(capsys):
     for block in blocks:
         exec(compile(block, "docs/network.md", "exec"), {})
     assert "(16,) (16, 5) 16.0" in capsys.readouterr().out
+
+
+# --- bounded checkpoint reads (hostile input) --------------------------------------------------
+
+SMALL_SIZES = st.integers(1, 6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 4), SMALL_SIZES, SMALL_SIZES, SMALL_SIZES, SMALL_SIZES, SMALL_SIZES, SMALL_SIZES)
+def test_the_sizes_alone_give_the_built_nets_shapes_and_parameter_count(radius, ch, c1, c2, extra, eh, hidden):
+    config = NetConfig(radius, ch, (c1, c2), extra, eh, hidden)
+    net = PolicyValueNet(config)
+    assert {k: tuple(v.shape) for k, v in net.state_dict().items()} == config.shapes()
+    assert config.num_parameters() == net.num_parameters()
+    size = 2 * radius + 1
+    assert net.conv(torch.zeros(1, ch, size, size)).shape[1] == config.conv_output_size()  # the old dry pass
+
+
+def test_the_shipped_nets_are_far_below_the_parameter_bound():
+    from policies.network import MAX_PARAMETERS
+    from policies.shipped import DAGGER_NAME, PPO_NAME, shipped_checkpoint
+
+    for name in (None, DAGGER_NAME, PPO_NAME):
+        path = shipped_checkpoint(name)
+        if path is not None:
+            assert load_checkpoint(path).num_parameters() * 100 < MAX_PARAMETERS
+
+
+def test_a_net_of_in_bound_sizes_that_multiply_to_73_gb_is_refused(checkpoint):
+    huge = {"obs_radius": 32, "conv_channels": [1, 4096], "hidden": 4096}
+    edit_json(checkpoint, lambda m: m["config"].update(huge))
+    with pytest.raises(CheckpointError, match=r"18,270,589,474 parameters, more than MAX_PARAMETERS"):
+        load_checkpoint(checkpoint)
+
+
+LAYER = st.one_of(st.integers(1, 64), st.integers(1, 4096))
+SAVED = {"obs_radius": 2, "conv_channels": [16, 32], "extra_hidden": 32, "hidden": 64, "obs_channels": 3}
+
+
+def twin_parameter_count(obs_radius, conv_channels, extra_hidden, hidden, obs_channels):
+    """The net's parameter count written out by hand (the conv's output is c2 * (r+1)^2)."""
+    c1, c2 = conv_channels
+    conv = (obs_channels * 9 + 1) * c1 + (c1 * 9 + 1) * c2
+    joint = (c2 * (obs_radius + 1) ** 2 + extra_hidden + 1) * hidden
+    return conv + (NUM_EXTRA + 1) * extra_hidden + joint + (hidden + 1) * 6
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.integers(0, 32), LAYER, LAYER, LAYER, LAYER, st.sampled_from([3, 1, 4096]))
+def test_metadata_sizes_build_nothing_the_weights_do_not_fit(checkpoint, monkeypatch, radius, c1, c2, eh, hidden, ch):
+    """Any sizes within the per-field bounds: a one-line CheckpointError, no layer built (the weights are checked
+    against the sizes first), and for a net over MAX_PARAMETERS not even the weights file read."""
+    import policies.network as network
+
+    sizes = {"obs_radius": radius, "conv_channels": [c1, c2], "extra_hidden": eh, "hidden": hidden, "obs_channels": ch}
+    assume(sizes != SAVED)
+    built, read = [], []
+    monkeypatch.setattr(network.nn, "Conv2d", lambda *a, **k: built.append(a) or torch.nn.Identity())
+    monkeypatch.setattr(network.nn, "Linear", lambda *a, **k: built.append(a) or torch.nn.Identity())
+    real_load = torch.load
+    monkeypatch.setattr(network.torch, "load", lambda *a, **k: read.append(a) or real_load(*a, **k))
+    original = (checkpoint / "model.json").read_text()
+    try:
+        edit_json(checkpoint, lambda m: m["config"].update(sizes))
+        with pytest.raises(CheckpointError) as info:
+            load_checkpoint(checkpoint)
+        assert "\n" not in str(info.value) and not built
+        if twin_parameter_count(**sizes) > network.MAX_PARAMETERS:
+            assert "MAX_PARAMETERS" in str(info.value) and not read
+    finally:
+        (checkpoint / "model.json").write_text(original)
+
+
+def _rezip(path, entries, compression=zipfile.ZIP_STORED):
+    with zipfile.ZipFile(path, "w", compression=compression) as archive:
+        for name, blob in entries.items():
+            archive.writestr(name, blob)
+
+
+def _entries(path):
+    with zipfile.ZipFile(path) as archive:
+        return {name: archive.read(name) for name in archive.namelist()}
+
+
+def _compressed_bomb(path):
+    """A 20 MB data entry of zeros, deflated to a few KB (the file stays small)."""
+    entries = _entries(path)
+    name = next(n for n in entries if n.endswith("/data/0"))
+    entries[name] = bytes(20 * 2**20)
+    _rezip(path, entries, zipfile.ZIP_DEFLATED)
+    assert path.stat().st_size < 200_000
+
+
+def _declared_huge(path):
+    """The central directory says a data entry unpacks to 3 GB (its bytes are unchanged)."""
+    blob = bytearray(path.read_bytes())
+    at = blob.index(b"PK\x01\x02")  # the first central directory record; its name follows its 46-byte header
+    while not blob[at + 46 : at + 46 + int.from_bytes(blob[at + 28 : at + 30], "little")].endswith(b"/data/0"):
+        at = blob.index(b"PK\x01\x02", at + 4)
+    blob[at + 24 : at + 28] = (3 * 2**30).to_bytes(4, "little")  # the uncompressed size
+    path.write_bytes(bytes(blob))
+
+
+def _truncated(path):
+    blob = path.read_bytes()
+    path.write_bytes(blob[: len(blob) // 2])
+
+
+def _legacy(path):
+    """torch's pre-zip format, whose reader allocates whatever sizes its pickle declares."""
+    torch.save(torch.load(path, weights_only=True), path, _use_new_zipfile_serialization=False)
+
+
+def _too_big_a_file(path):
+    path.write_bytes(path.read_bytes() + bytes(2 * 2**20))
+
+
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (_compressed_bomb, "unpacks to 20,971,520 bytes"),
+        (_declared_huge, "unpacks to 3,221,225,472 bytes"),
+        (_truncated, "not a zip file"),
+        (_legacy, "not a zip file"),
+        (_too_big_a_file, "more than it can need"),
+    ],
+)
+def test_a_weights_file_is_bounded_by_its_architecture_before_torch_reads_it(checkpoint, monkeypatch, damage, message):
+    import policies.network as network
+
+    damage(checkpoint / "model.pt")
+    monkeypatch.setattr(network.torch, "load", lambda *a, **k: pytest.fail("torch.load ran"))
+    with pytest.raises(CheckpointError, match=message) as info:
+        load_checkpoint(checkpoint)
+    assert "\n" not in str(info.value) and "not a readable torch state_dict" in str(info.value)
+
+
+def test_an_oversized_model_json_is_refused_unread(checkpoint, monkeypatch):
+    import policies.network as network
+
+    monkeypatch.setattr(network, "MAX_META_BYTES", 100)
+    with pytest.raises(CheckpointError, match=r"model.json holds \d+ bytes, more than a model.json can \(100\)"):
+        load_checkpoint(checkpoint)
+
+
+def test_an_adam_state_beside_a_checkpoint_is_bounded_by_its_net(tmp_path):
+    from train.run import OPTIMIZER_FILE, adam, save_with_optimizer
+
+    net = PolicyValueNet(NetConfig(obs_radius=1, conv_channels=(2, 2), hidden=4))
+    path = save_with_optimizer(tmp_path / "ck", net, adam(net, 1e-3), {})
+    assert adam(net, 1e-3, path).state_dict()["param_groups"]  # a saved state reads back
+    entries = _entries(path / OPTIMIZER_FILE)
+    pickle_name = next(name for name in entries if name.endswith("/data.pkl"))
+    entries[pickle_name.removesuffix("data.pkl") + "data/99"] = bytes(20 * 2**20)  # deflated: a few KB
+    _rezip(path / OPTIMIZER_FILE, entries, zipfile.ZIP_DEFLATED)
+    with pytest.raises(CheckpointError, match="unpacks to"):
+        adam(net, 1e-3, path)
+
+
+def test_checkpoint_files_are_written_atomically(tmp_path, monkeypatch):
+    """A save killed while writing the weights leaves no model.pt (an incomplete checkpoint), never a torn one."""
+    import policies.network as network
+
+    def killed(obj, file):
+        Path(file).write_bytes(b"PK\x03\x04 half a file")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(network.torch, "save", killed)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(tmp_path / "ck", PolicyValueNet(NetConfig(obs_radius=1)))
+    assert sorted(p.name for p in (tmp_path / "ck").iterdir()) == []

@@ -86,3 +86,68 @@ def test_the_order_benchmark_compares_the_orders_on_the_same_instances(capsys):
     distance = next(line for line in out.splitlines() if line.startswith("| distance"))
     learned = next(line for line in out.splitlines() if line.startswith("| learned"))
     assert distance.split("|")[2].strip() == "3/3" and "%" in learned.split("|")[7]
+
+
+QUICK = ["--instances", "1", "--heldout", "1", "--max-size", "18", "--max-agents", "8", "--no-progress"]
+
+
+def _stub_search(monkeypatch, interrupt: bool) -> None:
+    """No LaCAM: the instances are stubs and the search writes one log row, then stops (Ctrl-C) or returns."""
+    from types import SimpleNamespace
+
+    monkeypatch.setattr(order_search, "Instances", lambda scenarios, node_limit: SimpleNamespace(left_out=0))
+
+    def search(train, heldout, start, *args):
+        args[-2].write({"generation": 1, "best_train": "0.9"})
+        if interrupt:
+            raise KeyboardInterrupt
+        return start * 2, 0.9, 0.95
+
+    monkeypatch.setattr(order_search, "cross_entropy", search)
+
+
+def _old_run(out):
+    from policies.linear_policy import save_linear
+
+    save_linear(out, order_search.distance_weights(), {"trained_by": "an older run"})
+    (out / "log.csv").write_text("generation,best_train\n1,0.5\n2,0.4\n")
+
+
+def test_an_existing_model_is_refused_without_force(tmp_path, capsys):
+    _old_run(tmp_path)
+    before = (tmp_path / "model.json").read_text()
+    with pytest.raises(SystemExit) as exit_info:
+        order_search.main(["--out", str(tmp_path), *QUICK])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and len(err.strip().splitlines()) == 1 and "--force" in err
+    assert (tmp_path / "model.json").read_text() == before
+
+
+def test_force_replaces_the_model_at_the_end(tmp_path, monkeypatch):
+    _old_run(tmp_path)
+    _stub_search(monkeypatch, interrupt=False)
+    assert order_search.main(["--out", str(tmp_path), "--force", *QUICK]) == 0
+    assert np.array_equal(load_linear(tmp_path), 2 * order_search.distance_weights())
+    assert json.loads((tmp_path / "model.json").read_text())["meta"]["train_cost_ratio"] == 0.9
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log.csv", "model.json"]
+
+
+def test_an_interrupted_run_leaves_its_log_and_no_stale_model(tmp_path, monkeypatch, capsys):
+    """Ctrl-C in the search: exit 130, the new run's log, and no model (not the old one beside the new log)."""
+    _old_run(tmp_path)
+    _stub_search(monkeypatch, interrupt=True)
+    assert order_search.main(["--out", str(tmp_path), "--force", *QUICK]) == 130
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log.csv"]
+    assert (tmp_path / "log.csv").read_text().splitlines()[1].startswith("1,0.9")
+    assert "no model written" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("body", [" " * (5 * 2**20) + "{}", "[" * 100_000])
+def test_a_start_checkpoint_too_large_or_too_deep_is_a_one_line_error(tmp_path, capsys, body):
+    """load_linear checks the file's size before it reads it, and a nesting too deep for the parser is an error."""
+    (tmp_path / "start").mkdir()
+    (tmp_path / "start" / "model.json").write_text(body)
+    with pytest.raises(SystemExit) as exit_info:
+        order_search.main(["--out", str(tmp_path / "x"), "--start", str(tmp_path / "start"), *QUICK])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and len(err.strip().splitlines()) == 1 and "--start" in err

@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from functools import cache
 from pathlib import Path
 
@@ -16,6 +17,7 @@ import envs
 from envs.generators import shortest_path_lengths
 from envs.suites import SuiteError, load_suite
 from envs.suites import pogema_benchmark as pb
+from tests.hostile_files import POSIX, unblocked_fifo
 
 INSTANCES_PATH = Path(__file__).parent / "data" / "pogema_benchmark_instances.json"
 MIRROR = Path(os.environ.get("POGEMA_BENCHMARK_REPO", "/work/.mirror/Cognitive-AI-Systems+pogema-benchmark/repo"))
@@ -277,3 +279,95 @@ def test_maps_yaml_and_config_parsing() -> None:
 def test_committed_files_equal_an_import_from_the_benchmark(capsys: pytest.CaptureFixture[str]) -> None:
     assert pb.import_benchmark(MIRROR, check=True) == 0
     assert "DIFFERS" not in capsys.readouterr().out
+
+
+# --- a malformed or hostile benchmark repository: one line, exit 2 (issue 24, item 3) ------------------------------
+
+_CONFIG = (
+    "environment:\n  collision_system: soft\n  on_target: nothing\n  max_episode_steps: 128\n"
+    "  seed:\n    grid_search: [0, 1]\n  num_agents:\n    grid_search: [2, 3]\n  map_name: tiny\n"
+)
+_RECORD = {
+    "env_grid_search": {"num_agents": 2, "seed": 0},
+    "metrics": {"CSR": 1.0, "ISR": 1.0, "SoC": 6, "makespan": 3, "ep_length": 3},
+}
+
+
+def _fake_benchmark(root: Path) -> pb.BenchmarkSet:
+    """A checkout-shaped folder holding one small set: its config, a 4x4 map and LaCAM and SCRIMP results."""
+    spec = pb.BenchmarkSet("pogema-puzzles", "05-puzzles", "raw_data_MAPF/05-puzzles/maps.yaml", "a tiny set")
+    folder = root / "raw_data_MAPF" / spec.folder
+    folder.mkdir(parents=True)
+    (root / spec.config_path).write_text(_CONFIG)
+    (root / spec.maps_path).write_text("tiny: |-\n  ....\n  .#..\n  ....\n  ....\n")
+    for algorithm in pb.RECORDED_ALGORITHMS:
+        (root / spec.results_path(algorithm)).write_text(json.dumps([{"algorithm": algorithm, **_RECORD}]))
+    return spec
+
+
+BAD_BENCHMARKS = {
+    "sound": (None, None, None),
+    "results-not-json": ("results", lambda text: text[:-3], r"LaCAM.json: not valid JSON"),
+    "results-not-a-list": ("results", lambda text: "{}", "expected a JSON list of result records, got dict"),
+    "record-not-a-dict": ("results", lambda text: "[3]", r"record 0: not a benchmark result record \(TypeError"),
+    "record-lacks-metrics": (
+        "results",
+        lambda text: text.replace('"metrics"', '"other"'),
+        r"record 0: not a benchmark result record \(KeyError: 'metrics'\)",
+    ),
+    "record-of-another-algorithm": ("results", lambda text: text.replace("LaCAM", "Other"), "a record of 'Other'"),
+    "record-metric-not-a-number": ("results", lambda text: text.replace("6", '"six"'), "must be finite numbers"),
+    "record-seed-a-bool": ("results", lambda text: text.replace('"seed": 0', '"seed": true'), "seed and num_agents"),
+    "config-counts-not-integers": ("config", lambda text: text.replace("[2, 3]", "[two]"), "num_agents must be"),
+    "config-unknown-rule": ("config", lambda text: text.replace("soft", "nope"), "unknown collision rule 'nope'"),
+    "config-lacks-a-key": ("config", lambda text: text.replace("on_target", "other"), "no environment key 'on_target'"),
+    "map-missing": ("maps", lambda text: text.replace("tiny", "other"), "no map 'tiny'"),
+    "map-bad-cell": ("maps", lambda text: text.replace(".#..", ".x.."), "unknown character 'x' at row 1, column 1"),
+    "maps-not-yaml": ("maps", lambda text: text + "junk\n", r"maps.yaml:6: not a map header"),
+    "config-binary": ("config", lambda text: "\x00" + text, "a binary file"),
+}
+
+
+@pytest.mark.parametrize("case", BAD_BENCHMARKS)
+def test_import_of_a_malformed_benchmark_answers_in_one_line(tmp_path: Path, monkeypatch, capsys, case: str) -> None:
+    spec = _fake_benchmark(tmp_path / "repo")
+    monkeypatch.setattr(pb, "SETS", {spec.suite: spec})
+    which, edit, message = BAD_BENCHMARKS[case]
+    if which is not None:
+        paths = {"results": spec.results_path("LaCAM"), "config": spec.config_path, "maps": spec.maps_path}
+        path = tmp_path / "repo" / paths[which]
+        path.write_text(edit(path.read_text()))
+    argv = ["import-pogema-benchmark", "--repo", str(tmp_path / "repo"), "--out", str(tmp_path / "out")]
+    code = envs.suites.main(argv)
+    out, err = capsys.readouterr()
+    if message is None:
+        assert code == 0 and not err and pb.load_benchmark_suite(spec.suite, tmp_path / "out").agent_counts == (2, 3)
+        return
+    assert code == 2 and err.count("\n") == 1 and err.startswith("python -m envs.suites import-pogema-benchmark: ")
+    assert re.search(message, err), err
+
+
+@pytest.mark.skipif(not POSIX, reason="needs FIFOs and symbolic links (POSIX)")
+@pytest.mark.parametrize(
+    "kind, message",
+    [("symlink-out", "outside the repository"), ("fifo", "a FIFO, not a regular file"), ("folder", "a folder")],
+)
+def test_import_reads_only_the_benchmarks_own_regular_files(
+    tmp_path: Path, monkeypatch, capsys, kind: str, message: str
+) -> None:
+    spec = _fake_benchmark(tmp_path / "repo")
+    monkeypatch.setattr(pb, "SETS", {spec.suite: spec})
+    results = tmp_path / "repo" / spec.results_path("SCRIMP")
+    results.unlink()
+    if kind == "symlink-out":
+        (tmp_path / "SCRIMP.json").write_text(json.dumps([{"algorithm": "SCRIMP", **_RECORD}]))
+        results.symlink_to(tmp_path / "SCRIMP.json")
+    elif kind == "fifo":
+        os.mkfifo(results)  # never opened: a reader would block here
+    else:
+        results.mkdir()
+    with unblocked_fifo(results) as fired:
+        code = envs.suites.main(["import-pogema-benchmark", "--repo", str(tmp_path / "repo"), "--check"])
+    assert not fired, "the importer blocked on a FIFO"
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and message in err and "SCRIMP.json" in err, err

@@ -262,3 +262,94 @@ def test_a_damaged_or_foreign_run_is_a_one_line_error_on_resume(run, tmp_path, c
         ppo.main(["--out", str(tmp_path / "run"), "--resume", "--timesteps", "64", *TINY])
     err = capsys.readouterr().err
     assert info.value.code == 2 and err.count("\n") == 1 and message in err, err
+
+
+def _edit_meta(last: Path, change) -> None:
+    meta = json.loads((last / "model.json").read_text())
+    change(meta)
+    (last / "model.json").write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda m: m["config"].update(obs_radius=10**6), "obs_radius must be in 0..32"),  # was 10.9 TiB of env
+        (lambda m: m["config"].update(obs_radius=32, conv_channels=[1, 4096], hidden=4096), "MAX_PARAMETERS"),
+        (lambda m: m.update(config=[1]), "a NetConfig must be a JSON object"),
+        (lambda m: m.pop("config"), "has no 'config' entry"),
+        (lambda m: m["extra"]["ppo"].update(n_steps=10**7), "GiB rollout buffer, more than MAX_ROLLOUT_BYTES"),
+    ],
+)
+def test_a_tampered_model_json_on_resume_is_one_line_before_anything_is_built(run, tmp_path, capsys, change, message):
+    _edit_meta(_copy_run(run, tmp_path / "run"), change)
+    with pytest.raises(SystemExit) as info:
+        ppo.main(["--out", str(tmp_path / "run"), "--resume", "--timesteps", "64", *TINY])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1 and message in err, err
+
+
+def test_a_radius_over_the_nets_bound_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        ppo.main(["--out", str(tmp_path / "run"), "--radius", "1000000", *TINY])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1 and "--radius: must be in [0, 32]" in err
+
+
+def _bomb_member(last: Path) -> None:
+    """policy.pth replaced by 20 MB of zeros, deflated to a few KB."""
+    import zipfile
+
+    with zipfile.ZipFile(last / ppo.SB3_FILE) as archive:
+        members = {name: archive.read(name) for name in archive.namelist()}
+    members["policy.pth"] = bytes(20 * 2**20)
+    with zipfile.ZipFile(last / ppo.SB3_FILE, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        for name, blob in members.items():
+            archive.writestr(name, blob)
+
+
+def _bomb_inside_policy(last: Path) -> None:
+    """policy.pth a torch zip of its own whose one extra entry unpacks to 20 MB (the outer member is small)."""
+    import io
+    import zipfile
+
+    with zipfile.ZipFile(last / ppo.SB3_FILE) as archive:
+        members = {name: archive.read(name) for name in archive.namelist()}
+    inner = io.BytesIO()
+    with zipfile.ZipFile(io.BytesIO(members["policy.pth"])) as old, zipfile.ZipFile(inner, "w") as new:
+        for name in old.namelist():
+            new.writestr(name, old.read(name))
+        prefix = old.namelist()[0].split("/")[0]
+        new.writestr(f"{prefix}/data/99", bytes(20 * 2**20), compress_type=zipfile.ZIP_DEFLATED)
+    members["policy.pth"] = inner.getvalue()
+    with zipfile.ZipFile(last / ppo.SB3_FILE, "w") as archive:
+        for name, blob in members.items():
+            archive.writestr(name, blob)
+
+
+@pytest.mark.parametrize("damage", [_bomb_member, _bomb_inside_policy])
+def test_a_ppo_zip_that_unpacks_beyond_the_model_is_refused_before_torch_reads_it(
+    run, tmp_path, capsys, monkeypatch, damage
+):
+    damage(_copy_run(run, tmp_path / "run"))
+    monkeypatch.setattr(torch, "load", lambda *a, **k: pytest.fail("torch.load ran"))
+    with pytest.raises(SystemExit) as info:
+        ppo.main(["--out", str(tmp_path / "run"), "--resume", "--timesteps", "64", *TINY])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1 and "unpacks to 20,971,520 bytes" in err, err
+
+
+def test_an_incomplete_newest_checkpoint_is_passed_over_in_one_warning_and_the_log_repeats_no_row(
+    run, tmp_path, capsys
+):
+    """A save killed before ppo.zip: the resume says it passes over step_128, goes on from step_64, and the rows
+    the first run wrote after step_64 (log.csv, eval.csv) are replaced, not repeated."""
+    (_copy_run(run, tmp_path / "run") / ppo.SB3_FILE).unlink()
+    capsys.readouterr()
+    assert ppo.main(["--out", str(tmp_path / "run"), "--resume", "--timesteps", "64", *TINY]) == 0
+    err = capsys.readouterr().err
+    warnings = [line for line in err.splitlines() if line.startswith("warning: passing over")]
+    assert len(warnings) == 1 and "step_00000128: missing ppo.zip" in warnings[0], err
+    rows = read_csv(tmp_path / "run" / "log.csv")
+    assert [int(r["time/total_timesteps"]) for r in rows] == [64, 128]
+    assert [int(r["time/iterations"]) for r in rows] == [1, 2]  # counted across the runs
+    assert [int(r["timesteps"]) for r in read_csv(tmp_path / "run" / "eval.csv")] == [0, 128]

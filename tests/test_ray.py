@@ -103,7 +103,7 @@ def _ray_workers_running_episodes() -> list[int]:
             title = (entry / "cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
         except OSError:
             continue
-        if title.startswith("ray::") and "_run_task" in title:
+        if title.startswith("ray::") and "run_task" in title:
             pids.append(int(entry.name))
     return pids
 
@@ -220,3 +220,66 @@ def test_search_loop_rounds_on_ray_equal_the_local_rounds(local_ray, tmp_path):
     assert search_loop.main(["--out", str(tmp_path / "ray"), *flags, "--backend", "ray", "--workers", "2"]) == 0
     local, remote = (_arrays(next((tmp_path / name).glob("round_01/*.npz"))) for name in ("local", "ray"))
     assert len(local["action"]) > 0 and _same_arrays(local, remote)
+
+
+class _DyingRay:
+    """A stand-in for the `ray` module whose local raylet dies after `lives` results (Ray's own exception
+    classes; nothing is started): each task runs here, in the test's process, when its result is asked for."""
+
+    exceptions = ray.exceptions
+
+    def __init__(self, lives: int):
+        self.lives = lives
+
+    def is_initialized(self) -> bool:
+        return True  # "joined": the pool starts nothing and shuts nothing down
+
+    def remote(self, **options):
+        return lambda function: type("Remote", (), {"remote": staticmethod(lambda *args: (function, args))})
+
+    def wait(self, pending, num_returns=1):
+        if self.lives <= 0:
+            raise ray.exceptions.LocalRayletDiedError()
+        self.lives -= 1
+        return pending[:num_returns], pending[num_returns:]
+
+    def get(self, ref):
+        function, args = ref
+        return function(*args)
+
+    def put(self, value):
+        return value
+
+    def cancel(self, ref, force=False):
+        return None
+
+    def kill(self, actor):
+        return None
+
+
+def test_a_dead_local_raylet_is_one_line_and_the_rerun_resumes(tmp_path, monkeypatch, capsys):
+    from hybrid.eval import cli, ray_backend
+
+    argv = ["eval", "--suite", "cooperative-16x16", "--agents", "4", "--maps", "1", "--algos", "pibt", "random"]
+    argv += ["--out", str(tmp_path), "--no-progress"]
+    with monkeypatch.context() as patch:
+        patch.setattr(ray_backend, "import_ray", lambda: _DyingRay(lives=1))
+        code = cli.main([*argv, "--backend", "ray"])
+    err = capsys.readouterr().err
+    assert code == 1 and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert "LocalRayletDiedError" in err and "rerun the same command to resume" in err
+    assert len(records(tmp_path / "episodes.jsonl")) == 1  # the finished episode is kept
+    assert cli.main(argv) == 0
+    assert "resumed: 1 of 2 episodes" in capsys.readouterr().err
+    assert len(records(tmp_path / "episodes.jsonl")) == 2
+
+
+def test_ray_map_on_a_dead_local_raylet_is_one_run_stopped_line(monkeypatch):
+    from hybrid.eval import ray_backend
+    from hybrid.eval.tasks import RunStopped
+
+    monkeypatch.setattr(ray_backend, "import_ray", lambda: _DyingRay(lives=1))
+    with pytest.raises(RunStopped) as info:
+        ray_backend.ray_map(pow, [(2, 3), (2, 4), (2, 5)], workers=1)
+    message = str(info.value)
+    assert "\n" not in message and "LocalRayletDiedError" in message and "rerun the same command" in message

@@ -11,9 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hybrid.eval import paper_tables, report
-from hybrid.eval.report import Interval, build_report, t_interval, wilson_interval
+from hybrid.eval.report import Interval, build_report, rate_interval, t_interval, wilson_interval
 
 PAPER_TEX = Path(__file__).resolve().parents[2] / "shared" / "paper" / "mcts-mapf-preliminary-results.tex"
 
@@ -91,6 +93,92 @@ def test_t_interval_known_values():
     assert single.mean == 0.5 and math.isnan(single.half)
     with pytest.raises(ValueError):
         t_interval([])
+    cut = t_interval([60.0, 64.0, 64.0], within=(0.0, 64.0))  # EL near max steps: cut there, coverage kept
+    assert cut.high == 64.0 and cut.low == t_interval([60.0, 64.0, 64.0]).low
+    assert report.format_interval("EL", cut) == f"{cut.mean:.2f} [{cut.low:.2f}, 64.00]"
+
+
+def _wilson(p: float, n: float) -> tuple[float, float]:
+    """The Wilson score interval's closed form (95%), for `n` trials, fractional or not."""
+    z = 1.959963984540054
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    spread = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return pytest.approx(max(0.0, centre - spread)), pytest.approx(min(1.0, centre + spread))
+
+
+def test_rate_interval_known_values():
+    t3 = 4.302652729911275  # Student's t, 97.5%, 2 degrees of freedom: 3 episodes estimate the spread
+    z = 1.959963984540054
+    # equal fractions: no spread to tell independent agents from all-or-nothing ones, so the 3 episodes count
+    same = rate_interval([0.5, 0.5, 0.5], 8)
+    assert same.mean == 0.5 and (same.low, same.high) == _wilson(0.5, 3)
+    everyone = rate_interval([1.0] * 3, 4)  # every agent arrived on 3 maps: as sure as CSR 3 of 3, no surer
+    assert everyone == wilson_interval(3, 3)
+    # all-or-nothing episodes: p (1 - p) / var = n - 1, discounted for the 4 episodes: the floor of n = 4 holds
+    assert rate_interval([1.0, 0.0, 1.0, 1.0], 8) == wilson_interval(3, 4)
+    # agents that vary independently earn more: p (1 - p) / var trials, times (z / t_{n-1})^2
+    spread = [0.5, 0.625, 0.375]
+    var = np.var(spread, ddof=1) / 3
+    wide = rate_interval(spread, 8)
+    assert (wide.low, wide.high) == _wilson(0.5, min(24, 0.25 / var) * (z / t3) ** 2)
+    assert wide.high - wide.low < same.high - same.low  # narrower than the 3 episodes alone
+    assert math.isnan(rate_interval([0.75], 8).low)  # one episode: no spread measured, no interval
+    for bad in ([], [1.5], [-0.1, 0.5]):
+        with pytest.raises(ValueError):
+            rate_interval(bad, 8)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(1, 32).flatmap(lambda k: st.tuples(st.just(k), st.lists(st.integers(0, k), min_size=1, max_size=40)))
+)
+def test_rate_intervals_stay_inside_0_1(case):
+    """The defect class: any rate's interval (ISR from any per-episode counts, CSR) inside [0, 1] around its mean."""
+    k, arrived = case
+    iv = rate_interval([a / k for a in arrived], k)
+    csr = wilson_interval(sum(a == k for a in arrived), len(arrived))
+    for interval in (iv, csr):
+        assert 0.0 <= interval.mean <= 1.0
+        if len(arrived) > 1 or interval is csr:
+            assert 0.0 <= interval.low <= interval.mean <= interval.high <= 1.0
+            assert interval.high > interval.low  # never a claim of certainty from a finite sample
+
+
+def test_isr_interval_covers_the_true_rate():
+    """Coverage of the ISR interval on simulated episodes whose agents succeed together (beta-binomial, intra-episode
+    correlation 0.5) near the top of the range: about 95%, where Student's t (even cut to [0, 1]) falls far short
+    since a few maps often all show ISR 1 and give it no width."""
+    rng = np.random.default_rng(0)
+    mu, rho, k, n, runs = 0.95, 0.5, 8, 10, 500
+    p = rng.beta(mu * (1 - rho) / rho, (1 - mu) * (1 - rho) / rho, size=(runs, n))
+    isr = rng.binomial(k, p) / k
+    ours = np.mean([rate_interval(x, k).contains(mu) for x in isr])
+    student = np.mean([t_interval(x, within=(0.0, 1.0)).contains(mu) for x in isr])
+    assert ours >= 0.93 and student < 0.8, (ours, student)
+
+
+def test_report_rates_stay_inside_0_1_on_few_maps():
+    """The user's case: 3 maps, ISR near 1; the old t interval printed `0.88 ± 0.35` and wrote ISR_high 1.22."""
+    records = [r for r in fake_records(algos=("astar",), agents=(8,), maps=3)]
+    for r, isr in zip(records, (1.0, 1.0, 0.625)):
+        r["ISR"] = isr
+    rep = build_report(records)
+    cell = rep.cell("astar", 8)
+    assert 0.0 <= cell.ISR.low < cell.ISR.mean < cell.ISR.high <= 1.0
+    row = next(csv.DictReader(io.StringIO(report.to_csv(rep))))
+    assert float(row["ISR_high"]) <= 1.0 and float(row["CSR_high"]) <= 1.0
+    text = report.format_table(rep)
+    assert f"{cell.ISR.mean:.2f} [{cell.ISR.low:.2f}, {cell.ISR.high:.2f}]" in text
+    assert f"{cell.ISR.mean:.2f} ±" not in text
+
+
+def test_format_interval_forms():
+    assert report.format_interval("ISR", Interval(0.5, 0.4, 0.6)) == "0.50 [0.40, 0.60]"  # a rate: always bounds
+    assert report.format_interval("CSR", Interval(1.0, 0.96, 1.0)) == "1.00 [0.96, 1.00]"
+    assert report.format_interval("EL", Interval(30.0, 28.0, 32.0)) == "30.00 ± 2.00"
+    assert report.format_interval("EL", Interval(63.0, 61.0, 64.0)) == "63.00 [61.00, 64.00]"  # cut: asymmetric
+    assert report.format_interval("ISR", Interval(0.5, math.nan, math.nan)) == "0.50 [n/a]"
+    assert report.format_interval("EL", Interval(30.0, math.nan, math.nan)) == "30.00 ± n/a"
 
 
 # --- aggregation and layout ---------------------------------------------------------------------
@@ -103,7 +191,7 @@ def test_summary_values():
     cell = rep.cell("astar", 8)
     mine = [r for r in records if r["algo"] == "astar" and r["agents"] == 8]
     assert cell.episodes == 10
-    assert cell.ISR == t_interval([r["ISR"] for r in mine])
+    assert cell.ISR == rate_interval([r["ISR"] for r in mine], 8)
     assert cell.CSR == wilson_interval(int(sum(r["CSR"] for r in mine)), 10)
     assert cell.EL.mean == pytest.approx(np.mean([r["EL"] for r in mine]))
     pooled = np.concatenate([r["decision_time"]["per_step"] for r in mine])
@@ -121,7 +209,7 @@ def test_table_layout_with_paper_rows():
     assert [line.split()[0:2] for line in body] == [["4", "|"], ["4", "paper"], ["8", "|"], ["8", "paper"]]
     row4 = body[0]
     cell = rep.cell("astar", 4)
-    assert f"{cell.ISR.mean:.2f} ± {cell.ISR.half:.2f}" in row4
+    assert f"{cell.ISR.mean:.2f} [{cell.ISR.low:.2f}, {cell.ISR.high:.2f}]" in row4
     assert f"{cell.CSR.mean:.2f} [{cell.CSR.low:.2f}, {cell.CSR.high:.2f}]" in row4
     assert f"{cell.EL.mean:.2f} ± {cell.EL.half:.2f}" in row4
     assert "24.73" in body[1] and "0.75" in body[1]  # the paper's A* row, 4 agents
@@ -194,6 +282,37 @@ def test_csv_markdown_png(tmp_path):
     assert "| Agents | astar ISR | astar CSR | astar EL | random ISR |" in md
     assert "| 4 paper |" in md and "Decision time per step" in md
     assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_captions_print_as_plain_text():
+    """The paper's captions are TeX (`$100$ labmaze maps of size $15\\times15$`); the terminal and results.md get
+    plain text, the data keeps the TeX verbatim."""
+    rep = build_report(fake_records(), suite="labmaze-15x15", paper=paper_tables.TABLE_2)
+    for text in (report.format_table(rep), report.to_markdown(rep)):
+        flat = " ".join(text.split())
+        assert "100 labmaze maps of size 15×15." in flat
+        assert "$" not in text and "\\" not in text
+    assert "$15\\times15$" in paper_tables.TABLE_2.caption
+    assert paper_tables.TABLE_1.text_caption == paper_tables.TABLE_1.caption.strip()
+
+
+@given(st.text(alphabet="ab 1$\\{}~%,\n", max_size=30))
+def test_tex_to_text_leaves_no_markup(tex):
+    text = paper_tables.tex_to_text(tex)
+    assert "\\" not in text
+    for markup in "$~{}":  # only where the TeX escapes it (`\\$`) as the character itself
+        assert markup not in text or "\\" + markup in tex
+    assert text == text.strip() and "  " not in text
+
+
+def test_plot_dodges_equal_values_apart():
+    """Each algorithm gets its own marker and a small horizontal shift: equal lines (PIBT's on A*'s) stay visible."""
+    offsets = report.dodge_offsets((4, 8, 16), 3)
+    assert len(set(offsets)) == 3 and offsets.sum() == pytest.approx(0.0)
+    assert offsets.max() - offsets.min() == pytest.approx(0.16 * 4)  # 8% of the closest gap per step
+    assert np.ptp(report.dodge_offsets((4, 8), 12)) == pytest.approx(0.3 * 4)  # never more than 30% in all
+    assert list(report.dodge_offsets((8,), 1)) == [0.0]
+    assert len(set(report.MARKERS)) == len(report.MARKERS)
 
 
 def test_timing_format():

@@ -205,11 +205,11 @@ def test_resume_refuses_changed_seed_flags(run, tmp_path, capsys):
 
 
 def test_round_seeds_never_repeat_and_stay_clear():
-    args = search_loop.build_parser().parse_args(["--out", "x", "--scenarios", "5", "--rounds", "4"])
+    args = search_loop.build_parser().parse(["--out", "x", "--scenarios", "5", "--rounds", "4"])
     seeds = [s.seed for r in range(1, 5) for s in search_loop.round_plan(args, radius=5).specs(r)]
     assert len(set(seeds)) == 20 and min(seeds) == search_loop.SEED_START
     with pytest.raises(common.UsageError):
-        search_loop.check_args(search_loop.build_parser().parse_args(["--out", "x", "--seed-start", "0"]))
+        search_loop.check_args(search_loop.build_parser().parse(["--out", "x", "--seed-start", "0"]))
 
 
 @pytest.mark.parametrize(
@@ -236,3 +236,24 @@ def test_ctrl_c_in_round_1_resumes_from_round_0(run, tmp_path, monkeypatch):
     flags[flags.index("--rounds") + 1] = "1"
     assert search_loop.main(["--out", str(out), "--resume", *flags]) == 0
     assert same_weights(search_loop.round_dir(out, 1), search_loop.round_dir(run, 1))
+
+
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        ("{not json", "is not valid JSON"),
+        ("[1, 2]", "has no 'config' entry"),
+        ('{"config": {}, "extra": {"flags": 3}}', "records no train.search_loop flags"),
+        ("[" * 100_000, "is not valid JSON"),  # too deep for json: a RecursionError
+        (" " * (5 * 2**20), "more than a model.json can"),  # read by policies.network's bounded reader
+    ],
+)
+def test_a_damaged_round_model_json_on_resume_is_one_line(run, tmp_path, capsys, body, message):
+    out = tmp_path / "damaged"
+    out.mkdir()
+    copy_round(run, out, 1)
+    (search_loop.round_dir(out, 1) / "model.json").write_text(body)
+    with pytest.raises(SystemExit) as info:
+        search_loop.main(["--out", str(out), "--resume", *TINY])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1 and message in err, err

@@ -5,6 +5,7 @@ the panes in lockstep to the episode's positions, with no script error (skipped 
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -64,9 +65,8 @@ def test_the_viewer_data_is_the_episode_step_by_step(traces):
 def test_a_replay_from_an_eval_folder_is_checked_against_its_records(tmp_path, traces):
     plan = EvalPlan(suite=SUITE, maps=5, agents=(12,), algos=ALGOS)
     run_evaluation(plan, tmp_path, progress=False)
-    scenarios = load_named_suite(SUITE)
-    replayed = traces_from_eval(tmp_path, scenarios, suite_instance, map_index=4, agents=12)
-    assert [t.label for t in replayed] == sorted(ALGOS)
+    replayed = traces_from_eval(tmp_path, map_index=4, agents=12)
+    assert [t.label for t in replayed] == list(ALGOS)  # the folder's order, eval's --algos
     by_label = {t.label: t for t in traces}
     assert all(np.array_equal(t.positions, by_label[t.label].positions) for t in replayed)
     lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
@@ -76,9 +76,11 @@ def test_a_replay_from_an_eval_folder_is_checked_against_its_records(tmp_path, t
             r["SoC"] += 1  # as if another version of the code had written it
     (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     with pytest.raises(EvaluationError, match="the record was made by other code"):
-        traces_from_eval(tmp_path, scenarios, suite_instance, map_index=4, agents=12)
-    with pytest.raises(EvaluationError, match="has no episode of map 7"):
-        traces_from_eval(tmp_path, scenarios, suite_instance, map_index=7, agents=12)
+        traces_from_eval(tmp_path, map_index=4, agents=12)
+    with pytest.raises(EvaluationError, match="has no episode of map 7; it has map 0, 1, 2, 3, 4"):
+        traces_from_eval(tmp_path, map_index=7, agents=12)
+    with pytest.raises(EvaluationError, match=r"holds more than one episode: choose --map \(0, 1, 2, 3, 4\)$"):
+        traces_from_eval(tmp_path)
 
 
 def test_the_page_is_self_contained(traces):
@@ -96,6 +98,10 @@ def test_the_page_is_self_contained(traces):
         (["view", "--suite", SUITE, "--out", "x.html"], "give --algos"),
         (["view", "--suite", SUITE, "--map", "100", "--algos", "pibt", "--out", "x.html"], "--map must be in 0..99"),
         (["view", "--suite", SUITE, "--from", "/nonexistent", "--out", "x.html"], "does not exist"),
+        (["view", "/nonexistent", "--out", "x.html"], "/nonexistent/episodes.jsonl does not exist"),
+        (["view", "a", "--from", "b", "--out", "x.html"], "give the folder once"),
+        (["view", "--algos", "pibt", "--out", "x.html"], "give --suite for the episodes --algos plays now"),
+        (["view", "", "--out", "x.html"], "must name a folder"),
     ],
 )
 def test_bad_view_flags_are_one_line_errors(capsys, tmp_path, monkeypatch, argv, message):
@@ -122,10 +128,11 @@ needs_browser = pytest.mark.skipif(
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--virtual-time-budget=3000"]
 
 
-def probe(page: Path, commands: str) -> tuple[dict, str]:
+def probe(page: Path, commands: str, size: tuple[int, int] = (1300, 760)) -> tuple[dict, str]:
     """The page's state after running `commands` (its #do= fragment) in headless Chromium, and the browser's log."""
+    window = f"--window-size={size[0]},{size[1]}"
     done = subprocess.run(
-        [browser(), *FLAGS, "--enable-logging=stderr", "--v=0", "--dump-dom", f"{page.as_uri()}#do={commands}"],
+        [browser(), *FLAGS, window, "--enable-logging=stderr", "--v=0", "--dump-dom", f"{page.as_uri()}#do={commands}"],
         capture_output=True,
         text=True,
         timeout=120,
@@ -247,6 +254,125 @@ def test_view_from_an_eval_folder_writes_the_page(capsys, tmp_path):
     page = tmp_path / "v.html"
     assert cli.main(["view", "--suite", SUITE, "--map", "1", "--agents", "4", "--from", str(out), "--seed", "1",
                      "--algos", "random", "pibt", "--out", str(page)]) == 0  # fmt: skip
-    data = json.loads(re.search(r'type="application/json">(.*?)</script>', page.read_text(), re.S).group(1))
-    assert [p["label"] for p in data["panes"]] == ["random", "pibt"]
-    assert all(p["seed"] == episode_seed(1, 1, 4) for p in data["panes"])
+    assert [p["label"] for p in page_data(page)["panes"]] == ["random", "pibt"]  # --algos order
+    assert all(p["seed"] == episode_seed(1, 1, 4) for p in page_data(page)["panes"])
+    # the suite, map and agents from the records when they agree; the folder's own order without --algos
+    assert cli.main(["view", str(out), "--map", "1", "--seed", "1", "--out", str(page)]) == 0
+    data = page_data(page)
+    assert data["title"] == f"{SUITE} map 1, 4 agents" and [p["label"] for p in data["panes"]] == ["pibt", "random"]
+    capsys.readouterr()
+    assert cli.main(["view", str(out), "--algos", "random", "--out", str(page)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.rstrip().endswith(
+        "holds more than one episode: choose --map (0, 1); --seed (0, 1)"
+    )
+    assert cli.main(["view", str(out), "--map", "1", "--seed", "1", "--collision", "soft", "--out", str(page)]) == 2
+    assert (
+        "has no episode of collision 'soft' with map 1, seed 1; it has collision 'random_priority'"
+        in capsys.readouterr().err
+    )
+
+
+def page_data(page: Path) -> dict:
+    return json.loads(re.search(r'type="application/json">(.*?)</script>', page.read_text(), re.S).group(1))
+
+
+def test_fresh_panes_keep_the_algos_order(capsys, tmp_path):
+    page = tmp_path / "v.html"
+    argv = [
+        "view",
+        "--suite",
+        SUITE,
+        "--agents",
+        "3",
+        "--algos",
+        "random",
+        "pibt ",
+        "astar",
+        "pibt",
+        "--out",
+        str(page),
+    ]
+    assert cli.main(argv) == 0
+    assert [p["label"] for p in page_data(page)["panes"]] == ["random", "pibt", "astar"]
+
+
+@pytest.fixture(scope="module")
+def four(traces):
+    """Four panes of labmaze map 4 with 12 agents: the module's two, LaCAM and a random walk."""
+    scenario = suite_instance(load_named_suite(SUITE), 4, 12)
+    return [
+        *traces,
+        *(trace_episode(scenario, label, SETTINGS, episode_seed(0, 4, 12)) for label in ("lacam", "random")),
+    ]
+
+
+WINDOW = (1400, 900)
+
+
+@needs_browser
+@pytest.mark.slow
+@pytest.mark.parametrize("count", [1, 4, 9, 24])
+def test_in_chromium_any_number_of_panes_fits_a_1400x900_window(four, tmp_path, count):
+    import dataclasses
+
+    traces = (
+        four[:count]
+        if count <= 4
+        else [dataclasses.replace(four[i % 4], label=f"{i}: {four[i % 4].label}") for i in range(count)]
+    )
+    page = tmp_path / "panes.html"
+    page.write_text(viewer_html(traces, f"{SUITE} map 4, 12 agents"))
+    state, _ = probe(page, "step:20", size=WINDOW)
+    layout = state["layout"]
+    width, height = layout["view"]
+    assert width == WINDOW[0] and state["errors"] == []
+    assert state["titles"] == [t.label for t in traces]  # in the order given
+    boxes = layout["panes"]
+    for (x, y, w, h), (cx, _, cw, ch) in zip(boxes, layout["canvases"]):
+        assert 0 <= x and x + w <= width, "a pane is cut off at the side"
+        assert cw == 15 * layout["cell"] and ch == 15 * layout["cell"] and x <= cx and cx + cw <= x + w  # the whole map
+        assert y + h <= layout["page"][1]
+    for a, b in zip(boxes, boxes[1:]):  # side by side or on the next row, never on top of each other
+        assert b[0] >= a[0] + a[2] or b[1] >= a[1] + a[3]
+    if count <= 9:
+        assert all(y + h <= height for _, y, _, h in boxes) and layout["cell"] >= 8, layout  # all at a glance
+    else:
+        assert layout["cell"] >= 8 and layout["columns"] >= 4, layout  # rows of readable panes, scrolled down
+    if count == 4:
+        shot = screenshot(page, tmp_path / "viewer-4-panes.png", "step:24", f"{WINDOW[0]},{WINDOW[1]}")
+        wanted = os.environ.get(
+            "MAPF_WRITE_SCREENSHOT"
+        )  # docs/images/viewer-4-panes.png: the picture in docs/viewer.md
+        if wanted:
+            shutil.copyfile(shot, wanted)
+
+
+@needs_browser
+@pytest.mark.slow
+def test_in_chromium_goals_carry_their_agents_id_and_show_when_reached(traces, tmp_path):
+    trace = traces[0]
+    t = len(trace.positions) - 1
+    occupied = {tuple(p) for p, on in zip(trace.positions[t], trace.active[t]) if on}
+    shown = [i for i in range(12) if tuple(trace.goals[i]) not in occupied]  # no agent hides the goal's pixels
+    reached = [i for i in shown if 0 <= trace.arrival[i] <= t][:3]
+    open_ = [i for i in shown if not 0 <= trace.arrival[i] <= t][:3]
+    assert reached and open_, "the episode needs agents that did and did not arrive"
+    page = tmp_path / "goals.html"
+    page.write_text(viewer_html([trace], "goals"))
+    cells = [tuple(trace.goals[i]) for i in reached + open_]
+    across = range(30, 72, 3)  # the middle row of the cell, where the id is written
+    corner = ",".join(f"pixel:0.{r}.{c}.24.24" for r, c in cells)
+    middle = ",".join(f"pixel:0.{r}.{c}.{x}.52" for r, c in cells for x in across)
+    state, _ = probe(page, f"key:End,{corner},{middle}")
+    corners, rows = state["pixels"][: len(cells)], state["pixels"][len(cells) :]
+    for k, i in enumerate(reached + open_):
+        assert (corners[k][:3] == [255, 255, 255]) == (i in open_), (i, corners[k])  # reached: filled; open: hollow
+        row = rows[k * len(across) : (k + 1) * len(across)]
+        assert min(sum(p[:3]) for p in row) < 450, (i, row)  # its id, in a dark shade of its colour
+    assert state_dom(page).count("<canvas") == 6 + 1  # the legend's six symbols (drawn by the same code) and the pane
+
+
+def state_dom(page: Path) -> str:
+    done = subprocess.run([browser(), *FLAGS, "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120)
+    return done.stdout

@@ -41,7 +41,7 @@ from envs.rules import NUM_ACTIONS
 from envs.settings import EnvSettings
 from envs.suites import check_training_seeds
 from policies.features import NUM_EXTRA, agent_features
-from train.scenarios import LABMAZE_MAX_AGENTS, LABMAZE_SIZE, ScenarioRanges, ScenarioSpec
+from train.scenarios import LABMAZE_MAX_AGENTS, LABMAZE_SIZE, MAP_KINDS, ScenarioRanges, ScenarioSpec
 
 FREE = -1  # a slot no agent holds
 
@@ -288,7 +288,7 @@ class AgentSlotsVecEnv(VecEnv):
             rng.bit_generator.state = saved["generator"]
 
             def episode(d: dict[str, Any]) -> _Episode:
-                e = self._episode(ScenarioSpec(**d["spec"]))
+                e = self._episode(self._saved_spec(d["spec"]))
                 e.env.reset(seed=0)
                 state = EnvState(
                     np.asarray(d["positions"], dtype=np.int64),
@@ -301,6 +301,8 @@ class AgentSlotsVecEnv(VecEnv):
                 e.slot[:] = np.asarray(d["slot"], dtype=np.int64)
                 return e
 
+            if len(saved["running"]) > self.num_envs:
+                raise ValueError(f"the saved env runs {len(saved['running'])} episodes, more than its slots")
             running = [episode(d) for d in saved["running"]]
             waiting = None if saved["waiting"] is None else episode(saved["waiting"])
         except (KeyError, TypeError) as exc:
@@ -315,6 +317,23 @@ class AgentSlotsVecEnv(VecEnv):
             self._observe(e)
         self._blank_dead()
         return {key: value.copy() for key, value in self._obs.items()}
+
+    def _saved_spec(self, record: Any) -> ScenarioSpec:
+        """A saved episode's spec, refused (ValueError) unless it is one this env could have drawn: a map of
+        the ranges' sizes (or the maze) and agents that fit the slots, so that a tampered file cannot ask
+        for a huge map before anything is built."""
+        spec = ScenarioSpec(**record)
+        r = self.ranges
+        sizes = (LABMAZE_SIZE,) if spec.kind == "labmaze" else range(r.min_size, r.max_size + 1)
+        if (
+            spec.kind not in MAP_KINDS
+            or not isinstance(spec.size, int)
+            or spec.size not in sizes
+            or not isinstance(spec.num_agents, int)
+            or not 1 <= spec.num_agents <= min(r.max_agents, self.num_envs)
+        ):
+            raise ValueError(f"the saved episode {str(record)[:200]} is not one of this env's scenario ranges ({r})")
+        return spec
 
     @property
     def live_fraction(self) -> float:

@@ -4,61 +4,65 @@ suites', and `main`'s error handling."""
 
 from __future__ import annotations
 
-import argparse
-import math
 import sys
 from collections.abc import Callable, Iterable
-from typing import NoReturn, TypeVar
+from dataclasses import dataclass
+from typing import Any, Literal, TypeVar
 
 from envs.errors import EnvsError
 from envs.settings import EnvSettings
 from envs.suites import TRAINING_SEED_START, SeedOverlapError, check_training_seeds
+from hybrid.errors import RunStopped
+from train.flags import FlagParser, bounded, flag
 from train.run import EXIT_INTERRUPTED, NonFiniteLoss
 from train.scenarios import ScenarioRanges
 
 SEED_START = TRAINING_SEED_START
-T = TypeVar("T", int, float)
+SCENARIOS = "training scenarios"  # the --help group of ScenarioFlags
+BACKEND = "where the episodes are played"  # the --help group of BackendFlags
+A = TypeVar("A")
+FRACTION = bounded(float, 0.0, 1.0)  # a share or a density: finite, in [0, 1]
+DISCOUNT = bounded(float, 0.0, 1.0)  # a discount: finite, in [0, 1]
+FINITE = bounded(float)  # any finite float
+_RANGES = ScenarioRanges()
+MAX_SIDE = 1024  # --min-size/--max-size: POGEMA's own bound on a generated map's side
+MAX_AGENTS = 10_000  # --min-agents/--max-agents: POGEMA's own bound on num_agents
+MAX_EPISODE_STEPS = 100_000  # --max-steps: as `mapf-hybrid eval`'s bound, far above every suite's
 
 
 class UsageError(Exception):
     """A flag combination that argparse itself cannot reject."""
 
 
-class OneLineParser(argparse.ArgumentParser):
-    """argparse with a one-line error (no usage block) and exit status 2."""
+@dataclass(frozen=True, kw_only=True)
+class ScenarioFlags:
+    """The random training scenarios' ranges: map size, obstacle density, agent count (`scenario_ranges`)."""
 
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def positive(kind: Callable[[str], T]) -> Callable[[str], T]:
-    """An argparse type: `kind(text)`, refused unless finite and > 0."""
-    return bounded(kind, low=0.0, low_open=True)
-
-
-def bounded(
-    kind: Callable[[str], T], low: float = -math.inf, high: float = math.inf, *, low_open: bool = False
-) -> Callable[[str], T]:
-    """An argparse type: `kind(text)`, refused unless finite (no nan, no inf) and within [low, high]
-    ((low, high] with `low_open`)."""
-
-    def parse(text: str) -> T:
-        value = kind(text)
-        number = float(value)
-        if not math.isfinite(number):
-            raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
-        if number < low or number > high or (low_open and number == low):
-            lo = "(" if low_open else "["
-            raise argparse.ArgumentTypeError(f"must be in {lo}{low:g}, {high:g}], got {text}")
-        return value
-
-    parse.__name__ = kind.__name__
-    return parse
+    min_size: int = flag(_RANGES.min_size, help="smallest map side", bounds=(2, MAX_SIDE), group=SCENARIOS)
+    max_size: int = flag(_RANGES.max_size, help="largest map side", bounds=(2, MAX_SIDE), group=SCENARIOS)
+    min_density: float = flag(
+        _RANGES.min_density, help="lowest obstacle density", bounds=(0, 1), high_open=True, group=SCENARIOS
+    )
+    max_density: float = flag(
+        _RANGES.max_density, help="highest obstacle density", bounds=(0, 1), high_open=True, group=SCENARIOS
+    )
+    min_agents: int = flag(_RANGES.min_agents, help="fewest agents", bounds=(1, MAX_AGENTS), group=SCENARIOS)
+    max_agents: int = flag(
+        _RANGES.max_agents, help="most agents; also capped at size*size/8", bounds=(1, MAX_AGENTS), group=SCENARIOS
+    )
 
 
-FRACTION = bounded(float, 0.0, 1.0)  # a share or a density: finite, in [0, 1]
-DISCOUNT = bounded(float, 0.0, 1.0)  # a discount: finite, in [0, 1]
-FINITE = bounded(float)  # any finite float
+@dataclass(frozen=True, kw_only=True)
+class BackendFlags:
+    """--backend and --address: where the episodes are played (hybrid.eval.ray_backend; docs/distributed.md)."""
+
+    backend: Literal["local", "ray"] = flag(
+        "local",
+        help="play the episodes in local processes, or as Ray tasks (a local Ray of --workers CPUs, or the "
+        "cluster at --address; the ray extra); the data does not depend on it",
+        group=BACKEND,
+    )
+    address: str | None = flag(None, help="with --backend ray: the Ray cluster to join (HOST:PORT)", group=BACKEND)
 
 
 def check_seeds_clear_of_suites(seeds: Iterable[int]) -> None:
@@ -69,30 +73,7 @@ def check_seeds_clear_of_suites(seeds: Iterable[int]) -> None:
         raise UsageError(f"{exc} (--seed-start)") from None
 
 
-def add_scenario_flags(group: argparse._ArgumentGroup) -> None:
-    """The random training scenarios' ranges: map size, obstacle density, agent count."""
-    defaults = ScenarioRanges()
-    group.add_argument("--min-size", type=int, default=defaults.min_size)
-    group.add_argument("--max-size", type=int, default=defaults.max_size)
-    group.add_argument("--min-density", type=FRACTION, default=defaults.min_density)
-    group.add_argument("--max-density", type=FRACTION, default=defaults.max_density)
-    group.add_argument("--min-agents", type=int, default=defaults.min_agents)
-    group.add_argument("--max-agents", type=int, default=defaults.max_agents, help="also capped at size*size/8")
-
-
-def add_backend_flags(group: argparse._ArgumentGroup) -> None:
-    """--backend and --address: where the episodes are played (hybrid.eval.ray_backend; docs/distributed.md)."""
-    group.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="play the episodes in local processes, or as Ray tasks (a local Ray of --workers CPUs, or the "
-        "cluster at --address; the ray extra); the data does not depend on it (default: local)",
-    )
-    group.add_argument("--address", default=None, help="with --backend ray: the Ray cluster to join (HOST:PORT)")
-
-
-def check_backend_flags(args: argparse.Namespace) -> None:
+def check_backend_flags(args: BackendFlags) -> None:
     """--address only with --backend ray, and Ray installed for it: one-line `UsageError`s otherwise."""
     if args.address is not None and args.backend != "ray":
         raise UsageError("--address needs --backend ray")
@@ -106,28 +87,18 @@ def check_backend_flags(args: argparse.Namespace) -> None:
             raise UsageError(str(exc)) from None
 
 
-def check_scenario_flags(args: argparse.Namespace, min_size: int = 2) -> None:
-    """UsageError for a negative --seed or an empty size, density or agent range."""
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    if not min_size <= args.min_size <= args.max_size:
-        raise UsageError(f"need {min_size} <= --min-size <= --max-size, got {args.min_size}, {args.max_size}")
-    if not 0.0 <= args.min_density <= args.max_density < 1.0:
-        raise UsageError(f"need 0 <= --min-density <= --max-density < 1, got {args.min_density}, {args.max_density}")
-    if not 1 <= args.min_agents <= args.max_agents:
-        raise UsageError(f"need 1 <= --min-agents <= --max-agents, got {args.min_agents}, {args.max_agents}")
+def check_scenario_flags(args: ScenarioFlags) -> None:
+    """UsageError for an empty size, density or agent range (each end is bounded at parse time)."""
+    if args.min_size > args.max_size:
+        raise UsageError(f"need --min-size <= --max-size, got {args.min_size}, {args.max_size}")
+    if args.min_density > args.max_density:
+        raise UsageError(f"need --min-density <= --max-density, got {args.min_density}, {args.max_density}")
+    if args.min_agents > args.max_agents:
+        raise UsageError(f"need --min-agents <= --max-agents, got {args.min_agents}, {args.max_agents}")
 
 
-def check_gamma_and_radius(args: argparse.Namespace) -> None:
-    """UsageError for a discount outside [0, 1] or a negative observation radius (imitate, search_loop)."""
-    if not 0.0 <= args.gamma <= 1.0:
-        raise UsageError(f"--gamma must be in [0, 1], got {args.gamma}")
-    if args.radius < 0:
-        raise UsageError(f"--radius must be >= 0, got {args.radius}")
-
-
-def scenario_ranges(args: argparse.Namespace) -> ScenarioRanges:
-    """The scenario flags (`add_scenario_flags`) as ScenarioRanges."""
+def scenario_ranges(args: ScenarioFlags) -> ScenarioRanges:
+    """The scenario flags as ScenarioRanges."""
     return ScenarioRanges(
         min_size=args.min_size,
         max_size=args.max_size,
@@ -138,7 +109,7 @@ def scenario_ranges(args: argparse.Namespace) -> ScenarioRanges:
     )
 
 
-def env_settings(args: argparse.Namespace, obs_radius: int) -> EnvSettings:
+def env_settings(args: Any, obs_radius: int) -> EnvSettings:
     """--collision and --max-steps with observation radius `obs_radius` as EnvSettings (UsageError if invalid)."""
     try:
         return EnvSettings(collision=args.collision, max_episode_steps=args.max_steps, obs_radius=obs_radius)
@@ -147,15 +118,12 @@ def env_settings(args: argparse.Namespace, obs_radius: int) -> EnvSettings:
 
 
 def run_main(
-    parser: OneLineParser,
-    argv: list[str] | None,
-    check: Callable[[argparse.Namespace], None],
-    body: Callable[[argparse.Namespace], int],
+    parser: FlagParser[A], argv: list[str] | None, check: Callable[[A], None], body: Callable[[A], int]
 ) -> int:
     """Parse `argv`, `check` the flags, run `body(args)`; a UsageError (or a seed in the suites' ranges) exits 2
-    in one line, a non-finite loss exits 1 in one line (the last good checkpoint stays the newest), Ctrl-C
+    in one line, a non-finite loss or a lost Ray exits 1 in one line (the last good checkpoint stays the newest), Ctrl-C
     before `body` catches it exits 130 (nothing worth saving yet)."""
-    args = parser.parse_args(argv)
+    args = parser.parse(argv)
     try:
         check(args)
         return body(args)
@@ -170,6 +138,9 @@ def run_main(
             f"{parser.prog}: error: {exc}; training stopped, the checkpoints written before it are kept",
             file=sys.stderr,
         )
+        return 1
+    except RunStopped as exc:  # a fault outside the run (Ray lost under it): one line, what was saved is kept
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

@@ -4,7 +4,9 @@ aggregated. Shared by train.imitate and train.search_loop."""
 
 from __future__ import annotations
 
+import io
 import json
+import math
 import zipfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,6 +22,10 @@ if TYPE_CHECKING:
 
 Rows = dict[str, np.ndarray]  # a dataset: one array per key, one entry per (step, active agent)
 DATASET_KEYS = ("obs", "extra", "legal", "action", "target", "value")  # what every dataset holds
+# The most bytes a dataset may unpack to, its arrays together (a 200-scenario lacam dataset at radius 5 is ~0.1 GB):
+# a crafted .npz whose entries declare more, or whose .npy headers declare arrays larger than their entries, is
+# refused before numpy allocates anything.
+MAX_DATASET_BYTES = 8 * 2**30
 
 
 def expert_episode(
@@ -98,11 +104,13 @@ def load_dataset(path: Path, radius: int) -> tuple[Rows, dict[str, Any]]:
     """(rows, metadata) of the dataset at `path`; UsageError unless it is one, of radius-`radius` views and
     seeds clear of the suites'."""
     try:
-        with np.load(path) as npz:
+        with np.load(io.BytesIO(checked_npz(path))) as npz:
             data = {k: npz[k] for k in npz.files if k != "meta"}
             meta = json.loads(str(npz["meta"])) if "meta" in npz.files else {}
-    except (OSError, ValueError, TypeError, AttributeError, zipfile.BadZipFile) as exc:  # not an .npz archive
+    except (OSError, ValueError, TypeError, AttributeError, zipfile.BadZipFile, RecursionError) as exc:  # not an .npz
         raise UsageError(f"{path} is not an imitation dataset (.npz): cannot read it ({type(exc).__name__})") from None
+    if not isinstance(meta, dict):
+        raise UsageError(f"{path} is not an imitation dataset: its meta entry is not a JSON object")
     missing = set(DATASET_KEYS) - set(data)
     if missing:
         raise UsageError(f"{path} is not an imitation dataset: missing arrays {sorted(missing)}")
@@ -110,6 +118,40 @@ def load_dataset(path: Path, radius: int) -> tuple[Rows, dict[str, Any]]:
         raise UsageError(f"{path} holds radius-{(data['obs'].shape[-1] - 1) // 2} views, but --radius is {radius}")
     check_seeds_clear_of_suites(np.unique(data.get("scenario_seed", np.empty(0, np.int64))))
     return data, meta
+
+
+def read_header_2(member: Any) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """numpy's .npy header reader for format 2.0 (numpy writes 1.0 unless a header is too long)."""
+    return np.lib.format.read_array_header_2_0(member)
+
+
+def checked_npz(path: Path) -> bytes:
+    """The bytes of the .npz at `path`, bounded before numpy reads it: the zip's entries unpack to at most `limit`
+    bytes in all (`policies.network.checked_zip`) and every .npy header declares an array that fits its entry (numpy
+    allocates the declared shape before reading the data); a one-line `UsageError` otherwise."""
+    from policies.network import CheckpointError, checked_zip
+
+    what = f"{path} is not an imitation dataset (.npz)"
+    try:
+        data = checked_zip(path, MAX_DATASET_BYTES, what)
+    except CheckpointError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            for entry in archive.infolist():
+                with archive.open(entry) as member:
+                    version = np.lib.format.read_magic(member)
+                    header = np.lib.format.read_array_header_1_0 if version == (1, 0) else read_header_2
+                    shape, _, dtype = header(member)
+                    room = entry.file_size - member.tell()  # the bytes after the header: the array's data
+                if math.prod(shape) * dtype.itemsize > room:
+                    raise UsageError(
+                        f"{what}: its entry {entry.filename!r} declares a {shape} {dtype} array, larger than the "
+                        f"{room:,} bytes of data it holds"
+                    )
+    except (OSError, ValueError, TypeError, zipfile.BadZipFile) as exc:
+        raise UsageError(f"{what}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+    return data
 
 
 def aggregate_datasets(data: Rows, meta: dict[str, Any], path: Path, added: list[Path], radius: int) -> Rows:

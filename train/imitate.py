@@ -30,14 +30,13 @@ checkpoint (OUT/epoch_NNNN holding the completed epoch count) and exits with sta
 
 from __future__ import annotations
 
-import argparse
 import copy
 import re
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 if __package__ in (None, ""):  # run as `python train/imitate.py`: make the repository root importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -45,26 +44,24 @@ if __package__ in (None, ""):  # run as `python train/imitate.py`: make the repo
 import numpy as np
 
 from envs.settings import GAMMA, PAPER_SETTINGS
+from policies.features import MAX_LAYER, MAX_RADIUS
 from train.common import (
-    DISCOUNT,
-    FRACTION,
+    MAX_EPISODE_STEPS,
+    SCENARIOS,
     SEED_START,
-    OneLineParser,
+    BackendFlags,
+    ScenarioFlags,
     UsageError,
-    add_backend_flags,
-    add_scenario_flags,
-    bounded,
     check_backend_flags,
-    check_gamma_and_radius,
     check_scenario_flags,
     check_seeds_clear_of_suites,
     env_settings,
-    positive,
     run_main,
     scenario_ranges,
 )
 from train.data import Rows, aggregate_datasets, load_dataset
 from train.experts import EXPERTS, DataConfig, ExpertConfig, build_dataset, dataset_meta
+from train.flags import SEED_BOUNDS, FlagParser, flag, parser_for
 from train.run import (
     CsvLog,
     adam,
@@ -103,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     return run_main(build_parser(), argv, check_args, train)
 
 
-def train(args: argparse.Namespace) -> int:
+def train(args: Args) -> int:
     """Build or load the dataset, then train for --epochs, logging and checkpointing each epoch."""
     from policies.network import NetConfig, PolicyValueNet, load_checkpoint
 
@@ -125,7 +122,7 @@ def train(args: argparse.Namespace) -> int:
     if args.dataset and args.resume and not dataset_path.is_file():
         raise UsageError(f"--dataset {dataset_path} does not exist")
     data, meta = load_or_build(dataset_path, config, training_scenarios(args), "dataset", args.reuse_dataset)
-    added = [Path(p) for p in args.add_dataset or []]
+    added = [Path(p) for p in args.add_dataset]
     if added:
         data = aggregate_datasets(data, meta, dataset_path, added, args.radius)
     val_tensors = None
@@ -145,7 +142,7 @@ def train(args: argparse.Namespace) -> int:
     if last is None:
         net, start_epoch = (
             PolicyValueNet(
-                NetConfig(obs_radius=args.radius, conv_channels=tuple(args.conv_channels), hidden=args.hidden),
+                NetConfig(obs_radius=args.radius, conv_channels=args.conv_channels, hidden=args.hidden),
                 seed=args.seed,
             ),
             0,
@@ -226,7 +223,7 @@ def train(args: argparse.Namespace) -> int:
 
 
 # --- the dataset -----------------------------------------------------------------------------------
-def expert_config(args: argparse.Namespace) -> ExpertConfig:
+def expert_config(args: Args) -> ExpertConfig:
     """The --expert, --mcts-* and --roll-in flags."""
     return ExpertConfig(
         expert=args.expert,
@@ -238,7 +235,7 @@ def expert_config(args: argparse.Namespace) -> ExpertConfig:
     )
 
 
-def training_scenarios(args: argparse.Namespace) -> ScenarioSet:
+def training_scenarios(args: Args) -> ScenarioSet:
     """The --scenarios training scenarios: seeds --seed-start upward, sizes drawn from --seed."""
     return ScenarioSet(
         count=args.scenarios,
@@ -249,7 +246,7 @@ def training_scenarios(args: argparse.Namespace) -> ScenarioSet:
     )
 
 
-def validation_scenarios(args: argparse.Namespace) -> ScenarioSet:
+def validation_scenarios(args: Args) -> ScenarioSet:
     """The --val-scenarios held-out scenarios: seeds right after the training ones, sizes from --seed + 1."""
     return replace(
         training_scenarios(args),
@@ -304,7 +301,7 @@ def held_out_losses(net: PolicyValueNet, val_tensors: Tensors | None, value_weig
 
 
 def checkpoint_meta(
-    args: argparse.Namespace, dataset_path: Path, added: list[Path], data: Rows, meta: dict[str, Any]
+    args: Args, dataset_path: Path, added: list[Path], data: Rows, meta: dict[str, Any]
 ) -> dict[str, Any]:
     """What every checkpoint's metadata records about the run besides its epoch."""
     seeds = np.unique(data.get("scenario_seed", np.empty(0, np.int64)))
@@ -325,127 +322,145 @@ def checkpoint_meta(
 
 
 # --- command line ----------------------------------------------------------------------------------
-def build_parser() -> OneLineParser:
-    p = OneLineParser(
-        prog="python -m train.imitate",
-        description=(__doc__ or "").split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    g = p.add_argument_group("output and resuming")
-    g.add_argument("--out", required=True, help="directory for dataset.npz, log.csv, tb/ and epoch_NNNN/ checkpoints")
-    g.add_argument(
-        "--dataset",
+OUTPUT, DATASET, TRAINING = "output and resuming", "dataset", "training"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Args(ScenarioFlags, BackendFlags):
+    """train.imitate's flags (`train.flags`: one field, one flag)."""
+
+    GROUPS: ClassVar = (OUTPUT, DATASET, SCENARIOS, TRAINING)
+
+    out: Path = flag(help="directory for dataset.npz, log.csv, tb/ and epoch_NNNN/ checkpoints", group=OUTPUT)
+    dataset: str | None = flag(
+        None,
         help="dataset .npz: reused when it exists, built and saved there otherwise (default OUT/dataset.npz)",
+        group=OUTPUT,
     )
-    g.add_argument(
-        "--reuse-dataset",
-        action="store_true",
+    reuse_dataset: bool = flag(
+        False,
         help="train on an existing --dataset even if it was built with other flags (with a warning; default: refuse)",
+        group=OUTPUT,
     )
-    g.add_argument(
-        "--add-dataset",
-        action="append",
-        metavar="PATH",
+    add_dataset: tuple[str, ...] = flag(
+        (),
         help="an existing dataset .npz whose rows join the training data (repeatable; DAgger aggregation)",
+        repeat=True,
+        metavar="PATH",
+        group=OUTPUT,
     )
-    g.add_argument("--logdir", help="TensorBoard directory (default OUT/tb)")
-    g.add_argument(
-        "--resume",
-        action="store_true",
+    logdir: str | None = flag(None, help="TensorBoard directory (default OUT/tb)", group=OUTPUT)
+    resume: bool = flag(
+        False,
         help="continue from the highest OUT/epoch_NNNN checkpoint, weights and Adam state, appending to log.csv",
+        group=OUTPUT,
     )
-    g.add_argument("--checkpoint-every", type=positive(int), default=5, help="epochs between checkpoints")
-    g.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
-    d = p.add_argument_group("dataset")
-    d.add_argument(
-        "--expert",
-        choices=EXPERTS,
-        default=DEFAULT_PLAYERS.expert,
+    checkpoint_every: int = flag(5, help="epochs between checkpoints", bounds=(1, None), group=OUTPUT)
+    quiet: bool = flag(False, help="no progress bars or summary line", group=OUTPUT)
+    expert: str = flag(
+        DEFAULT_PLAYERS.expert,
         help="pibt: policies.PIBTPolicy (fast, one-hot targets); lacam: policies.LaCAMPolicy (a conflict-free "
         "plan to every goal, one-hot targets); mcts: a hybrid planner (--mcts-preset; slow, root visit "
         "distributions as soft targets)",
+        choices=EXPERTS,
+        group=DATASET,
     )
-    d.add_argument(
-        "--mcts-preset",
-        default=DEFAULT_PLAYERS.mcts_preset,
+    mcts_preset: str = flag(
+        DEFAULT_PLAYERS.mcts_preset,
         help="the mcts expert's hybrid preset, e.g. nn_prior_mamcts (a network preset: the shipped "
         "checkpoint unless --mcts-checkpoint)",
+        group=DATASET,
     )
-    d.add_argument("--mcts-iterations", type=positive(int), help="override the planner's iterations per step")
-    d.add_argument("--mcts-checkpoint", help="checkpoint directory of a network --mcts-preset")
-    d.add_argument(
-        "--roll-in",
-        metavar="ALGO",
+    mcts_iterations: int | None = flag(
+        None, help="override the planner's iterations per step", bounds=(1, None), group=DATASET
+    )
+    mcts_checkpoint: str | None = flag(None, help="checkpoint directory of a network --mcts-preset", group=DATASET)
+    roll_in: str | None = flag(
+        None,
         help="DAgger: this algorithm (a `mapf-hybrid eval --algos` spec, e.g. "
         "nn_prior_mamcts:iterations=200) moves the agents and the expert only labels the states",
+        metavar="ALGO",
+        group=DATASET,
     )
-    d.add_argument(
-        "--workers",
-        type=positive(int),
-        default=1,
+    workers: int = flag(
+        1,
         help="processes playing the expert's episodes (the dataset does not depend on it)",
+        bounds=(1, None),
+        group=DATASET,
     )
-    add_backend_flags(d)
-    d.add_argument("--scenarios", type=positive(int), default=200, help="fresh scenarios, one episode each")
-    d.add_argument(
-        "--seed-start",
-        type=int,
-        default=SEED_START,
+    scenarios: int = flag(200, help="fresh scenarios, one episode each", bounds=(1, None), group=DATASET)
+    seed_start: int = flag(
+        SEED_START,
         help="scenario seeds are SEED_START .. SEED_START + SCENARIOS - 1; must be >= 2000 "
         "(the suites use POGEMA seeds 0..1999 and labmaze seeds 0..99)",
+        group=DATASET,
     )
-    d.add_argument("--seed", type=int, default=0, help="draws scenario sizes, the expert's and net's seeds, batches")
-    add_scenario_flags(d)
-    d.add_argument(
-        "--labmaze-fraction",
-        type=FRACTION,
-        default=0.0,
+    seed: int = flag(
+        0, help="draws scenario sizes, the expert's and net's seeds, batches", bounds=SEED_BOUNDS, group=DATASET
+    )
+    labmaze_fraction: float = flag(
+        0.0,
         help="share of the scenarios that are 15x15 labmaze mazes (the labmaze suite's kind, other seeds)",
+        bounds=(0, 1),
+        group=DATASET,
     )
-    d.add_argument(
-        "--val-scenarios",
-        type=int,
-        default=0,
+    val_scenarios: int = flag(
+        0,
         help="held-out scenarios (seeds after the training ones) scored after every epoch (val_* columns)",
+        bounds=(0, None),
+        group=DATASET,
     )
-    d.add_argument(
-        "--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit"
+    max_steps: int = flag(
+        PAPER_SETTINGS.max_episode_steps, help="episode length limit", bounds=(1, MAX_EPISODE_STEPS), group=DATASET
     )
-    d.add_argument("--collision", default=PAPER_SETTINGS.collision, help="the env's collision rule")
-    d.add_argument("--gamma", type=DISCOUNT, default=GAMMA, help="discount of the value target")
-    t = p.add_argument_group("training")
-    t.add_argument(
-        "--radius", type=int, default=PAPER_SETTINGS.obs_radius, help="observation radius (NetConfig.obs_radius)"
+    collision: str = flag(PAPER_SETTINGS.collision, help="the env's collision rule", group=DATASET)
+    gamma: float = flag(GAMMA, help="discount of the value target", bounds=(0, 1), group=DATASET)
+    radius: int = flag(
+        PAPER_SETTINGS.obs_radius,
+        help="observation radius (NetConfig.obs_radius)",
+        bounds=(0, MAX_RADIUS),
+        group=TRAINING,
     )
-    t.add_argument(
-        "--conv-channels",
-        type=positive(int),
-        nargs=2,
-        default=[16, 32],
-        metavar=("C1", "C2"),
+    conv_channels: tuple[int, int] = flag(
+        (16, 32),
         help="channels of the two conv layers (NetConfig.conv_channels)",
+        bounds=(1, MAX_LAYER),
+        metavar=("C1", "C2"),
+        group=TRAINING,
     )
-    t.add_argument("--hidden", type=positive(int), default=64, help="units of the joint layer (NetConfig.hidden)")
-    t.add_argument("--epochs", type=positive(int), default=10, help="epochs to run (more epochs with --resume)")
-    t.add_argument("--batch-size", type=positive(int), default=256)
-    t.add_argument("--lr", type=positive(float), default=1e-3, help="Adam learning rate")
-    t.add_argument("--value-weight", type=bounded(float, 0.0), default=1.0, help="weight of the value MSE in the loss")
-    t.add_argument("--threads", type=int, default=2, help="torch CPU threads")
-    return p
+    hidden: int = flag(64, help="units of the joint layer (NetConfig.hidden)", bounds=(1, MAX_LAYER), group=TRAINING)
+    epochs: int = flag(10, help="epochs to run (more epochs with --resume)", bounds=(1, None), group=TRAINING)
+    batch_size: int = flag(256, help="minibatch size", bounds=(1, None), group=TRAINING)
+    lr: float = flag(1e-3, help="Adam learning rate", bounds=(0, None), low_open=True, group=TRAINING)
+    value_weight: float = flag(1.0, help="weight of the value MSE in the loss", bounds=(0, None), group=TRAINING)
+    threads: int = flag(2, help="torch CPU threads", bounds=(1, None), group=TRAINING)
 
 
-def check_args(args: argparse.Namespace) -> None:
+def build_parser() -> FlagParser[Args]:
+    return parser_for(Args, "python -m train.imitate", (__doc__ or "").split("\n\n")[0])
+
+
+def check_args(args: Args) -> None:
     check_scenario_flags(args)
-    check_gamma_and_radius(args)
-    if args.val_scenarios < 0:
-        raise UsageError(f"--val-scenarios must be >= 0, got {args.val_scenarios}")
+    check_net_size(args)
     check_expert_flags(args)
     check_backend_flags(args)
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.scenarios + args.val_scenarios))
     check_players_build(args)
 
 
-def check_expert_flags(args: argparse.Namespace) -> None:
+def check_net_size(args: Args) -> None:
+    """The net --radius, --conv-channels and --hidden describe stays within NetConfig's MAX_PARAMETERS (each size
+    is bounded at parse time; together they can still multiply past it)."""
+    from policies.network import NetConfig
+
+    try:
+        NetConfig(obs_radius=args.radius, conv_channels=args.conv_channels, hidden=args.hidden)
+    except ValueError as exc:
+        raise UsageError(f"--radius, --conv-channels, --hidden: {exc}") from None
+
+
+def check_expert_flags(args: Args) -> None:
     """--roll-in is an algorithm spec; --mcts-preset names a hybrid preset; --mcts-checkpoint only with a network
     one (all checked before any play)."""
     if args.roll_in is not None:
@@ -468,7 +483,7 @@ def check_expert_flags(args: argparse.Namespace) -> None:
         )
 
 
-def check_players_build(args: argparse.Namespace) -> None:
+def check_players_build(args: Args) -> None:
     """Build the expert and the roll-in once, so that a bad override or checkpoint is a one-line usage error
     before any play (building a net in the parent is safe for the forked workers; tests/test_guidance.py)."""
     players, settings = expert_config(args), env_settings(args, args.radius)

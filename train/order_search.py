@@ -1,7 +1,7 @@
 """Learn LaCAM's candidate order: the linear policy's weights that give LaCAM the shortest first plans.
 
     python -m train.order_search --out runs/order                     # under a minute here
-    python -m train.order_search --out policies/data/linear-classic-v1 --instances 160 --heldout 80 \
+    python -m train.order_search --out policies/data/linear-classic-v1 --force --instances 160 --heldout 80 \
         --population 24 --elite 6 --generations 25                    # the shipped one: 4 minutes
 
 LaCAM's configuration generator, PIBT, tries each agent's moves in distance order; `policies.lacam_search`'s
@@ -21,14 +21,17 @@ the suites' seeds; random POGEMA maps of --min-size..--max-size cells a side, --
 --min-agents..--max-agents agents, a --labmaze-fraction of 15x15 mazes); the next `--heldout` ones are held
 out, and the log reports both. Deterministic given --seed. Writes OUT/model.json (`policies.save_linear`:
 what `lacam:order=OUT`, `lacam_lns:order=OUT` and `classic_mamcts:anchor_order=OUT` take) and OUT/log.csv
-(one row per generation). A run takes minutes, so an interrupted one is simply run again.
+(one row per generation). An --out that already holds a model.json is refused unless --force; with it the old
+model is removed before the new log starts, and the new one is written (to a temporary file, then moved into
+place) only at the end, so the folder never shows an old model beside a new run's log. A run takes minutes, so
+an interrupted one (Ctrl-C: exit 130, the log so far and no model) is simply run again.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 if __package__ in (None, ""):  # run as `python train/order_search.py`
@@ -39,23 +42,22 @@ import numpy as np
 from policies.base import PolicyError
 from policies.linear_policy import FEATURE_NAMES, NUM_FEATURES, format_weights, load_linear, save_linear
 from train.common import (
-    FRACTION,
     SEED_START,
-    OneLineParser,
+    ScenarioFlags,
     UsageError,
-    add_scenario_flags,
     argv_of,
     check_scenario_flags,
     check_seeds_clear_of_suites,
-    positive,
     run_main,
     scenario_ranges,
 )
-from train.run import CsvLog, command_line, progress
+from train.flags import SEED_BOUNDS, FlagParser, flag, parser_for, redefault
+from train.run import CsvLog, command_line, interrupted, progress
 from train.scenarios import ScenarioSet
 
 UNSOLVED = 3.0  # an instance the node limit leaves unsolved counts as three times the distance order's cost
 LOG_COLUMNS = ("generation", "best_train", "mean_train", "best_heldout", "sigma", "seconds")
+MODEL_FILE = "model.json"  # what policies.save_linear writes
 
 
 def distance_weights() -> np.ndarray:
@@ -162,36 +164,48 @@ def _next_generation(
     return samples[order].mean(axis=0), spread, best, best_score
 
 
-def build_parser() -> OneLineParser:
-    parser = OneLineParser(prog="python -m train.order_search", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", required=True, help="output folder (model.json, log.csv)")
-    parser.add_argument("--instances", type=positive(int), default=32, help="training instances (default 32)")
-    parser.add_argument("--heldout", type=positive(int), default=24, help="held-out instances (default 24)")
-    parser.add_argument("--generations", type=positive(int), default=12, help="CEM generations (default 12)")
-    parser.add_argument("--population", type=positive(int), default=12, help="weight vectors per generation (12)")
-    parser.add_argument("--elite", type=positive(int), default=3, help="the best kept per generation (default 3)")
-    parser.add_argument("--sigma", type=positive(float), default=0.3, help="first spread of each weight (0.3)")
-    parser.add_argument("--node-limit", type=positive(int), default=1000, help="LaCAM's configurations (1000)")
-    parser.add_argument("--workers", type=positive(int), default=2, help="processes scoring a generation (2)")
-    parser.add_argument("--start", default=None, help="a linear-rollout checkpoint to start at (default: distance)")
-    parser.add_argument("--seed", type=int, default=0, help="draws the scenario parameters and the samples")
-    parser.add_argument("--seed-start", type=int, default=SEED_START)
-    parser.add_argument("--labmaze-fraction", type=FRACTION, default=0.25, help="share of 15x15 mazes (default 0.25)")
-    parser.add_argument("--no-progress", action="store_true")
-    group = parser.add_argument_group("training scenarios")
-    add_scenario_flags(group)
-    group.set_defaults(min_size=17, max_size=24, min_agents=8, max_agents=64)
-    return parser
+@dataclass(frozen=True, kw_only=True)
+class Args(ScenarioFlags):
+    """train.order_search's flags (`train.flags`: one field, one flag); larger scenarios than the others'."""
+
+    out: Path = flag(help="output folder (model.json, log.csv)")
+    force: bool = flag(
+        False,
+        help="replace the model.json already in --out (refused without it); the old one is removed at the start",
+    )
+    instances: int = flag(32, help="training instances", bounds=(1, None))
+    heldout: int = flag(24, help="held-out instances", bounds=(1, None))
+    generations: int = flag(12, help="CEM generations", bounds=(1, None))
+    population: int = flag(12, help="weight vectors per generation", bounds=(1, None))
+    elite: int = flag(3, help="the best kept per generation", bounds=(1, None))
+    sigma: float = flag(0.3, help="first spread of each weight", bounds=(0, None), low_open=True)
+    node_limit: int = flag(1000, help="LaCAM's configurations", bounds=(1, None))
+    workers: int = flag(2, help="processes scoring a generation", bounds=(1, None))
+    start: str | None = flag(None, help="a linear-rollout checkpoint to start at (default: the distance order)")
+    seed: int = flag(0, help="draws the scenario parameters and the samples", bounds=SEED_BOUNDS)
+    seed_start: int = flag(SEED_START, help="the first scenario seed (must be >= 2000, clear of the suites')")
+    labmaze_fraction: float = flag(0.25, help="share of 15x15 mazes", bounds=(0, 1))
+    no_progress: bool = flag(False, help="no progress bars")
+    min_size: int = redefault(ScenarioFlags, "min_size", 17)
+    max_size: int = redefault(ScenarioFlags, "max_size", 24)
+    min_agents: int = redefault(ScenarioFlags, "min_agents", 8)
+    max_agents: int = redefault(ScenarioFlags, "max_agents", 64)
 
 
-def check(args: argparse.Namespace) -> None:
+def build_parser() -> FlagParser[Args]:
+    return parser_for(Args, "python -m train.order_search", (__doc__ or "").split("\n\n")[0])
+
+
+def check(args: Args) -> None:
     check_scenario_flags(args)
     if args.elite > args.population:
         raise UsageError(f"--elite ({args.elite}) must be at most --population ({args.population})")
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.instances + args.heldout))
+    if (Path(args.out) / MODEL_FILE).exists() and not args.force:
+        raise UsageError(f"{Path(args.out) / MODEL_FILE} exists: pass --force to replace it, or another --out")
 
 
-def body(args: argparse.Namespace) -> int:
+def body(args: Args) -> int:
     try:
         start = distance_weights() if args.start is None else load_linear(args.start)
     except PolicyError as error:
@@ -204,21 +218,25 @@ def body(args: argparse.Namespace) -> int:
     heldout = Instances(scenarios[args.instances :], args.node_limit)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    (out / MODEL_FILE).unlink(missing_ok=True)  # --force (checked): no old model beside the new log
     show = not args.no_progress
-    with CsvLog(out / "log.csv", LOG_COLUMNS, append=False) as log:
-        weights, train_score, held_score = cross_entropy(
-            train,
-            heldout,
-            start,
-            args.generations,
-            args.population,
-            args.elite,
-            args.sigma,
-            np.random.default_rng(args.seed),
-            args.workers,
-            log,
-            show,
-        )
+    try:
+        with CsvLog(out / "log.csv", LOG_COLUMNS, append=False) as log:
+            weights, train_score, held_score = cross_entropy(
+                train,
+                heldout,
+                start,
+                args.generations,
+                args.population,
+                args.elite,
+                args.sigma,
+                np.random.default_rng(args.seed),
+                args.workers,
+                log,
+                show,
+            )
+    except KeyboardInterrupt:
+        return interrupted(f"interrupted: no model written; {out / 'log.csv'} holds the generations done")
     meta = {
         "trained_by": "train.order_search (cross-entropy method on LaCAM's first-plan sum of loss)",
         "train_cost_ratio": train_score,
@@ -233,7 +251,7 @@ def body(args: argparse.Namespace) -> int:
     print(format_weights(weights))
     print(
         f"sum of loss over the distance order's: {train_score:.4f} (training), {held_score:.4f} (held out); "
-        f"wrote {out / 'model.json'}"
+        f"wrote {out / MODEL_FILE}"
     )
     return 0
 

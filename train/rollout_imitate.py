@@ -20,10 +20,11 @@ agreement). The whole run takes seconds to a minute, so an interrupted run is si
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 if __package__ in (None, ""):  # run as `python train/rollout_imitate.py`
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -33,19 +34,18 @@ import numpy as np
 from envs.settings import PAPER_SETTINGS, EnvSettings
 from policies.linear_policy import NOBODY, NUM_FEATURES, format_weights, joint_features, save_linear
 from train.common import (
-    FRACTION,
+    MAX_EPISODE_STEPS,
     SEED_START,
-    OneLineParser,
+    ScenarioFlags,
     UsageError,
-    add_scenario_flags,
     argv_of,
     check_scenario_flags,
     check_seeds_clear_of_suites,
-    positive,
     run_main,
     scenario_ranges,
 )
 from train.experts import ExpertConfig
+from train.flags import SEED_BOUNDS, FlagParser, flag, parser_for
 from train.run import CsvLog, command_line, progress, set_torch_threads
 from train.scenarios import ScenarioSet, ScenarioSpec
 
@@ -161,25 +161,29 @@ def gather(
     return tuple(np.concatenate([p[k] for p in parts]) for k in range(3)), metrics
 
 
-def build_parser() -> OneLineParser:
-    parser = OneLineParser(prog="python -m train.rollout_imitate", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", required=True, help="output folder (model.json, log.csv)")
-    parser.add_argument("--expert", choices=EXPERTS, default="lacam", help="whose moves to imitate (default lacam)")
-    parser.add_argument("--episodes", type=positive(int), default=200, help="training episodes (default 200)")
-    parser.add_argument("--eval-episodes", type=positive(int), default=50, help="held-out episodes (default 50)")
-    parser.add_argument("--iterations", type=positive(int), default=60, help="L-BFGS steps (default 60)")
-    parser.add_argument("--seed", type=int, default=0, help="draws the scenario parameters")
-    parser.add_argument("--seed-start", type=int, default=SEED_START)
-    parser.add_argument("--labmaze-fraction", type=FRACTION, default=0.5, help="share of 15x15 mazes (default 0.5)")
-    parser.add_argument("--collision", default=PAPER_SETTINGS.collision)
-    parser.add_argument("--on-target", default=PAPER_SETTINGS.on_target)
-    parser.add_argument("--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps)
-    parser.add_argument("--no-progress", action="store_true")
-    add_scenario_flags(parser.add_argument_group("training scenarios"))
-    return parser
+@dataclass(frozen=True, kw_only=True)
+class Args(ScenarioFlags):
+    """train.rollout_imitate's flags (`train.flags`: one field, one flag)."""
+
+    out: Path = flag(help="output folder (model.json, log.csv)")
+    expert: str = flag("lacam", help="whose moves to imitate", choices=EXPERTS)
+    episodes: int = flag(200, help="training episodes", bounds=(1, None))
+    eval_episodes: int = flag(50, help="held-out episodes", bounds=(1, None))
+    iterations: int = flag(60, help="L-BFGS steps", bounds=(1, None))
+    seed: int = flag(0, help="draws the scenario parameters", bounds=SEED_BOUNDS)
+    seed_start: int = flag(SEED_START, help="the first scenario seed (must be >= 2000, clear of the suites')")
+    labmaze_fraction: float = flag(0.5, help="share of 15x15 mazes", bounds=(0, 1))
+    collision: str = flag(PAPER_SETTINGS.collision, help="the env's collision rule")
+    on_target: str = flag(PAPER_SETTINGS.on_target, help="what an agent on its goal does")
+    max_steps: int = flag(PAPER_SETTINGS.max_episode_steps, help="episode length limit", bounds=(1, MAX_EPISODE_STEPS))
+    no_progress: bool = flag(False, help="no progress bars")
 
 
-def check(args: argparse.Namespace) -> None:
+def build_parser() -> FlagParser[Args]:
+    return parser_for(Args, "python -m train.rollout_imitate", (__doc__ or "").split("\n\n")[0])
+
+
+def check(args: Args) -> None:
     check_scenario_flags(args)
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.episodes + args.eval_episodes))
     try:
@@ -188,7 +192,7 @@ def check(args: argparse.Namespace) -> None:
         raise UsageError(str(exc)) from None
 
 
-def body(args: argparse.Namespace) -> int:
+def body(args: Args) -> int:
     set_torch_threads(1)
     settings = EnvSettings(collision=args.collision, on_target=args.on_target, max_episode_steps=args.max_steps)
     ranges = scenario_ranges(args)
@@ -203,7 +207,7 @@ def body(args: argparse.Namespace) -> int:
     with CsvLog(out / "log.csv", LOG_COLUMNS, append=False) as log:
         weights = fit(train[0], train[1], train[2], args.iterations, heldout, log, show)
     alone = [play(spec, args.expert, settings, weights)[3] for spec in held_specs]
-    summary = {
+    summary: dict[str, Any] = {
         "expert": args.expert,
         "samples": int(len(train[2])),
         "heldout_samples": int(len(heldout[2])),

@@ -132,10 +132,11 @@ def save_with_optimizer(
     """`policies.save_checkpoint` of `net` at `path`, with the optimizer's state beside it (OPTIMIZER_FILE)."""
     import torch
 
-    from policies.network import save_checkpoint
+    from policies.network import save_checkpoint, write_atomically
 
     saved = save_checkpoint(path, net, extra_meta=extra_meta)
-    torch.save(optimizer.state_dict(), saved / OPTIMIZER_FILE)
+    state = optimizer.state_dict()
+    write_atomically(saved / OPTIMIZER_FILE, lambda tmp: torch.save(state, tmp))
     return saved
 
 
@@ -143,12 +144,15 @@ def adam(net: PolicyValueNet, lr: float, checkpoint: Path | None = None) -> torc
     """Adam over `net`'s parameters, with the state saved beside `checkpoint` when there is one (resume)."""
     import torch
 
-    from policies.network import CheckpointError
+    from policies.network import CheckpointError, load_tensors, tensor_bytes_limit
 
     optimizer = torch.optim.Adam(net.parameters(), lr=lr)
     if checkpoint is not None and (checkpoint / OPTIMIZER_FILE).is_file():
+        # Adam keeps two numbers per parameter: the file is bounded by three times the net before it is read
+        file = checkpoint / OPTIMIZER_FILE
+        state = load_tensors(file, tensor_bytes_limit(3 * net.num_parameters()), str(file))
         try:
-            optimizer.load_state_dict(torch.load(checkpoint / OPTIMIZER_FILE, weights_only=True))
+            optimizer.load_state_dict(state)
         except Exception as exc:  # torch raises many types for a corrupt or foreign file
             raise CheckpointError(
                 f"{checkpoint / OPTIMIZER_FILE} is not this net's optimizer state ({type(exc).__name__})"

@@ -27,40 +27,38 @@ from the previous round). Same flags and --seed give the same datasets and weigh
 
 from __future__ import annotations
 
-import argparse
-import json
 import re
 import shutil
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 if __package__ in (None, ""):  # run as `python train/search_loop.py`: make the repository root importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np
 
-from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
+from envs.settings import GAMMA, PAPER_SETTINGS
+from policies.features import MAX_RADIUS
 from train.common import (
-    DISCOUNT,
-    OneLineParser,
+    BACKEND,
+    MAX_EPISODE_STEPS,
+    SCENARIOS,
+    BackendFlags,
+    ScenarioFlags,
     UsageError,
-    add_backend_flags,
-    add_scenario_flags,
-    bounded,
     check_backend_flags,
-    check_gamma_and_radius,
     check_scenario_flags,
     check_seeds_clear_of_suites,
     env_settings,
-    positive,
     run_main,
     scenario_ranges,
 )
-from train.data import Rows, concat_rows, expert_episode, load_dataset, save_dataset
+from train.data import Rows, concat_rows, load_dataset
+from train.flags import SEED_BOUNDS, FlagParser, flag, parser_for
 from train.run import (
     OPTIMIZER_FILE,
     CsvLog,
@@ -73,13 +71,13 @@ from train.run import (
     set_torch_threads,
     tensorboard_writer,
 )
-from train.scenarios import ScenarioSet, ScenarioSpec
+from train.scenarios import ScenarioSet
+from train.search_rounds import Backend, RoundPlan, play_round, saved_round
 from train.supervised import epoch_generator, evaluate_losses, to_tensors, train_epoch
 
 if TYPE_CHECKING:
     import torch
 
-    from hybrid.mcts.planner import Planner
     from policies.network import PolicyValueNet
 
 SEED_START = 2_000_000  # clear of the suites' seeds and of train.imitate's default 1,000,000 upward
@@ -120,21 +118,18 @@ FLAGS = (
     "init",
 )  # recorded in every round's checkpoint
 FLAGS_FIXED_ON_RESUME = ("seed", "seed_start", "scenarios")  # they decide the seeds: changing them could repeat one
-SAME_PLAY = ("round", "preset", "iterations", "seed", "seed_start", "scenarios", "gamma", "max_steps", "collision")
 
 
 def main(argv: list[str] | None = None) -> int:
     return run_main(build_parser(), argv, check_args, run)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: Args) -> int:
     """Rounds after the last completed one (or from round 0) up to --rounds: play, train, checkpoint, log."""
-    from policies.network import load_checkpoint
-
     out = Path(args.out)
     flags = {k: getattr(args, k) for k in FLAGS}
     start, last = resume_point(out, flags) if args.resume else (0, None)
-    net = initial_net(args.init, args.radius, args.seed) if last is None else load_checkpoint(last)
+    net = initial_net(args.init, args.radius, args.seed) if last is None else initial_net(str(last), 0, 0, "--resume")
     plan = round_plan(args, int(net.config.obs_radius))
     optimizer = adam(net, args.lr, last)
     set_torch_threads(args.threads)
@@ -233,59 +228,8 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-# --- rounds ----------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class RoundPlan:
-    """What the rounds' play depends on: the net-guided expert, the scenarios, the discount and the rules."""
-
-    preset: str
-    iterations: int
-    seed: int
-    init: str | None
-    scenarios: ScenarioSet  # round 1's; later rounds' follow them (`specs`)
-    gamma: float
-    settings: EnvSettings
-
-    def specs(self, r: int) -> list[ScenarioSpec]:
-        """Round r's scenarios: seeds after the previous rounds' (no overlap), sizes drawn from (seed, r)."""
-        first = self.scenarios.seed_start + (r - 1) * self.scenarios.count
-        return replace(self.scenarios, seed_start=first, rng_seed=(self.seed, r)).specs()
-
-    def make_expert(self, net: PolicyValueNet, r: int) -> Planner:
-        """The round's search expert: the preset guided by the current net."""
-        import hybrid
-        from hybrid.mcts.planner import Planner
-
-        planner = hybrid.make_planner(
-            self.preset,
-            net=net,
-            iterations=self.iterations,
-            seed=self.seed * 1000 + r,
-            gamma=self.gamma,
-            settings=self.settings,
-        )
-        assert isinstance(planner, Planner)  # a network preset: never anchored
-        return planner
-
-    def record(self, r: int) -> dict[str, Any]:
-        """Round r's settings as its dataset's metadata records them."""
-        s = self.settings
-        return {
-            "round": r,
-            "preset": self.preset,
-            "iterations": self.iterations,
-            "seed": self.seed,
-            "init": self.init,
-            "seed_start": self.scenarios.seed_start,
-            "scenarios": self.scenarios.count,
-            "gamma": self.gamma,
-            "radius": s.obs_radius,
-            "max_steps": s.max_episode_steps,
-            "collision": s.collision,
-        }
-
-
-def round_plan(args: argparse.Namespace, radius: int) -> RoundPlan:
+# --- rounds (their play: train.search_rounds) ------------------------------------------------------
+def round_plan(args: Args, radius: int) -> RoundPlan:
     """The flags' RoundPlan for a net of observation radius `radius`."""
     scenarios = ScenarioSet(
         count=args.scenarios, seed_start=args.seed_start, rng_seed=args.seed, ranges=scenario_ranges(args)
@@ -308,73 +252,6 @@ def round_dir(out: Path, r: int) -> Path:
 def completed_rounds(out: Path) -> list[int]:
     """Rounds whose checkpoint (weights, config and Adam state) and dataset are complete in OUT, ascending."""
     return [r for r, _ in numbered_dirs(out, ROUND_PATTERN, ROUND_FILES)]
-
-
-@dataclass(frozen=True)
-class Backend:
-    """Where a round's episodes are played: here, or as Ray tasks (`hybrid.eval.ray_backend.ray_map`)."""
-
-    name: str = "local"
-    workers: int = 1
-    address: str | None = None
-
-
-def _guided_episode(expert: Planner, settings: EnvSettings, gamma: float, spec: ScenarioSpec) -> tuple[Rows, Any]:
-    """One scenario's rows and metrics by `expert` (a Ray task; the expert is reset per episode, as here)."""
-    return expert_episode(spec, expert, settings, gamma)
-
-
-def play_round(
-    plan: RoundPlan, net: PolicyValueNet, r: int, path: Path, quiet: bool, backend: Backend | None = None
-) -> tuple[Rows, dict[str, float]]:
-    """Round r's episodes by the net-guided expert: (the rows, saved to `path`; mean ISR, CSR, episode length).
-    The same rows whether played here or on Ray (`backend`)."""
-    specs = plan.specs(r)
-    expert = plan.make_expert(net, r)
-    parts, metrics = [], []
-    bar = progress(total=len(specs), desc=f"round {r} play", unit="scenario", leave=False, disable=quiet)
-
-    def arrived(result: tuple[Rows, Any]) -> None:
-        parts.append(result[0])
-        metrics.append(result[1])
-        bar.update(1)
-        bar.set_postfix(ISR=f"{np.mean([x['ISR'] for x in metrics]):.3f}")
-
-    with bar:
-        if backend is not None and backend.name == "ray":
-            from hybrid.eval.ray_backend import ray_map
-
-            played = ray_map(
-                _guided_episode,
-                [(spec,) for spec in specs],
-                backend.workers,
-                backend.address,
-                (expert, plan.settings, plan.gamma),
-                arrived,
-            )
-            parts, metrics = [rows for rows, _ in played], [m for _, m in played]  # in scenario order
-        else:
-            for spec in specs:
-                arrived(expert_episode(spec, expert, plan.settings, plan.gamma))
-    data = concat_rows(parts)
-    stats = {
-        "isr": float(np.mean([m["ISR"] for m in metrics])),
-        "csr": float(np.mean([m["CSR"] for m in metrics])),
-        "episode_length": float(np.mean([m["steps"] for m in metrics])),
-    }
-    meta = {**plan.record(r), "stats": stats, "episodes": [{**s.record(), **m} for s, m in zip(specs, metrics)]}
-    save_dataset(path, data, meta)
-    return data, stats
-
-
-def saved_round(plan: RoundPlan, r: int, path: Path) -> tuple[Rows, dict[str, float]] | None:
-    """A dataset saved earlier for round r by the same settings (resume), or None if there is none that fits."""
-    if not path.is_file():
-        return None
-    data, meta = load_dataset(path, plan.settings.obs_radius)
-    keys = SAME_PLAY + (("init",) if r == 1 else ())  # later rounds' expert is the previous round's checkpoint
-    wanted = plan.record(r)
-    return (data, meta["stats"]) if all(meta.get(k) == wanted[k] for k in keys) else None
 
 
 def _advance_bar(bar: Any) -> Callable[[int, np.ndarray], None]:
@@ -419,8 +296,9 @@ def train_round(
 
 
 # --- round 0 and resuming --------------------------------------------------------------------------
-def initial_net(init: str | None, radius: int, seed: int) -> PolicyValueNet:
-    """Round 0: the `init` checkpoint or an untrained net of radius `radius` seeded with `seed`."""
+def initial_net(init: str | None, radius: int, seed: int, flag: str = "--init") -> PolicyValueNet:
+    """The `init` checkpoint (--init, or the round a --resume goes on from) or an untrained net of radius `radius`
+    seeded with `seed`; a one-line `UsageError` for a checkpoint that does not load."""
     from policies.network import CheckpointError, NetConfig, PolicyValueNet, load_checkpoint
 
     if init is None:
@@ -428,7 +306,7 @@ def initial_net(init: str | None, radius: int, seed: int) -> PolicyValueNet:
     try:
         return load_checkpoint(init)
     except CheckpointError as exc:
-        raise UsageError(f"--init: {exc}") from None
+        raise UsageError(f"{flag}: {exc}") from None
 
 
 def resume_point(out: Path, flags: dict[str, Any]) -> tuple[int, Path | None]:
@@ -440,7 +318,7 @@ def resume_point(out: Path, flags: dict[str, Any]) -> tuple[int, Path | None]:
     if not done:
         raise UsageError(f"--resume: no completed round_RR checkpoint (nor log.csv) in {out}")
     path = round_dir(out, done[-1])
-    saved = json.loads((path / "model.json").read_text()).get("extra", {}).get("flags", {})
+    saved = saved_flags(path)
     differ = [
         f"--{k.replace('_', '-')} {saved.get(k)} (now {flags[k]})"
         for k in FLAGS_FIXED_ON_RESUME
@@ -449,6 +327,21 @@ def resume_point(out: Path, flags: dict[str, Any]) -> tuple[int, Path | None]:
     if differ:
         raise UsageError(f"--resume: {out} was run with {', '.join(differ)}; these decide the scenario seeds")
     return done[-1], path
+
+
+def saved_flags(path: Path) -> dict[str, Any]:
+    """The flags a round's checkpoint recorded (its model.json read by `policies.network`'s bounded reader), or
+    a one-line `UsageError` for an unreadable, oversized or malformed one."""
+    from policies.network import CheckpointError, read_checkpoint_meta
+
+    try:
+        extra = read_checkpoint_meta(path).get("extra")
+    except CheckpointError as exc:
+        raise UsageError(f"--resume: {exc}") from None
+    flags = extra.get("flags") if isinstance(extra, dict) else None
+    if not isinstance(flags, dict):
+        raise UsageError(f"--resume: {path / 'model.json'} records no train.search_loop flags (extra.flags)")
+    return flags
 
 
 def window_datasets(out: Path, start: int, window: int, radius: int) -> list[Rows]:
@@ -467,82 +360,88 @@ def _fmt(value: Any) -> str:
 
 
 # --- command line ----------------------------------------------------------------------------------
-def build_parser() -> OneLineParser:
-    p = OneLineParser(
-        prog="python -m train.search_loop",
-        description=(__doc__ or "").split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+OUTPUT, EXPERT, TRAINING = "output and resuming", "expert (search)", "training"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Args(ScenarioFlags, BackendFlags):
+    """train.search_loop's flags (`train.flags`: one field, one flag)."""
+
+    GROUPS: ClassVar = (OUTPUT, EXPERT, SCENARIOS, BACKEND, TRAINING)
+
+    out: Path = flag(
+        help="directory for log.csv, tb/ and round_RR/ (checkpoint, optimizer.pt, dataset.npz)", group=OUTPUT
     )
-    g = p.add_argument_group("output and resuming")
-    g.add_argument(
-        "--out", required=True, help="directory for log.csv, tb/ and round_RR/ (checkpoint, optimizer.pt, dataset.npz)"
-    )
-    g.add_argument(
-        "--init",
+    init: str | None = flag(
+        None,
         help="round-0 checkpoint (e.g. train.imitate's OUT/epoch_NNNN); default an untrained net seeded with --seed",
+        group=OUTPUT,
     )
-    g.add_argument("--logdir", help="TensorBoard directory (default OUT/tb)")
-    g.add_argument(
-        "--resume",
-        action="store_true",
+    logdir: str | None = flag(None, help="TensorBoard directory (default OUT/tb)", group=OUTPUT)
+    resume: bool = flag(
+        False,
         help="continue after the highest completed OUT/round_RR, up to --rounds in all, appending to log.csv",
+        group=OUTPUT,
     )
-    g.add_argument("--quiet", action="store_true", help="no progress bars or summary line")
-    e = p.add_argument_group("expert (search)")
-    e.add_argument(
-        "--preset",
-        choices=PRESETS,
-        default="guided_mamcts",
+    quiet: bool = flag(False, help="no progress bars or summary line", group=OUTPUT)
+    preset: str = flag(
+        "guided_mamcts",
         help="guided_mamcts: network prior (PUCT) and network leaf value; nn_prior_mamcts: network "
         "prior, PIBT rollouts",
+        choices=PRESETS,
+        group=EXPERT,
     )
-    e.add_argument("--iterations", type=positive(int), default=100, help="search iterations per decision")
-    e.add_argument("--rounds", type=positive(int), default=3, help="rounds in all (with --resume too)")
-    e.add_argument("--scenarios", type=positive(int), default=20, help="fresh scenarios per round, one episode each")
-    e.add_argument(
-        "--seed-start",
-        type=int,
-        default=SEED_START,
+    iterations: int = flag(100, help="search iterations per decision", bounds=(1, None), group=EXPERT)
+    rounds: int = flag(3, help="rounds in all (with --resume too)", bounds=(1, None), group=EXPERT)
+    scenarios: int = flag(20, help="fresh scenarios per round, one episode each", bounds=(1, None), group=EXPERT)
+    seed_start: int = flag(
+        SEED_START,
         help="round r uses seeds SEED_START + (r-1)*SCENARIOS ..; must be >= 2000 (the suites use "
         "POGEMA seeds 0..1999 and labmaze seeds 0..99)",
+        group=EXPERT,
     )
-    e.add_argument(
-        "--seed", type=int, default=0, help="draws scenario sizes; seeds the planner, the batches and an untrained net"
+    seed: int = flag(
+        0,
+        help="draws scenario sizes; seeds the planner, the batches and an untrained net",
+        bounds=SEED_BOUNDS,
+        group=EXPERT,
     )
-    add_scenario_flags(e)
-    e.add_argument(
-        "--max-steps", type=positive(int), default=PAPER_SETTINGS.max_episode_steps, help="episode length limit"
+    max_steps: int = flag(
+        PAPER_SETTINGS.max_episode_steps, help="episode length limit", bounds=(1, MAX_EPISODE_STEPS), group=EXPERT
     )
-    e.add_argument("--collision", default=PAPER_SETTINGS.collision, help="the env's collision rule")
-    e.add_argument("--gamma", type=DISCOUNT, default=GAMMA, help="discount of the value target and of the search")
-    add_backend_flags(e)
-    e.add_argument(
-        "--workers",
-        type=positive(int),
-        default=1,
+    collision: str = flag(PAPER_SETTINGS.collision, help="the env's collision rule", group=EXPERT)
+    gamma: float = flag(GAMMA, help="discount of the value target and of the search", bounds=(0, 1), group=EXPERT)
+    workers: int = flag(
+        1,
         help="with --backend ray: CPUs of the local Ray (the local backend plays in this process)",
+        bounds=(1, None),
+        group=BACKEND,
     )
-    t = p.add_argument_group("training")
-    t.add_argument("--epochs", type=positive(int), default=5, help="epochs per round")
-    t.add_argument("--window", type=positive(int), default=2, help="train on the datasets of the last WINDOW rounds")
-    t.add_argument(
-        "--radius",
-        type=int,
-        default=PAPER_SETTINGS.obs_radius,
+    epochs: int = flag(5, help="epochs per round", bounds=(1, None), group=TRAINING)
+    window: int = flag(2, help="train on the datasets of the last WINDOW rounds", bounds=(1, None), group=TRAINING)
+    radius: int = flag(
+        PAPER_SETTINGS.obs_radius,
         help="observation radius of an untrained net (with --init, the checkpoint's)",
+        bounds=(0, MAX_RADIUS),
+        group=TRAINING,
     )
-    t.add_argument("--batch-size", type=positive(int), default=256)
-    t.add_argument("--lr", type=positive(float), default=1e-3, help="Adam learning rate")
-    t.add_argument("--value-weight", type=bounded(float, 0.0), default=1.0, help="weight of the value MSE in the loss")
-    t.add_argument(
-        "--threads", type=int, default=2, help="torch CPU threads for training (the search's forward passes use one)"
+    batch_size: int = flag(256, help="minibatch size", bounds=(1, None), group=TRAINING)
+    lr: float = flag(1e-3, help="Adam learning rate", bounds=(0, None), low_open=True, group=TRAINING)
+    value_weight: float = flag(1.0, help="weight of the value MSE in the loss", bounds=(0, None), group=TRAINING)
+    threads: int = flag(
+        2,
+        help="torch CPU threads for training (the search's forward passes use one)",
+        bounds=(1, None),
+        group=TRAINING,
     )
-    return p
 
 
-def check_args(args: argparse.Namespace) -> None:
+def build_parser() -> FlagParser[Args]:
+    return parser_for(Args, "python -m train.search_loop", (__doc__ or "").split("\n\n")[0])
+
+
+def check_args(args: Args) -> None:
     check_scenario_flags(args)
-    check_gamma_and_radius(args)
     if args.init is not None and not Path(args.init).is_dir():
         raise UsageError(f"--init {args.init} is not a checkpoint directory")
     check_seeds_clear_of_suites(range(args.seed_start, args.seed_start + args.rounds * args.scenarios))

@@ -22,6 +22,7 @@ import argparse
 import functools
 import importlib.metadata
 import json
+import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
@@ -32,7 +33,7 @@ import numpy as np
 from envs.errors import EnvsError
 from envs.generators import cooperative as coop
 from envs.generators import labmaze_maps
-from envs.grid import Grid
+from envs.grid import Grid, one_line
 from envs.scenario import Scenario
 from envs.settings import PAPER_SETTINGS
 from envs.suites import movingai_benchmark, pogema_benchmark
@@ -361,7 +362,17 @@ def _import_command(commands: Any, name: str, summary: str, description: str, re
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; 0 done, 1 a checked file differs, 2 bad usage or input (one line on stderr)."""
     args = _parser().parse_args(argv)
+    try:
+        return _run(args)
+    except (EnvsError, OSError) as exc:  # OSError: a file of --out that cannot be written
+        print(f"python -m envs.suites {args.command}: error: {one_line(str(exc))}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The command `args` names; its errors are left to `main`."""
     if args.command == "list":
         for name in SUITE_NAMES:
             suite = load_suite(name)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -26,7 +27,7 @@ from types import MappingProxyType
 from typing import Any
 
 from envs.generators.pogema import pogema_scenario
-from envs.grid import Grid
+from envs.grid import Grid, excerpt, one_line
 from envs.settings import EnvSettings
 from envs.suites.suite import (
     POGEMA_PLACEMENT,
@@ -34,6 +35,7 @@ from envs.suites.suite import (
     Suite,
     SuiteError,
     file_stamp,
+    parse_json,
     read_json_object,
     write_or_check,
 )
@@ -269,7 +271,7 @@ def parse_maps_yaml(text: str, source: str) -> dict[str, list[str]]:
         elif line.startswith("  ") and current is not None:
             current.append(line.strip())
         elif line.strip():
-            raise SuiteError(f"{source}:{lineno}: not a map header or an indented map row: {line!r}")
+            raise SuiteError(f"{source}:{lineno}: not a map header or an indented map row: {excerpt(line)}")
     return maps
 
 
@@ -296,6 +298,35 @@ def _as_list(value: Any) -> list[Any]:
     return value if isinstance(value, list) else [value]
 
 
+def _integers(value: Any, key: str, where: str) -> list[int]:
+    """The config's `key` (one integer or a list of them) as a list of ints, or a SuiteError naming it."""
+    values = _as_list(value)
+    if not values or not all(isinstance(v, int) for v in values):
+        raise SuiteError(
+            f"{where}: {key} must be an integer or a grid_search list of integers, got {excerpt(str(value))}"
+        )
+    return values
+
+
+def _checked_settings(settings: dict[str, Any], where: str) -> dict[str, Any]:
+    """`settings` if they make valid `EnvSettings` (the rules the suite will be played under), else a SuiteError."""
+    try:
+        EnvSettings(**settings)
+    except (TypeError, ValueError) as exc:
+        raise SuiteError(f"{where}: {one_line(str(exc))}") from None
+    return settings
+
+
+def _checked_maps(maps: Mapping[str, list[str]], names: Sequence[str], source: str) -> dict[str, list[str]]:
+    """The rows of each map of `names`, checked to be a map (`Grid.from_string`), or a SuiteError or GridError."""
+    missing = [m for m in names if m not in maps]
+    if missing:
+        raise SuiteError(f"{source}: no map {excerpt(missing[0])}")
+    for m in names:
+        Grid.from_string("\n".join(maps[m]), name=f"{source} map {m}")
+    return {m: maps[m] for m in names}
+
+
 def build_set_document(source: BenchmarkSource, name: str) -> dict[str, Any]:
     """The file content of benchmark suite `name`, read from the benchmark repository."""
     spec = SETS[name]
@@ -304,13 +335,11 @@ def build_set_document(source: BenchmarkSource, name: str) -> dict[str, Any]:
     collision = _config_value(config, "collision_system", where)
     on_target = _config_value(config, "on_target", where)
     steps = _config_value(config, "max_episode_steps", where)
-    counts = [int(k) for k in _as_list(_config_value(config, "num_agents", where))]
-    seeds = [int(s) for s in _as_list(_config_value(config, "seed", where))]
+    counts = _integers(_config_value(config, "num_agents", where), "num_agents", where)
+    seeds = _integers(_config_value(config, "seed", where), "seed", where)
     map_names = [str(m) for m in _as_list(_config_value(config, "map_name", where))]
-    maps = parse_maps_yaml(source.read(spec.maps_path), spec.maps_path)
-    missing = [m for m in map_names if m not in maps]
-    if missing:
-        raise SuiteError(f"{spec.maps_path}: no map {missing[0]!r}, which {spec.config_path} names")
+    maps = _checked_maps(parse_maps_yaml(source.read(spec.maps_path), spec.maps_path), map_names, spec.maps_path)
+    settings = {"collision": collision, "on_target": on_target, "max_episode_steps": steps, "obs_radius": OBS_RADIUS}
     document: dict[str, Any] = {
         "suite": name,
         "format": FORMAT_VERSION,
@@ -323,20 +352,16 @@ def build_set_document(source: BenchmarkSource, name: str) -> dict[str, Any]:
             "maps": spec.maps_path,
         },
         "command": "python -m envs.suites import-pogema-benchmark --repo DIR",
-        "settings": {
-            "collision": collision,
-            "on_target": on_target,
-            "max_episode_steps": steps,
-            "obs_radius": OBS_RADIUS,
-        },
+        "settings": _checked_settings(settings, where),
         "agent_counts": counts,
         "seeds": seeds,
         "placement": "POGEMA 1.4.0 GridConfig(map=MAP, num_agents=k, seed=SEED) for each agent count k",
         "entries": [[m, s] for s in seeds for m in map_names],
-        "maps": {m: maps[m] for m in map_names},
+        "maps": maps,
     }
     if name == "pogema-warehouse":
         other = parse_maps_yaml(source.read(WAREHOUSE_OTHER_MAPS), WAREHOUSE_OTHER_MAPS)
+        other = _checked_maps(other, ["wfi_warehouse"], WAREHOUSE_OTHER_MAPS)
         document["other_encoding"] = {
             "source": WAREHOUSE_OTHER_MAPS,
             "note": "the same warehouse with '.' (start or goal), '@' (start) and '$' (goal): it gives other "
@@ -351,18 +376,17 @@ def build_results_document(source: BenchmarkSource) -> dict[str, Any]:
     results: dict[str, dict[str, dict[str, list[list[Any]]]]] = {}
     for name, spec in SETS.items():
         config = source.read(spec.config_path)
-        default_seed = _config_value(config, "seed", spec.config_path)
+        defaults = {key: _config_value(config, key, spec.config_path) for key in ("map_name", "seed")}
         results[name] = {}
         for algorithm in RECORDED_ALGORITHMS:
             rows: dict[str, list[list[Any]]] = {}
-            for record in json.loads(source.read(spec.results_path(algorithm))):
-                grid_search, metrics = record["env_grid_search"], record["metrics"]
-                if record.get("algorithm") != algorithm:
-                    raise SuiteError(f"{spec.results_path(algorithm)}: a record of {record.get('algorithm')!r}")
-                map_name = grid_search.get("map_name", _config_value(config, "map_name", spec.config_path))
-                seed = int(grid_search.get("seed", default_seed))
-                row = [int(grid_search["num_agents"]), *(metrics[c] for c in RESULT_COLUMNS[1:])]
-                rows.setdefault(f"{map_name}@{seed}", []).append(row)
+            path = spec.results_path(algorithm)
+            records = parse_json(source.read(path), path)
+            if not isinstance(records, list):
+                raise SuiteError(f"{path}: expected a JSON list of result records, got {type(records).__name__}")
+            for number, record in enumerate(records):
+                key, row = _result_row(record, algorithm, defaults, f"{path}: record {number}")
+                rows.setdefault(key, []).append(row)
             for key in rows:
                 rows[key].sort(key=lambda row: row[0])
             results[name][algorithm] = dict(sorted(rows.items()))
@@ -376,6 +400,32 @@ def build_results_document(source: BenchmarkSource) -> dict[str, Any]:
         "columns": list(RESULT_COLUMNS),
         "results": results,
     }
+
+
+def _result_row(record: Any, algorithm: str, defaults: Mapping[str, Any], where: str) -> tuple[str, list[Any]]:
+    """A result record's key `map_name@seed` and its row [num_agents, CSR, ISR, SoC, makespan, ep_length] (the map
+    and seed default to the config's), or a SuiteError saying which record is malformed."""
+    try:
+        grid_search, metrics = record["env_grid_search"], record["metrics"]
+        found = record.get("algorithm")
+        map_name = grid_search.get("map_name", defaults["map_name"])
+        seed, num_agents = grid_search.get("seed", defaults["seed"]), grid_search["num_agents"]
+        row = [num_agents, *(metrics[c] for c in RESULT_COLUMNS[1:])]
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise SuiteError(
+            f"{where}: not a benchmark result record ({type(exc).__name__}: {one_line(str(exc))})"
+        ) from None
+    if found != algorithm:
+        raise SuiteError(f"{where}: a record of {excerpt(str(found))}, not {algorithm}")
+    if not isinstance(map_name, str) or "@" in map_name or not all(_is_int(v) for v in (seed, num_agents)):
+        raise SuiteError(f"{where}: map_name must be a name, seed and num_agents integers")
+    if not all(_is_int(v) or (isinstance(v, float) and math.isfinite(v)) for v in row):
+        raise SuiteError(f"{where}: the metrics {', '.join(RESULT_COLUMNS[1:])} must be finite numbers")
+    return f"{map_name}@{seed}", row
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def dumps_set(document: Mapping[str, Any]) -> str:

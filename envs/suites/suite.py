@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import stat
 import subprocess
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -12,6 +14,7 @@ from typing import Any, overload
 
 from envs.errors import EnvsError, ScenarioError
 from envs.generators.pogema import pogema_scenario
+from envs.grid import MAX_FILE_BYTES, decode_text, file_path, one_line, read_bytes, read_text, too_large
 from envs.scenario import Scenario
 from envs.settings import PAPER_SETTINGS, EnvSettings
 
@@ -116,25 +119,90 @@ def suite_agent_counts(scenarios: Sequence[Scenario], fallback: Sequence[int] = 
 
 class RepositoryFiles:
     """Files of a benchmark's repository at `commit`: a checkout folder (one holding the folder `marker`), or a git
-    directory read with `git show`. What the import commands read the shipped suite files from."""
+    directory read with git's plumbing. What the import commands read the shipped suite files from.
 
-    def __init__(self, repo: str | Path, commit: str, marker: str):
-        self.repo = Path(repo)
+    Only what the repository holds is read, and only regular files of at most `MAX_FILE_BYTES` bytes of UTF-8 text:
+    in a checkout, a symbolic link is followed only while it stays inside the checkout (a link to another file of
+    the repository is fine, one to a system file is refused), and a folder, FIFO or device is refused unopened; in a
+    git directory, only a blob of a regular file is read (a symbolic link, folder or submodule entry is refused, git
+    never follows a link), its size checked with `git ls-tree -l` first. Anything else is a one-line `SuiteError`.
+    """
+
+    def __init__(self, repo: str | os.PathLike[str], commit: str, marker: str):
+        self.repo = file_path(repo, SuiteError)
         self.commit = commit
-        self._git = not (self.repo / marker).is_dir()
+        checkout = (self.repo / marker).is_dir()
+        self._root = Path(os.path.realpath(self.repo)) if checkout else None
+        if not checkout and not self._git_holds_commit():
+            raise SuiteError(
+                f"{one_line(str(self.repo))}: neither a checkout (no folder {marker}/) nor a git directory holding "
+                f"commit {commit[:7]}; give a checkout of the repository or its .git folder"
+            )
 
     def read(self, path: str) -> str:
-        if not self._git:
-            return (self.repo / path).read_text()
+        """The UTF-8 text of the repository's file `path` (relative to its root), or a one-line `SuiteError`."""
+        data = self._checkout_bytes(path) if self._root is not None else self._blob_bytes(path)
+        return decode_text(data, self._where(path), SuiteError)
+
+    def _where(self, path: str) -> str:
+        return f"{path} in {self.repo}" if self._root is not None else f"{path} at {self.commit[:7]} in {self.repo}"
+
+    def _checkout_bytes(self, path: str) -> bytes:
+        assert self._root is not None
+        target = Path(os.path.realpath(self._root / path))
+        if not target.is_relative_to(self._root):
+            raise SuiteError(
+                f"{one_line(self._where(path))}: leads to {one_line(str(target))}, outside the repository; "
+                "only the repository's own files are read"
+            )
+        return read_bytes(target, SuiteError, MAX_FILE_BYTES, follow_links=False)
+
+    def _blob_bytes(self, path: str) -> bytes:
+        where = one_line(self._where(path))
+        listing = self._git("ls-tree", "-l", self.commit, "--", path).decode("utf-8", "replace")
+        if not listing.strip():
+            raise SuiteError(f"{where}: no such file in the repository")
+        mode, kind, blob, size = listing.split("\t", 1)[0].split()
+        if kind != "blob" or mode not in _REGULAR_MODES:
+            what = _GIT_KINDS.get(mode, f"a {kind} entry")
+            raise SuiteError(f"{where}: {what}, not a regular file; refused")
+        if int(size) > MAX_FILE_BYTES:
+            raise SuiteError(too_large(where, MAX_FILE_BYTES))
+        data = self._git("cat-file", "blob", blob)
+        if len(data) > MAX_FILE_BYTES:  # the size git listed, checked again on what it gave
+            raise SuiteError(too_large(where, MAX_FILE_BYTES))
+        return data
+
+    def _git_holds_commit(self) -> bool:
+        return self._run_git("cat-file", "-e", f"{self.commit}^{{commit}}").returncode == 0
+
+    def _run_git(self, *args: str) -> subprocess.CompletedProcess[bytes]:
+        """git `args` on the git directory (no input, bounded in time); a SuiteError if git cannot be run."""
         try:
             return subprocess.run(
-                ["git", "--git-dir", str(self.repo), "show", f"{self.commit}:{path}"],
-                check=True,
+                ["git", "--git-dir", str(self.repo), *args],
+                stdin=subprocess.DEVNULL,
                 capture_output=True,
-                text=True,
-            ).stdout
-        except (OSError, subprocess.CalledProcessError) as exc:
-            raise SuiteError(f"cannot read {path} at {self.commit[:7]} from {self.repo}: {exc}") from None
+                timeout=GIT_TIMEOUT_S,
+                check=False,
+            )
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            raise SuiteError(f"{one_line(str(self.repo))}: cannot run git {args[0]} ({one_line(str(exc))})") from None
+
+    def _git(self, *args: str) -> bytes:
+        """git's output of `args` on the git directory, or a SuiteError with its first line of complaint."""
+        done = self._run_git(*args)
+        if done.returncode != 0:
+            complaint = done.stderr.decode("utf-8", "replace").strip().splitlines()
+            raise SuiteError(
+                f"{one_line(str(self.repo))}: git {args[0]} failed ({one_line(complaint[0] if complaint else '')})"
+            )
+        return done.stdout
+
+
+GIT_TIMEOUT_S = 60  # one git plumbing call on a local repository: far more than it takes
+_REGULAR_MODES = ("100644", "100755")
+_GIT_KINDS = {"120000": "a symbolic link", "040000": "a folder", "160000": "a submodule"}
 
 
 def file_stamp(path: Path) -> int:
@@ -147,28 +215,52 @@ def file_stamp(path: Path) -> int:
 
 def read_json_object(path: Path, what: str, rebuild: str) -> dict[str, Any]:
     """The JSON object in `path`, or a SuiteError naming `what` is wrong (missing: how to `rebuild` it)."""
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise SuiteError(f"{path}: {what} missing; rebuild it with `{rebuild}`") from None
-    except json.JSONDecodeError as exc:
-        raise SuiteError(f"{path}: not valid JSON ({exc})") from None
+    if not os.path.lexists(path):
+        raise SuiteError(f"{path}: {what} missing; rebuild it with `{rebuild}`")
+    data = parse_json(read_text(path, SuiteError), str(path))
     if not isinstance(data, dict):
         raise SuiteError(f"{path}: expected a {what} (a JSON object), got {type(data).__name__}")
     return data
 
 
+def parse_json(text: str, where: str) -> Any:
+    """The JSON value of `text`, or a SuiteError in one line naming `where` it came from."""
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError) as exc:  # json.JSONDecodeError is a ValueError
+        raise SuiteError(f"{one_line(where)}: not valid JSON ({one_line(str(exc))})") from None
+
+
+def _is_regular_file(path: Path) -> bool:
+    """Whether a regular file is at `path` (False: nothing is); a SuiteError if something else is there (a folder,
+    FIFO or device is never opened: reading or writing it could block or never end)."""
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        return False
+    except OSError as exc:
+        raise SuiteError(f"{one_line(str(path))}: cannot use it ({exc.strerror or type(exc).__name__})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise SuiteError(f"{one_line(str(path))}: not a regular file; remove it or give another --out")
+    return True
+
+
 def write_or_check(texts: Mapping[Path, str], check: bool, source: str) -> int:
     """Write each text to its path (saying so), or with `check` compare them with what is there; returns the
-    exit status (1 if a checked file differs). `source` names where the texts came from, for the messages."""
+    exit status (1 if a checked file differs). `source` names where the texts came from, for the messages.
+    A path holding something other than a regular file, or one that cannot be written, is a SuiteError."""
     status = 0
     for path, text in texts.items():
+        exists = _is_regular_file(path)
         if check:
-            same = path.exists() and path.read_text() == text
+            same = exists and read_text(path, SuiteError) == text
             print(f"{path}: {'matches' if same else 'DIFFERS from'} {source}")
             status = status or (0 if same else 1)
-        else:
+            continue
+        try:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(text)
-            print(f"wrote {path} ({len(text)} bytes)")
+        except OSError as exc:
+            raise SuiteError(f"{one_line(str(path))}: cannot write it ({exc.strerror or type(exc).__name__})") from None
+        print(f"wrote {path} ({len(text)} bytes)")
     return status

@@ -22,6 +22,8 @@ from __future__ import annotations
 import contextlib
 import importlib
 import inspect
+import math
+import numbers
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -86,6 +88,7 @@ def _policy_factory(name: str) -> AgentFactory:
         return cls(seed=seed, **overrides)
 
     build.__doc__ = f"policies.{class_name}(seed=seed, **overrides)"
+    build.options = lambda: _class_options(getattr(importlib.import_module("policies"), class_name))  # type: ignore[attr-defined]
     return build
 
 
@@ -105,6 +108,7 @@ def _learned_factory() -> AgentFactory:
         return plain(seed=seed, **overrides)
 
     build.__doc__ = f"{plain.__doc__}; the shipped checkpoint unless checkpoint=PATH (docs/guidance.md)"
+    build.options = plain.options  # type: ignore[attr-defined]
     return build
 
 
@@ -112,7 +116,7 @@ def _planner_factory(name: str) -> AgentFactory:
     from hybrid.mcts.config import NETWORK_PRESETS
 
     def build(seed: int, **overrides: Any) -> Agent:
-        from hybrid.mcts.planner import make_planner
+        from hybrid.mcts.presets import make_planner
 
         return make_planner(name, seed=seed, **overrides)
 
@@ -120,7 +124,36 @@ def _planner_factory(name: str) -> AgentFactory:
     build.__doc__ = f"hybrid.make_planner({name!r}, seed=seed, **overrides)" + (
         f"; network: the shipped checkpoint unless {name}:checkpoint=PATH (docs/guidance.md)" if network else ""
     )
+    build.options = _planner_options  # type: ignore[attr-defined]
     return build
+
+
+def _planner_options() -> dict[str, str]:
+    """A preset's options: every `SearchConfig` field but the seed, and checkpoint/net (for the network presets)."""
+    import dataclasses
+
+    from hybrid.mcts.config import SearchConfig
+
+    options = {f.name: str(f.type) for f in dataclasses.fields(SearchConfig) if f.name != "seed"}
+    options.update(checkpoint="str | Path | None", net="PolicyValueNet | None")  # make_planner says who takes them
+    return options
+
+
+def _class_options(cls: type) -> dict[str, str]:
+    """name -> annotation text of the keyword arguments `cls(...)` takes, but seed and settings; a constructor
+    that passes `**options` on to its base's (LaCAMLNSPolicy) takes those of the base as well."""
+    options: dict[str, str] = {}
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        parameters = list(inspect.signature(init).parameters.values())[1:]
+        for p in parameters:
+            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in ("seed", "settings"):
+                options.setdefault(p.name, str(p.annotation))
+        if not any(p.kind is p.VAR_KEYWORD for p in parameters):
+            break
+    return options
 
 
 def preset_names() -> tuple[str, ...]:
@@ -227,7 +260,71 @@ def parse_spec(spec: str) -> AlgoSpec:
             if key == "seed":
                 raise AlgorithmError(f"{spec!r}: the seed comes from --seed and the episode, not an override")
             overrides[key] = parse_value(value)
+    check_overrides(label, name, overrides)
     return AlgoSpec(label=label, name=name, overrides=MappingProxyType(overrides))
+
+
+MAX_OVERRIDE = 10**12  # the largest magnitude of a numeric override: node, iteration and work budgets fit int64
+
+
+def algorithm_options(name: str) -> Mapping[str, str] | None:
+    """key -> type (annotation text) of every override algorithm `name` takes; None when its factory takes any
+    keyword (a plugin's `**overrides`), so its keys cannot be checked before it is built."""
+    check_name(name)
+    factory = ALGORITHMS[name]
+    options = getattr(factory, "options", None)
+    if callable(options):
+        return MappingProxyType(dict(options()))
+    try:
+        parameters = list(inspect.signature(factory).parameters.values())
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind is p.VAR_KEYWORD for p in parameters):
+        return None
+    skip = ("seed", "settings")
+    return MappingProxyType({p.name: str(p.annotation) for p in parameters if p.name not in skip})
+
+
+def check_overrides(label: str, name: str, overrides: Mapping[str, Any]) -> None:
+    """An `AlgorithmError` (one line, naming `label`) unless every override is a key algorithm `name` takes
+    (the valid keys listed) with a value of its type: true/false where a switch is wanted, an integer where a
+    count is, a finite number where a number is, and no number larger than `MAX_OVERRIDE` in size anywhere.
+    Ranges of their own (>= 1, <= 1, ...) the algorithm's constructor checks when `make_agent` builds it."""
+    options = algorithm_options(name)
+    for key, value in overrides.items():
+        if options is not None and key not in options:
+            valid = ", ".join(options) if options else "none (it takes no options)"
+            raise AlgorithmError(f"{label!r}: {name} has no option {key!r}; valid: {valid}")
+        problem = _value_problem(value, options.get(key, "") if options is not None else "")
+        if problem:
+            raise AlgorithmError(f"{label!r}: {key} {problem}, got {_shown(value)}")
+
+
+def _value_problem(value: Any, annotation: str) -> str:
+    """What is wrong with `value` for an option annotated `annotation` ("" if nothing)."""
+    kinds = set(annotation.replace("|", " ").split())
+    if value is None:
+        return "" if "None" in kinds or not kinds & {"bool", "int", "float"} else "must be given (not none)"
+    is_bool = isinstance(value, (bool, np.bool_))
+    if kinds & {"bool", "int", "float"} == {"bool"}:
+        return "" if is_bool else "must be true or false"
+    is_int = not is_bool and isinstance(value, numbers.Integral)
+    is_real = not is_bool and isinstance(value, numbers.Real)
+    if "int" in kinds and "float" not in kinds and not is_int:
+        return "must be an integer (digits, e.g. 1000)"
+    if "float" in kinds and not is_real:
+        return "must be a number"
+    if is_real and not math.isfinite(float(value)):
+        return "must be a finite number"
+    if is_real and abs(value) > MAX_OVERRIDE:
+        return f"must be at most {MAX_OVERRIDE:.0e} in size"
+    return ""
+
+
+def _shown(value: Any) -> str:
+    """`value` for a one-line message (a long text cut short)."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def check_name(name: str) -> None:
@@ -246,6 +343,7 @@ def make_agent(name: str, seed: int = 0, settings: EnvSettings | None = None, **
     """
     spec = parse_spec(name)
     kwargs = {**spec.overrides, **overrides}
+    check_overrides(spec.label, spec.name, overrides)
     factory = ALGORITHMS[spec.name]
     if settings is not None and not isinstance(settings, EnvSettings):
         raise AlgorithmError(f"settings must be an envs.EnvSettings (e.g. env.settings), got {type(settings).__name__}")

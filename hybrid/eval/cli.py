@@ -1,7 +1,8 @@
 """The `mapf-hybrid` command line (also `python -m hybrid`): eval, compare, render, view, suites, algos.
 
 Each sub-command is a `Command` in `COMMANDS` (a help line, a function adding its flags, a function
-running it), so a new sub-command is one entry. Usage errors (a bad flag, an
+running it), so a new sub-command is one entry. Here: eval, compare, suites, algos; `render` and `view` are in
+`hybrid.eval.cli_episodes`; what they all share (the parser, bounded number flags, env flags) in `hybrid.eval.cli_flags`. Usage errors (a bad flag, an
 unknown suite or algorithm, an out-of-range count) print one line and exit 2; a Ctrl-C during
 `eval` exits 130 after saying how to resume.
 """
@@ -12,124 +13,74 @@ import argparse
 import shlex
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from hybrid.eval.cli_episodes import configure_render, configure_view, run_render, run_view
+from hybrid.eval.cli_flags import (
+    DEFAULT_PLACEMENTS,
+    EXIT_INTERRUPTED,
+    EXIT_USAGE,
+    MAX_AGENTS,
+    MAX_DEFAULT_AGENTS,
+    MAX_MAPS,
+    MAX_WORKERS,
+    PROG,
+    Command,
+    Parser,
+    UsageError,
+    add_env_flags,
+    bounded,
+    folder,
+    settings_from_flags,
+)
+from hybrid.eval.first_run import compile_notice
+
 if TYPE_CHECKING:
-    from envs.settings import EnvSettings
-
-PROG = "mapf-hybrid"
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors: `prog: error: message (see prog --help)`, exit 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-class UsageError(ValueError):
-    """A flag value the parser could not check by itself (reported like an argparse error, exit 2)."""
-
-
-@dataclass(frozen=True)
-class Command:
-    """A sub-command: `configure(parser)` adds its flags, `run(args)` does it and returns the exit code."""
-
-    help: str
-    description: str
-    configure: Callable[[argparse.ArgumentParser], None]
-    run: Callable[[argparse.Namespace], int]
-
-
-def _positive(text: str) -> int:
-    value = _integer(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _non_negative(text: str) -> int:
-    value = _integer(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def _integer(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-
-
-MAX_FRAME_BYTES = 64 * 2**20  # the largest render frame (RGB bytes) --scale may ask for
-
-
-def _folder(text: str) -> Path:
-    if not text.strip():
-        raise argparse.ArgumentTypeError("must name a folder, got an empty string")
-    return Path(text)
-
-
-def _add_env_flags(parser: argparse.ArgumentParser) -> None:
-    from envs.rules import COLLISION_RULES, ON_TARGET_MODES
-
-    parser.add_argument(
-        "--collision",
-        default=None,
-        choices=list(COLLISION_RULES),
-        help="conflict rule: random_priority (the paper's: a random contender wins), priority "
-        "(agent index order, POGEMA's default), soft (classic MAPF). Default: the suite's "
-        "(random_priority for the paper's suites, soft for the pogema-* ones)",
-    )
-    parser.add_argument(
-        "--on-target",
-        default=None,
-        choices=list(ON_TARGET_MODES),
-        help="finish: an agent leaves the grid at its goal (the paper's); nothing: it stays (classic MAPF). "
-        "Default: the suite's (finish for the paper's suites, nothing for the pogema-* ones)",
-    )
-    parser.add_argument(
-        "--max-steps",
-        type=_positive,
-        default=None,
-        metavar="K",
-        help="episode length limit K_max in joint steps. Default: the suite's (64 for the paper's "
-        "suites, the benchmark's 128 or 256 for the pogema-* ones)",
-    )
-    parser.add_argument(
-        "--seed",
-        type=_non_negative,
-        default=0,
-        help="base seed; episode (map m, k agents) uses seed*1000000 + m*1000 + k for the env and "
-        "the algorithm, so every algorithm sees the same seed on the same (m, k) "
-        "(default: %(default)s)",
-    )
-
+    pass
 
 # --- eval ---------------------------------------------------------------------------------------
 
 
 def _configure_eval(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
+    from hybrid.eval.evaluate import suite_names
+
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument(
         "--suite",
-        required=True,
-        help="the benchmark suite (see `mapf-hybrid suites`): cooperative-16x16 (Table 1), labmaze-15x15 "
-        "(Table 2), or the POGEMA benchmark's pogema-random, -mazes, -warehouse, -movingai, -puzzles",
+        help="the benchmark suite (details: `mapf-hybrid suites`), one of: "
+        + ", ".join(suite_names())
+        + " (cooperative-16x16 is the paper's Table 1, labmaze-15x15 its Table 2)",
+    )
+    where.add_argument(
+        "--map-file",
+        type=folder,
+        default=None,
+        metavar="FILE.map",
+        help="instead of --suite: your own MovingAI map file, with the agents of --scen or (without) POGEMA's "
+        "placement; classic MAPF rules (soft collisions, on-target nothing, a step limit of 3x the map's longest "
+        "shortest path); the records' suite is file:<map stem>@<hash of the files> (docs/evaluation.md)",
+    )
+    parser.add_argument(
+        "--scen",
+        type=folder,
+        nargs="+",
+        default=None,
+        metavar="FILE.scen",
+        help="with --map-file: MovingAI scenario files of that map, one map index each in this order; K agents are "
+        "a file's first K lines (default: POGEMA places the agents on map index m with seed m, --maps of them, "
+        f"default {DEFAULT_PLACEMENTS})",
     )
     parser.add_argument(
         "--agents",
-        type=_positive,
+        type=bounded(1, MAX_AGENTS),
         nargs="+",
         default=None,
         metavar="K",
         help="agent counts (default: the suite's: 4 8 16 for the paper's suites, where an episode keeps a "
         "map's first K agents; the benchmark's counts for the pogema-* ones, where each K is the "
-        "benchmark's own K-agent instance of the map)",
+        "benchmark's own K-agent instance of the map; with --scen, all the lines of the scenario files when they "
+        f"hold at most {MAX_DEFAULT_AGENTS}; without --scen, required)",
     )
     parser.add_argument(
         "--algos",
@@ -142,7 +93,12 @@ def _configure_eval(parser: argparse.ArgumentParser) -> None:
         "the table column",
     )
     parser.add_argument(
-        "--maps", type=_positive, default=None, metavar="N", help="play the suite's first N maps, 0..N-1 (default: all)"
+        "--maps",
+        type=bounded(1, MAX_MAPS),
+        default=None,
+        metavar="N",
+        help="play the suite's first N maps, 0..N-1 (default: all; --map-file with --scen: its files; without "
+        f"--scen: N POGEMA placements, default {DEFAULT_PLACEMENTS})",
     )
     parser.add_argument(
         "--backend",
@@ -160,21 +116,21 @@ def _configure_eval(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--first-map",
-        type=_integer,
+        type=bounded(0, MAX_MAPS - 1),
         default=0,
         metavar="M",
         help="start at map M: --maps N plays maps M..M+N-1 (default N: the rest), e.g. a held-out split (default: 0)",
     )
     parser.add_argument(
         "--workers",
-        type=_integer,
+        type=bounded(1, MAX_WORKERS),
         default=1,
         metavar="W",
         help="episodes run in W processes at once; results do not depend on W (default: 1)",
     )
     parser.add_argument(
         "--out",
-        type=_folder,
+        type=folder,
         required=True,
         metavar="DIR",
         help="output folder: episodes.jsonl (one line per finished episode; rerunning with the "
@@ -187,7 +143,7 @@ def _configure_eval(parser: argparse.ArgumentParser) -> None:
         "an episode, another version or format, another scenario), leaving them out and saying how many; "
         "without it such records stop the run",
     )
-    _add_env_flags(parser)
+    add_env_flags(parser)
     parser.add_argument(
         "--compare-paper",
         action=argparse.BooleanOptionalAction,
@@ -198,18 +154,6 @@ def _configure_eval(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-progress", action="store_true", help="no progress bar (it is off anyway when stderr is not a terminal)"
     )
-
-
-def _settings(args: argparse.Namespace, defaults: EnvSettings) -> EnvSettings:
-    """The env settings of the --collision, --on-target and --max-steps flags; a flag not given keeps the suite's."""
-    import dataclasses
-
-    given = {
-        "collision": args.collision,
-        "on_target": args.on_target,
-        "max_episode_steps": args.max_steps,
-    }
-    return dataclasses.replace(defaults, **{k: v for k, v in given.items() if v is not None})
 
 
 def _run_eval(args: argparse.Namespace) -> int:
@@ -228,21 +172,28 @@ def _run_eval(args: argparse.Namespace) -> int:
         from hybrid.eval.ray_backend import import_ray
 
         import_ray()
-    scenarios = load_named_suite(args.suite)
+    files = None
+    if args.map_file is None:
+        if args.scen is not None:
+            raise UsageError("--scen needs --map-file (a --suite has its own scenarios)")
+        scenarios = load_named_suite(args.suite)
+        agent_counts = args.agents if args.agents is not None else suite_agent_counts(scenarios)
+    else:
+        files, scenarios, agent_counts = _user_suite(args)
+    suite = args.suite if files is None else files.label
     algos = tuple(dict.fromkeys(a.strip() for a in args.algos))
-    agent_counts = args.agents if args.agents is not None else suite_agent_counts(scenarios)
     plan = EvalPlan(
-        suite=args.suite,
+        suite=suite,
         maps=args.maps if args.maps is not None else max(len(scenarios) - args.first_map, 1),
         agents=tuple(dict.fromkeys(agent_counts)),
         algos=algos,
         seed=args.seed,
-        env=_settings(args, suite_settings(scenarios)),
+        settings=settings_from_flags(args, suite_settings(scenarios)),
         first_map=args.first_map,
     )
     plan.check(scenarios)
     for label in algos:  # bad overrides and impossible sizes fail here, in one line, before any episode runs
-        agent = make_agent(label, seed=0, settings=plan.env)
+        agent = make_agent(label, seed=0, settings=plan.settings)
         check_memory = getattr(agent, "check_memory", None)
         if check_memory is not None:
             try:
@@ -251,11 +202,16 @@ def _run_eval(args: argparse.Namespace) -> int:
                 raise UsageError(f"{label}: {exc}") from None
     compare = args.compare_paper
     if compare is None:
-        compare = paper_table(args.suite) is not None and plan.env == PAPER_SETTINGS
-    paper = paper_table(args.suite) if compare else None
+        compare = paper_table(suite) is not None and plan.settings == PAPER_SETTINGS
+    paper = paper_table(suite) if compare else None
     if compare and paper is None:
-        print(f"{PROG} eval: note: the paper has no table for suite {args.suite!r}", file=sys.stderr)
+        print(f"{PROG} eval: note: the paper has no table for suite {suite!r}", file=sys.stderr)
+    if files is not None:  # the folder keeps the files (view --from replays them); changed files are refused
+        _remember_user_files(Path(args.out), files, max(plan.agents), len(scenarios))
 
+    notice = compile_notice(plan.algos) if sys.stderr.isatty() else None  # on the terminal, as the progress bar
+    if notice:
+        print(f"{PROG} eval: {notice}", file=sys.stderr)
     try:
         run = run_evaluation(
             plan,
@@ -278,11 +234,79 @@ def _run_eval(args: argparse.Namespace) -> int:
     report = rep.build_report(
         run.records, suite=plan.suite, maps=plan.maps, seed=plan.seed, paper=paper, command=args.command_line
     )
-    paths = rep.write_report(report, args.out)
+    paths = _write_tables(rep.write_report, report, Path(args.out))
     print(rep.format_table(report))
     print(rep.format_timing_table(report))
     print("wrote " + ", ".join(str(p) for p in [run.path, *paths.values()]))
     return 0
+
+
+def _user_suite(args: argparse.Namespace) -> tuple[Any, Any, tuple[int, ...]]:
+    """The files of --map-file and --scen, their suite (`envs.suites.user_files`) and the agent counts to play:
+    --agents, else (with --scen) every line of the files when they hold at most MAX_DEFAULT_AGENTS."""
+    from envs.suites import user_files
+
+    files = user_files.read_user_files(args.map_file, args.scen or ())
+    agents = args.agents
+    if agents is None and not files.scens:
+        raise UsageError("--map-file without --scen needs --agents K [K ...]: how many agents POGEMA places")
+    if agents is None:
+        agents = [min(user_files.scen_agent_counts(files))]
+        if agents[0] > MAX_DEFAULT_AGENTS:
+            raise UsageError(
+                f"the scenario files hold {agents[0]} agents each or more, over {MAX_DEFAULT_AGENTS} to play at once by "
+                "default: choose --agents K [K ...] (each K plays a file's first K lines)"
+            )
+    placements = args.first_map + (args.maps if args.maps is not None else DEFAULT_PLACEMENTS)
+    if not files.scens and placements > MAX_MAPS:
+        raise UsageError(f"--first-map {args.first_map} and --maps make {placements} placements, at most {MAX_MAPS}")
+    return files, user_files.user_suite(files, max(agents), placements), tuple(agents)
+
+
+def _remember_user_files(out: Path, files: Any, agents: int, maps: int) -> None:
+    """Keep the --map-file/--scen files in `out` (`user_files.remember_in_folder`), refusing in one line a folder
+    whose episodes are of other (changed) files, as its kept copy or, where none is kept, its records say."""
+    import os
+
+    from envs.suites import user_files
+    from hybrid.eval.evaluate import EPISODES_FILE, read_episodes
+
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a folder")
+    if not os.path.lexists(user_files.folder_file(out)):
+        others = sorted(
+            {r["suite"] for r in read_episodes(out / EPISODES_FILE) if user_files.is_user_suite(r["suite"])}
+            - {files.label}
+        )
+        if others:
+            raise UsageError(
+                f"{out / EPISODES_FILE} holds episodes of suite {others[0]}, these files make {files.label}: a map or "
+                "scenario file changed, or these are others; use another --out"
+            )
+    user_files.remember_in_folder(out, files, agents, maps)
+
+
+def _write_tables(write: Callable[[Any, Path], dict[str, Path]], report: Any, out: Path) -> dict[str, Path]:
+    """`write(report, folder)` (results.csv, .md, .png) into a hidden folder inside `out`, then each file moved
+    into `out` (a rename: no space needed), so each is whole or absent; a failed write (a full disk) leaves the
+    files of before and is one line (`RunStopped`) saying that the episodes are kept and a rerun resumes."""
+    import shutil
+
+    from hybrid.eval.evaluate import write_failed
+
+    staging = out / ".results.partial"
+    try:
+        shutil.rmtree(staging, ignore_errors=True)
+        written = write(report, staging)
+        paths = {}
+        for key, path in written.items():
+            paths[key] = out / path.name
+            path.replace(paths[key])
+        return paths
+    except OSError as exc:
+        raise write_failed(Path(exc.filename or out), exc, "every episode is kept in episodes.jsonl") from None
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 # --- compare ------------------------------------------------------------------------------------
@@ -305,170 +329,6 @@ def _run_compare(args: argparse.Namespace) -> int:
     algo_a, algo_b = args.a.strip(), args.b.strip()
     print(format_paired(paired_cells(read_folders(args.folders), algo_a, algo_b), algo_a, algo_b))
     return 0
-
-
-def _add_episode_flags(parser: argparse.ArgumentParser) -> None:
-    """--suite, --map and --agents: the one episode `render` and `view` show."""
-    parser.add_argument("--suite", required=True, help="the suite (see `mapf-hybrid suites`)")
-    parser.add_argument("--map", type=_non_negative, default=0, metavar="M", help="map index (default: 0)")
-    parser.add_argument(
-        "--agents",
-        type=_positive,
-        default=None,
-        metavar="K",
-        help="agents: the map's first K (the paper's suites) or its K-agent instance (pogema-*) (default: all)",
-    )
-
-
-def _chosen_agents(args: argparse.Namespace, scenarios: Sequence[Any]) -> int:
-    """The agent count of --map and --agents (default: all of the map's), or a one-line EvaluationError."""
-    from hybrid.eval.evaluate import EvaluationError
-
-    if args.map >= len(scenarios):
-        raise EvaluationError(f"--map must be in 0..{len(scenarios) - 1} (suite {args.suite!r}), got {args.map}")
-    most = scenarios[args.map].num_agents
-    k = args.agents if args.agents is not None else most
-    if k > most:
-        raise EvaluationError(f"--agents {k} is out of range: map {args.map} has {most} agents")
-    return int(k)
-
-
-# --- render -------------------------------------------------------------------------------------
-
-
-def _configure_render(parser: argparse.ArgumentParser) -> None:
-    _add_episode_flags(parser)
-    parser.add_argument(
-        "--algo", required=True, metavar="ALGO", help="the algorithm, NAME or NAME:key=value,... as in `eval --algos`"
-    )
-    parser.add_argument(
-        "--out",
-        type=Path,
-        required=True,
-        metavar="FILE",
-        help="FILE.gif: the episode animated (step counter, ids, trails); FILE.png: its last frame; FILE.svg: one animated SVG any browser plays",
-    )
-    _add_env_flags(parser)
-    parser.add_argument("--fps", type=_positive, default=4, help="GIF frames per second (default: %(default)s)")
-    parser.add_argument(
-        "--scale",
-        type=_positive,
-        default=2,
-        help="enlarge each 16-pixel cell by this integer factor (default: %(default)s)",
-    )
-
-
-def _run_render(args: argparse.Namespace) -> int:
-    from envs.suites import suite_instance, suite_settings
-    from hybrid.eval.evaluate import episode_seed, load_named_suite
-    from hybrid.eval.pictures import episode_frames, episode_svg
-    from hybrid.eval.viewer import trace_episode
-
-    suffix = args.out.suffix.lower()
-    if suffix not in (".gif", ".png", ".svg"):
-        raise UsageError(f"--out must end in .gif, .png or .svg, got {args.out.name!r}")
-    scenarios = load_named_suite(args.suite)
-    k = _chosen_agents(args, scenarios)
-    scenario = suite_instance(scenarios, args.map, k)
-    side = 16 * args.scale  # pixels per cell (envs.render draws 16)
-    frame = scenario.grid.rows * side * scenario.grid.cols * side * 3
-    if frame > MAX_FRAME_BYTES:
-        raise UsageError(
-            f"--scale {args.scale} makes {scenario.grid.cols * side}x{scenario.grid.rows * side} frames "
-            f"({frame / 2**20:,.0f} MiB each, at most {MAX_FRAME_BYTES // 2**20} MiB); use a smaller --scale"
-        )
-    env = _settings(args, suite_settings(scenarios))
-    seed = episode_seed(args.seed, args.map, k)
-    trace = trace_episode(scenario, args.algo, env, seed)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    if suffix == ".svg":
-        args.out.write_text(episode_svg(trace, cell=side, seconds_per_step=1 / args.fps), encoding="utf-8")
-        count = len(trace.positions)
-    else:
-        images = episode_frames(trace, cell=side)
-        count = len(images)
-        if suffix == ".png":
-            images[-1].save(args.out)
-        else:
-            step_ms = max(20, round(1000 / args.fps))
-            durations = [step_ms] * (len(images) - 1) + [step_ms * 4]  # hold the last frame
-            images[0].save(args.out, save_all=True, append_images=images[1:], duration=durations, loop=0)
-    m = trace.metrics
-    print(
-        f"{args.suite} map {args.map}, {k} agents, {args.algo}, seed {seed}: CSR {m['CSR']:g}, ISR {m['ISR']:.2f}, "
-        f"EL {m['EL']:.2f}, {m['steps']:g} steps; wrote {args.out} ({count} frames)"
-    )
-    return 0
-
-
-# --- view ---------------------------------------------------------------------------------------
-
-
-def _configure_view(parser: argparse.ArgumentParser) -> None:
-    _add_episode_flags(parser)
-    parser.add_argument(
-        "--algos",
-        nargs="+",
-        metavar="ALGO",
-        help="algorithms shown side by side, as in `eval --algos` (with --from: default every one the folder has "
-        "for this map and agent count)",
-    )
-    parser.add_argument(
-        "--from",
-        dest="source",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="replay the episodes an `eval --out DIR` run recorded (its run with --seed B, default 0; their rules; "
-        "checked against the records) instead of playing fresh ones",
-    )
-    parser.add_argument("--out", type=Path, required=True, metavar="FILE", help="FILE.html: the viewer")
-    parser.add_argument(
-        "--record-search",
-        action="store_true",
-        help="for MCTS agents, keep what the search saw at each decision (per agent: visits, values and prior "
-        "of each action, tree or fill policy) and show it for the agent under the mouse",
-    )
-    _add_env_flags(parser)
-
-
-def _run_view(args: argparse.Namespace) -> int:
-    from envs.suites import suite_instance, suite_settings
-    from hybrid.eval.evaluate import episode_seed, load_named_suite
-    from hybrid.eval.viewer import trace_episode, traces_from_eval, write_viewer
-
-    if args.out.suffix.lower() != ".html":
-        raise UsageError(f"--out must end in .html, got {args.out.name!r}")
-    if args.source is None and not args.algos:
-        raise UsageError("give --algos (episodes played now) or --from DIR (episodes an eval run recorded)")
-    scenarios = load_named_suite(args.suite)
-    k = _chosen_agents(args, scenarios)
-    if args.source is not None:
-        traces = traces_from_eval(
-            args.source,
-            scenarios,
-            suite_instance,
-            map_index=args.map,
-            agents=k,
-            algos=args.algos,
-            seed=episode_seed(args.seed, args.map, k),
-            record_search=args.record_search,
-        )
-    else:
-        env = _settings(args, suite_settings(scenarios))
-        seed = episode_seed(args.seed, args.map, k)
-        scenario = suite_instance(scenarios, args.map, k)
-        traces = [trace_episode(scenario, label, env, seed, args.record_search) for label in dict.fromkeys(args.algos)]
-    title = f"{args.suite} map {args.map}, {k} agents"
-    path = write_viewer(traces, title, args.out)
-    for t in traces:
-        m = t.metrics
-        print(f"{t.label}: CSR {m['CSR']:g}, ISR {m['ISR']:.2f}, SoC {m['SoC']:g}, {m['steps']:g} steps")
-    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB); open it in a browser")
-    return 0
-
-
-# --- suites, algos ------------------------------------------------------------------------------
 
 
 def _configure_nothing(parser: argparse.ArgumentParser) -> None:
@@ -503,12 +363,39 @@ def _run_suites(args: argparse.Namespace) -> int:
 
 
 def _run_algos(args: argparse.Namespace) -> int:
-    from hybrid.eval.agents import ALGORITHMS
+    from hybrid.eval.agents import ALGORITHMS, algorithm_options
 
     for name, factory in ALGORITHMS.items():
         doc = (factory.__doc__ or "").strip().splitlines()
         print(f"{name}: {doc[0] if doc else ''}")
+        print(f"    {_options_line(name, algorithm_options(name))}")
+    print(_budgets())
     return 0
+
+
+def _budgets() -> str:
+    """What bounds each planner's work per call (`algos` prints it; the numbers are the code's own)."""
+    from policies.lacam import DEFAULT_NODE_LIMIT, MIN_NODE_LIMIT, NODE_WORK, REFINE_WORK, LaCAMLNSPolicy
+
+    return (
+        f"budgets: lacam and lacam_lns stop each plan at node_limit configurations (default {DEFAULT_NODE_LIMIT:,}, "
+        f"lowered on a crowded map to {NODE_WORK:,} / (n d^4) for n agents at density d, at least {MIN_NODE_LIMIT}: "
+        f"seconds per plan, not minutes; policies.lacam.default_node_limit); lacam_lns then searches "
+        f"{LaCAMLNSPolicy.DEFAULTS['anytime_work']:,} / n more and runs LNS for at most {REFINE_WORK:,} A* "
+        f"expansions (about a minute); the MCTS presets run `iterations` per decision (a tree too big for this "
+        f"machine's memory is refused before the run starts)"
+    )
+
+
+def _options_line(name: str, options: Any) -> str:
+    """The overrides `name` takes, as `algos` lists them (a preset's: every SearchConfig field, its budget)."""
+    from hybrid.mcts.config import PRESETS
+
+    if name in PRESETS:
+        return f"options: any SearchConfig field (docs/planners.md); budget iterations={PRESETS[name].iterations}"
+    if options is None:
+        return "options: whatever its factory takes"
+    return "options: " + (", ".join(options) if options else "none")
 
 
 COMMANDS: dict[str, Command] = {
@@ -520,7 +407,8 @@ COMMANDS: dict[str, Command] = {
             "and write the table in the paper's layout (ISR, CSR, EL with 95% confidence intervals), "
             "results.csv, results.md, results.png and the decision time per step. Example: "
             "mapf-hybrid eval --suite cooperative-16x16 --agents 4 8 16 --algos subgoal_mamcts astar "
-            "--maps 100 --workers 2 --out results/coop"
+            "--maps 100 --workers 2 --out results/coop. Your own MovingAI files instead of a suite: "
+            "mapf-hybrid eval --map-file my.map --scen my-1.scen --agents 10 20 --algos lacam pibt --out results/mine"
         ),
         configure=_configure_eval,
         run=_run_eval,
@@ -544,8 +432,8 @@ COMMANDS: dict[str, Command] = {
             "ids, their goals and trails): FILE.gif animates every step, FILE.svg is one animated SVG any "
             "browser plays, FILE.png is the last frame."
         ),
-        configure=_configure_render,
-        run=_run_render,
+        configure=configure_render,
+        run=run_render,
     ),
     "view": Command(
         help="write an HTML viewer of episodes side by side (one self-contained file)",
@@ -554,8 +442,8 @@ COMMANDS: dict[str, Command] = {
             "(--from DIR), and write one HTML file that plays them side by side in lockstep: controls, "
             "trails, per-agent status under the mouse, metrics. Opens from disk; no network. docs/viewer.md"
         ),
-        configure=_configure_view,
-        run=_run_view,
+        configure=configure_view,
+        run=run_view,
     ),
     "suites": Command(
         help="list the available suites",
@@ -576,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with one sub-parser per entry of `COMMANDS`."""
     from hybrid.eval.evaluate import package_version
 
-    parser = _Parser(
+    parser = Parser(
         prog=PROG,
         description=(
             "Monte-Carlo Tree Search for multi-agent pathfinding: evaluate "
@@ -585,7 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run `mapf-hybrid COMMAND --help` for a command's flags.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for name, command in COMMANDS.items():
         p = sub.add_parser(name, help=command.help, description=command.description)
         command.configure(p)
@@ -596,7 +484,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (0 ok, 1 failed episode, 2 usage error, 130 Ctrl-C)."""
     from envs.errors import EnvsError
     from hybrid.eval.agents import AlgorithmError
-    from hybrid.eval.evaluate import EpisodeFailed, EvaluationError
+    from hybrid.eval.evaluate import EpisodeFailed, EvaluationError, RunStopped
 
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -614,7 +502,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, EvaluationError, AlgorithmError, EnvsError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except EpisodeFailed as exc:
+    except (EpisodeFailed, RunStopped) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -16,50 +16,49 @@ a crash is dropped), so an interrupted run loses at most the episodes in flight.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import gzip
-import importlib.metadata
 import json
 import multiprocessing
 import os
 import signal
 import sys
-import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
 from envs.settings import EnvSettings
 from envs.suites import suite_instance
-from hybrid.errors import HybridError
-from hybrid.eval.agents import Agent, AlgorithmError, make_agent, parse_spec
+from envs.suites.suite import POGEMA_PLACEMENT, Suite, instance_name
+from hybrid.eval.agents import parse_spec
+from hybrid.eval.records import check_record, record_key, repeated_records
+from hybrid.eval.tasks import (
+    RECORD_FORMAT,
+    Episode,
+    EpisodeFailed,
+    EvaluationError,
+    RunStopped,
+    Task,
+    package_version,
+    run_task,
+    settings_record,
+)
+
+# Re-exported: one episode, and the names callers have always taken from here (hybrid.eval.tasks has them).
+from hybrid.eval.tasks import EpisodeOutcome as EpisodeOutcome
+from hybrid.eval.tasks import episode_record as episode_record
+from hybrid.eval.tasks import run_episode as run_episode
+from hybrid.eval.tasks import warm_up as warm_up
 
 EPISODES_FILE = "episodes.jsonl"
 SEED_MAP_STRIDE = 1_000  # episode_seed = base * SEED_BASE_STRIDE + map * SEED_MAP_STRIDE + agents
 SEED_BASE_STRIDE = 1_000_000
-RECORD_FORMAT = 1
-_FIELD_TYPES: Mapping[str, tuple[type, ...]] = MappingProxyType(
-    {
-        "suite": (str,), "map": (int,), "agents": (int,), "algo": (str,), "seed": (int,), "CSR": (int, float),
-        "ISR": (int, float), "EL": (int, float), "makespan": (int,), "SoC": (int,), "steps": (int,),
-        "decision_time": (dict,), "wall_time": (int, float),
-    }
-)  # fmt: skip
-REQUIRED_FIELDS = tuple(_FIELD_TYPES)  # what every record must hold (read_episode_lines checks the types)
-
-
-class EvaluationError(HybridError, ValueError):
-    """A plan that cannot run: unknown suite, agent counts or maps out of range, bad workers, a mixed log."""
-
-
-class EpisodeFailed(HybridError, RuntimeError):
-    """An episode crashed or broke the rules (the validator's message and the episode's key are in the text)."""
 
 
 class EvaluationInterrupted(KeyboardInterrupt):
@@ -83,8 +82,17 @@ def suite_names() -> tuple[str, ...]:
     return tuple(envs.SUITE_NAMES) + tuple(n for n in _EXTRA_SUITES if n not in envs.SUITE_NAMES)
 
 
-def register_suite(name: str, loader: SuiteLoader) -> None:
-    """Make `loader()` (a sequence of Scenarios) available as suite `name` (tests, custom benchmarks)."""
+def register_suite(name: str, loader: SuiteLoader, *, replace: bool = False) -> None:
+    """Make `loader()` (a sequence of Scenarios) available as suite `name` (tests, custom benchmarks); a built-in
+    suite's name (`envs.SUITE_NAMES`) is refused unless `replace=True` asks to shadow it."""
+    import envs
+
+    if not isinstance(name, str) or not name.strip():
+        raise EvaluationError(f"a suite name must be a non-empty string, got {name!r}")
+    if not callable(loader):
+        raise EvaluationError(f"the loader of suite {name!r} must be callable, got {type(loader).__name__}")
+    if name in envs.SUITE_NAMES and not replace:
+        raise EvaluationError(f"{name!r} is a built-in suite; pass replace=True to shadow it, or use another name")
     _EXTRA_SUITES[name] = loader
 
 
@@ -92,15 +100,38 @@ def unregister_suite(name: str) -> None:
     _EXTRA_SUITES.pop(name, None)
 
 
-def load_named_suite(name: str) -> Sequence[Any]:
-    """The scenarios of suite `name`, with an error listing the known suites for an unknown one."""
+def load_named_suite(name: str, folder: str | Path | None = None) -> Sequence[Any]:
+    """The scenarios of suite `name`, with an error listing the known suites for an unknown one. A user-file
+    suite (`file:...`, from `eval --map-file`) is read from the eval folder `folder` that keeps its files."""
     import envs
+    from envs.suites import user_files
 
+    if user_files.is_user_suite(name) and name not in _EXTRA_SUITES:
+        if folder is None:
+            raise EvaluationError(
+                f"suite {name!r} is a user's own map (eval --map-file): replay its episodes with view --from DIR, "
+                "or play it with eval --map-file FILE"
+            )
+        return user_files.load_from_folder(name, folder)
     if name in _EXTRA_SUITES:
-        return _EXTRA_SUITES[name]()
+        return _load_registered(name)
     if name in envs.SUITE_NAMES:
         return envs.load_suite(name)
     raise EvaluationError(f"unknown suite {name!r}; known suites: {', '.join(suite_names())}")
+
+
+def _load_registered(name: str) -> Sequence[Any]:
+    """A registered loader's scenarios; whatever it raises comes back as one line naming the suite."""
+    try:
+        scenarios = _EXTRA_SUITES[name]()
+    except (EvaluationError, KeyboardInterrupt):
+        raise
+    except Exception as exc:  # noqa: BLE001 - a plugin's loader may raise anything; the suite is named instead
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise EvaluationError(f"the loader of suite {name!r} failed: {type(exc).__name__}: {first}") from None
+    if not isinstance(scenarios, Sequence) or isinstance(scenarios, (str, bytes)) or not len(scenarios):
+        raise EvaluationError(f"the loader of suite {name!r} must return a non-empty sequence of scenarios")
+    return scenarios
 
 
 # --- the plan -----------------------------------------------------------------------------------
@@ -116,26 +147,6 @@ def episode_seed(base: int, map_index: int, agents: int) -> int:
     return base * SEED_BASE_STRIDE + map_index * SEED_MAP_STRIDE + agents
 
 
-def settings_record(env: EnvSettings) -> dict[str, Any]:
-    """The env settings as each JSON line records them (`max_steps`: the key the logs have always used)."""
-    return {"collision": env.collision, "on_target": env.on_target, "max_steps": env.max_episode_steps}
-
-
-@dataclass(frozen=True, order=True)
-class Episode:
-    """One unit of work and its key in the log: (suite, map, agents, algo label, seed)."""
-
-    suite: str
-    map: int
-    agents: int
-    algo: str
-    seed: int
-
-    @property
-    def key(self) -> tuple[str, int, int, str, int]:
-        return (self.suite, self.map, self.agents, self.algo, self.seed)
-
-
 @dataclass(frozen=True)
 class EvalPlan:
     """What to run: suite `suite`, maps first_map..first_map+maps-1, each agent count, each algorithm label,
@@ -146,7 +157,7 @@ class EvalPlan:
     agents: tuple[int, ...]
     algos: tuple[str, ...]
     seed: int = 0
-    env: EnvSettings = field(default_factory=EnvSettings)
+    settings: EnvSettings = field(default_factory=EnvSettings)
     first_map: int = 0
 
     @property
@@ -195,148 +206,6 @@ class EvalPlan:
             parse_spec(label)
 
 
-# --- one episode --------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class EpisodeOutcome:
-    """What one played episode gives: the env's end metrics, the time of each `act` call, the wall time."""
-
-    metrics: Mapping[str, float]  # CSR, ISR, EL, makespan, SoC, steps (envs.metrics.episode_metrics)
-    decision_times: tuple[float, ...]  # seconds per act() call, one per step
-    wall_time: float  # seconds for the whole episode, validation included
-
-
-def run_episode(
-    scenario: Any, agent: Agent, env_kwargs: Mapping[str, Any], seed: int, observer: Callable[[Any], None] | None = None
-) -> EpisodeOutcome:
-    """Play `scenario` with `agent` to the end in `envs.MAPFEnv(scenario, observation_type="MAPF", **env_kwargs)`
-    reset with `seed`, the agent acting from the observations alone.
-
-    Each `agent.act(observation)` is timed with `time.perf_counter`. The recorded positions are checked
-    with `envs.validate.validate_episode`; a broken rule raises `envs.validate.InvalidSolution`.
-    `observer(env)` (rendering) is called after the reset and after every step.
-    """
-    import envs
-    from envs.metrics import episode_metrics
-    from envs.validate import validate_episode
-
-    started = time.perf_counter()
-    env = envs.MAPFEnv(scenario, observation_type="MAPF", **env_kwargs)
-    observation, info = env.reset(seed=int(seed))
-    agent.reset()
-    if observer is not None:
-        observer(env)
-    positions: list[np.ndarray] = []
-    active: list[np.ndarray] = []
-    times: list[float] = []
-    done = bool(np.all(env.state.arrival >= 0))  # every agent already on its goal: nothing to play
-    metrics: Mapping[str, float] = episode_metrics(env.state.arrival, 0, env.max_episode_steps) if done else {}
-    while not done:
-        tick = time.perf_counter()
-        actions = agent.act(observation)
-        times.append(time.perf_counter() - tick)
-        observation, _, terminated, truncated, info = env.step(actions)
-        positions.append(info["positions"])
-        active.append(info["active"])
-        if observer is not None:
-            observer(env)
-        done = terminated or truncated
-        if done:
-            metrics = info["metrics"]  # the env adds them at the episode's end
-    validate_episode(env.world.free, env.world.goals, scenario.starts, positions, active, env.world.on_target)
-    return EpisodeOutcome(metrics=dict(metrics), decision_times=tuple(times), wall_time=time.perf_counter() - started)
-
-
-def package_version() -> str:
-    try:
-        return importlib.metadata.version("mapf-hybrid")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown"
-
-
-def episode_record(episode: Episode, scenario: Any, env: EnvSettings, outcome: EpisodeOutcome) -> dict[str, Any]:
-    """The JSON line of a finished episode."""
-    times = np.asarray(outcome.decision_times, dtype=float)
-    spec = parse_spec(episode.algo)
-    m = outcome.metrics
-    return {
-        "suite": episode.suite,
-        "map": episode.map,
-        "agents": episode.agents,
-        "algo": episode.algo,
-        "seed": episode.seed,
-        "algo_name": spec.name,
-        "overrides": dict(spec.overrides),
-        "scenario": getattr(scenario, "name", ""),
-        **settings_record(env),
-        "CSR": float(m["CSR"]),
-        "ISR": float(m["ISR"]),
-        "EL": float(m["EL"]),
-        "makespan": int(m["makespan"]),
-        "SoC": int(m["SoC"]),
-        "steps": int(m["steps"]),
-        "decision_time": {
-            "mean": float(times.mean()) if times.size else 0.0,
-            "p95": float(np.percentile(times, 95)) if times.size else 0.0,
-            "max": float(times.max()) if times.size else 0.0,
-            "per_step": [float(t) for t in times],
-        },
-        "wall_time": float(outcome.wall_time),
-        "version": package_version(),
-        "format": RECORD_FORMAT,
-    }
-
-
-@dataclass(frozen=True)
-class _Task:
-    episode: Episode
-    scenario: Any
-    env: EnvSettings
-
-
-_WARMED: set[str] = set()  # algorithm labels this process has already warmed up
-
-
-def warm_up(label: str, scenario: Any, env: EnvSettings, seed: int) -> None:
-    """One untimed `act` of a throwaway agent on a throwaway env, once per label and process.
-
-    Numba compiles (or loads from its cache) a kernel on its first call; without this the first
-    episode's first decision would carry that one-time cost into the decision-time statistics.
-    Results are unaffected: the episode itself uses a fresh agent and env.
-    """
-    import envs
-
-    if label in _WARMED:
-        return
-    play = envs.MAPFEnv(scenario, observation_type="MAPF", **env.env_kwargs())
-    observation, _ = play.reset(seed=int(seed))
-    if not bool(np.all(play.state.arrival >= 0)):
-        agent = make_agent(label, seed=seed, settings=env)
-        agent.reset()
-        agent.act(observation)
-    _WARMED.add(label)
-
-
-def _run_task(task: _Task) -> dict[str, Any]:
-    """Build the agent, play the episode, return its record (runs in a worker or in the parent)."""
-    from envs.validate import InvalidSolution
-
-    ep = task.episode
-    where = f"episode map={ep.map} agents={ep.agents} algo={ep.algo!r} seed={ep.seed}"
-    try:
-        warm_up(ep.algo, task.scenario, task.env, ep.seed)
-        agent = make_agent(ep.algo, seed=ep.seed, settings=task.env)
-        outcome = run_episode(task.scenario, agent, task.env.env_kwargs(), ep.seed)
-    except InvalidSolution as exc:
-        raise EpisodeFailed(f"{where} is invalid: {exc}") from None
-    except AlgorithmError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - re-raised with the episode named, picklable across processes
-        raise EpisodeFailed(f"{where} failed: {type(exc).__name__}: {exc}") from None
-    return episode_record(ep, task.scenario, task.env, outcome)
-
-
 # --- the log ------------------------------------------------------------------------------------
 
 
@@ -362,16 +231,7 @@ def read_episode_lines(path: str | Path) -> list[tuple[int, dict[str, Any]]]:
             if lineno == len(lines):  # the unterminated tail a crash can leave
                 continue
             raise EvaluationError(f"{path}:{lineno}: not a JSON line; fix or remove it to resume") from None
-        missing = [k for k in REQUIRED_FIELDS if not isinstance(record, dict) or k not in record]
-        if missing:
-            raise EvaluationError(f"{path}:{lineno}: not an episode record (missing {', '.join(missing)})")
-        for key, kinds in _FIELD_TYPES.items():
-            value = record[key]
-            bad = isinstance(value, bool) or not isinstance(value, kinds)
-            if bad or (isinstance(value, float) and not np.isfinite(value)):
-                names = " or ".join(k.__name__ for k in kinds)
-                raise EvaluationError(f"{path}:{lineno}: field {key!r} is {value!r}, not a finite {names}")
-        records.append((lineno, record))
+        records.append((lineno, check_record(record, f"{path}:{lineno}")))  # hybrid.eval.records
     return records
 
 
@@ -386,17 +246,15 @@ def foreign_records(
     """(line, why) for every record of an episodes.jsonl this run cannot resume from: a second record of one
     episode, another record format or package version, an `algo_name` that is not its spec's, or (for this
     plan's episodes) a scenario name that is not the suite's map's."""
-    out: list[tuple[int, str]] = []
-    first: dict[tuple, int] = {}
+    out = repeated_records(lines)
+    repeated = {lineno for lineno, _ in out}
     version = package_version()
     wanted = {ep.key for ep in plan.episodes()}
     for lineno, record in lines:
         key = record_key(record)
-        if key in first:
-            out.append((lineno, f"a second record of episode {key} (the first is on line {first[key]})"))
+        if lineno in repeated:
             continue
-        first[key] = lineno
-        name = getattr(scenarios[record["map"]], "name", "") if key in wanted else None
+        name = _instance_name(scenarios, record["map"], record["agents"]) if key in wanted else None
         if record.get("format") != RECORD_FORMAT:
             out.append((lineno, f"record format {record.get('format')!r}, this version writes {RECORD_FORMAT}"))
         elif record.get("version") != version:
@@ -407,17 +265,42 @@ def foreign_records(
             out.append(
                 (lineno, f"map {record['map']} is scenario {name!r}, the record's is {record.get('scenario')!r}")
             )
-    return out
+    return sorted(out)
+
+
+def _instance_name(scenarios: Sequence[Any], map_index: int, agents: int) -> str:
+    """The scenario name the record of episode (map, agents) holds: its instance's (`suite_instance`), found without
+    placing the agents (a POGEMA-placed instance is named `instance_name(map's scenario, agents)`)."""
+    scenario = scenarios[map_index]
+    if isinstance(scenarios, Suite) and scenarios.placement == POGEMA_PLACEMENT:
+        return instance_name(scenario, agents)
+    return getattr(scenario, "name", "")
+
+
+_NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
+
+
+def write_failed(path: Path, exc: OSError, kept: str) -> RunStopped:
+    """The one-line error of a failed write to `path`: the disk is full (ENOSPC, EDQUOT) or another OSError,
+    what is `kept`, and that a rerun of the same command resumes."""
+    code = errno.errorcode.get(exc.errno or 0, type(exc).__name__)
+    what = "the disk is full" if exc.errno in _NO_SPACE else "cannot write it"
+    return RunStopped(
+        f"{path}: {what} ({code}: {exc.strerror or exc}); {kept}: free some space and rerun the same command to resume"
+    )
 
 
 class EpisodeLog:
-    """An episodes.jsonl opened for appending (exclusively locked), after dropping any truncated last line."""
+    """An episodes.jsonl opened for appending (exclusively locked), after dropping any truncated last line.
+
+    Unbuffered: each record is written with `os.write` until all its bytes are down, and a write that fails
+    part way (a full disk) is cut back to the file's previous length, so every line is whole or absent."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "a+b")
+            self._file = open(self.path, "a+b", buffering=0)
         except OSError as exc:  # a folder where the file should be, no permission, a read-only disk
             raise EvaluationError(f"{self.path}: cannot write it ({type(exc).__name__}: {exc.strerror})") from None
         try:
@@ -441,14 +324,30 @@ class EpisodeLog:
             except json.JSONDecodeError:
                 self._file.truncate(keep)
             else:
-                self._file.write(b"\n")
-            self._file.flush()
+                self._whole(b"\n", "the episodes before it are kept")
 
     def append(self, record: Mapping[str, Any]) -> None:
-        """Write one record as one line and flush it to the OS (one write call, so a line is whole or absent)."""
-        self._file.write((json.dumps(record, separators=(",", ":")) + "\n").encode())
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        """Write one record as one line and flush it to the disk: whole, or (a failed write) absent."""
+        self._whole((json.dumps(record, separators=(",", ":")) + "\n").encode(), "the finished episodes are kept")
+
+    def _whole(self, data: bytes, kept: str) -> None:
+        """Append `data` and fsync; on an OSError cut the file back to its length before and raise `RunStopped`."""
+        fd = self._file.fileno()
+        start = os.lseek(fd, 0, os.SEEK_END)
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[self._write(fd, view) :]
+            os.fsync(fd)
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, start)
+            raise write_failed(self.path, exc, kept) from None
+
+    @staticmethod
+    def _write(fd: int, data: memoryview) -> int:
+        """One `os.write` (a test makes it fail): the number of bytes written, perhaps fewer than given."""
+        return os.write(fd, data)
 
     def close(self) -> None:
         self._file.close()
@@ -464,12 +363,8 @@ class EpisodeLog:
         self.close()
 
 
-def record_key(record: Mapping[str, Any]) -> tuple[str, int, int, str, int]:
-    return (record["suite"], int(record["map"]), int(record["agents"]), record["algo"], int(record["seed"]))
-
-
-def _check_settings(records: Iterable[Mapping[str, Any]], env: EnvSettings, path: Path) -> None:
-    want = settings_record(env)
+def _check_settings(records: Iterable[Mapping[str, Any]], settings: EnvSettings, path: Path) -> None:
+    want = settings_record(settings)
     for record in records:
         have = {k: record.get(k) for k in want}
         if have != want:
@@ -502,7 +397,7 @@ def _worker_start(parent: int, log_fd: int) -> None:
 class _Pool:
     """Runs tasks in the parent (workers=1) or in forked worker processes, yielding records as they finish."""
 
-    def __init__(self, tasks: Sequence[_Task], workers: int, log_fd: int):
+    def __init__(self, tasks: Sequence[Task], workers: int, log_fd: int):
         self._tasks = tasks
         self._executor: ProcessPoolExecutor | None = None
         if workers > 1 and len(tasks) > 1:
@@ -513,13 +408,13 @@ class _Pool:
                 initargs=(os.getpid(), log_fd),
             )
             # Submitted in plan order; the fork context starts every worker at the first submit.
-            self._episodes: dict[Future, Episode] = {self._executor.submit(_run_task, t): t.episode for t in tasks}
+            self._episodes: dict[Future, Episode] = {self._executor.submit(run_task, t): t.episode for t in tasks}
             self._pending: set[Future] = set(self._episodes)
 
     def results(self) -> Iterator[dict[str, Any]]:
         if self._executor is None:
             for task in self._tasks:
-                yield _run_task(task)
+                yield run_task(task)
             return
         while self._pending:
             finished, self._pending = wait(self._pending, return_when=FIRST_COMPLETED)
@@ -559,7 +454,7 @@ BACKENDS = ("local", "ray")
 
 
 def _make_pool(
-    tasks: Sequence[_Task], workers: int, log_fd: int, backend: str, address: str | None, ray_mode: str
+    tasks: Sequence[Task], workers: int, log_fd: int, backend: str, address: str | None, ray_mode: str
 ) -> Any:
     """The local pool, or (`backend="ray"`) a Ray pool; imported only then, so the local path never imports Ray."""
     if backend == "local":
@@ -623,13 +518,13 @@ def run_evaluation(
             )
         left_out = {lineno for lineno, _ in foreign}
         kept = [record for lineno, record in log.lines if lineno not in left_out]
-        _check_settings(kept, plan.env, log.path)
+        _check_settings(kept, plan.settings, log.path)
         done: dict[tuple, dict[str, Any]] = {}
         for record in kept:
             done.setdefault(record_key(record), record)
         todo = [ep for ep in wanted if ep.key not in done]
         skipped = len(wanted) - len(todo)
-        tasks = [_Task(ep, suite_instance(scenarios, ep.map, ep.agents), plan.env) for ep in todo]
+        tasks = [Task(ep, suite_instance(scenarios, ep.map, ep.agents), plan.settings) for ep in todo]
         isr = [done[ep.key]["ISR"] for ep in wanted if ep.key in done]
         ran = 0
         try:

@@ -9,6 +9,7 @@ collisions, agents removed at their goals, 64 steps, 1000 MCTS iterations, C_p =
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -39,9 +40,37 @@ class PaperTable:
     caption: str  # verbatim, TeX markup kept
     cells: Mapping[tuple[str, int], PaperCell]
 
+    @property
+    def text_caption(self) -> str:
+        """The caption as plain text, for the terminal and results.md (`tex_to_text`)."""
+        return tex_to_text(self.caption)
+
     def get(self, algorithm: str, agents: int) -> PaperCell | None:
         """The paper's cell for `algorithm` (our name, no overrides) and `agents`, or None if it has none."""
         return self.cells.get((algorithm, int(agents)))
+
+
+# TeX commands a caption may hold, as the text a terminal shows; any other command is dropped, its argument kept.
+_TEX_SYMBOLS: Mapping[str, str] = MappingProxyType(
+    {"times": "×", "pm": "±", "cdot": "·", "le": "≤", "leq": "≤", "ge": "≥", "geq": "≥", "approx": "≈"}
+)
+_TEX_TOKEN = re.compile(r"\\([A-Za-z]+)\s*|\\(.?)|([${}~])", re.DOTALL)
+
+
+def tex_to_text(tex: str) -> str:
+    """Plain text for a line of TeX: math shifts (`$`) and braces dropped, `\\times` and the like as symbols,
+    escaped characters (`\\%`, `\\$`) as themselves, `~`, `\\,` and the line break `\\\\` as spaces, spaces
+    collapsed."""
+
+    def one(match: re.Match[str]) -> str:
+        command, escaped, token = match.groups()
+        if command is not None:
+            return _TEX_SYMBOLS.get(command, "")
+        if escaped is not None:
+            return " " if escaped in ", ;:!\\\n" else escaped  # thin/forced space, line break, lone backslash
+        return " " if token == "~" else ""
+
+    return re.sub(r"\s+", " ", _TEX_TOKEN.sub(one, tex)).strip()
 
 
 def _cells(rows: Mapping[int, tuple[float, ...]]) -> Mapping[tuple[str, int], PaperCell]:

@@ -1,10 +1,10 @@
 """Episodes on Ray: the `--backend ray` of `mapf-hybrid eval` (docs/distributed.md).
 
 The local backend (`hybrid.eval.evaluate._Pool`) forks worker processes on this machine; this one hands the
-same episode tasks to Ray, on this machine (a local Ray started with `workers` CPUs) or on a running cluster
-(`address`). Everything else stays as it is: the parent builds the tasks, is the only writer of
-`episodes.jsonl`, feeds the same progress bar and writes the same tables; a record is the same bytes but
-for its timing fields, since every episode is seeded on its own.
+same episode tasks (`hybrid.eval.tasks.Task`, each played by `run_task`) to Ray, on this machine (a local Ray
+started with `workers` CPUs) or on a running cluster (`address`). Everything else stays as it is: the parent
+builds the tasks, is the only writer of `episodes.jsonl`, feeds the same progress bar and writes the same
+tables; a record is the same bytes but for its timing fields, since every episode is seeded on its own.
 
 - **Tasks** (`mode="tasks"`, the default): one Ray task per episode. Ray keeps a worker process per CPU and
   reuses it, so numba's compile (or cache load) and each algorithm's warm-up happen once per worker process,
@@ -22,11 +22,12 @@ the local backend never imports this module.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from hybrid.eval.evaluate import EpisodeFailed, EvaluationError, _run_task, _Task
+from hybrid.eval.tasks import EpisodeFailed, EvaluationError, RunStopped, Task, run_task
 
 RETRIES = 3  # runs of an episode after its worker died
 RAY_MODES = ("tasks", "actors")
@@ -91,28 +92,45 @@ def _episode_worker_class(ray: Any) -> Any:
     class EpisodeWorker:
         """A long-lived worker process that plays episodes (its compiled kernels stay loaded)."""
 
-        def run(self, task: _Task) -> dict[str, Any]:
-            return _run_task(task)
+        def run(self, task: Task) -> dict[str, Any]:
+            return run_task(task)
 
     return ray.remote(max_restarts=-1, max_task_retries=RETRIES)(EpisodeWorker)
+
+
+RAY_LOST = ("LocalRayletDiedError", "RaySystemError", "OwnerDiedError")  # Ray itself gone, not one task
+
+
+def ray_lost(ray: Any) -> tuple[type[BaseException], ...]:
+    """The exception classes of `ray.exceptions` that say this process lost Ray (those this version has)."""
+    return tuple(getattr(ray.exceptions, name) for name in RAY_LOST if hasattr(ray.exceptions, name))
+
+
+def lost_ray_error(exc: BaseException, kept: str = "the finished episodes are kept") -> Exception:
+    """The one-line error of a lost Ray (`exc`: its raylet died, ...), saying what was `kept`; a rerun resumes."""
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return RunStopped(
+        f"Ray stopped under this run ({type(exc).__name__}{': ' + first[:200] if first else ''}); {kept}: rerun "
+        f"the same command to resume"
+    )
 
 
 class RayPool:
     """Runs tasks on Ray, yielding records as they finish: the interface of the local `_Pool`."""
 
-    def __init__(self, tasks: Sequence[_Task], workers: int, address: str | None = None, mode: str = "tasks"):
+    def __init__(self, tasks: Sequence[Task], workers: int, address: str | None = None, mode: str = "tasks"):
         if mode not in RAY_MODES:
             raise EvaluationError(f"unknown Ray mode {mode!r}; known: {', '.join(RAY_MODES)}")
         self._ray = ray = import_ray()
         self._tasks = tasks
         self._mode = mode
         self._started = start_ray(ray, workers, address) if tasks else False
-        self._refs: dict[Any, _Task] = {}
+        self._refs: dict[Any, Task] = {}
         self._actors: list[Any] = []
         if not tasks:
             return
         if mode == "tasks":
-            remote = ray.remote(max_retries=RETRIES, retry_exceptions=False)(_run_task)
+            remote = ray.remote(max_retries=RETRIES, retry_exceptions=False)(run_task)
             self._refs = {remote.remote(task): task for task in tasks}
         else:
             worker = _episode_worker_class(ray)
@@ -120,9 +138,13 @@ class RayPool:
             self._actors = [worker.remote() for _ in range(count)]
 
     def results(self) -> Iterator[dict[str, Any]]:
-        if self._mode == "actors":
-            yield from self._actor_results()
-            return
+        """The records as their episodes finish; Ray itself lost (`ray_lost`) is one line saying the run resumes."""
+        try:
+            yield from self._actor_results() if self._mode == "actors" else self._task_results()
+        except ray_lost(self._ray) as exc:
+            raise lost_ray_error(exc) from None
+
+    def _task_results(self) -> Iterator[dict[str, Any]]:
         ray = self._ray
         pending = list(self._refs)
         while pending:
@@ -133,7 +155,7 @@ class RayPool:
     def _actor_results(self) -> Iterator[dict[str, Any]]:
         ray = self._ray
         queue = list(self._tasks)[::-1]
-        running: dict[Any, tuple[Any, _Task]] = {}
+        running: dict[Any, tuple[Any, Task]] = {}
         idle = list(self._actors)
         while queue or running:
             while idle and queue:
@@ -145,7 +167,7 @@ class RayPool:
             self._refs = {ref: t for ref, (_, t) in running.items()}
             yield self._get(finished[0], task)
 
-    def _get(self, ref: Any, task: _Task) -> dict[str, Any]:
+    def _get(self, ref: Any, task: Task) -> dict[str, Any]:
         ray = self._ray
         try:
             return _result(ray, ref)
@@ -166,10 +188,17 @@ class RayPool:
                 if exc_type is not None:
                     _cancel(ray, list(self._refs), force=self._mode == "tasks")
                 for actor in self._actors:
-                    ray.kill(actor)
+                    try:
+                        ray.kill(actor)
+                    except ray_lost(ray):  # Ray already gone: nothing left to stop
+                        break
         finally:
             if self._started:  # our own local Ray: shutting it down stops every task and actor at once
-                ray.shutdown()
+                try:
+                    ray.shutdown()
+                except ray_lost(ray) as lost:  # its raylet already dead: say so in one line, unless failing already
+                    if exc_type is None:
+                        raise lost_ray_error(lost) from None
 
 
 def ray_map(
@@ -199,6 +228,8 @@ def ray_map(
                 results[index[finished[0]]] = _result(ray, finished[0])
                 if on_result is not None:
                     on_result(results[index[finished[0]]])
+        except ray_lost(ray) as exc:
+            raise lost_ray_error(exc, kept="the results of this batch are not kept") from None
         except BaseException:
             if not started:  # a joined cluster; our own local Ray stops everything when it shuts down
                 _cancel(ray, pending, force=True)
@@ -206,4 +237,5 @@ def ray_map(
         return results
     finally:
         if started:
-            ray.shutdown()
+            with contextlib.suppress(*ray_lost(ray)):
+                ray.shutdown()

@@ -1,11 +1,18 @@
 """Aggregating episode records into the paper's tables: 95% confidence intervals, text, CSV, markdown, PNG.
 
-Per algorithm and agent count over the episodes (one per map):
-- ISR and EL: the mean and Student's t interval (`scipy.stats.t`, n - 1 degrees of freedom), shown
-  as `mean ± half-width`; a single episode has no interval (shown `± n/a`), identical values `± 0.00`.
-- CSR: binary per episode, so the Wilson score interval of the success proportion
-  (`scipy.stats.binomtest(...).proportion_ci(method="wilson")`); it is asymmetric and stays inside
-  [0, 1], so it is shown as `mean [low, high]` rather than a `±` that would cross 0 or 1.
+Per algorithm and agent count over the episodes (one per map); docs/evaluation.md says why these intervals:
+- CSR: binary per episode, so the Wilson score interval of the success proportion over the episodes.
+- ISR: the share of all the cell's agents that arrived (the mean of the per-episode fractions: every
+  episode has the same agent count) and the Wilson score interval at the *effective* number of agents
+  (Korn and Graubard's interval for a clustered sample, the episodes the clusters): `p (1 - p) / var`,
+  `var` the variance of the mean between episodes (agents of one episode succeed or fail together, so
+  they count for less than independent ones), at most the number of agents, times `(z / t_{n-1})^2` for
+  the few episodes that estimate `var`; never fewer than the n episodes, and n when they show no spread
+  (`rate_interval`). A single episode has no interval (`n/a`).
+- The rates' intervals are asymmetric and stay inside [0, 1], so they are shown as `mean [low, high]`.
+- EL: the mean and Student's t interval (n - 1 degrees of freedom), cut to [0, max steps], shown
+  as `mean ± half-width` (`mean [low, high]` where it was cut); a single episode has no interval
+  (`± n/a`), identical values `± 0.00`.
 - Decision time: the mean and 95th percentile of the per-step `act` times pooled over the episodes.
 With the paper's numbers (`hybrid.eval.paper_tables`), a paper row follows each agent count; a `*` marks a
 paper value outside our interval.
@@ -20,6 +27,7 @@ import textwrap
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -28,6 +36,8 @@ from hybrid.eval.paper_tables import PAPER_DECISION_SECONDS_16, PaperCell, Paper
 
 CONFIDENCE = 0.95
 METRICS = ("ISR", "CSR", "EL")
+RATES = ("ISR", "CSR")  # in [0, 1], with Wilson intervals
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")  # one per algorithm in the plot, so equal values stay apart
 
 
 # --- confidence intervals -----------------------------------------------------------------------
@@ -50,8 +60,11 @@ class Interval:
         return not math.isnan(self.low) and self.low - tol <= value <= self.high + tol
 
 
-def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> Interval:
-    """The mean of `values` and Student's t confidence interval (n-1 degrees of freedom)."""
+def t_interval(
+    values: Sequence[float], confidence: float = CONFIDENCE, within: tuple[float, float] | None = None
+) -> Interval:
+    """The mean of `values` and Student's t confidence interval (n-1 degrees of freedom), cut to `within`
+    (the values' possible range) if given: the mean lies there, so cutting keeps the coverage."""
     from scipy import stats
 
     x = np.asarray(values, dtype=float)
@@ -64,17 +77,52 @@ def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> Inter
     if sem == 0.0:
         return Interval(mean, mean, mean)
     half = float(stats.t.ppf((1 + confidence) / 2, x.size - 1)) * sem
-    return Interval(mean, mean - half, mean + half)
+    low, high = within if within is not None else (-math.inf, math.inf)
+    return Interval(mean, max(low, mean - half), min(high, mean + half))
+
+
+def _wilson_bounds(p: float, n: float, confidence: float) -> tuple[float, float]:
+    """The Wilson score interval of a proportion `p` observed over `n` (possibly fractional) trials."""
+    z = NormalDist().inv_cdf((1 + confidence) / 2)
+    shrink = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / shrink
+    spread = z / shrink * math.sqrt(max(p * (1 - p), 0.0) / n + z * z / (4 * n * n))
+    return (0.0 if p <= 0 else max(0.0, centre - spread)), (1.0 if p >= 1 else min(1.0, centre + spread))
 
 
 def wilson_interval(successes: int, n: int, confidence: float = CONFIDENCE) -> Interval:
     """The success proportion `successes / n` and its Wilson score interval."""
-    from scipy import stats
-
     if n < 1 or not 0 <= successes <= n:
         raise ValueError(f"wilson_interval needs 0 <= successes <= n and n >= 1, got {successes} of {n}")
-    ci = stats.binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
-    return Interval(successes / n, float(ci.low), float(ci.high))
+    return Interval(successes / n, *_wilson_bounds(successes / n, n, confidence))
+
+
+def rate_interval(fractions: Sequence[float], units: int, confidence: float = CONFIDENCE) -> Interval:
+    """The mean of per-episode `fractions` (each the share of `units` agents that succeeded) and its Wilson
+    interval at the effective sample size `p (1 - p) / var` (`var`: the variance of the mean between episodes),
+    at most the `len(fractions) * units` agents, times `(z / t_{n-1})^2` since `var` is estimated from n
+    episodes (Korn and Graubard, 1998: a proportion from a clustered sample; agents of one episode succeed or
+    fail together). Never fewer than the n episodes: a fraction's variance is at most `p (1 - p)`, so the
+    Wilson interval over the episodes holds whatever the agents do together; and n when the episodes show no
+    spread (all equal: nothing tells independent agents from all-or-nothing ones). Inside [0, 1]; a single
+    episode has no interval (NaN bounds)."""
+    from scipy import stats
+
+    x = np.asarray(fractions, dtype=float)
+    if x.size == 0 or units < 1:
+        raise ValueError(f"rate_interval needs at least one fraction and units >= 1, got {x.size} and {units}")
+    if not np.all((x >= 0) & (x <= 1)):
+        raise ValueError(f"rate_interval needs fractions in [0, 1], got {x[(x < 0) | (x > 1)][0]!r}")
+    p = float(x.mean())
+    if x.size == 1:
+        return Interval(p, math.nan, math.nan)
+    var = float(x.var(ddof=1)) / x.size
+    effective = float(x.size)
+    if var > 0.0:
+        level = (1 + confidence) / 2
+        few = (NormalDist().inv_cdf(level) / float(stats.t.ppf(level, x.size - 1))) ** 2
+        effective = max(effective, min(float(x.size * units), p * (1 - p) / var) * few)
+    return Interval(p, *_wilson_bounds(p, effective, confidence))
 
 
 # --- aggregation --------------------------------------------------------------------------------
@@ -114,9 +162,9 @@ def summarize_cell(algo: str, agents: int, records: Sequence[Mapping[str, Any]])
         algo=algo,
         agents=agents,
         episodes=len(records),
-        ISR=t_interval([r["ISR"] for r in records]),
+        ISR=rate_interval([r["ISR"] for r in records], agents),
         CSR=wilson_interval(int(sum(csr)), len(csr)),
-        EL=t_interval([r["EL"] for r in records]),
+        EL=t_interval([r["EL"] for r in records], within=(0.0, float(records[0].get("max_steps") or math.inf))),
         makespan=float(np.mean([r["makespan"] for r in records])),
         SoC=float(np.mean([r["SoC"] for r in records])),
         steps=float(np.mean([r["steps"] for r in records])),
@@ -137,7 +185,7 @@ class Report:
     cells: Mapping[tuple[str, int], CellSummary]
     maps: int
     seed: int
-    env: Mapping[str, Any]
+    rules: Mapping[str, Any]  # collision, on_target, max_steps, as the records hold them
     paper: PaperTable | None = None
     command: str | None = field(default=None, compare=False)
 
@@ -170,7 +218,7 @@ def build_report(
         groups.setdefault((r["algo"], int(r["agents"])), []).append(r)
     agents = tuple(sorted({k for _, k in groups}))
     cells = {key: summarize_cell(key[0], key[1], rs) for key, rs in groups.items()}
-    env = {k: records[0].get(k) for k in ("collision", "on_target", "max_steps")}
+    rules = {k: records[0].get(k) for k in ("collision", "on_target", "max_steps")}
     return Report(
         suite=suite or records[0]["suite"],
         algos=tuple(algos),
@@ -178,7 +226,7 @@ def build_report(
         cells=cells,
         maps=maps if maps is not None else len({r["map"] for r in records}),
         seed=seed,
-        env=env,
+        rules=rules,
         paper=paper,
         command=command,
     )
@@ -192,8 +240,12 @@ def _num(x: float, digits: int = 2) -> str:
 
 
 def format_interval(metric: str, iv: Interval) -> str:
-    """`mean ± half` for ISR and EL, `mean [low, high]` for CSR (Wilson)."""
-    if metric == "CSR":
+    """`mean [low, high]` for the rates (ISR, CSR) and any interval that is not symmetric about its mean (an EL
+    interval cut at 0 or max steps), `mean ± half` for the others; `n/a` for no interval."""
+    if math.isnan(iv.low):
+        return f"{_num(iv.mean)} [n/a]" if metric in RATES else f"{_num(iv.mean)} ± n/a"
+    symmetric = math.isclose(iv.high - iv.mean, iv.mean - iv.low, rel_tol=1e-9, abs_tol=1e-12)
+    if metric in RATES or not symmetric:
         return f"{_num(iv.mean)} [{_num(iv.low)}, {_num(iv.high)}]"
     return f"{_num(iv.mean)} ± {_num(iv.half)}"
 
@@ -236,15 +288,17 @@ def _metric_rows(report: Report) -> tuple[list[str], list[list[str]]]:
 
 
 def _legend(report: Report) -> str:
-    env = report.env
+    rules = report.rules
     text = (
-        f"{report.suite}, {report.maps} maps, seed {report.seed} ({env.get('collision')}, "
-        f"on_target={env.get('on_target')}, {env.get('max_steps')} steps). Mean ± 95% CI half-width "
-        "(ISR, EL: Student t); CSR: mean [95% Wilson interval]. EL: mean arrival step, max steps if not arrived."
+        f"{report.suite}, {report.maps} maps, seed {report.seed} ({rules.get('collision')}, "
+        f"on_target={rules.get('on_target')}, {rules.get('max_steps')} steps). 95% intervals: CSR: mean [Wilson, "
+        "over episodes]; ISR: mean [Wilson, over the effective number of agents the spread between episodes "
+        "gives, at least the episodes]; EL: mean ± Student t half-width ([low, high] where cut at 0 or max steps). "
+        "EL: mean arrival step, max steps if not arrived."
     )
     if report.paper is not None:
         text += (
-            f" 'paper' rows: Table {report.paper.number} of the paper ({report.paper.caption.strip()}); "
+            f" 'paper' rows: Table {report.paper.number} of the paper ({report.paper.text_caption}); "
             "* = outside our interval."
         )
     return text
@@ -406,8 +460,21 @@ def to_markdown(report: Report) -> str:
     return "\n".join(parts)
 
 
+def dodge_offsets(agents: Sequence[int], algorithms: int) -> np.ndarray:
+    """The horizontal shift of each algorithm's points in the plot, centred on the true count: 8% of the closest
+    gap between agent counts from one algorithm to the next (at most 30% in all), so equal values side by side
+    stay visible and every point stays nearer its own count than any other."""
+    gaps = np.diff(np.sort(np.unique(np.asarray(agents, dtype=float))))
+    gap = float(gaps.min()) if gaps.size else 1.0
+    if algorithms < 2:
+        return np.zeros(max(algorithms, 0))
+    span = min(0.08 * (algorithms - 1), 0.3) * gap
+    return np.linspace(-span / 2, span / 2, algorithms)
+
+
 def plot(report: Report, path: str | Path) -> Path:
-    """ISR, CSR and EL against agent count, one line per algorithm with 95% CI error bars (PNG)."""
+    """ISR, CSR and EL against agent count, one line per algorithm with 95% CI error bars (PNG); each algorithm
+    has its own colour and marker and a small horizontal shift, so equal values do not hide each other."""
     import matplotlib
     from matplotlib.figure import Figure  # no pyplot: no global backend, nothing left open
 
@@ -415,26 +482,20 @@ def plot(report: Report, path: str | Path) -> Path:
     fig = Figure(figsize=(13, 4), layout="constrained")
     axes = fig.subplots(1, 3)
     colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    offsets = dodge_offsets(report.agents, len(report.algos))
     for i, algo in enumerate(report.algos):
-        colour = colours[i % len(colours)]
+        style = dict(color=colours[i % len(colours)], marker=MARKERS[i % len(MARKERS)])
         cells = [c for c in (report.cell(algo, k) for k in report.agents) if c is not None]
-        ks = [c.agents for c in cells]
+        ks = np.array([c.agents for c in cells], dtype=float) + offsets[i]
         for ax, metric in zip(axes, METRICS):
             ivs = [c.metric(metric) for c in cells]
             mean = np.array([iv.mean for iv in ivs])
             err = np.nan_to_num(np.array([[iv.mean - iv.low for iv in ivs], [iv.high - iv.mean for iv in ivs]]))
-            ax.errorbar(ks, mean, yerr=err, marker="o", capsize=3, color=colour, label=algo)
-            pks = [k for k in ks if report.paper_cell(algo, k)]
-            if pks:
-                ax.plot(
-                    pks,
-                    [getattr(report.paper_cell(algo, k), metric) for k in pks],
-                    linestyle="--",
-                    marker="s",
-                    markerfacecolor="none",
-                    color=colour,
-                    label=f"{algo} (paper)",
-                )
+            ax.errorbar(ks, mean, yerr=err, capsize=3, label=algo, **style)
+            paper = [(k + offsets[i], report.paper_cell(algo, k)) for k in (c.agents for c in cells)]
+            shown = [(x, getattr(pc, metric)) for x, pc in paper if pc is not None]
+            if shown:
+                ax.plot(*zip(*shown), linestyle="--", markerfacecolor="none", label=f"{algo} (paper)", **style)
     for ax, metric in zip(axes, METRICS):
         ax.set_xlabel("agents")
         ax.set_ylabel(metric)
@@ -443,7 +504,7 @@ def plot(report: Report, path: str | Path) -> Path:
         if metric in ("ISR", "CSR"):
             ax.set_ylim(-0.03, 1.03)
         else:
-            ax.set_ylim(0, (report.env.get("max_steps") or 64) * 1.03)
+            ax.set_ylim(0, (report.rules.get("max_steps") or 64) * 1.03)
     axes[0].legend(fontsize="small")
     fig.suptitle(f"{report.suite}: {report.maps} maps, mean and 95% CI")
     fig.savefig(path, dpi=120)

@@ -1,4 +1,5 @@
-"""The compiled search: one iteration loop for both tree kinds, its steps as named helpers, and the decision.
+"""The compiled search: one iteration loop for both tree kinds and its steps as named helpers (the decision that
+ends a search: `hybrid.mcts.decision`).
 
 An iteration has four steps (mctx's simulate / expand / backward, with the env's rules in the walk):
 
@@ -13,8 +14,8 @@ An iteration has four steps (mctx's simulate / expand / backward, with the env's
 - BACKUP (`_backup`): every node on the path gets the return of the joint step its incoming action
   belongs to, G_t = r_t + gamma * G_{t+1} (all agent levels of step t alike; discounting once per joint step).
 
-`run_iterations` is that loop, `count` times, for either tree kind (the kind picks the walk; EVALUATE
-and BACKUP are written once for both). With Python evaluators (`hybrid.mcts.search`) the steps are
+`run_iterations` is that loop, `count` times, in the kernel of the tree's kind (`run_agent_iterations`,
+`run_joint_iterations`: the same loop around the kind's walk, so a search compiles only the walk it uses). With Python evaluators (`hybrid.mcts.search`) the steps are
 called one by one instead (`select_leaf` = the walk, `evaluate_leaf`, `backup_leaf`; `agents_collect`
 gathers a batch of walks), the evaluator running in between; the state between calls lives in
 `Scratch.info`.
@@ -578,19 +579,54 @@ def _evaluate(world, p, s, rng, ws):
     )
 
 
-@njit(cache=True)
 def run_iterations(tree, world, p, root, s, rng, ws, count):
-    """`count` iterations with the compiled parts, either tree kind: the walk (SELECT, COMPLETE), EVALUATE
-    (the rollout return), BACKUP. EVALUATE and BACKUP are spelled out on arrays unpacked once, rather
-    than through `_evaluate` / `_backup_walk` (see the performance note)."""
-    joint = tree.first_child.shape[0] > 0
+    """`count` iterations with the compiled parts: the walk (SELECT, COMPLETE), EVALUATE (the rollout return),
+    BACKUP, in the kernel of the tree's kind. The two kernels differ only in their walk: one kernel for both
+    kinds compiled both walks into every search, a third more of the first run's compile time (the MAMCTS
+    presets never use the joint walk)."""
+    if tree.first_child.shape[0] > 0:
+        run_joint_iterations(tree, world, p, root, s, rng, ws, count)
+    else:
+        run_agent_iterations(tree, world, p, root, s, rng, ws, count)
+
+
+# EVALUATE and BACKUP are spelled out on arrays unpacked once in both kernels, rather than through
+# `_evaluate` / `_backup_walk` (see the performance note).
+
+
+@njit(cache=True)
+def run_agent_iterations(tree, world, p, root, s, rng, ws, count):
+    """`run_iterations` in the agents tree (MAMCTS)."""
     st, info = s.state, s.info
     visits, value_sum, stops, depth, bounds = tree.visits, tree.value_sum, tree.stops, tree.depth, tree.value_bounds
     for _ in range(count):
-        if joint:
-            _joint_walk(tree, world, p, root, s, rng, ws)
-        else:
-            _agents_walk(tree, world, p, root, s, rng, ws)
+        _agents_walk(tree, world, p, root, s, rng, ws)
+        value = 0.0
+        if info[STATUS] == EXPANDED:
+            value = rollout_return(
+                p.rollout_policy,
+                world,
+                p,
+                st,
+                p.rollout_depth - info[FILLED],
+                rng,
+                ws,
+                s.policy,
+                s.actions,
+                s.arrived,
+                s.hit,
+                s.counters,
+            )
+        _backup(visits, value_sum, stops, depth, bounds, s.path, s.rewards, s.returns, info, s.counters, value, p.gamma)
+
+
+@njit(cache=True)
+def run_joint_iterations(tree, world, p, root, s, rng, ws, count):
+    """`run_iterations` in the joint tree (Joint MCTS): `run_agent_iterations` with the joint walk."""
+    st, info = s.state, s.info
+    visits, value_sum, stops, depth, bounds = tree.visits, tree.value_sum, tree.stops, tree.depth, tree.value_bounds
+    for _ in range(count):
+        _joint_walk(tree, world, p, root, s, rng, ws)
         value = 0.0
         if info[STATUS] == EXPANDED:
             value = rollout_return(
@@ -740,78 +776,3 @@ def agents_settle(tree, s, slots, defer_value, values, priors, gamma):
                 gamma,
             )
     slots.filled[0] = 0
-
-
-# --- the decision ------------------------------------------------------------------------------------------
-
-
-@njit(cache=True)
-def agents_decide(tree, world, p, root, rng, ps, actions, decided, counts):
-    """Follow the most visited chain from the root through the agent levels of the first joint step (ties:
-    higher mean, then lower action); the agents below its end, and the followers, get fill-policy actions.
-    Writes `actions` (n,), `decided` (n,) and `counts` (n, 5) (children's visits at each agent's level);
-    returns the node the chain reaches after the last level (the next root for tree reuse) or NO_NODE."""
-    actions[:] = 0
-    decided[:] = False
-    counts[:, :] = 0
-    m = tree.agents.shape[0]
-    node, lvl = ROOT, 0
-    while lvl < m:
-        agent = tree.agents[lvl]
-        best, best_a, best_v, best_q = NO_NODE, 0, -1, -np.inf
-        for a in range(5):
-            ch = tree.children[node, a]
-            if ch == UNEXPANDED:
-                continue
-            counts[agent, a] = tree.visits[ch]
-            q = tree.value_sum[ch] / tree.visits[ch]
-            if tree.visits[ch] > best_v or (tree.visits[ch] == best_v and q > best_q):
-                best, best_a, best_v, best_q = ch, a, tree.visits[ch], q
-        if best == NO_NODE:
-            break
-        actions[agent] = best_a
-        decided[agent] = True
-        node = best
-        lvl += 1
-    policy_actions(
-        p.fill_policy,
-        world,
-        root.positions,
-        root.active,
-        tree.agents,
-        lvl,
-        m,
-        tree.followers,
-        p.epsilon,
-        rng,
-        ps,
-        actions,
-    )
-    return node if lvl == m else NO_NODE
-
-
-@njit(cache=True)
-def joint_decide(tree, root, actions, decided, counts):
-    """The root's most visited joint action (ties: higher mean, then the older node); `counts` (n, 5) are the
-    root visits of each agent's actions (marginals). Returns the chosen child (the next root) or NO_NODE."""
-    actions[:] = 0
-    decided[:] = False
-    counts[:, :] = 0
-    n = actions.shape[0]
-    best, best_v, best_q = NO_NODE, -1, -np.inf
-    c = tree.first_child[ROOT]
-    while c != NO_NODE:
-        v = tree.visits[c]
-        q = tree.value_sum[c] / v
-        for i in range(n):
-            if root.active[i]:
-                counts[i, tree.joint_action[c, i]] += v
-        if v > best_v or (v == best_v and (q > best_q or (q == best_q and c < best))):
-            best, best_v, best_q = c, v, q
-        c = tree.next_sibling[c]
-    if best != NO_NODE:
-        for i in range(n):
-            if root.active[i]:
-                actions[i] = tree.joint_action[best, i]
-                decided[i] = True
-    return best

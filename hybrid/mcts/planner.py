@@ -11,23 +11,17 @@ the last one (a restored snapshot) restarts the subgoal tracker and drops the ke
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from envs.random import new_rng, shuffle
 from envs.settings import EnvSettings
-from hybrid.errors import ConfigError
-from hybrid.mcts.config import NETWORK_PRESETS, SearchConfig, needs_network, preset
+from hybrid.mcts.config import SearchConfig
 from hybrid.mcts.search import SearchResult, check_tree_memory, search
 from hybrid.mcts.tree import AGENTS_TREE, NO_NODE, TREE_KINDS, reroot
 from policies.base import Continuity, EpisodeTracker
 from policies.interface import AgentInput, AgentInterface
 from policies.pibt import ElapsedPriorities, priority_order
 from policies.subgoals import SubgoalTracker
-
-if TYPE_CHECKING:
-    from hybrid.mcts.anchored import AnchoredPlanner
 
 
 class Planner(AgentInterface):
@@ -116,31 +110,3 @@ def _permutation(n: int, rng: np.ndarray) -> np.ndarray:
     order = np.arange(n, dtype=np.int64)
     shuffle(order, n, rng)
     return order
-
-
-def make_planner(
-    name: str, *, checkpoint=None, net=None, settings: EnvSettings | None = None, **overrides
-) -> Planner | AnchoredPlanner:
-    """The preset `name` (a key of `hybrid.PRESETS`) with `overrides` (any `SearchConfig` field); unknown
-    names raise a ConfigError listing the valid ones.
-
-    The network-guided presets (`hybrid.mcts.config.NETWORK_PRESETS`: "nn_prior_mamcts", "guided_mamcts",
-    "nn_rollout_mamcts", "dagger_mamcts", "ppo_prior_mamcts") take `checkpoint` (a policies.save_checkpoint
-    directory) or `net` (a policies.PolicyValueNet), else a shipped checkpoint (policies.shipped: guided-v1,
-    dagger-v1 for dagger_mamcts, ppo-shared-v1 for ppo_prior_mamcts); see docs/guidance.md. The other presets
-    take neither.
-    """
-    config = preset(name).replace(**overrides)
-    if needs_network(config):
-        from hybrid.mcts.guidance import attach_network
-
-        config = attach_network(config, name, checkpoint=checkpoint, net=net)
-    elif checkpoint is not None or net is not None:
-        raise ConfigError(
-            f"planner {name!r} takes no network (checkpoint=/net=); the presets that do: {list(NETWORK_PRESETS)}"
-        )
-    if config.anchor is not None:
-        from hybrid.mcts.anchored import AnchoredPlanner
-
-        return AnchoredPlanner(config, name=name, settings=settings)
-    return Planner(config, name=name, settings=settings)

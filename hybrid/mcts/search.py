@@ -19,6 +19,7 @@ from envs.grid_tables import goal_distances, legal_actions
 from envs.state import EnvState, StateError, World, check_cells
 from hybrid.errors import ConfigError, SearchInputError
 from hybrid.mcts.config import SearchConfig
+from hybrid.mcts.decision import agents_decide, joint_decide
 from hybrid.mcts.kernels import (
     EXPANDED,
     FILLED,
@@ -28,11 +29,9 @@ from hybrid.mcts.kernels import (
     STATUS,
     Slots,
     agents_collect,
-    agents_decide,
     agents_settle,
     backup_leaf,
     evaluate_leaf,
-    joint_decide,
     make_scratch,
     make_slots,
     run_iterations,
