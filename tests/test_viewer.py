@@ -228,6 +228,36 @@ def test_gif_frames_show_each_agent_at_its_cell_under_a_header(traces):
             assert tuple(pixels[y, x]) == want, (t, i)
 
 
+def test_gif_frames_and_the_svg_mark_each_goal_with_its_agents_id(traces):
+    import xml.etree.ElementTree as ET
+
+    from hybrid.eval.pictures import HEADER, agent_colour, episode_frames, episode_svg
+
+    trace, cell = traces[0], 32
+    frame = np.asarray(episode_frames(trace, cell=cell)[0])
+    start = {tuple(p) for p in trace.positions[0]}
+    marked = 0
+    for i, (r, c) in enumerate(trace.goals):
+        if (r, c) in start:
+            continue  # an agent's disc covers this goal at step 0
+        square = frame[
+            HEADER + r * cell + cell // 3 : HEADER + (r + 1) * cell - cell // 3,
+            c * cell + cell // 3 : (c + 1) * cell - cell // 3,
+        ]
+        near = np.abs(square.astype(int) - agent_colour(i)).sum(axis=-1) < 90  # anti-aliased text
+        assert near.any(), i  # the id, in the agent's colour, inside its goal (at step 0 no trail is drawn)
+        marked += 1
+    assert marked > 0
+    root = ET.fromstring(episode_svg(trace, cell=20))
+    ns = {"s": "http://www.w3.org/2000/svg"}
+    ids = [
+        t.text
+        for t in root.findall(".//s:text", ns)
+        if t.find("s:animate", ns) is None and not (t.text or "").startswith("step")
+    ]
+    assert ids == [str(i) for i in range(len(trace.goals))]
+
+
 def test_the_svg_animates_every_agent_through_its_cells(traces):
     import xml.etree.ElementTree as ET
 

@@ -2,7 +2,7 @@
 SVG that any browser plays (`mapf-hybrid render --out FILE.gif | FILE.png | FILE.svg`; docs/viewer.md).
 
 Both draw an `hybrid.eval.viewer.EpisodeTrace`: obstacles dark, each agent a disc of its own colour with its
-id, its goal a hollow square of the same colour, the last moves as a thin trail, an agent grey once it has
+id, its goal a hollow square of the same colour holding that id, the last moves as a thin trail, an agent grey once it has
 arrived; a header line gives the step, how many agents have arrived, and the algorithm.
 """
 
@@ -57,6 +57,9 @@ def episode_frames(trace: EpisodeTrace, cell: int = 16) -> list[Image.Image]:
                     HEADER + (r + 1) * cell - pad - 1,
                 ]
                 draw.rectangle(box, outline=agent_colour(i), width=max(1, cell // 8))
+                if cell >= 14:  # the goal's agent by id, not by colour alone
+                    centre = (c * cell + cell // 2, HEADER + r * cell + cell // 2)
+                    draw.text(centre, str(i), fill=agent_colour(i), font=font, anchor="mm")
         for i in range(n):
             if not trace.active[t, i]:
                 continue
@@ -107,6 +110,11 @@ def episode_svg(trace: EpisodeTrace, cell: int = 20, seconds_per_step: float = 0
             f'<rect x="{c * cell + pad:.1f}" y="{r * cell + pad:.1f}" width="{cell - 2 * pad:.1f}" height="{cell - 2 * pad:.1f}" '
             f'fill="none" stroke="{colour}" stroke-width="{max(1, cell // 8)}"/>'
         )
+        if cell >= 14:  # the goal's agent by id, not by colour alone
+            out.append(
+                f'<text x="{c * cell + cell / 2:.1f}" y="{r * cell + cell / 2:.1f}" font-size="{int(cell * 0.35)}" '
+                f'fill="{colour}" text-anchor="middle" dominant-baseline="central">{i}</text>'
+            )
     for i in range(n):
         colour = "#{:02x}{:02x}{:02x}".format(*agent_colour(i))
         xs = ";".join(str(int(c) * cell + cell // 2) for c in trace.positions[:, i, 1])
