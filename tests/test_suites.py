@@ -230,3 +230,28 @@ def test_training_seeds_must_clear_every_suite(seeds):
 def test_training_seeds_clear_of_the_suites_pass(seeds):
     suites.check_training_seeds(seeds)
     assert suites.FIRST_TRAINING_SEED == 2000
+
+
+def _damaged(data: dict, how: str) -> dict:
+    """`data` (a suite file's object) damaged one way: a key gone, or a value of the wrong type."""
+    data = json.loads(json.dumps(data))
+    listed = next(k for k in ("scenarios", "entries") if k in data)
+    if how == "key":
+        entry = data[listed][0]
+        entry.pop("starts") if isinstance(entry, dict) else data.pop("agent_counts")  # a key every loader reads
+    elif how == "type":
+        data[listed] = 7
+    elif how == "entry":
+        data[listed][0] = "not an entry"
+    return data
+
+
+@pytest.mark.parametrize("name", ["cooperative-16x16", "pogema-puzzles", "movingai-maze-32-32-2"])
+@pytest.mark.parametrize("how", ["key", "type", "entry"])
+def test_a_damaged_suite_file_is_one_suite_error_line(name, how, tmp_path) -> None:
+    source = suites.suite_path(name)
+    (tmp_path / source.name).write_text(json.dumps(_damaged(json.loads(source.read_text()), how)))
+    with pytest.raises(SuiteError) as info:
+        load_suite(name, data_dir=tmp_path)
+    message = str(info.value)
+    assert "\n" not in message and str(tmp_path) in message and "rebuild it with" in message

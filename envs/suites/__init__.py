@@ -39,7 +39,7 @@ from envs.settings import PAPER_SETTINGS
 from envs.suites import movingai_benchmark, pogema_benchmark
 from envs.suites.suite import FIRST_AGENTS as FIRST_AGENTS  # re-exported: the suite machinery's public names
 from envs.suites.suite import POGEMA_PLACEMENT as POGEMA_PLACEMENT
-from envs.suites.suite import Suite, SuiteError, file_stamp, read_json_object, write_or_check
+from envs.suites.suite import Suite, SuiteError, file_stamp, malformed_file, read_json_object, write_or_check
 from envs.suites.suite import suite_agent_counts as suite_agent_counts
 from envs.suites.suite import suite_instance as suite_instance
 from envs.suites.suite import suite_settings as suite_settings
@@ -129,19 +129,22 @@ def load_suite(name: str, data_dir: str | Path | None = None) -> Suite:
 @functools.lru_cache(maxsize=8)
 def _load_cached(path: str, name: str, stamp: int) -> Suite:
     """Parse and validate a suite file; cached per (path, modification time)."""
-    data = read_json_object(Path(path), "suite file", f"python -m envs.suites regenerate --suite {name}")
-    if data.get("suite") != name or data.get("format") != FORMAT_VERSION:
-        raise SuiteError(
-            f"{path}: expected suite {name!r} format {FORMAT_VERSION}, "
-            f"got suite {data.get('suite')!r} format {data.get('format')!r}"
+    with malformed_file(path, f"python -m envs.suites regenerate --suite {name}"):
+        data = read_json_object(Path(path), "suite file", f"python -m envs.suites regenerate --suite {name}")
+        if data.get("suite") != name or data.get("format") != FORMAT_VERSION:
+            raise SuiteError(
+                f"{path}: expected suite {name!r} format {FORMAT_VERSION}, "
+                f"got suite {data.get('suite')!r} format {data.get('format')!r}"
+            )
+        scenarios, seeds = [], []
+        for entry in data["scenarios"]:
+            grid = Grid.from_string("\n".join(entry["map"]), name=entry["name"])
+            scenarios.append(Scenario(grid, entry["starts"], entry["goals"], name=entry["name"]))
+            seeds.append(int(entry["seed"]))
+        info = MappingProxyType({k: v for k, v in data.items() if k != "scenarios"})
+        return Suite(
+            name, tuple(scenarios), tuple(seeds), info, settings=PAPER_SETTINGS, agent_counts=PAPER_AGENT_COUNTS
         )
-    scenarios, seeds = [], []
-    for entry in data["scenarios"]:
-        grid = Grid.from_string("\n".join(entry["map"]), name=entry["name"])
-        scenarios.append(Scenario(grid, entry["starts"], entry["goals"], name=entry["name"]))
-        seeds.append(int(entry["seed"]))
-    info = MappingProxyType({k: v for k, v in data.items() if k != "scenarios"})
-    return Suite(name, tuple(scenarios), tuple(seeds), info, settings=PAPER_SETTINGS, agent_counts=PAPER_AGENT_COUNTS)
 
 
 # --- building -----------------------------------------------------------------------------------

@@ -37,6 +37,7 @@ from envs.suites.suite import (
     Suite,
     SuiteError,
     file_stamp,
+    malformed_file,
     read_json_object,
     write_or_check,
 )
@@ -105,28 +106,29 @@ def load_movingai_suite(name: str, data_dir: str | Path | None = None) -> Suite:
 
 @functools.lru_cache(maxsize=8)
 def _load_cached(path: str, name: str, stamp: int) -> Suite:
-    data = read_json_object(Path(path), "MovingAI suite file", "python -m envs.suites import-movingai --repo DIR")
-    if data.get("suite") != name or data.get("format") != FORMAT_VERSION:
-        raise SuiteError(
-            f"{path}: expected suite {name!r} format {FORMAT_VERSION}, "
-            f"got suite {data.get('suite')!r} format {data.get('format')!r}"
+    with malformed_file(path, "python -m envs.suites import-movingai --repo DIR"):
+        data = read_json_object(Path(path), "MovingAI suite file", "python -m envs.suites import-movingai --repo DIR")
+        if data.get("suite") != name or data.get("format") != FORMAT_VERSION:
+            raise SuiteError(
+                f"{path}: expected suite {name!r} format {FORMAT_VERSION}, "
+                f"got suite {data.get('suite')!r} format {data.get('format')!r}"
+            )
+        map_name = data["map_name"]
+        grid = Grid.from_string("\n".join(data["map"]), name=map_name)
+        scenarios = tuple(
+            Scenario(grid, entry["starts"], entry["goals"], name=f"{name}/{entry['scen']}") for entry in data["entries"]
         )
-    map_name = data["map_name"]
-    grid = Grid.from_string("\n".join(data["map"]), name=map_name)
-    scenarios = tuple(
-        Scenario(grid, entry["starts"], entry["goals"], name=f"{name}/{entry['scen']}") for entry in data["entries"]
-    )
-    info = MappingProxyType({k: v for k, v in data.items() if k not in ("map", "entries")})
-    return Suite(
-        name,
-        scenarios,
-        tuple(range(1, len(scenarios) + 1)),  # the scenario numbers, random-1 .. random-25
-        info,
-        settings=EnvSettings(**data["settings"]),
-        agent_counts=tuple(int(k) for k in data["agent_counts"]),
-        placement=FIRST_AGENTS,
-        map_names=(map_name,) * len(scenarios),
-    )
+        info = MappingProxyType({k: v for k, v in data.items() if k not in ("map", "entries")})
+        return Suite(
+            name,
+            scenarios,
+            tuple(range(1, len(scenarios) + 1)),  # the scenario numbers, random-1 .. random-25
+            info,
+            settings=EnvSettings(**data["settings"]),
+            agent_counts=tuple(int(k) for k in data["agent_counts"]),
+            placement=FIRST_AGENTS,
+            map_names=(map_name,) * len(scenarios),
+        )
 
 
 # --- importing from the mirror ------------------------------------------------------------------

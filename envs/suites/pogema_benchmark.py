@@ -35,6 +35,7 @@ from envs.suites.suite import (
     Suite,
     SuiteError,
     file_stamp,
+    malformed_file,
     parse_json,
     read_json_object,
     write_or_check,
@@ -147,31 +148,32 @@ def _read_json(path: Path, what: str) -> dict[str, Any]:
 
 @functools.lru_cache(maxsize=8)
 def _load_cached(path: str, name: str, stamp: int) -> Suite:
-    data = _read_json(Path(path), "benchmark suite file")
-    if data.get("suite") != name:
-        raise SuiteError(f"{path}: expected suite {name!r}, got {data.get('suite')!r}")
-    grids = {map_name: Grid.from_string("\n".join(rows), name=map_name) for map_name, rows in data["maps"].items()}
-    counts = tuple(int(k) for k in data["agent_counts"])
-    largest = max(counts)
-    scenarios, seeds, names = [], [], []
-    for index, (map_name, seed) in enumerate(data["entries"]):
-        if map_name not in grids:
-            raise SuiteError(f"{path}: entry {index} names map {map_name!r}, which the file does not hold")
-        label = entry_name(name, index, map_name, int(seed))
-        scenarios.append(pogema_scenario(grid=grids[map_name], num_agents=largest, seed=int(seed), name=label))
-        seeds.append(int(seed))
-        names.append(map_name)
-    info = MappingProxyType({k: v for k, v in data.items() if k not in ("maps", "entries", "other_encoding")})
-    return Suite(
-        name,
-        tuple(scenarios),
-        tuple(seeds),
-        info,
-        settings=EnvSettings(**data["settings"]),
-        agent_counts=counts,
-        placement=POGEMA_PLACEMENT,
-        map_names=tuple(names),
-    )
+    with malformed_file(path, "python -m envs.suites import-pogema-benchmark --repo DIR"):
+        data = _read_json(Path(path), "benchmark suite file")
+        if data.get("suite") != name:
+            raise SuiteError(f"{path}: expected suite {name!r}, got {data.get('suite')!r}")
+        grids = {map_name: Grid.from_string("\n".join(rows), name=map_name) for map_name, rows in data["maps"].items()}
+        counts = tuple(int(k) for k in data["agent_counts"])
+        largest = max(counts)
+        scenarios, seeds, names = [], [], []
+        for index, (map_name, seed) in enumerate(data["entries"]):
+            if map_name not in grids:
+                raise SuiteError(f"{path}: entry {index} names map {map_name!r}, which the file does not hold")
+            label = entry_name(name, index, map_name, int(seed))
+            scenarios.append(pogema_scenario(grid=grids[map_name], num_agents=largest, seed=int(seed), name=label))
+            seeds.append(int(seed))
+            names.append(map_name)
+        info = MappingProxyType({k: v for k, v in data.items() if k not in ("maps", "entries", "other_encoding")})
+        return Suite(
+            name,
+            tuple(scenarios),
+            tuple(seeds),
+            info,
+            settings=EnvSettings(**data["settings"]),
+            agent_counts=counts,
+            placement=POGEMA_PLACEMENT,
+            map_names=tuple(names),
+        )
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -221,6 +222,19 @@ def read_json_object(path: Path, what: str, rebuild: str) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise SuiteError(f"{path}: expected a {what} (a JSON object), got {type(data).__name__}")
     return data
+
+
+@contextlib.contextmanager
+def malformed_file(path: str | Path, rebuild: str) -> Iterator[None]:
+    """Turn what a suite file's reader raises on content it did not expect (a missing key, a value of the wrong
+    type) into one SuiteError line naming the file and how to `rebuild` it; the envs' own errors pass as they are."""
+    try:
+        yield
+    except EnvsError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+        what = f"{type(exc).__name__}: {one_line(str(exc))[:120]}"
+        raise SuiteError(f"{path}: malformed ({what}); rebuild it with `{rebuild}`") from None
 
 
 def parse_json(text: str, where: str) -> Any:
