@@ -34,7 +34,7 @@ from numba import njit
 
 from envs.errors import EnvsError
 from envs.observation import occupancy
-from envs.state import first_off_map
+from envs.state import first_off_map, first_shared_cell
 
 OBSERVATION_TYPES = ("default", "MAPF")
 POGEMA_KEYS = ("obstacles", "agents", "xy", "target_xy", "global_obstacles", "global_xy", "global_target_xy")
@@ -323,19 +323,6 @@ def _unpad_positions(free, global_xy, active_in, radius, positions, active):
         if bad < 0 and (r < 0 or r >= rows or c < 0 or c >= cols or not free[r, c]):
             bad = i
     return bad
-
-
-@njit(cache=True)
-def first_shared_cell(positions, active, rows, cols):
-    """(j, i), j < i, the first two active agents on one cell of a rows x cols map (cells on it), or (-1, -1)."""
-    seen = np.full(rows * cols, -1, dtype=np.int64)
-    for i in range(positions.shape[0]):
-        if active[i]:
-            cell = positions[i, 0] * cols + positions[i, 1]
-            if seen[cell] >= 0:
-                return seen[cell], i
-            seen[cell] = i
-    return -1, -1
 
 
 def check_shared_cells(positions: np.ndarray, active: np.ndarray, shape: tuple[int, int], error: type) -> None:

@@ -71,6 +71,19 @@ def first_off_map(free: np.ndarray, cells: np.ndarray) -> int:
     return -1 if ok.all() else int(np.flatnonzero(~ok)[0])
 
 
+@njit(cache=True)
+def first_shared_cell(positions, active, rows, cols):
+    """(j, i), j < i, the first two active agents on one cell of a rows x cols map (cells on it), or (-1, -1)."""
+    seen = np.full(rows * cols, -1, dtype=np.int64)
+    for i in range(positions.shape[0]):
+        if active[i]:
+            cell = positions[i, 0] * cols + positions[i, 1]
+            if seen[cell] >= 0:
+                return seen[cell], i
+            seen[cell] = i
+    return -1, -1
+
+
 def check_cells(world: World, positions: np.ndarray | None = None) -> None:
     """A `StateError` unless `world`'s map is a 2-D bool array, its goals and `positions` (n, 2; None: the
     goals only) integer cells on its free cells: what every compiled kernel indexes with, checked where a
@@ -122,9 +135,9 @@ def checked_state(world: World, state: object) -> EnvState:
     if blocked.any():
         i = int(np.flatnonzero(blocked)[0])
         raise StateError(f"agent {i} is at {tuple(positions[i].tolist())}, a blocked cell of this map")
-    cells = positions[active, 0] * cols + positions[active, 1]
-    if len(np.unique(cells)) < len(cells):
-        raise StateError("two active agents share a cell")
+    j, i = first_shared_cell(positions.astype(np.int64), active.astype(np.bool_), rows, cols)
+    if i >= 0:
+        raise StateError(f"two active agents share a cell: agents {j} and {i} on {tuple(positions[i].tolist())}")
     if ((arrival < NOT_ARRIVED) | (arrival > int(step))).any():
         raise StateError(f"state.arrival must hold steps in 0..{step} or {NOT_ARRIVED} (not arrived)")
     arrived = arrival != NOT_ARRIVED
