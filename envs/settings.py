@@ -64,6 +64,9 @@ class EnvSettings:
 
 
 MAX_INT = 2**62  # a bound on integer rules that keeps every step counter of the kernels inside int64
+# The longest episode a command line (eval's and the training scripts' --max-steps, a user map's default) asks for:
+# far above every suite's (64 to 1408 here) and still an episode that ends.
+MAX_EPISODE_STEPS = 100_000
 PAPER_SETTINGS = EnvSettings()  # the paper's rules (also every default of MAPFEnv)
 
 

@@ -27,7 +27,6 @@ FINITE = bounded(float)  # any finite float
 _RANGES = ScenarioRanges()
 MAX_SIDE = 1024  # --min-size/--max-size: POGEMA's own bound on a generated map's side
 MAX_AGENTS = 10_000  # --min-agents/--max-agents: POGEMA's own bound on num_agents
-MAX_EPISODE_STEPS = 100_000  # --max-steps: as `mapf-hybrid eval`'s bound, far above every suite's
 
 
 class UsageError(Exception):

@@ -43,10 +43,9 @@ if __package__ in (None, ""):  # run as `python train/imitate.py`: make the repo
 
 import numpy as np
 
-from envs.settings import GAMMA, PAPER_SETTINGS
+from envs.settings import GAMMA, MAX_EPISODE_STEPS, PAPER_SETTINGS
 from policies.features import MAX_LAYER, MAX_RADIUS
 from train.common import (
-    MAX_EPISODE_STEPS,
     SCENARIOS,
     SEED_START,
     BackendFlags,

@@ -20,11 +20,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat, filter_excluded_keys
 
 from envs.rules import COLLISION_RULES
-from envs.settings import GAMMA, PAPER_SETTINGS, EnvSettings
+from envs.settings import GAMMA, MAX_EPISODE_STEPS, PAPER_SETTINGS, EnvSettings
 from policies.features import MAX_RADIUS
 from policies.network import PolicyValueNet
 from train.common import (
-    MAX_EPISODE_STEPS,
     SCENARIOS,
     SEED_START,
     ScenarioFlags,

@@ -31,10 +31,9 @@ if __package__ in (None, ""):  # run as `python train/rollout_imitate.py`
 
 import numpy as np
 
-from envs.settings import PAPER_SETTINGS, EnvSettings
+from envs.settings import MAX_EPISODE_STEPS, PAPER_SETTINGS, EnvSettings
 from policies.linear_policy import NOBODY, NUM_FEATURES, format_weights, joint_features, save_linear
 from train.common import (
-    MAX_EPISODE_STEPS,
     SEED_START,
     ScenarioFlags,
     UsageError,

@@ -41,11 +41,10 @@ if __package__ in (None, ""):  # run as `python train/search_loop.py`: make the 
 
 import numpy as np
 
-from envs.settings import GAMMA, PAPER_SETTINGS
+from envs.settings import GAMMA, MAX_EPISODE_STEPS, PAPER_SETTINGS
 from policies.features import MAX_RADIUS
 from train.common import (
     BACKEND,
-    MAX_EPISODE_STEPS,
     SCENARIOS,
     BackendFlags,
     ScenarioFlags,

@@ -42,7 +42,7 @@ from envs.generators.pogema import pogema_scenario
 from envs.grid import MAX_FILE_BYTES, Grid, file_path, one_line, read_text
 from envs.grid_tables import UNREACHABLE
 from envs.scenario import Scenario
-from envs.settings import EnvSettings
+from envs.settings import MAX_EPISODE_STEPS, EnvSettings
 from envs.suites.movingai_benchmark import OBS_RADIUS, step_limit
 from envs.suites.suite import FIRST_AGENTS, POGEMA_PLACEMENT, Suite, SuiteError, parse_json
 
@@ -51,7 +51,7 @@ FOLDER_FILE = "user-files.json"  # in an eval folder: the files its user-file ep
 FORMAT_VERSION = 1
 MAX_SCEN_FILES = 1000  # one map index each, and eval's seed formula has maps < 1000
 MAX_FOLDER_FILE_BYTES = 4 * MAX_FILE_BYTES  # the map and scenario texts together, as FOLDER_FILE keeps them
-MAX_DEFAULT_STEPS = 100_000  # the episode limit of a map whose longest path asks for more (eval's --max-steps bound)
+MAX_DEFAULT_STEPS = MAX_EPISODE_STEPS  # the episode limit of a map whose longest path asks for more
 SCEN_KIND, POGEMA_KIND = "scen", "pogema"
 
 

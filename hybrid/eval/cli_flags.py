@@ -40,7 +40,6 @@ class Command:
 
 
 MAX_INTEGER = 2**62  # no integer flag beyond this: every count the kernels get stays inside int64
-MAX_EPISODE_STEPS = 100_000  # --max-steps: far above every suite's (64 to 256 here) and still a sane episode
 MAX_BASE_SEED = 10**9 - 1  # --seed: base * 1,000,000 + map * 1,000 + agents stays exact in int64 and float64
 MAX_WORKERS = 1024  # --workers: processes on one machine (a Ray cluster takes as many as it has)
 MAX_AGENTS = 999  # --agents: the seed formula's bound (agents < 1000)
@@ -89,6 +88,7 @@ def folder(text: str) -> Path:
 
 def add_env_flags(parser: argparse.ArgumentParser) -> None:
     from envs.rules import COLLISION_RULES, ON_TARGET_MODES
+    from envs.settings import MAX_EPISODE_STEPS
 
     parser.add_argument(
         "--collision",
