@@ -10,8 +10,10 @@ from gymnasium import spaces
 
 from envs.core import first_invalid_action
 from envs.errors import ActionError
+from envs.generators.pogema import pogema_goal_order
+from envs.lifelong import GENERATOR_WORDS, GoalPool, seed_generators, upcoming_goals
 from envs.mapf_observation import MAPFObserver, check_observation_type, joint_space
-from envs.metrics import episode_metrics
+from envs.metrics import episode_metrics, lifelong_metrics
 from envs.observation import local_observations
 from envs.pogema_config import pogema_fields
 from envs.random import new_rng
@@ -28,7 +30,12 @@ class MAPFEnv(gymnasium.Env):
     Observations (`observation_type`): "default", (n, 3, 2r+1, 2r+1) float32, POGEMA's default view per
     agent (obstacles, agents, target); "MAPF", POGEMA's MAPF observation in joint form plus `active` and
     `step` (`envs.mapf_observation`), which is all an agent needs to act (`agent.act(obs)`).
-    `info` holds `positions` (n, 2), `active` (n,), `step`, and at episode end `metrics`.
+    `info` holds `positions` (n, 2), `active` (n,), `goals` (n, 2, each agent's current goal), `step`,
+    `arrivals` (agents that reached their goal in this step; 0 at reset), and at episode end `metrics`.
+
+    Lifelong MAPF (`on_target="restart"`, `envs.lifelong`): an agent on its goal after a move gets its next
+    one at once; the episode always runs `max_episode_steps` steps and its metrics give POGEMA's
+    `avg_throughput` (all arrivals / max_episode_steps).
     """
 
     metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
@@ -61,9 +68,9 @@ class MAPFEnv(gymnasium.Env):
         self.render_mode = render_mode
         self.observation_type = check_observation_type(observation_type)
         self.r_target = float(r_target)
-        self.world = World.for_settings(
-            np.ascontiguousarray(scenario.grid.free), np.array(scenario.goals, dtype=np.int64), self.settings
-        )
+        free = np.ascontiguousarray(scenario.grid.free)
+        pool = _goal_pool(scenario, self.settings) if self.settings.on_target == "restart" else None
+        self.world = World.for_settings(free, np.array(scenario.goals, dtype=np.int64), self.settings, pool)
         n = scenario.num_agents
         size = 2 * self.obs_radius + 1
         self.num_agents = n
@@ -97,9 +104,9 @@ class MAPFEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         rng = new_rng(int(self.np_random.integers(0, 2**63 - 1)))
-        self._state = initial_state(self.world, self.scenario.starts, rng)
+        self._state = initial_state(self.world, self.scenario.starts, rng, self._goal_generators())
         self._finished = self._done(self._state)
-        return self._observe(), self._info()
+        return self._observe(), self._info(0)
 
     def step(self, actions):
         state = self._require_state()
@@ -109,22 +116,27 @@ class MAPFEnv(gymnasium.Env):
         count, terminated = advance(self.world, state, acts, self._ws, self._arrived)
         truncated = not terminated and state.step >= self.max_episode_steps
         self._finished = terminated or truncated
-        info = self._info()
+        info = self._info(count)
         if self._finished:
-            info["metrics"] = episode_metrics(state.arrival, state.step, self.max_episode_steps)
+            if state.reached is not None:
+                info["metrics"] = lifelong_metrics(state.reached, state.step, self.max_episode_steps)
+            else:
+                info["metrics"] = episode_metrics(state.arrival, state.step, self.max_episode_steps)
         return self._observe(), self.r_target * count / self.num_agents, terminated, truncated, info
 
     def render(self):
         state = self._require_state()
+        goals = state.current_goals(self.world)
         if self.render_mode == "ansi":
-            return render_ansi(self.world.free, self.world.goals, state.positions, state.active)
+            return render_ansi(self.world.free, goals, state.positions, state.active)
         if self.render_mode == "rgb_array":
-            return render_rgb(self.world.free, self.world.goals, state.positions, state.active)
+            return render_rgb(self.world.free, goals, state.positions, state.active)
         return None
 
     # --- snapshots for planners -----------------------------------------------------------------
     def get_state(self) -> EnvState:
-        """A copy of everything that changes (positions, active flags, arrivals, step, random generator)."""
+        """A copy of everything that changes (positions, active flags, arrivals, step, random generator; in
+        lifelong MAPF also the current goals, the goal generators and the goals reached)."""
         return self._require_state().copy()
 
     def set_state(self, state: EnvState) -> None:
@@ -178,18 +190,66 @@ class MAPFEnv(gymnasium.Env):
             raise ActionError(f"agent {bad}: action {acts[bad]} is outside 0..{NUM_ACTIONS - 1}")
         return acts
 
+    def upcoming_goals(self, count: int) -> np.ndarray:
+        """(n, count, 2) int64: each agent's next `count` goals after its current one (lifelong MAPF only).
+
+        Knowing them is an advantage a planner must state: the benchmark gives RHCR and MATS-LP the future
+        goals, Follower only the current one. The episode is not changed.
+        """
+        state = self._require_state()
+        pool = self.world.goal_pool
+        if pool is None or state.goals is None or state.generators is None:
+            raise RuntimeError("upcoming_goals is lifelong MAPF's (on_target='restart')")
+        if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or not 0 <= count <= 100_000:
+            raise ValueError(f"count must be an integer in 0..100000, got {count!r}")
+        return upcoming_goals(pool, state.goals, state.generators, int(count))
+
     def local_views(self) -> np.ndarray:
         """(n, 3, 2r+1, 2r+1) float32: the "default" observation of the current state, whatever the type."""
         state = self._require_state()
-        local_observations(self.world.free, self.world.goals, state.positions, state.active, self.obs_radius, self._obs)
+        goals = state.current_goals(self.world)
+        local_observations(self.world.free, goals, state.positions, state.active, self.obs_radius, self._obs)
         return self._obs.copy()
 
     def _observe(self) -> Any:
         if self.observation_type == "default":
             return self.local_views()
         state = self._require_state()
-        return self._mapf.joint(state.positions, state.active, state.step)
+        return self._mapf.joint(state.positions, state.active, state.step, state.goals)
 
-    def _info(self) -> dict[str, Any]:
+    def _info(self, arrivals: int) -> dict[str, Any]:
         state = self._require_state()
-        return {"positions": state.positions.copy(), "active": state.active.copy(), "step": state.step}
+        return {
+            "positions": state.positions.copy(),
+            "active": state.active.copy(),
+            "goals": state.current_goals(self.world).copy(),
+            "step": state.step,
+            "arrivals": int(arrivals),
+        }
+
+    def _goal_generators(self) -> np.ndarray | None:
+        """Lifelong MAPF's per-agent goal generators for a new episode (None otherwise).
+
+        Seeded from the scenario's `goal_seed` (POGEMA's `GridConfig.seed`) when it has one, else from the
+        reset's seed; a scenario with goal sequences needs none (each row holds a position in a list).
+        """
+        if self.world.goal_pool is None:
+            return None
+        n = self.num_agents
+        if self.scenario.goal_sequences is not None:
+            return np.zeros((n, GENERATOR_WORDS), dtype=np.uint64)
+        seed = self.scenario.goal_seed
+        if seed is None:
+            seed = int(self.np_random.integers(0, 2**63 - 1))
+        return seed_generators(seed, n)
+
+
+def _goal_pool(scenario: Scenario, settings: EnvSettings) -> GoalPool:
+    """Where a lifelong episode's next goals come from: the scenario's sequences, or the map's cells."""
+    grid = scenario.grid
+    if scenario.goal_sequences is not None:
+        return GoalPool.for_sequences(scenario.goal_sequences, grid.cols)
+    listed = grid.possible_goals
+    if listed is not None and grid.possible_starts is not None and scenario.goal_seed is not None:
+        listed = pogema_goal_order(grid.possible_starts, listed, scenario.goal_seed)  # the list POGEMA draws from
+    return GoalPool.for_map(np.asarray(grid.free), listed, settings.obs_radius)

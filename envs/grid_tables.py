@@ -119,6 +119,31 @@ def goal_distances(free: np.ndarray, goals: np.ndarray) -> np.ndarray:
     return table
 
 
+class GoalDistances:
+    """BFS distance tables to each agent's current goal, refreshed row by row as goals change (lifelong MAPF,
+    where an arrival changes one agent's goal and the other n - 1 tables stay)."""
+
+    def __init__(self, free: np.ndarray, goals: np.ndarray):
+        self.free = np.ascontiguousarray(free, dtype=np.bool_)
+        self.goals = np.array(goals, dtype=np.int64)
+        self.table = distance_tables(self.free, self.goals)
+        self._queue = np.empty(self.free.size, dtype=np.int64)
+
+    def update(self, goals: np.ndarray) -> np.ndarray:
+        """The (n, rows, cols) tables for `goals` (cells of this map), recomputing the rows whose goal changed."""
+        _refresh_tables(self.free, np.asarray(goals, dtype=np.int64), self.goals, self.table, self._queue)
+        return self.table
+
+
+@njit(cache=True)
+def _refresh_tables(free, goals, known, table, queue):
+    """BFS again for every agent whose goal differs from the one its table was made for."""
+    for i in range(goals.shape[0]):
+        if goals[i, 0] != known[i, 0] or goals[i, 1] != known[i, 1]:
+            _bfs_from(free, goals[i, 0], goals[i, 1], table[i], queue)
+            known[i, 0], known[i, 1] = goals[i, 0], goals[i, 1]
+
+
 # --- move table ------------------------------------------------------------------------------------
 
 

@@ -214,9 +214,16 @@ class MAPFObserver:
         self._target_xy = np.asarray(goals, dtype=np.int64) - self._starts
         self._global_target_xy = np.asarray(goals, dtype=np.int64) + self.radius
 
-    def joint(self, positions: np.ndarray, active: np.ndarray, step: int) -> MAPFObservation:
-        """The joint observation of a state."""
+    def joint(
+        self, positions: np.ndarray, active: np.ndarray, step: int, goals: np.ndarray | None = None
+    ) -> MAPFObservation:
+        """The joint observation of a state; `goals`: the current goals where they change (lifelong MAPF)."""
         n, size = len(positions), 2 * self.radius + 1
+        if goals is None:
+            goals, target_xy, global_target_xy = self._goals, self._target_xy, self._global_target_xy
+        else:
+            goals = goals.copy()
+            target_xy, global_target_xy = goals - self._starts, goals + self.radius
         obstacles = np.empty((n, size, size), dtype=np.float32)
         agents = np.empty((n, size, size), dtype=np.float32)
         mapf_windows(self._global_obstacles, positions, active, self.radius, obstacles, agents)
@@ -224,14 +231,14 @@ class MAPFObserver:
             "obstacles": obstacles,
             "agents": agents,
             "xy": positions - self._starts,
-            "target_xy": self._target_xy.copy(),
+            "target_xy": target_xy.copy(),
             "global_obstacles": self._global_obstacles.copy(),
             "global_xy": positions + self.radius,
-            "global_target_xy": self._global_target_xy.copy(),
+            "global_target_xy": global_target_xy.copy(),
             "active": active.copy(),
             "step": np.array([step], dtype=np.int64),
         }
-        scene = Scene(self._free, self._goals, positions.copy(), active.copy(), int(step))
+        scene = Scene(self._free, goals, positions.copy(), active.copy(), int(step))
         return issue(observation, scene, self.radius)
 
 

@@ -24,3 +24,16 @@ def episode_metrics(arrival: np.ndarray, steps: int, max_episode_steps: int) -> 
         "SoC": int(cost.sum()),
         "steps": int(steps),
     }
+
+
+def lifelong_metrics(reached: np.ndarray, steps: int, max_episode_steps: int) -> dict[str, float]:
+    """Metrics of a lifelong episode from the goals each agent reached: POGEMA's `avg_throughput` (all
+    arrivals / max_episode_steps), arrivals in all, per agent (mean) and per step actually taken."""
+    total = int(np.sum(reached))
+    return {
+        "avg_throughput": total / max_episode_steps,
+        "arrivals": total,
+        "goals_per_agent": float(np.mean(reached)) if len(reached) else 0.0,
+        "throughput": total / steps if steps else 0.0,
+        "steps": int(steps),
+    }

@@ -72,7 +72,21 @@ def pogema_fields(fields: dict[str, Any]) -> tuple[Scenario, EnvSettings, str]:
         max_episode_steps=given["max_episode_steps"],
         obs_radius=given["obs_radius"],
     )
-    return _scenario(given), settings, given["observation_type"]
+    scenario = _scenario(given)
+    if settings.on_target == "restart":
+        scenario = _lifelong(scenario, given)
+    return scenario, settings, given["observation_type"]
+
+
+def _lifelong(scenario: Scenario, given: dict[str, Any]) -> Scenario:
+    """The scenario with what `PogemaLifeLong` draws next goals from: the `targets_xy` sequences when given,
+    else generators seeded with `seed` (also when the map's placement was given, as POGEMA does)."""
+    targets = given["targets_xy"]
+    if targets is not None:
+        return Scenario(scenario.grid, scenario.starts, scenario.goals, scenario.name, goal_sequences=targets)
+    if given["seed"] is None:
+        raise ScenarioError("on_target='restart' draws next goals from seed: give an integer seed")
+    return Scenario(scenario.grid, scenario.starts, scenario.goals, scenario.name, goal_seed=given["seed"])
 
 
 def _scenario(given: dict[str, Any]) -> Scenario:
@@ -93,14 +107,33 @@ def _scenario(given: dict[str, Any]) -> Scenario:
         )
     grid, lettered = _grid(given["map"])
     if lettered is not None:
+        if given["on_target"] == "restart":
+            raise ScenarioError(
+                "POGEMA 1.4.0 cannot play a lettered map under on_target='restart' (it fails at the first "
+                "arrival): give agents_xy and targets_xy goal sequences instead"
+            )
         if agents_xy is not None:
             raise ScenarioError(
                 "the map places agents with letters: give agents_xy and targets_xy there or here, not both"
             )
         agents_xy, targets_xy = lettered
     if agents_xy is not None:
+        if given["on_target"] == "restart":  # goal sequences: the first goal of each is the agent's goal
+            targets_xy = [_first_goal(sequence) for sequence in targets_xy]
         return Scenario(grid, agents_xy, targets_xy, name="pogema map")
     return pogema_scenario(grid=grid, num_agents=given["num_agents"], seed=given["seed"])
+
+
+def _first_goal(sequence: Any) -> Any:
+    """The first cell of one agent's `targets_xy` sequence (POGEMA's restart form), or a `ScenarioError`."""
+    try:
+        first = sequence[0]
+        first[0]
+    except (TypeError, IndexError, KeyError):
+        raise ScenarioError(
+            "on_target='restart' needs targets_xy as goal sequences, one list of [row, col] cells per agent"
+        ) from None
+    return first
 
 
 def _grid(map_field: object) -> tuple[Grid, tuple[list[list[int]], list[list[int]]] | None]:

@@ -11,8 +11,8 @@ MOVES = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int64)  # 
 
 COLLISION_RULES = {"random_priority": 0, "priority": 1, "soft": 2}
 RANDOM_PRIORITY, PRIORITY, SOFT = 0, 1, 2
-ON_TARGET_MODES = {"finish": 0, "nothing": 1}
-FINISH, NOTHING = 0, 1
+ON_TARGET_MODES = {"finish": 0, "nothing": 1, "restart": 2}
+FINISH, NOTHING, RESTART = 0, 1, 2
 
 NOT_ARRIVED = -1  # arrival-step sentinel: the agent is not (or not stably) on its goal
 

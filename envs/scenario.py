@@ -14,12 +14,21 @@ from envs.grid import Grid, cell_array, excerpt, file_path, one_line, read_text,
 
 @dataclass(frozen=True, eq=False)
 class Scenario:
-    """`n` agents on `grid`; agent i starts at `starts[i]` and must reach `goals[i]` (both `(row, col)`)."""
+    """`n` agents on `grid`; agent i starts at `starts[i]` and must reach `goals[i]` (both `(row, col)`).
+
+    Two optional fields matter only for lifelong MAPF (`on_target="restart"`, docs/lifelong.md):
+    `goal_sequences`, each agent's list of goals in the order it gets them (POGEMA's `targets_xy` sequences,
+    which the benchmark stores; `goal_sequences[i][0]` is `goals[i]`; a finished list starts over), and
+    `goal_seed`, the seed of the per-agent generators that draw each next goal when there are no sequences
+    (POGEMA's `GridConfig.seed`; None: drawn from the env's reset seed).
+    """
 
     grid: Grid
     starts: np.ndarray  # (n, 2) int64, read-only
     goals: np.ndarray  # (n, 2) int64, read-only
     name: str = field(default="", compare=False)
+    goal_sequences: tuple[np.ndarray, ...] | None = None  # n read-only (k_i, 2) int64 arrays, k_i >= 1
+    goal_seed: int | None = None
 
     def __post_init__(self) -> None:
         _check_grid(self.grid)
@@ -53,6 +62,38 @@ class Scenario:
             arr.flags.writeable = False
         object.__setattr__(self, "starts", starts)
         object.__setattr__(self, "goals", goals)
+        object.__setattr__(self, "goal_sequences", self._checked_sequences(labels))
+        seed = self.goal_seed
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ScenarioError(f"goal_seed must be None or a non-negative integer, got {seed!r}")
+        object.__setattr__(self, "goal_seed", None if seed is None else int(seed))
+
+    def _checked_sequences(self, labels: np.ndarray) -> tuple[np.ndarray, ...] | None:
+        """The goal sequences as read-only int64 arrays, or a `ScenarioError` naming the first bad one."""
+        given = self.goal_sequences
+        if given is None:
+            return None
+        if isinstance(given, (str, bytes)) or not hasattr(given, "__len__") or len(given) != len(self.starts):
+            raise ScenarioError(f"goal_sequences must hold one sequence of cells per agent ({len(self.starts)})")
+        checked = []
+        for i, sequence in enumerate(given):
+            cells = cell_array(sequence, f"agent {i}'s goal sequence", ScenarioError)
+            if len(cells) == 0 or not np.array_equal(cells[0], self.goals[i]):
+                raise ScenarioError(
+                    f"agent {i}'s goal sequence must start with its goal {tuple(self.goals[i].tolist())}"
+                )
+            inside = (cells[:, 0] >= 0) & (cells[:, 0] < self.grid.rows) & (cells[:, 1] >= 0)
+            inside &= cells[:, 1] < self.grid.cols
+            ok = inside.copy()
+            ok[inside] = labels[cells[inside, 0], cells[inside, 1]] == labels[tuple(self.starts[i])]
+            if not ok.all():
+                k = int(np.flatnonzero(~ok)[0])
+                raise ScenarioError(
+                    f"agent {i}'s goal {k} {tuple(cells[k].tolist())} is off the map, blocked or unreachable"
+                )
+            cells.flags.writeable = False
+            checked.append(cells)
+        return tuple(checked)
 
     @property
     def num_agents(self) -> int:
@@ -62,7 +103,10 @@ class Scenario:
         """The same scenario with only its first `k` agents (the paper's 4- and 8-agent variants)."""
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= self.num_agents:
             raise ScenarioError(f"first(k) needs 1 <= k <= {self.num_agents}, got {k}")
-        return Scenario(self.grid, self.starts[:k], self.goals[:k], name=self.name)
+        sequences = None if self.goal_sequences is None else self.goal_sequences[:k]
+        return Scenario(
+            self.grid, self.starts[:k], self.goals[:k], self.name, goal_sequences=sequences, goal_seed=self.goal_seed
+        )
 
     @classmethod
     def from_movingai(
@@ -130,13 +174,18 @@ class Scenario:
         return cls(grid, np.asarray(starts, dtype=np.int64), np.asarray(goals, dtype=np.int64), name=name)
 
     def to_dict(self) -> dict:
-        """JSON-ready form: the map text and the cells as lists."""
-        return {
+        """JSON-ready form: the map text and the cells as lists (the lifelong fields only when set)."""
+        data: dict = {
             "name": self.name,
             "map": self.grid.to_string(),
             "starts": self.starts.tolist(),
             "goals": self.goals.tolist(),
         }
+        if self.goal_sequences is not None:
+            data["goal_sequences"] = [sequence.tolist() for sequence in self.goal_sequences]
+        if self.goal_seed is not None:
+            data["goal_seed"] = self.goal_seed
+        return data
 
     @classmethod
     def from_dict(cls, data: dict) -> Scenario:
@@ -149,7 +198,14 @@ class Scenario:
         name = data.get("name", "")
         if not isinstance(name, str):
             raise ScenarioError(f"the scenario's name must be a str, got {type(name).__name__}")
-        return cls(Grid.from_string(data["map"]), data["starts"], data["goals"], name=name)
+        return cls(
+            Grid.from_string(data["map"]),
+            data["starts"],
+            data["goals"],
+            name=name,
+            goal_sequences=data.get("goal_sequences"),
+            goal_seed=data.get("goal_seed"),
+        )
 
     def __eq__(self, other: object) -> bool:
         return (
@@ -157,14 +213,22 @@ class Scenario:
             and self.grid == other.grid
             and np.array_equal(self.starts, other.starts)
             and np.array_equal(self.goals, other.goals)
+            and self.goal_seed == other.goal_seed
+            and _same_sequences(self.goal_sequences, other.goal_sequences)
         )
 
     def __hash__(self) -> int:
-        return hash((self.grid, self.starts.tobytes(), self.goals.tobytes()))
+        return hash((self.grid, self.starts.tobytes(), self.goals.tobytes(), self.goal_seed))
 
     def __repr__(self) -> str:
         label = f" {self.name!r}" if self.name else ""
         return f"Scenario{label}({self.grid.rows}x{self.grid.cols}, {self.num_agents} agents)"
+
+
+def _same_sequences(a: tuple[np.ndarray, ...] | None, b: tuple[np.ndarray, ...] | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
 
 
 def _check_grid(grid: object) -> None:

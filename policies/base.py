@@ -82,7 +82,8 @@ class EpisodeTracker:
     """Notices new episodes and broken histories from the world and the state's step counter.
 
     A scenario counts as changed when the free cells or the goals differ; another `World` object
-    with the same map and goals (a planner's simulation env) is the same scenario.
+    with the same map and goals (a planner's simulation env) is the same scenario. In lifelong MAPF
+    the world's goals are the first ones (the current ones are the state's), so the same applies.
     """
 
     def __init__(self) -> None:
@@ -106,6 +107,12 @@ class EpisodeTracker:
         if step == previous + 1:
             return Continuity.NEXT_STEP
         return Continuity.JUMP
+
+
+def same_map(a: Any, b: Any) -> bool:
+    """Whether `a` and `b` (as in `same_scenario`) hold the same map and team size: one lifelong world, whose
+    goals change as agents arrive."""
+    return a.free.shape == b.free.shape and len(a.goals) == len(b.goals) and np.array_equal(a.free, b.free)
 
 
 def same_scenario(a: Any, b: Any) -> bool:

@@ -39,11 +39,14 @@ from envs.mapf_observation import (
 from envs.rules import NOT_ARRIVED
 from envs.settings import PAPER_SETTINGS, EnvSettings
 from envs.state import EnvState, StateError, World, check_cells
-from policies.base import PolicyError, same_scenario
+from policies.base import PolicyError, same_map, same_scenario
 
 
 class RulesError(PolicyError):
     """An agent was asked to act in an env whose rules differ from those it was built for."""
+
+
+LIFELONG_AGENTS = ("pibt", "random")  # the registry names whose agents act under on_target="restart"
 
 
 def check_settings(settings: object) -> EnvSettings:
@@ -65,9 +68,15 @@ class AgentInput:
     back onto the grid (call `reset()` between episodes to be sure).
     """
 
-    def __init__(self, settings: EnvSettings | None):
+    def __init__(self, settings: EnvSettings | None, lifelong: bool = False):
         self.settings = check_settings(settings)
         s = self.settings
+        self.lifelong = s.on_target == "restart"
+        if self.lifelong and not lifelong:
+            raise RulesError(
+                "this agent does not plan for lifelong MAPF (on_target='restart'); the agents that do: "
+                f"{', '.join(LIFELONG_AGENTS)}"
+            )
         self._reader = SceneReader(s.obs_radius, s.on_target == "finish")
         self._world: World | None = None  # the world of the last observation
         self._env_world: World | None = None  # the last env world whose rules were checked
@@ -85,13 +94,7 @@ class AgentInput:
         if type(source) is MAPFObservation:  # the common case first: what MAPFEnv issued, unchanged
             scene = source.checked_scene(self._reader.radius)
             world = self._world
-            if (
-                scene is not None
-                and scene.step is not None
-                and world is not None
-                and scene.free is world.free
-                and scene.goals is world.goals
-            ):
+            if scene is not None and scene.step is not None and world is not None and self._same_arrays(world, scene):
                 return self._state(world, scene, scene.step)
         world = getattr(source, "world", None)
         if isinstance(world, World) and callable(getattr(source, "get_state", None)):
@@ -124,12 +127,19 @@ class AgentInput:
         self._env_world = world
         self._trusted_env = isinstance(env, MAPFEnv)
 
+    def _same_arrays(self, world: World, scene: Scene) -> bool:
+        """Whether `scene` shows `world` by identity: its map, and its goals too outside lifelong MAPF, where
+        they change as agents arrive (a lifelong world is its map and its team)."""
+        if self.lifelong:
+            return scene.free is world.free and len(scene.goals) == len(world.goals)
+        return scene.free is world.free and scene.goals is world.goals
+
     def _read_observation(self, observation: Any) -> tuple[World, EnvState]:
         scene = self._reader.read(observation)
         world = self._world
-        same = world is not None and scene.free is world.free and scene.goals is world.goals
+        same = world is not None and self._same_arrays(world, scene)
         if not same:  # a new World even for an equal map, so that the identity checks above hit from now on
-            same = world is not None and same_scenario(world, scene)
+            same = world is not None and (same_map(world, scene) if self.lifelong else same_scenario(world, scene))
             moved_on = scene.step is not None and scene.step > 0 and self._last is not None
             if moved_on and not same and world is not None:
                 raise ObservationError(
@@ -146,7 +156,8 @@ class AgentInput:
         if step > world.max_episode_steps:
             raise ObservationError(f"step {step} is past the step limit {world.max_episode_steps}")
         self._last, self._step = scene, step
-        return world, EnvState(scene.positions, scene.active, self._arrival, step, self._rng)
+        goals = scene.goals if self.lifelong else None
+        return world, EnvState(scene.positions, scene.active, self._arrival, step, self._rng, goals)
 
     def _count(self, scene: Scene, same_world: bool) -> int:
         """The step of a stepless observation: the last one plus 1, or 0 where a new episode must have begun."""

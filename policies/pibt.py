@@ -36,7 +36,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit
 
-from envs.grid_tables import goal_distances, move_table
+from envs.grid_tables import GoalDistances, goal_distances, move_table
 from envs.random import new_rng, py_random_u64, random_u64, random_unit
 from envs.rules import MOVES, NUM_ACTIONS
 from envs.settings import EnvSettings
@@ -301,15 +301,23 @@ def pibt_proposals(free: np.ndarray, dist: np.ndarray, positions: np.ndarray, ac
 
 class ElapsedPriorities:
     """PIBT's priorities over an episode: the steps since each agent last stood on its goal, plus a tie-break
-    in [0, 1) drawn once per episode, so an agent that waits long rises and one on its goal yields."""
+    in [0, 1) drawn once per episode, so an agent that waits long rises and one on its goal yields.
+
+    In lifelong MAPF an agent never stands on its goal at a decision (it got its next one on arrival): a goal
+    that changed since the last update counts as reached, so the agent starts again from the bottom.
+    """
 
     def __init__(self, num_agents: int, rng: np.ndarray):
         self.last_on_goal = np.zeros(num_agents, dtype=np.int64)  # the last step each agent stood on its goal
         self.tie = np.array([random_unit(rng) for _ in range(num_agents)], dtype=np.float64)
+        self._goals: np.ndarray | None = None  # the goals of the last update
 
     def update(self, positions: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
         """The (n,) float64 priorities at `step`, after noting who stands on their goal now."""
         on_goal = np.all(positions == goals, axis=1)
+        if self._goals is not None and self._goals.shape == goals.shape:
+            on_goal |= np.any(self._goals != goals, axis=1)
+        self._goals = goals.copy()
         self.last_on_goal[on_goal] = step
         self.last_on_goal = np.minimum(self.last_on_goal, step)  # a restored earlier snapshot
         return (step - self.last_on_goal) + self.tie
@@ -329,8 +337,9 @@ class PIBTPolicy(AgentInterface):
 
     def __init__(self, seed: int = 0, settings: EnvSettings | None = None):
         self.seed = check_seed(seed)
-        self._input = AgentInput(settings)
+        self._input = AgentInput(settings, lifelong=True)
         self._tracker = EpisodeTracker()
+        self._goal_distances: GoalDistances | None = None  # lifelong MAPF: tables that follow the goals
         self._scratch: PIBTScratch | None = None
         self._dist: np.ndarray | None = None  # (n, rows, cols) BFS distances of the current scenario
         self._moves: np.ndarray | None = (
@@ -348,10 +357,13 @@ class PIBTPolicy(AgentInterface):
 
     def act(self, source: Any) -> np.ndarray:
         world, state = self._input.read(source)
+        goals = state.current_goals(world)
         if self._tracker.observe(world, state.step) == Continuity.NEW_EPISODE:
-            self._start_episode(world)
+            self._start_episode(world, goals)
+        if self._goal_distances is not None:
+            self._dist = self._goal_distances.update(goals)
         n = world.num_agents
-        priorities = self._priorities.update(state.positions, world.goals, state.step)
+        priorities = self._priorities.update(state.positions, goals, state.step)
         order = priority_order(priorities, state.active)
         out = np.zeros(n, dtype=np.int64)
         pibt_step(
@@ -370,11 +382,16 @@ class PIBTPolicy(AgentInterface):
         )
         return out
 
-    def _start_episode(self, world) -> None:
+    def _start_episode(self, world, goals: np.ndarray) -> None:
         self._rng = new_rng(self.seed)
         n = world.num_agents
         rows, cols = world.free.shape
-        self._dist = goal_distances(world.free, world.goals)
+        if self._input.lifelong:
+            self._goal_distances = GoalDistances(world.free, goals)
+            self._dist = self._goal_distances.table
+        else:
+            self._goal_distances = None
+            self._dist = goal_distances(world.free, world.goals)
         self._moves, self._num_moves = move_table(world.free)
         self._unfixed = np.zeros(n, dtype=np.bool_)
         if (

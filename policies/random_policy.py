@@ -63,7 +63,7 @@ class RandomPolicy(AgentInterface):
 
     def __init__(self, seed: int = 0, avoid_obstacles: bool = True, settings: EnvSettings | None = None):
         self.seed = check_seed(seed)
-        self._input = AgentInput(settings)
+        self._input = AgentInput(settings, lifelong=True)
         self.avoid_obstacles = bool(avoid_obstacles)
         self._tracker = EpisodeTracker()
         self.reset()

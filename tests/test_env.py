@@ -175,7 +175,7 @@ def test_bad_options_and_use_before_reset():
     with pytest.raises(ValueError, match="collision"):
         envs.MAPFEnv(CORRIDOR, collision="fast")
     with pytest.raises(ValueError, match="on_target"):
-        envs.MAPFEnv(CORRIDOR, on_target="restart")
+        envs.MAPFEnv(CORRIDOR, on_target="respawn")
     with pytest.raises(ValueError, match="max_episode_steps"):
         envs.MAPFEnv(CORRIDOR, max_episode_steps=0)
     with pytest.raises(ValueError, match="render_mode"):

@@ -147,11 +147,25 @@ def pogema_possible_placement(
             f"cannot place {num_agents} agents: the map has {len(starts_pool)} possible starts and "
             f"{len(goals_pool)} possible goals (POGEMA raises OverflowError here); lower num_agents"
         )
+    start_order, goal_order = _shuffled_orders(len(starts_pool), len(goals_pool), seed)
+    return [starts_pool[i] for i in start_order[:num_agents]], [goals_pool[i] for i in goal_order[:num_agents]]
+
+
+def pogema_goal_order(possible_starts: np.ndarray, possible_goals: np.ndarray, seed: int) -> np.ndarray:
+    """(m, 2) int64: the possible goals in the order POGEMA's placement leaves its list (it shuffles the list
+    in place), which is the list `PogemaLifeLong` then draws restricted next goals from."""
+    goals = np.asarray(possible_goals, dtype=np.int64).reshape(-1, 2)
+    _, goal_order = _shuffled_orders(len(np.asarray(possible_starts).reshape(-1, 2)), len(goals), seed)
+    return goals[goal_order]
+
+
+def _shuffled_orders(num_starts: int, num_goals: int, seed: int) -> tuple[list[int], list[int]]:
+    """The orders `default_rng(seed)` shuffles the lists of possible starts, then goals, into (POGEMA's).
+
+    As in pogema_placement: a permutation of indices draws what shuffling the list would.
+    """
     rng = np.random.default_rng(seed)
-    # As in pogema_placement: a permutation of indices draws what shuffling the list would.
-    start_order = rng.permutation(len(starts_pool))[:num_agents].tolist()
-    goal_order = rng.permutation(len(goals_pool))[:num_agents].tolist()
-    return [starts_pool[i] for i in start_order], [goals_pool[i] for i in goal_order]
+    return rng.permutation(num_starts).tolist(), rng.permutation(num_goals).tolist()
 
 
 def pogema_grid_placement(
