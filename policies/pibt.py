@@ -36,7 +36,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit
 
-from envs.grid_tables import GoalDistances, goal_distances, move_table
+from envs.goal_tables import GoalDistanceCache, action_keys
+from envs.grid_tables import goal_distances, move_table
 from envs.random import new_rng, py_random_u64, random_u64, random_unit
 from envs.rules import MOVES, NUM_ACTIONS
 from envs.settings import EnvSettings
@@ -45,6 +46,7 @@ from policies.interface import AgentInput, AgentInterface
 
 NOBODY = -1  # no agent in a cell / no next cell picked yet
 DISTANCE_ORDER = np.zeros((0, NUM_ACTIONS), dtype=np.float64)  # `pibt_step`'s keys for PIBT's own candidate order
+_NO_TABLES = np.zeros((1, 1, 1), dtype=np.int64)  # `pibt_step`'s dist when keys are given (never read)
 
 
 class PIBTScratch(NamedTuple):
@@ -339,7 +341,8 @@ class PIBTPolicy(AgentInterface):
         self.seed = check_seed(seed)
         self._input = AgentInput(settings, lifelong=True)
         self._tracker = EpisodeTracker()
-        self._goal_distances: GoalDistances | None = None  # lifelong MAPF: tables that follow the goals
+        self._goal_tables: GoalDistanceCache | None = None  # lifelong MAPF: tables per goal cell
+        self._keys = DISTANCE_ORDER  # lifelong MAPF: (n, 5) distances after each action, what PIBT sorts on
         self._scratch: PIBTScratch | None = None
         self._dist: np.ndarray | None = None  # (n, rows, cols) BFS distances of the current scenario
         self._moves: np.ndarray | None = (
@@ -360,8 +363,10 @@ class PIBTPolicy(AgentInterface):
         goals = state.current_goals(world)
         if self._tracker.observe(world, state.step) == Continuity.NEW_EPISODE:
             self._start_episode(world, goals)
-        if self._goal_distances is not None:
-            self._dist = self._goal_distances.update(goals)
+        if self._goal_tables is not None:
+            self._goal_tables.update(goals)
+            t = self._goal_tables
+            action_keys(t.tables, t.slot, self._moves, self._num_moves, state.positions, state.active, self._keys)
         n = world.num_agents
         priorities = self._priorities.update(state.positions, goals, state.step)
         order = priority_order(priorities, state.active)
@@ -378,7 +383,7 @@ class PIBTPolicy(AgentInterface):
             self._rng,
             self._scratch,
             out,
-            DISTANCE_ORDER,
+            self._keys,
         )
         return out
 
@@ -386,11 +391,12 @@ class PIBTPolicy(AgentInterface):
         self._rng = new_rng(self.seed)
         n = world.num_agents
         rows, cols = world.free.shape
-        if self._input.lifelong:
-            self._goal_distances = GoalDistances(world.free, goals)
-            self._dist = self._goal_distances.table
+        if self._input.lifelong:  # goals change: tables per goal cell, read through the keys
+            self._goal_tables = GoalDistanceCache(world.free, goals)
+            self._keys = np.zeros((n, NUM_ACTIONS), dtype=np.float64)
+            self._dist = _NO_TABLES
         else:
-            self._goal_distances = None
+            self._goal_tables, self._keys = None, DISTANCE_ORDER
             self._dist = goal_distances(world.free, world.goals)
         self._moves, self._num_moves = move_table(world.free)
         self._unfixed = np.zeros(n, dtype=np.bool_)

@@ -19,6 +19,7 @@ from envs.generators.pogema import (
     pogema_possible_placement,
     pogema_scenario,
 )
+from envs.generators.warehouse import warehouse_grid
 
 __all__ = [
     "PAPER_MAZE_PARAMS",
@@ -38,5 +39,6 @@ __all__ = [
     "pogema_possible_placement",
     "pogema_scenario",
     "rank_cooperative",
+    "warehouse_grid",
     "shortest_path_lengths",
 ]
