@@ -52,6 +52,7 @@ class MAPFEnv(gymnasium.Env):
         observation_type: str = "default",
         *,
         settings: EnvSettings | None = None,
+        future_goals: int = 0,
     ):
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be an envs.Scenario, got {type(scenario).__name__}")
@@ -62,6 +63,7 @@ class MAPFEnv(gymnasium.Env):
             max_episode_steps=max_episode_steps,
             obs_radius=obs_radius,
         )
+        self.future_goals = _check_future_goals(future_goals, self.settings, observation_type)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.scenario = scenario
@@ -77,7 +79,9 @@ class MAPFEnv(gymnasium.Env):
         self.action_space = spaces.MultiDiscrete(np.full(n, NUM_ACTIONS, dtype=np.int64))
         if self.observation_type == "MAPF":
             rows, cols = self.world.free.shape
-            self.observation_space = joint_space(n, rows, cols, self.obs_radius, self.max_episode_steps)
+            self.observation_space = joint_space(
+                n, rows, cols, self.obs_radius, self.max_episode_steps, self.future_goals
+            )
             self._mapf = MAPFObserver(self.world.free, self.world.goals, scenario.starts, self.obs_radius)
         else:
             self.observation_space = spaces.Box(0.0, 1.0, shape=(n, 3, size, size), dtype=np.float32)
@@ -215,7 +219,10 @@ class MAPFEnv(gymnasium.Env):
         if self.observation_type == "default":
             return self.local_views()
         state = self._require_state()
-        return self._mapf.joint(state.positions, state.active, state.step, state.goals)
+        observation = self._mapf.joint(state.positions, state.active, state.step, state.goals)
+        if self.future_goals:
+            observation["future_goals"] = self.upcoming_goals(self.future_goals)
+        return observation
 
     def _info(self, arrivals: int) -> dict[str, Any]:
         state = self._require_state()
@@ -242,6 +249,15 @@ class MAPFEnv(gymnasium.Env):
         if seed is None:
             seed = int(self.np_random.integers(0, 2**63 - 1))
         return seed_generators(seed, n)
+
+
+def _check_future_goals(count: object, settings: EnvSettings, observation_type: str) -> int:
+    """`count` as the number of future goals the MAPF observation carries, or a ValueError saying why not."""
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or not 0 <= count <= 1024:
+        raise ValueError(f"future_goals must be an integer in 0..1024 (goals after the current one), got {count!r}")
+    if count and (settings.on_target != "restart" or observation_type != "MAPF"):
+        raise ValueError("future_goals needs lifelong MAPF (on_target='restart') and observation_type='MAPF'")
+    return int(count)
 
 
 def _goal_pool(scenario: Scenario, settings: EnvSettings) -> GoalPool:

@@ -46,7 +46,8 @@ PER_AGENT_KEYS = (
     "target_xy",
     "global_xy",
     "global_target_xy",
-)  # stacked in the joint form
+    "future_goals",
+)  # stacked in the joint form ("future_goals" only in lifelong envs that give them: MAPFEnv(future_goals=k))
 
 
 class ObservationError(EnvsError, ValueError):
@@ -173,11 +174,16 @@ def _dict_space(shapes: Mapping[str, spaces.Space]) -> spaces.Dict:
     return spaces.Dict(dict(shapes))
 
 
-def joint_space(num_agents: int, rows: int, cols: int, radius: int, max_episode_steps: int) -> spaces.Dict:
-    """The `spaces.Dict` of the joint form (`MAPFEnv(..., observation_type="MAPF")`)."""
+def joint_space(
+    num_agents: int, rows: int, cols: int, radius: int, max_episode_steps: int, future_goals: int = 0
+) -> spaces.Dict:
+    """The `spaces.Dict` of the joint form (`MAPFEnv(..., observation_type="MAPF")`); with `future_goals` k > 0
+    (lifelong MAPF) also "future_goals", (n, k, 2) int64: each agent's next k goals after its current one."""
     n, size, far = num_agents, 2 * radius + 1, max(rows, cols) + 2 * radius
+    extra = {"future_goals": spaces.Box(0, max(rows, cols), (n, future_goals, 2), np.int64)} if future_goals else {}
     return _dict_space(
         {
+            **extra,
             "obstacles": spaces.Box(0.0, 1.0, (n, size, size), np.float32),
             "agents": spaces.Box(0.0, 1.0, (n, size, size), np.float32),
             "xy": spaces.Box(-far, far, (n, 2), np.int64),
@@ -191,9 +197,11 @@ def joint_space(num_agents: int, rows: int, cols: int, radius: int, max_episode_
     )
 
 
-def agent_space(num_agents: int, rows: int, cols: int, radius: int, max_episode_steps: int) -> spaces.Dict:
+def agent_space(
+    num_agents: int, rows: int, cols: int, radius: int, max_episode_steps: int, future_goals: int = 0
+) -> spaces.Dict:
     """The `spaces.Dict` of one agent's view (`MAPFParallelEnv(..., observation_type="MAPF")`)."""
-    joint = joint_space(num_agents, rows, cols, radius, max_episode_steps)
+    joint = joint_space(num_agents, rows, cols, radius, max_episode_steps, future_goals)
     out: dict[str, spaces.Space] = {}
     for key, space in joint.spaces.items():
         assert isinstance(space, spaces.Box)

@@ -104,8 +104,9 @@ def test_compiled_next_goals_equal_the_numpy_reference(data):
     generators = seed_generators(seed, n)
     rngs = [unpack_generator(g) for g in generators]
     expected = [
-        reference_next_goal(rngs[i], pool, i, tuple(positions[i]))[0] if on_goal[i] or
-        (positions[i] == goals[i]).all() else tuple(goals[i])
+        reference_next_goal(rngs[i], pool, i, tuple(positions[i]))[0]
+        if on_goal[i] or (positions[i] == goals[i]).all()
+        else tuple(goals[i])
         for i in range(n)
     ]
     count = draw_next_goals(
@@ -242,3 +243,18 @@ def test_upcoming_goals_are_the_goals_the_agents_then_get():
         last = goals.copy()
     for i in range(2):
         assert len(seen[i]) >= 5 and seen[i][:5] == planned[i].tolist()
+
+
+def test_the_mapf_observation_carries_future_goals_when_asked():
+    """`MAPFEnv(..., future_goals=k)`: the MAPF observation holds each agent's next k goals, inside the
+    observation space (Gymnasium's checker passes); refused outside lifelong MAPF or the MAPF observation."""
+    from gymnasium.utils.env_checker import check_env
+
+    env = MAPFEnv(_scenario(goal_seed=1), settings=RESTART, observation_type="MAPF", future_goals=3)
+    obs, _ = env.reset(seed=0)
+    assert obs["future_goals"].shape == (2, 3, 2) and np.array_equal(obs["future_goals"], env.upcoming_goals(3))
+    assert env.observation_space.contains(dict(obs))
+    check_env(MAPFEnv(_scenario(goal_seed=1), settings=RESTART, observation_type="MAPF", future_goals=2))
+    for settings_, kind in ((RESTART, "default"), (EnvSettings("soft", "nothing"), "MAPF")):
+        with pytest.raises(ValueError, match="future_goals needs lifelong"):
+            MAPFEnv(_scenario(), settings=settings_, observation_type=kind, future_goals=2)
