@@ -65,8 +65,9 @@ class GoalDistanceCache:
         self.free = np.ascontiguousarray(free, dtype=np.bool_)
         rows, cols = self.free.shape
         # a distance is below the number of free cells; the dtype's largest value marks unreachable cells
-        self.dtype = np.dtype(np.uint16 if int(self.free.sum()) <= np.iinfo(np.uint16).max else np.uint32)
-        self.unreachable = int(np.iinfo(self.dtype).max)
+        small = int(self.free.sum()) <= np.iinfo(np.uint16).max
+        self.dtype = np.dtype(np.uint16) if small else np.dtype(np.uint32)
+        self.unreachable = int(np.iinfo(np.uint16).max if small else np.iinfo(np.uint32).max)
         self.max_bytes = int(max_bytes)
         n = len(goals)
         first = len(np.unique(np.asarray(goals, dtype=np.int64) @ np.array([cols, 1], dtype=np.int64)))

@@ -46,6 +46,11 @@ def test_names_are_exported() -> None:
             "movingai-maze-32-32-2",
             "movingai-warehouse-10-20-10-2-1",
             "movingai-den520d",
+            "pogema-lifelong-random",
+            "pogema-lifelong-mazes",
+            "pogema-lifelong-warehouse",
+            "pogema-lifelong-movingai",
+            "pogema-lifelong-puzzles",
         )
     )
     assert envs.load_suite is load_suite

@@ -12,6 +12,7 @@ from envs.generators.cooperative import (
 from envs.generators.labmaze_maps import PAPER_MAZE_PARAMS, grid_from_labmaze_text, labmaze_grid, labmaze_scenario
 from envs.generators.pogema import (
     max_placeable_agents,
+    pogema_cell_orders,
     pogema_goal_order,
     pogema_grid_placement,
     pogema_obstacles,
@@ -35,6 +36,7 @@ __all__ = [
     "pogema_grid_placement",
     "pogema_obstacles",
     "pogema_placement",
+    "pogema_cell_orders",
     "pogema_goal_order",
     "pogema_possible_placement",
     "pogema_scenario",

@@ -151,12 +151,23 @@ def pogema_possible_placement(
     return [starts_pool[i] for i in start_order[:num_agents]], [goals_pool[i] for i in goal_order[:num_agents]]
 
 
-def pogema_goal_order(possible_starts: np.ndarray, possible_goals: np.ndarray, seed: int) -> np.ndarray:
-    """(m, 2) int64: the possible goals in the order POGEMA's placement leaves its list (it shuffles the list
-    in place), which is the list `PogemaLifeLong` then draws restricted next goals from."""
+def pogema_cell_orders(
+    possible_starts: np.ndarray, possible_goals: np.ndarray, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """((k, 2), (m, 2)) int64: the possible starts and goals in the order POGEMA's placement leaves its lists (it
+    shuffles them in place, `generate_from_possible_positions`): agent i gets the i-th of each, and
+    `PogemaLifeLong` draws restricted next goals from the shuffled goal list. (A second `reset()` of one POGEMA
+    env shuffles them again; the benchmark's instances are the first reset's.)"""
+    starts = np.asarray(possible_starts, dtype=np.int64).reshape(-1, 2)
     goals = np.asarray(possible_goals, dtype=np.int64).reshape(-1, 2)
-    _, goal_order = _shuffled_orders(len(np.asarray(possible_starts).reshape(-1, 2)), len(goals), seed)
-    return goals[goal_order]
+    start_order, goal_order = _shuffled_orders(len(starts), len(goals), seed)
+    return starts[start_order], goals[goal_order]
+
+
+def pogema_goal_order(possible_starts: np.ndarray, possible_goals: np.ndarray, seed: int) -> np.ndarray:
+    """(m, 2) int64: the possible goals in POGEMA's shuffled order (`pogema_cell_orders`), which the lifelong
+    mode draws restricted next goals from."""
+    return pogema_cell_orders(possible_starts, possible_goals, seed)[1]
 
 
 def _shuffled_orders(num_starts: int, num_goals: int, seed: int) -> tuple[list[int], list[int]]:

@@ -8,7 +8,9 @@ rebuilds them, and the POGEMA benchmark's five classic-MAPF sets (`envs.suites.p
 - `pogema-random`, `pogema-mazes`, `pogema-warehouse`, `pogema-movingai`, `pogema-puzzles`: the
   benchmark's maps, agent counts, seeds and rules (soft collisions, agents stay on their goals);
 - `movingai-<map>` (e.g. `movingai-random-32-32-10`, `movingai-den520d`): MovingAI's MAPF benchmark maps
-  with their 25 random scenarios each, under the same classic-MAPF rules (`envs.suites.movingai_benchmark`).
+  with their 25 random scenarios each, under the same classic-MAPF rules (`envs.suites.movingai_benchmark`);
+- `pogema-lifelong-random`, `-mazes`, `-warehouse`, `-movingai`, `-puzzles`: the benchmark's lifelong sets
+  (`on_target="restart"`), each instance with its stored goal sequences (`envs.suites.pogema_lifelong`).
 
 Rebuild the paper's (bit for bit) with `python -m envs.suites regenerate [--suite NAME] [--out DIR] [--check]`;
 re-import the benchmark's with `python -m envs.suites import-pogema-benchmark --repo DIR [--check]` and
@@ -36,7 +38,7 @@ from envs.generators import labmaze_maps
 from envs.grid import Grid, one_line
 from envs.scenario import Scenario
 from envs.settings import PAPER_SETTINGS
-from envs.suites import movingai_benchmark, pogema_benchmark
+from envs.suites import movingai_benchmark, pogema_benchmark, pogema_lifelong, pogema_lifelong_import
 from envs.suites.suite import FIRST_AGENTS as FIRST_AGENTS  # re-exported: the suite machinery's public names
 from envs.suites.suite import POGEMA_PLACEMENT as POGEMA_PLACEMENT
 from envs.suites.suite import Suite, SuiteError, file_stamp, malformed_file, read_json_object, write_or_check
@@ -49,7 +51,8 @@ LABMAZE = "labmaze-15x15"
 PAPER_SUITE_NAMES: tuple[str, ...] = (COOPERATIVE, LABMAZE)  # built from seeds here: `regenerate` rebuilds them
 BENCHMARK_SUITE_NAMES: tuple[str, ...] = pogema_benchmark.SUITE_NAMES  # copied from the POGEMA benchmark
 MOVINGAI_SUITE_NAMES: tuple[str, ...] = movingai_benchmark.SUITE_NAMES  # MovingAI's maps and random scenarios
-SUITE_NAMES: tuple[str, ...] = PAPER_SUITE_NAMES + BENCHMARK_SUITE_NAMES + MOVINGAI_SUITE_NAMES
+LIFELONG_SUITE_NAMES: tuple[str, ...] = pogema_lifelong.SUITE_NAMES  # the benchmark's lifelong sets
+SUITE_NAMES: tuple[str, ...] = PAPER_SUITE_NAMES + BENCHMARK_SUITE_NAMES + MOVINGAI_SUITE_NAMES + LIFELONG_SUITE_NAMES
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 GENERATED_ON = "2026-12-12"
 FORMAT_VERSION = 1
@@ -97,6 +100,8 @@ def suite_path(name: str, data_dir: str | Path | None = None) -> Path:
         return pogema_benchmark.set_path(name, data_dir)
     if name in MOVINGAI_SUITE_NAMES:
         return movingai_benchmark.set_path(name, data_dir)
+    if name in LIFELONG_SUITE_NAMES:
+        return pogema_lifelong.set_path(name, data_dir)
     return Path(data_dir if data_dir is not None else DATA_DIR) / f"{name}.json"
 
 
@@ -122,6 +127,8 @@ def load_suite(name: str, data_dir: str | Path | None = None) -> Suite:
         return pogema_benchmark.load_benchmark_suite(name, data_dir)
     if name in MOVINGAI_SUITE_NAMES:
         return movingai_benchmark.load_movingai_suite(name, data_dir)
+    if name in LIFELONG_SUITE_NAMES:
+        return pogema_lifelong.load_lifelong_suite(name, data_dir)
     path = suite_path(name, data_dir).resolve()
     return _load_cached(str(path), name, file_stamp(path))
 
@@ -340,6 +347,18 @@ def _parser() -> argparse.ArgumentParser:
         movingai_benchmark.MIRROR,
         movingai_benchmark.DATA_DIR,
     )
+    _import_command(
+        commands,
+        "import-pogema-lifelong",
+        "copy the POGEMA benchmark's lifelong maps, goal sequences and results into envs/data/pogema-lifelong/",
+        "Read the maps, configs, stored instances (agents_xy, targets_xy) and recorded results of the POGEMA "
+        f"benchmark's lifelong sets at commit {pogema_benchmark.COMMIT[:7]} and write the pogema-lifelong-* files.",
+        pogema_benchmark.REPOSITORY,
+        pogema_lifelong.DATA_DIR,
+    )
+    commands.add_parser(
+        "lifelong-recorded", help="print the mean recorded throughput per lifelong set and agent count (markdown)"
+    )
     commands.add_parser("list", help="print the known suites and their sizes")
     return parser
 
@@ -389,6 +408,11 @@ def _run(args: argparse.Namespace) -> int:
         return pogema_benchmark.import_benchmark(args.repo, args.out, check=args.check)
     if args.command == "import-movingai":
         return movingai_benchmark.import_movingai(args.repo, args.out, check=args.check)
+    if args.command == "import-pogema-lifelong":
+        return pogema_lifelong_import.import_lifelong(args.repo, args.out, check=args.check)
+    if args.command == "lifelong-recorded":
+        print(pogema_lifelong.format_summary(pogema_lifelong.recorded_summary()))
+        return 0
     texts = {
         suite_path(name, args.out): regenerate(name, progress=not args.quiet)
         for name in args.suite or PAPER_SUITE_NAMES
