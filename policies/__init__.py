@@ -1,5 +1,6 @@
 """Action choosers with no search tree: random, the paper's A* baseline, PIBT, and LaCAM (a whole plan, searched
-once, optionally shortened by LNS, and played step by step), the learned linear rollout policy; re-exports envs.grid_tables' BFS distance tables.
+once, optionally shortened by LNS, and played step by step), `windowed` (a rolling-horizon plan for lifelong MAPF),
+the learned linear rollout policy; re-exports envs.grid_tables' BFS distance tables.
 
 Every policy follows `Policy`: `act(env)` gives the (n,) int64 joint action for the env's current
 state (reading only `env.world` and `env.get_state()`), `reset()` clears per-episode memory.
@@ -13,6 +14,7 @@ from policies.linear_policy import LinearPolicy, load_linear, save_linear
 from policies.lns import LNSResult, refine_plan
 from policies.pibt import PIBTPolicy
 from policies.random_policy import RandomPolicy
+from policies.windowed import WindowedPolicy
 
 __all__ = [
     "AStarPolicy",
@@ -25,6 +27,7 @@ __all__ = [
     "Policy",
     "PolicyError",
     "RandomPolicy",
+    "WindowedPolicy",
     "UNREACHABLE",
     "distance_tables",
     "goal_distances",
@@ -33,8 +36,6 @@ __all__ = [
     "save_linear",
     "refine_plan",
 ]
-
-# Other modules' exports follow (one import line each, extending __all__).
 
 # The learning pieces need torch, an optional extra: imported on first use, with a clear error without it.
 _LEARN_EXPORTS = {

@@ -46,7 +46,8 @@ class RulesError(PolicyError):
     """An agent was asked to act in an env whose rules differ from those it was built for."""
 
 
-LIFELONG_AGENTS = ("pibt", "random")  # the registry names whose agents act under on_target="restart"
+# the registry names whose agents act under on_target="restart"
+LIFELONG_AGENTS = ("pibt", "random", "lifelong_mamcts", "windowed")
 
 
 def check_settings(settings: object) -> EnvSettings:

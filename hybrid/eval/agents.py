@@ -40,6 +40,7 @@ POLICY_CLASSES: Mapping[str, str] = MappingProxyType(
         "random": "RandomPolicy",
         "astar": "AStarPolicy",
         "pibt": "PIBTPolicy",
+        "windowed": "WindowedPolicy",
         "lacam": "LaCAMPolicy",
         "lacam_lns": "LaCAMLNSPolicy",
         "linear": "LinearPolicy",

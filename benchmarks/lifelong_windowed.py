@@ -1,0 +1,156 @@
+"""Throughput of `windowed` against `pibt` on lifelong MAPF, with and without known future goals.
+
+    python benchmarks/lifelong_windowed.py              # small: 2 tuning random maps, 64 steps
+    python benchmarks/lifelong_windowed.py --full       # tuning sets (8 each) and the benchmark's (untuned)
+
+Tuning sets (what the defaults were tuned on; generated here, never the benchmark's): `tune-random`,
+`MAPFEnv.from_pogema(size=20, density=0.3, num_agents=64, seed=10000 + i, ...)`; `tune-maze`, labmaze 21x21 mazes
+(seed 10000 + i), 64 agents, 128 steps; `tune-warehouse`, a generated 33x46 shelf map, 192 agents. Benchmark
+sets (held out, run once untuned): the first instances of `pogema-lifelong-random` / `-mazes` at 64 agents and
+`-warehouse` at 192, beside the recorded RHCR and Follower on the same instances. Prints mean throughput
+(arrivals per step, POGEMA's avg_throughput) with 95% t-intervals over instances and ms per step (same run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from envs import MAPFEnv, load_suite
+from envs.settings import EnvSettings
+from policies import PIBTPolicy, WindowedPolicy
+
+SOFT: dict = {"collision_system": "soft", "on_target": "restart", "obs_radius": 5}
+AGENTS: dict[str, Callable[[EnvSettings], object]] = {
+    "pibt": lambda s: PIBTPolicy(seed=0, settings=s),
+    "windowed": lambda s: WindowedPolicy(seed=0, settings=s),
+    "windowed+FG": lambda s: WindowedPolicy(seed=0, settings=s, future_goals=True),
+}
+
+
+def warehouse_text(rows: int = 33, cols: int = 46) -> str:
+    """A warehouse-like map: 2 x 8 shelf blocks in a grid of one-cell aisles, an open border of 3 cells."""
+    grid = np.zeros((rows, cols), dtype=bool)
+    for r in range(3, rows - 3, 3):
+        for c in range(3, cols - 3, 9):
+            grid[r : r + 2, c : min(c + 8, cols - 3)] = True
+    return "\n".join("".join("#" if x else "." for x in row) for row in grid)
+
+
+def tuning_envs(name: str, count: int, steps: int | None) -> Iterator[MAPFEnv]:
+    for i in range(count):
+        seed = 10000 + i
+        if name == "tune-random":
+            yield MAPFEnv.from_pogema(
+                size=20, density=0.3, num_agents=64, seed=seed, max_episode_steps=steps or 256, **SOFT
+            )
+        elif name == "tune-maze":
+            from envs.generators.labmaze_maps import labmaze_grid
+
+            text = labmaze_grid(seed, width=21, height=21).to_string()
+            yield MAPFEnv.from_pogema(map=text, num_agents=64, seed=seed, max_episode_steps=steps or 128, **SOFT)
+        else:
+            text = warehouse_text()
+            yield MAPFEnv.from_pogema(map=text, num_agents=192, seed=seed, max_episode_steps=steps or 256, **SOFT)
+
+
+BENCH = {"bench-random": ("pogema-lifelong-random", 64), "bench-mazes": ("pogema-lifelong-mazes", 64)}
+BENCH["bench-warehouse"] = ("pogema-lifelong-warehouse", 192)
+
+
+def bench_envs(name: str, count: int, steps: int | None) -> Iterator[MAPFEnv]:
+    suite_name, agents = BENCH[name]
+    suite = load_suite(suite_name)
+    settings = suite.settings if steps is None else EnvSettings(**{**vars(suite.settings), "max_episode_steps": steps})
+    for i in range(min(count, len(suite))):
+        yield MAPFEnv(suite.instance(i, agents), settings=settings)
+
+
+def play(agent: Any, env: MAPFEnv) -> tuple[float, float]:
+    """(avg_throughput, ms per step) of one episode."""
+    env.reset(seed=0)
+    agent.reset()
+    arrivals, spent = 0, 0.0
+    for _ in range(env.max_episode_steps):
+        t0 = time.perf_counter()
+        actions = agent.act(env)
+        spent += time.perf_counter() - t0
+        _, _, terminated, truncated, info = env.step(actions)
+        arrivals += info["arrivals"]
+        if terminated or truncated:
+            break
+    return arrivals / env.max_episode_steps, 1000 * spent / env.max_episode_steps
+
+
+def interval(values: list[float]) -> str:
+    """mean ± the half-width of its 95% t-interval."""
+    x = np.asarray(values, dtype=float)
+    if len(x) < 2:
+        return f"{x.mean():.2f}"
+    try:
+        from scipy.stats import t
+
+        q = float(t.ppf(0.975, len(x) - 1))
+    except ImportError:
+        q = 1.96
+    return f"{x.mean():.2f} ± {q * x.std(ddof=1) / np.sqrt(len(x)):.2f}"
+
+
+def recorded(name: str, count: int, algorithm: str) -> str:
+    from envs.suites.pogema_lifelong import recorded_lifelong_results
+
+    suite_name, agents = BENCH[name]
+    results = recorded_lifelong_results(suite_name, algorithm)
+    values = [results[(i, agents)].avg_throughput for i in range(count) if (i, agents) in results]
+    return interval(values) if values else "-"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--full", action="store_true", help="tuning sets and benchmark sets, full episodes")
+    parser.add_argument("--sets", default=None, help="comma-separated sets (tune-random, tune-maze, tune-warehouse, "
+                        "bench-random, bench-mazes, bench-warehouse)")  # fmt: skip
+    parser.add_argument("--count", type=int, default=None, help="instances per set")
+    parser.add_argument("--steps", type=int, default=None, help="episode length (default: the set's)")
+    args = parser.parse_args(argv)
+    sets = args.sets or ("tune-random,tune-maze,tune-warehouse," + ",".join(BENCH) if args.full else "tune-random")
+    count = args.count or (8 if args.full else 2)
+    steps = args.steps if (args.steps or args.full) else 64
+    known = {"tune-random", "tune-maze", "tune-warehouse", *BENCH}
+    chosen = [s for s in sets.split(",") if s]
+    if not chosen or any(s not in known for s in chosen) or count < 1 or (steps is not None and steps < 1):
+        print(f"usage: --sets from {sorted(known)}, --count >= 1, --steps >= 1", file=sys.stderr)
+        return 2
+    print(
+        "| set | instances | agents | steps | "
+        + " | ".join(AGENTS)
+        + " | ms/step "
+        + " / ".join(AGENTS)
+        + " | RHCR | Follower |"
+    )
+    print("|---" * (7 + len(AGENTS)) + "|")
+    for name in chosen:
+        envs_ = list((tuning_envs if name.startswith("tune") else bench_envs)(name, count, steps))
+        scores: dict[str, list[float]] = {a: [] for a in AGENTS}
+        times: dict[str, list[float]] = {a: [] for a in AGENTS}
+        for env in envs_:
+            for label, make in AGENTS.items():
+                score, ms = play(make(env.settings), env)
+                scores[label].append(score)
+                times[label].append(ms)
+        rec = [recorded(name, len(envs_), a) for a in ("RHCR", "Follower")] if name in BENCH else ["-", "-"]
+        cells = [interval(scores[a]) for a in AGENTS]
+        ms_text = " / ".join(f"{np.mean(times[a]):.1f}" for a in AGENTS)
+        env0 = envs_[0]
+        print(f"| {name} | {len(envs_)} | {env0.world.num_agents} | {env0.max_episode_steps} | " + " | ".join(cells)
+              + f" | {ms_text} | {rec[0]} | {rec[1]} |", flush=True)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
