@@ -29,7 +29,8 @@ class EnvSettings:
       free at that moment. `"priority"` (POGEMA's default): the same in agent-index order. `"soft"`
       (classic MAPF): vertex and swap conflicts are forbidden, chains and rotations move.
     - `on_target`: what an agent does on its goal. `"finish"` (the paper's, POGEMA's default): it leaves
-      the grid and blocks no one. `"nothing"` (classic MAPF): it stays and may leave again.
+      the grid and blocks no one. `"nothing"` (classic MAPF): it stays and may leave again. `"restart"`
+      (lifelong MAPF, POGEMA's `PogemaLifeLong`): it gets its next goal at once (`envs.lifelong`).
     - `max_episode_steps`: the episode is truncated after this many joint steps (K_max; >= 1).
     - `obs_radius`: the observation window is (2r+1) x (2r+1) around each agent (>= 0; POGEMA's default 5).
     """
