@@ -113,6 +113,17 @@ def _learned_factory() -> AgentFactory:
     return build
 
 
+def _lifelong_mamcts_factory() -> AgentFactory:
+    """ "lifelong_mamcts": hybrid.mcts.lifelong.LifelongMAMCTS, MCTS over the agents that matter most, on PIBT."""
+
+    def build(seed: int, **overrides: Any) -> Agent:
+        return importlib.import_module("hybrid.mcts.lifelong").LifelongMAMCTS(seed=seed, **overrides)
+
+    build.__doc__ = "hybrid.mcts.lifelong.LifelongMAMCTS(seed=seed, **overrides) (docs/lifelong.md)"
+    build.options = lambda: _class_options(importlib.import_module("hybrid.mcts.lifelong").LifelongMAMCTS)  # type: ignore[attr-defined]
+    return build
+
+
 def _planner_factory(name: str) -> AgentFactory:
     from hybrid.mcts.config import NETWORK_PRESETS
 
@@ -170,6 +181,7 @@ class _Algorithms(Mapping[str, AgentFactory]):
     def _table(self) -> dict[str, AgentFactory]:
         table: dict[str, AgentFactory] = {name: _policy_factory(name) for name in POLICY_CLASSES}
         table["learned"] = _learned_factory()
+        table["lifelong_mamcts"] = _lifelong_mamcts_factory()
         table.update({name: _planner_factory(name) for name in preset_names()})
         table.update(_REGISTERED)
         return table
