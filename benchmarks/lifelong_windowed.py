@@ -5,7 +5,8 @@
 
 Tuning sets (what the defaults were tuned on; generated here, never the benchmark's): `tune-random`,
 `MAPFEnv.from_pogema(size=20, density=0.3, num_agents=64, seed=10000 + i, ...)`; `tune-maze`, labmaze 21x21 mazes
-(seed 10000 + i), 64 agents, 128 steps; `tune-warehouse`, a generated 33x46 shelf map, 192 agents. Benchmark
+(seed 10000 + i), 64 agents, 128 steps; `tune-warehouse`, a generated 33x46 shelf map, 192 agents; `tune-puzzle`,
+tight 5x5 maps (`puzzle_text`), 2-4 agents; `tune-big`, random 64x64 maps (density 0.3), 256 agents. Benchmark
 sets (held out, run once untuned): the first instances of `pogema-lifelong-random` / `-mazes` at 64 agents and
 `-warehouse` at 192, beside the recorded RHCR and Follower on the same instances. Prints mean throughput
 (arrivals per step, POGEMA's avg_throughput) with 95% t-intervals over instances and ms per step (same run).
@@ -42,10 +43,42 @@ def warehouse_text(rows: int = 33, cols: int = 46) -> str:
     return "\n".join("".join("#" if x else "." for x in row) for row in grid)
 
 
+def puzzle_text(seed: int) -> str:
+    """A tight 5x5 map like the benchmark's puzzles (drawn here, never theirs): walls at random (30%), redrawn
+    until the open cells (at least 14) are connected and 1 to 3 of them are junctions (3 or more open
+    neighbours), so agents meet in corridors and dead ends but can always pass each other somewhere."""
+    rng = np.random.default_rng(seed)
+    steps = ((1, 0), (-1, 0), (0, 1), (0, -1))
+    while True:
+        free = rng.random((5, 5)) >= 0.3
+        cells = [tuple(int(x) for x in c) for c in np.argwhere(free)]
+        degree = {c: sum(0 <= c[0] + dr < 5 and 0 <= c[1] + dc < 5 and free[c[0] + dr, c[1] + dc] for dr, dc in steps)
+                  for c in cells}  # fmt: skip
+        if len(cells) < 14 or not 1 <= sum(d >= 3 for d in degree.values()) <= 3:
+            continue
+        seen, stack = {cells[0]}, [cells[0]]
+        while stack:
+            r, c = stack.pop()
+            for dr, dc in steps:
+                q = (r + dr, c + dc)
+                if q in degree and q not in seen:
+                    seen.add(q)
+                    stack.append(q)
+        if len(seen) == len(cells):
+            return "\n".join("".join("." if x else "#" for x in row) for row in free)
+
+
 def tuning_envs(name: str, count: int, steps: int | None) -> Iterator[MAPFEnv]:
     for i in range(count):
         seed = 10000 + i
-        if name == "tune-random":
+        if name == "tune-puzzle":
+            text = puzzle_text(seed)
+            yield MAPFEnv.from_pogema(map=text, num_agents=2 + i % 3, seed=seed, max_episode_steps=steps or 256, **SOFT)
+        elif name == "tune-big":
+            yield MAPFEnv.from_pogema(
+                size=64, density=0.3, num_agents=256, seed=seed, max_episode_steps=steps or 256, **SOFT
+            )
+        elif name == "tune-random":
             yield MAPFEnv.from_pogema(
                 size=20, density=0.3, num_agents=64, seed=seed, max_episode_steps=steps or 256, **SOFT
             )
@@ -114,14 +147,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--full", action="store_true", help="tuning sets and benchmark sets, full episodes")
     parser.add_argument("--sets", default=None, help="comma-separated sets (tune-random, tune-maze, tune-warehouse, "
-                        "bench-random, bench-mazes, bench-warehouse)")  # fmt: skip
+                        "tune-puzzle, tune-big, bench-random, bench-mazes, bench-warehouse)")  # fmt: skip
     parser.add_argument("--count", type=int, default=None, help="instances per set")
     parser.add_argument("--steps", type=int, default=None, help="episode length (default: the set's)")
     args = parser.parse_args(argv)
     sets = args.sets or ("tune-random,tune-maze,tune-warehouse," + ",".join(BENCH) if args.full else "tune-random")
     count = args.count or (8 if args.full else 2)
     steps = args.steps if (args.steps or args.full) else 64
-    known = {"tune-random", "tune-maze", "tune-warehouse", *BENCH}
+    known = {"tune-random", "tune-maze", "tune-warehouse", "tune-puzzle", "tune-big", *BENCH}
     chosen = [s for s in sets.split(",") if s]
     if not chosen or any(s not in known for s in chosen) or count < 1 or (steps is not None and steps < 1):
         print(f"usage: --sets from {sorted(known)}, --count >= 1, --steps >= 1", file=sys.stderr)

@@ -10,6 +10,10 @@ agents at worst, constant on a map with a bounded set of goal cells.
 
 `action_keys` turns the tables into what `policies.pibt.pibt_step` sorts on (its `keys`): each agent's
 distance to its goal after each legal action, the same numbers its own table lookup gives.
+
+Planners that need tables beyond each agent's current goal (a window planner's chain of known future goals) ask
+`slots_for(cells)`: the slots of any cells' tables, held (never evicted) until the next `slots_for` call; `flat`
+is the tables as (slots, rows * cols), what kernels indexing flat cells read.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from collections import OrderedDict
 import numpy as np
 from numba import njit
 
+from envs.errors import GridError
 from envs.rules import MOVES
 
 DEFAULT_CACHE_BYTES = 1 << 30  # tables kept for goals nobody targets now, before the oldest are evicted
@@ -81,7 +86,13 @@ class GoalDistanceCache:
         self.goal_cell = np.full(n, -1, dtype=np.int64)
         self.bfs_runs = 0
         self._queue = np.empty(rows * cols, dtype=np.int64)
+        self._held = np.zeros(0, dtype=np.int64)  # the slots the last `slots_for` call holds (one ref each)
         self.update(goals)
+
+    @property
+    def flat(self) -> np.ndarray:
+        """The tables as (slots, rows * cols): a view, valid until the next call that may add a table."""
+        return self.tables.reshape(len(self.tables), -1)
 
     @property
     def nbytes(self) -> int:
@@ -102,6 +113,35 @@ class GoalDistanceCache:
             self.refs[s] += 1
             self.released.pop(s, None)
             self.slot[i], self.goal_cell[i] = s, cells[i]
+
+    def slots_for(self, cells: np.ndarray) -> np.ndarray:
+        """The slots (int64, the shape of `cells`) of the tables to the flat cells `cells` (row * cols + col),
+        computing missing ones; they stay held (not evicted) until the next `slots_for` call releases them."""
+        flat = np.asarray(cells, dtype=np.int64)
+        if flat.size and (flat.min() < 0 or flat.max() >= self.free.size or not self.free.flat[flat].all()):
+            raise GridError(
+                "slots_for needs free cells of the map (flat row * cols + col); got one off it or on a wall"
+            )
+        wanted = np.unique(flat)
+        hits = self.slot_of_cell[wanted]
+        hits = hits[hits >= 0]
+        for s in hits[self.refs[hits] == 0].tolist():
+            self.released.pop(s, None)
+        self.refs[hits] += 1  # held first, so computing a missing table cannot evict one of them
+        fresh = []
+        for cell in wanted[self.slot_of_cell[wanted] < 0].tolist():
+            s = self._table_for(cell)
+            self.refs[s] += 1
+            fresh.append(s)
+        self._release(self._held)
+        self._held = np.concatenate([hits, np.array(fresh, dtype=np.int64)])
+        return self.slot_of_cell[flat]
+
+    def _release(self, slots: np.ndarray) -> None:
+        """Drop one reference to each of the distinct `slots`; the ones nobody holds then may be evicted."""
+        self.refs[slots] -= 1
+        for s in slots[self.refs[slots] == 0].tolist():
+            self.released[s] = None
 
     def _table_for(self, cell: int) -> int:
         s = int(self.slot_of_cell[cell])

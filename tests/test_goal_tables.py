@@ -68,3 +68,47 @@ def test_the_generated_warehouse_has_pick_faces_and_places_ten_thousand_agents()
     assert sc.num_agents == 100
     with pytest.raises(GridError, match="aisle"):
         warehouse_grid(aisle=0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_slots_for_any_cells_hold_their_tables_until_the_next_call(data):
+    """`slots_for` (a window planner's goal chains) gives, through any mix of calls and goal updates at a tiny
+    budget (evicting whatever nobody holds), slots whose tables equal a plain BFS from each asked cell, all
+    valid together at return (a table computed late in a call never evicts one found earlier in it), and
+    references that balance: each held slot counted once per holder, nothing else held."""
+    rows, cols = data.draw(st.integers(1, 6)), data.draw(st.integers(1, 6))
+    free = np.array(data.draw(st.lists(st.booleans(), min_size=rows * cols, max_size=rows * cols))).reshape(rows, cols)
+    free.flat[0] = True
+    cells = np.flatnonzero(free)
+    n = data.draw(st.integers(1, 3))
+    cache = GoalDistanceCache(
+        free, np.zeros((n, 2), dtype=np.int64), max_bytes=data.draw(st.sampled_from([0, 1 << 20]))
+    )
+    expected = reference_distance_tables(free, np.stack([cells // cols, cells % cols], axis=1))
+    row_of = {int(c): i for i, c in enumerate(cells)}
+    for _ in range(data.draw(st.integers(1, 6))):
+        if data.draw(st.booleans()):
+            goals = data.draw(st.lists(st.sampled_from(cells.tolist()), min_size=n, max_size=n))
+            cache.update(np.array([[g // cols, g % cols] for g in goals], dtype=np.int64))
+        asked = np.array(data.draw(st.lists(st.sampled_from(cells.tolist()), min_size=1, max_size=6)), dtype=np.int64)
+        slots = cache.slots_for(asked.reshape(-1, 1))
+        assert slots.shape == (len(asked), 1)
+        for cell, slot in zip(asked.tolist(), slots[:, 0].tolist()):
+            table = cache.flat[slot].astype(np.int64)
+            table[table == cache.unreachable] = UNREACHABLE
+            assert np.array_equal(table, expected[row_of[cell]].ravel())
+        held = np.zeros_like(cache.refs)
+        np.add.at(held, cache.slot, 1)
+        np.add.at(held, np.unique(slots), 1)
+        assert np.array_equal(cache.refs, held)
+        assert all(cache.refs[s] == 0 for s in cache.released)
+
+
+def test_slots_for_refuses_a_wall_or_an_off_map_cell_in_one_line():
+    free = np.array([[True, False], [True, True]])
+    cache = GoalDistanceCache(free, np.array([[0, 0]]))
+    for bad in ([1], [-1], [4]):
+        with pytest.raises(GridError) as info:
+            cache.slots_for(np.array(bad))
+        assert "\n" not in str(info.value)

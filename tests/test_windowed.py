@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from envs import MAPFEnv
+from envs.goal_tables import GoalDistanceCache
 from envs.rules import MOVES, RESTART
 from envs.validate import InvalidSolution, validate_episode, validate_transition
 from policies import PIBTPolicy, PolicyError
@@ -17,7 +18,7 @@ from policies.windowed import WindowedPolicy
 from policies.windowed.kernels import NO_PATH, make_astar_scratch, path_cost, window_astar
 from policies.windowed.policy import joint_action
 from policies.windowed.reference import reference_path_cost, reference_window_cost
-from policies.windowed.tables import GoalTables, goal_chains
+from policies.windowed.tables import goal_chains
 
 
 @st.composite
@@ -30,7 +31,7 @@ def window_problems(draw):
     if len(open_cells) == 0:
         free[0, 0] = True
         open_cells = np.array([0])
-    horizon = draw(st.integers(1, 5))
+    horizon = draw(st.integers(1, 8))
     start = int(draw(st.sampled_from(open_cells.tolist())))
     chain = draw(st.lists(st.sampled_from(open_cells.tolist()), min_size=1, max_size=3))
     occ = np.full((horizon + 1, rows * cols), -1, dtype=np.int64)
@@ -38,15 +39,15 @@ def window_problems(draw):
         for cell in open_cells.tolist():
             if cell != start or t > 0:
                 occ[t, cell] = draw(st.sampled_from([-1, -1, -1, 0, 1]))
-    return free, horizon, start, chain, occ, draw(st.booleans())
+    return free, horizon, start, chain, occ, draw(st.booleans()), draw(st.sampled_from([0, 1, 3]))
 
 
 def _chain_arrays(free: np.ndarray, chain: list[int]):
     cols = free.shape[1]
-    tables = GoalTables(free)
+    cache = GoalDistanceCache(free, np.zeros((0, 2), dtype=np.int64))
     cells = np.array([[[c // cols, c % cols] for c in chain]], dtype=np.int64)
-    goals, slots, tails, count = goal_chains(tables, cells)
-    return tables.table, goals[0], slots[0], tails[0], count[0]
+    goals, slots, tails, count = goal_chains(cache, cells)
+    return cache.flat, goals[0], slots[0], tails[0], count[0]
 
 
 @settings(max_examples=150, deadline=None)
@@ -54,13 +55,15 @@ def _chain_arrays(free: np.ndarray, chain: list[int]):
 def test_window_astar_is_optimal_and_valid(problem):
     """The compiled A* finds the least window cost the reference DP finds (or none when it finds none), along a
     path that avoids every vertex and swap conflict of the occupancy table and costs what it reports."""
-    free, horizon, start, chain, occ, lifelong = problem
+    free, horizon, start, chain, occ, lifelong, weight = problem
     tables, goals, slots, tails, count = _chain_arrays(free, chain)
     nbr = neighbour_table(free).astype(np.int64)
     out = np.zeros(horizon + 1, dtype=np.int64)
     scratch = make_astar_scratch(horizon, free.size, len(chain))
-    got = window_astar(occ, nbr, tables, slots, goals, tails, count, lifelong, start, scratch, out)
-    want = reference_window_cost(occ, free, tables, slots.tolist(), goals.tolist(), tails.tolist(), lifelong, start)
+    got = window_astar(occ, nbr, tables, slots, goals, tails, count, lifelong, weight, start, scratch, out)
+    want = reference_window_cost(
+        occ, free, tables, slots.tolist(), goals.tolist(), tails.tolist(), lifelong, start, weight
+    )
     assert (None if got == NO_PATH else got) == want
     if want is None:
         return
@@ -71,9 +74,9 @@ def test_window_astar_is_optimal_and_valid(problem):
         assert abs(a[0] - b[0]) + abs(a[1] - b[1]) <= 1 and free[b]
         assert occ[t + 1, out[t + 1]] == -1
         assert not (out[t + 1] != out[t] and occ[t, out[t + 1]] != -1 and occ[t + 1, out[t]] == occ[t, out[t + 1]])
-    cost, arrivals = path_cost(out, tables, slots, goals, tails, count, lifelong)
+    cost, arrivals = path_cost(out, tables, slots, goals, tails, count, lifelong, weight)
     assert (cost, arrivals) == reference_path_cost(
-        out.tolist(), tables, slots.tolist(), goals.tolist(), tails.tolist(), lifelong
+        out.tolist(), tables, slots.tolist(), goals.tolist(), tails.tolist(), lifelong, weight
     )
     assert cost == got
 
@@ -189,9 +192,30 @@ def test_a_plan_that_fails_its_check_falls_back_to_pibt():
 
 @pytest.mark.parametrize(
     "options",
-    [{"window": 0}, {"iterations": -1}, {"time_budget": 0}, {"replan_every": 9, "window": 4}, {"future_goals": 1}],
+    [
+        {"window": 0},
+        {"iterations": -1},
+        {"time_budget": 0},
+        {"replan_every": 9, "window": 4},
+        {"future_goals": 1},
+        {"arrival_weight": -1},
+        {"arrival_weight": 1.5},
+    ],
 )
 def test_bad_options_are_one_line_policy_errors(options):
     with pytest.raises(PolicyError) as info:
         WindowedPolicy(settings=_env().settings, **options)
     assert "\n" not in str(info.value)
+
+
+def test_the_arrival_weight_unties_a_dead_end_jam():
+    """A tuning puzzle (`benchmarks/lifelong_windowed.py` tune-puzzle, seed 10005): two agents queue for a dead
+    end the third stands in. With arrival_weight=0 backing off to let it out costs as much as waiting, and the
+    planner waits; the default weight makes the arrival worth the detour (more arrivals, moves still valid)."""
+    env = MAPFEnv.from_pogema(
+        map="#...#\n..##.\n..##.\n.##..\n....#", num_agents=4, seed=10005, collision_system="soft",
+        on_target="restart", max_episode_steps=64, obs_radius=5,
+    )  # fmt: skip
+    _, unweighted = _play(WindowedPolicy(seed=0, settings=env.settings, arrival_weight=0), env)
+    _, weighted = _play(WindowedPolicy(seed=0, settings=env.settings), env)
+    assert weighted > 1.5 * unweighted

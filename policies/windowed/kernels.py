@@ -9,8 +9,12 @@ the distance along the rest of the chain from goal k to its last goal. At step t
 
 where k is the number of chain goals reached so far (lifelong MAPF: stepping onto goal k moves on to goal k + 1;
 classic MAPF, `lifelong=False`: k stays 0, so an agent may leave its goal but pays for it). The window cost of a
-path is the sum of D(t) over t = 1 .. T: it rewards arrivals (D drops to the next goal's chain, or to 0), and
-earlier arrivals and progress more than later ones; so the tie-break toward progress is explicit.
+path is the sum over t = 1 .. T of D(t) + weight * (count[i] - k), the second term (`arrival_weight`, lifelong
+MAPF only) charging `weight` per step for each chain goal not yet reached: weight * the arrival times, so a
+plan that lets one agent arrive at the cost of the others' detours wins once the weight outgrows the detours
+(with weight 0 a jam where nobody arrives can cost no more than untying it). It rewards arrivals (D drops to
+the next goal's chain, or to 0), and earlier arrivals and progress more than later ones; so the tie-break
+toward progress is explicit.
 
 `window_astar` finds, for one agent, the path of least window cost that avoids the other agents' paths (`occ`:
 the agent holding each cell at each step; vertex and swap conflicts are forbidden, following and rotations are
@@ -38,11 +42,17 @@ def advance_goals(cell, k, goals_i, count_i, lifelong):
 
 
 @njit(cache=True, inline="always")
-def to_go(tables, slots_i, tails_i, count_i, cell, k):
+def distance_to_go(tables, slots_i, tails_i, count_i, cell, k):
     """D: the distance to go along the chain from `cell` with chain index k (0 when the chain is done)."""
     if k >= count_i:
         return 0
-    return tables[slots_i[k], cell] + tails_i[k]
+    return np.int64(tables[slots_i[k], cell]) + tails_i[k]
+
+
+@njit(cache=True, inline="always")
+def to_go(tables, slots_i, tails_i, count_i, cell, k, weight):
+    """One step's cost: D plus `weight` for each chain goal not yet reached."""
+    return distance_to_go(tables, slots_i, tails_i, count_i, cell, k) + weight * (count_i - k)
 
 
 @njit(cache=True, inline="always")
@@ -53,8 +63,20 @@ def bound_to_end(d, remaining):
     return m * d - m * (m + 1) // 2
 
 
+@njit(cache=True, inline="always")
+def bound_rest(d, k, tails_i, count_i, weight, remaining):
+    """A lower bound (consistent: the cost of the unobstructed shortest chain path) of the window cost still to
+    pay from distance to go d at chain index k with `remaining` steps left: D drops by at most one a step, and
+    chain goal j >= k cannot be reached before step d - tails_i[j], so it is charged for the steps before."""
+    b = bound_to_end(d, remaining)
+    if weight > 0:
+        for j in range(k, count_i):
+            b += weight * min(max(d - tails_i[j] - 1, 0), remaining)
+    return b
+
+
 @njit(cache=True)
-def path_cost(path, tables, slots_i, goals_i, tails_i, count_i, lifelong):
+def path_cost(path, tables, slots_i, goals_i, tails_i, count_i, lifelong, weight):
     """(window cost, arrivals) of one agent's path (T + 1 cells, step 0 its start)."""
     k = advance_goals(path[0], 0, goals_i, count_i, lifelong)
     arrivals = k
@@ -63,7 +85,7 @@ def path_cost(path, tables, slots_i, goals_i, tails_i, count_i, lifelong):
         k2 = advance_goals(path[t], k, goals_i, count_i, lifelong)
         arrivals += k2 - k
         k = k2
-        cost += to_go(tables, slots_i, tails_i, count_i, path[t], k)
+        cost += to_go(tables, slots_i, tails_i, count_i, path[t], k, weight)
     return cost, arrivals
 
 
@@ -84,7 +106,7 @@ def set_path(occ, path, value):
 
 
 @njit(cache=True)
-def window_astar(occ, nbr, tables, slots_i, goals_i, tails_i, count_i, lifelong, start, scratch, out):
+def window_astar(occ, nbr, tables, slots_i, goals_i, tails_i, count_i, lifelong, weight, start, scratch, out):
     """The least window cost of one agent from `start` (step 0) over T = occ.shape[0] - 1 steps, avoiding the
     agents in occ (the agent itself must not be in it); writes its path to out (T + 1,). Returns NO_PATH when
     every path collides.
@@ -107,8 +129,9 @@ def window_astar(occ, nbr, tables, slots_i, goals_i, tails_i, count_i, lifelong,
     g[s0] = 0
     seen[s0] = mark
     parent[s0] = -1
-    d0 = to_go(tables, slots_i, tails_i, count_i, start, k0)
-    size = heap_push(heap, 0, (bound_to_end(d0, horizon) * (horizon + 1) + horizon) * states + s0)
+    d0 = distance_to_go(tables, slots_i, tails_i, count_i, start, k0)
+    f0 = bound_rest(d0, k0, tails_i, count_i, weight, horizon)
+    size = heap_push(heap, 0, (f0 * (horizon + 1) + horizon) * states + s0)
     while size > 0:
         key, size = heap_pop(heap, size)
         s = key % states
@@ -137,14 +160,14 @@ def window_astar(occ, nbr, tables, slots_i, goals_i, tails_i, count_i, lifelong,
             ns = (nt * width + nk) * cells + nxt
             if closed[ns] == mark:
                 continue
-            d = to_go(tables, slots_i, tails_i, count_i, nxt, nk)
-            ng = g[s] + d
+            d = distance_to_go(tables, slots_i, tails_i, count_i, nxt, nk)
+            ng = g[s] + d + weight * (count_i - nk)
             if seen[ns] == mark and g[ns] <= ng:
                 continue
             seen[ns] = mark
             g[ns] = ng
             parent[ns] = s
-            f = ng + bound_to_end(d, horizon - nt)
+            f = ng + bound_rest(d, nk, tails_i, count_i, weight, horizon - nt)
             size = heap_push(heap, size, (f * (horizon + 1) + horizon - nt) * states + ns)
     return NO_PATH
 

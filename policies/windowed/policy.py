@@ -11,6 +11,11 @@ executes it step by step until the next replan:
 3. the first step of the plan is the joint action, checked (moves onto free neighbours, no two agents in one
    cell, no swaps); PIBT's own action replaces it if the check fails.
 
+The window cost (`kernels`) charges each agent its distance to go at every step of the window plus
+`arrival_weight` (default 16; 0 = distances only) per step for each chain goal not yet reached, so arrivals
+count beyond the distance they save: without it a jam where nobody arrives can cost no more than the detours
+that untie it, and the search keeps the jam (lifelong MAPF only; classic MAPF plans on distances).
+
 `future_goals=False` (the default) plans toward the current goals only: an agent that reaches its goal inside
 the window counts its arrival and then heads nowhere new. With `future_goals=True` the window continues each
 agent along its next `chain - 1` goals (known future goals, what the benchmark gives RHCR): they are read from
@@ -27,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.goal_tables import GoalDistanceCache, action_keys
 from envs.grid_tables import move_table
 from envs.lifelong import upcoming_goals
 from envs.random import new_rng
@@ -34,13 +40,14 @@ from envs.settings import EnvSettings
 from policies.base import Continuity, EpisodeTracker, PolicyError, check_seed
 from policies.interface import AgentInput, AgentInterface
 from policies.lns import neighbour_table
-from policies.pibt import DISTANCE_ORDER, ElapsedPriorities, make_pibt_scratch, pibt_step, priority_order
+from policies.pibt import ElapsedPriorities, make_pibt_scratch, pibt_step, priority_order
 from policies.windowed.kernels import fill_occupancy, make_astar_scratch
 from policies.windowed.search import lns_iterations, make_lns_work, pibt_rollout, plan_costs
-from policies.windowed.tables import GoalTables, goal_chains
+from policies.windowed.tables import goal_chains
 
+NO_TABLES = np.zeros((1, 1, 1), dtype=np.int64)  # pibt_step's dist when keys are given (never read)
 CHUNK = 8  # LNS iterations per compiled call between two looks at the clock (with a time budget)
-STEP_ACTION = {(0, 0): 0, (-1, 0): 1, (1, 0): 2, (0, -1): 3, (0, 1): 4}
+ACTION_OF_DELTA = np.array([[-1, 1, -1], [3, 0, 4], [-1, 2, -1]], dtype=np.int64)  # [dr + 1, dc + 1] -> action
 
 
 def _positive_int(value: object, name: str, low: int = 1) -> int:
@@ -61,12 +68,13 @@ def joint_action(free: np.ndarray, positions: np.ndarray, nxt: np.ndarray) -> np
     now_flat, next_flat = positions[:, 0] * cols + positions[:, 1], nxt[:, 0] * cols + nxt[:, 1]
     if len(np.unique(next_flat)) < len(next_flat):
         return None
-    holder = {int(c): i for i, c in enumerate(now_flat)}
-    for i, c in enumerate(next_flat):
-        j = holder.get(int(c))
-        if j is not None and j != i and next_flat[j] == now_flat[i]:
-            return None
-    return np.array([STEP_ACTION[(int(dr), int(dc))] for dr, dc in delta], dtype=np.int64)
+    holder = np.full(rows * cols, -1, dtype=np.int64)
+    holder[now_flat] = np.arange(len(now_flat))
+    j = holder[next_flat]
+    other = (j >= 0) & (j != np.arange(len(j)))
+    if (next_flat[j[other]] == now_flat[other]).any():
+        return None
+    return ACTION_OF_DELTA[delta[:, 0] + 1, delta[:, 1] + 1]
 
 
 class WindowedPolicy(AgentInterface):
@@ -83,6 +91,7 @@ class WindowedPolicy(AgentInterface):
         time_budget: float | None = None,
         future_goals: bool = False,
         chain: int = 3,
+        arrival_weight: int = 16,
     ):
         self.seed = check_seed(seed)
         self._input = AgentInput(settings, lifelong=True)
@@ -101,9 +110,11 @@ class WindowedPolicy(AgentInterface):
         if self.future_goals and not self._input.lifelong:
             raise PolicyError("future_goals=True is for lifelong MAPF (on_target='restart'); build it without")
         self.chain = _positive_int(chain, "chain") if self.future_goals else 1
+        self.arrival_weight = _positive_int(arrival_weight, "arrival_weight", 0)
+        self._weight = self.arrival_weight if self._input.lifelong else 0  # classic MAPF: arrivals never count
         self.future_goals_needed = self.chain - 1  # what an env's MAPF observation must carry (MAPFEnv(future_goals=))
         self._tracker = EpisodeTracker()
-        self._kept_tables: GoalTables | None = None  # kept across episodes on the same map
+        self._kept_tables: GoalDistanceCache | None = None  # BFS tables per goal cell, kept while the map lasts
         self.stats = {"replans": 0, "fallbacks": 0, "accepted": 0, "warm_kept": 0}
         self.reset()
 
@@ -119,8 +130,9 @@ class WindowedPolicy(AgentInterface):
         world, state = self._input.read(source)
         goals = state.current_goals(world)
         if self._tracker.observe(world, state.step) == Continuity.NEW_EPISODE:
-            self._start_episode(world)
+            self._start_episode(world, goals)
         chain = self._chain(source, world, state, goals)
+        self._tables.update(goals)  # each agent holds its current goal's table (sized from the first goals)
         flat_goals, slots, tails, count = goal_chains(self._tables, chain)
         priorities = self._priorities.update(state.positions, goals, state.step)
         cols = world.free.shape[1]
@@ -151,7 +163,7 @@ class WindowedPolicy(AgentInterface):
     def _replan(self, world, here, shift, priorities, goals, slots, tails, count) -> np.ndarray:
         """A new window plan: the better of a fresh PIBT rollout and the shifted old plan, then LNS."""
         lifelong = self._input.lifelong
-        tables = self._tables.table
+        tables = self._tables.flat
         n, horizon = len(here), self.window
         fresh = np.zeros((n, horizon + 1), dtype=np.int64)
         fresh[:, 0] = here
@@ -167,14 +179,14 @@ class WindowedPolicy(AgentInterface):
             t_from = 0 if plan is fresh else horizon - shift
             pibt_rollout(
                 world.free, self._moves, self._num_moves, tables, slots, goals, tails, count, lifelong, plan,
-                t_from, priorities, self._rng, self._pibt_scratch, self._work,
+                t_from, priorities, self._rng, self._pibt_scratch, self._keys,
             )  # fmt: skip
-            plan_costs(plan, tables, slots, goals, tails, count, lifelong, costs, lower)
+            plan_costs(plan, tables, slots, goals, tails, count, lifelong, self._weight, costs, lower)
             total = int(costs.sum())
             if best_cost is None or total <= best_cost:
                 best, best_cost = plan, total
         self.stats["warm_kept"] += best is not fresh
-        plan_costs(best, tables, slots, goals, tails, count, lifelong, costs, lower)
+        plan_costs(best, tables, slots, goals, tails, count, lifelong, self._weight, costs, lower)
         fill_occupancy(best, self._occ)
         self._search(best, goals, slots, tails, count, costs, lower)
         self.stats["replans"] += 1
@@ -182,7 +194,7 @@ class WindowedPolicy(AgentInterface):
 
     def _search(self, paths, goals, slots, tails, count, costs, lower) -> None:
         """LNS over the window: `iterations` iterations, or fewer if the time budget runs out first."""
-        args = (self._occ, self._nbr, self._tables.table, slots, goals, tails, count, self._input.lifelong)
+        args = (self._occ, self._nbr, self._tables.flat, slots, goals, tails, count, self._input.lifelong, self._weight)
         rest = (costs, lower, self._rng, self._astar, self._lns_work)
         size = min(self.neighbourhood, len(paths))
         if self.time_budget is None:
@@ -216,30 +228,29 @@ class WindowedPolicy(AgentInterface):
 
     def _pibt_action(self, positions, active, priorities, slots) -> np.ndarray:
         """PIBT's joint action toward the current goals (the fallback when a plan fails its check)."""
-        rows, cols = self._free.shape
-        self._work[:] = self._tables.table[slots[:, 0]].reshape(-1, rows, cols)
+        action_keys(self._tables.tables, slots[:, 0], self._moves, self._num_moves, positions, active, self._keys)
         out = np.zeros(len(positions), dtype=np.int64)
         unfixed = np.zeros(len(positions), dtype=np.bool_)
         order = priority_order(priorities, active)
         pibt_step(
-            self._free, self._work, self._moves, self._num_moves, positions, active, order, unfixed, self._rng,
-            self._pibt_scratch, out, DISTANCE_ORDER,
+            self._free, NO_TABLES, self._moves, self._num_moves, positions, active, order, unfixed, self._rng,
+            self._pibt_scratch, out, self._keys,
         )  # fmt: skip
         return out
 
-    def _start_episode(self, world) -> None:
+    def _start_episode(self, world, goals: np.ndarray) -> None:
         self._rng = new_rng(self.seed)
         n = world.num_agents
         rows, cols = world.free.shape
         self._free = np.ascontiguousarray(world.free, dtype=np.bool_)
         kept = self._kept_tables
-        if kept is None or not np.array_equal(kept.free, self._free):
-            kept = self._kept_tables = GoalTables(self._free)
-        self._tables: GoalTables = kept
+        if kept is None or len(kept.slot) != n or not np.array_equal(kept.free, self._free):
+            kept = self._kept_tables = GoalDistanceCache(self._free, goals)
+        self._tables: GoalDistanceCache = kept
         self._moves, self._num_moves = move_table(self._free)
         self._nbr = neighbour_table(self._free).astype(np.int64)
         self._pibt_scratch = make_pibt_scratch(rows, cols, n)
-        self._work = np.zeros((n, rows, cols), dtype=np.int64)
+        self._keys = np.zeros((n, 5), dtype=np.float64)  # what PIBT sorts on: distance after each action
         self._occ = np.zeros((self.window + 1, rows * cols), dtype=np.int64)
         self._astar = make_astar_scratch(self.window, rows * cols, self.chain)
         self._lns_work = make_lns_work(n, rows * cols, self.window, max(1, min(self.neighbourhood, n)))

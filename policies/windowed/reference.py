@@ -16,13 +16,21 @@ def reference_chain_index(cell: int, k: int, goals: list[int], lifelong: bool) -
     return k
 
 
-def reference_to_go(tables: np.ndarray, slots: list[int], tails: list[int], cell: int, k: int) -> int:
-    """D: the distance to go along the chain (0 once the chain is done)."""
-    return 0 if k >= len(slots) else int(tables[slots[k], cell]) + int(tails[k])
+def reference_to_go(tables: np.ndarray, slots: list[int], tails: list[int], cell: int, k: int, weight: int) -> int:
+    """One step's cost: D, the distance to go along the chain (0 once the chain is done), plus `weight` for each
+    chain goal not reached yet."""
+    distance = 0 if k >= len(slots) else int(tables[slots[k], cell]) + int(tails[k])
+    return distance + weight * (len(slots) - k)
 
 
 def reference_path_cost(
-    path: list[int], tables: np.ndarray, slots: list[int], goals: list[int], tails: list[int], lifelong: bool
+    path: list[int],
+    tables: np.ndarray,
+    slots: list[int],
+    goals: list[int],
+    tails: list[int],
+    lifelong: bool,
+    weight: int = 0,
 ) -> tuple[int, int]:
     """(window cost, arrivals) of a path: the sum of D over steps 1 .. T, and the chain goals reached."""
     k = reference_chain_index(path[0], 0, goals, lifelong)
@@ -31,7 +39,7 @@ def reference_path_cost(
         k2 = reference_chain_index(cell, k, goals, lifelong)
         arrivals += k2 - k
         k = k2
-        cost += reference_to_go(tables, slots, tails, cell, k)
+        cost += reference_to_go(tables, slots, tails, cell, k, weight)
     return cost, arrivals
 
 
@@ -44,6 +52,7 @@ def reference_window_cost(
     tails: list[int],
     lifelong: bool,
     start: int,
+    weight: int = 0,
 ) -> int | None:
     """The least window cost from `start` avoiding occ (T + 1, cells) (no vertex, no swap), or None: step by
     step, the least cost of every (cell, chain index) reachable at that step."""
@@ -64,7 +73,7 @@ def reference_window_cost(
                 if nxt != cell and occ[t, nxt] != NOBODY and occ[t + 1, cell] == occ[t, nxt]:
                     continue
                 nk = reference_chain_index(nxt, k, goals, lifelong)
-                value = cost + reference_to_go(tables, slots, tails, nxt, nk)
+                value = cost + reference_to_go(tables, slots, tails, nxt, nk, weight)
                 if value < nxt_layer.get((nxt, nk), value + 1):
                     nxt_layer[(nxt, nk)] = value
         layer = nxt_layer

@@ -3,7 +3,8 @@
 - `pibt_rollout` plays `policies.pibt.pibt_step` forward over the window from step `t_from` (0 for a fresh plan;
   T - 1 to extend the previous plan, shifted by one step, by its missing last step). Priorities are PIBT's
   (steps since the last arrival plus a tie-break), an arrival in the window restarting an agent's from 0, and
-  each agent heads for the goal of the chain it is on (its last one, once the chain is done).
+  each agent heads for the goal of the chain it is on (its last one, once the chain is done); PIBT reads the
+  distances through its `keys`, so no per-agent map-sized table is ever built.
 - `lns_iterations` then frees a neighbourhood of agents again and again, replans them one by one with
   `kernels.window_astar` against everyone else's window paths, and keeps the new paths only when their summed
   window cost is lower (the plan stays conflict-free after every iteration). Neighbourhoods, half each at
@@ -24,33 +25,33 @@ from policies.windowed.kernels import (
     NO_PATH,
     NOBODY,
     advance_goals,
-    bound_to_end,
+    bound_rest,
+    distance_to_go,
     path_cost,
     set_path,
-    to_go,
     window_astar,
 )
 
 
 @njit(cache=True)
 def pibt_rollout(
-    free, moves, num_moves, tables, slots, goals, tails, count, lifelong, paths, t_from, prio0, rng, scratch, work
+    free, moves, num_moves, tables, slots, goals, tails, count, lifelong, paths, t_from, prio0, rng, scratch, keys
 ):
     """Fill paths[:, t_from + 1:] by PIBT steps from paths[:, t_from] (steps 0 .. t_from are kept).
 
-    prio0 (n,): the agents' PIBT priorities at step 0; work (n, rows, cols) int64 scratch for the distance
-    tables PIBT reads; scratch a `policies.pibt.PIBTScratch`.
+    prio0 (n,): the agents' PIBT priorities at step 0; keys (n, 5) float64 scratch for what PIBT sorts on (each
+    agent's table distance after each legal action: no (n, rows, cols) tables); scratch a
+    `policies.pibt.PIBTScratch`.
     """
-    rows, cols = free.shape
+    cols = free.shape[1]
     n, span = paths.shape
     k = np.zeros(n, dtype=np.int64)
     prio = np.empty(n, dtype=np.float64)
-    shown = np.full(n, -1, dtype=np.int64)  # the slot whose table work[i] holds
     positions = np.empty((n, 2), dtype=np.int64)
     active = np.ones(n, dtype=np.bool_)
     fixed = np.zeros(n, dtype=np.bool_)
     actions = np.zeros(n, dtype=np.int64)
-    no_keys = np.zeros((0, 5), dtype=np.float64)
+    no_tables = np.zeros((1, 1, 1), dtype=np.int64)  # pibt_step's dist, never read when keys are given
     for i in range(n):
         prio[i] = prio0[i] + t_from
         tie = prio0[i] - np.floor(prio0[i])
@@ -63,13 +64,14 @@ def pibt_rollout(
         k[i] = kk
     for t in range(t_from, span - 1):
         for i in range(n):
-            slot = slots[i, min(k[i], count[i] - 1)]
-            if shown[i] != slot:
-                work[i, :, :] = tables[slot].reshape((rows, cols))
-                shown[i] = slot
-            positions[i, 0], positions[i, 1] = paths[i, t] // cols, paths[i, t] % cols
+            table = tables[slots[i, min(k[i], count[i] - 1)]]
+            r, c = paths[i, t] // cols, paths[i, t] % cols
+            positions[i, 0], positions[i, 1] = r, c
+            for j in range(num_moves[r, c]):
+                a = moves[r, c, j]
+                keys[i, a] = float(table[(r + MOVES[a, 0]) * cols + c + MOVES[a, 1]])
         order = np.argsort(-prio, kind="mergesort")
-        pibt_step(free, work, moves, num_moves, positions, active, order, fixed, rng, scratch, actions, no_keys)
+        pibt_step(free, no_tables, moves, num_moves, positions, active, order, fixed, rng, scratch, actions, keys)
         for i in range(n):
             cell = (positions[i, 0] + MOVES[actions[i], 0]) * cols + positions[i, 1] + MOVES[actions[i], 1]
             paths[i, t + 1] = cell
@@ -82,16 +84,17 @@ def pibt_rollout(
 
 
 @njit(cache=True)
-def plan_costs(paths, tables, slots, goals, tails, count, lifelong, costs, lower):
+def plan_costs(paths, tables, slots, goals, tails, count, lifelong, weight, costs, lower):
     """Each agent's window cost (costs) and its bound from the start (lower); returns the arrivals in the plan."""
     arrivals = 0
     horizon = paths.shape[1] - 1
     for i in range(paths.shape[0]):
-        c, a = path_cost(paths[i], tables, slots[i], goals[i], tails[i], count[i], lifelong)
+        c, a = path_cost(paths[i], tables, slots[i], goals[i], tails[i], count[i], lifelong, weight)
         costs[i] = c
         arrivals += a
         k = advance_goals(paths[i, 0], 0, goals[i], count[i], lifelong)
-        lower[i] = bound_to_end(to_go(tables, slots[i], tails[i], count[i], paths[i, 0], k), horizon)
+        d = distance_to_go(tables, slots[i], tails[i], count[i], paths[i, 0], k)
+        lower[i] = bound_rest(d, k, tails[i], count[i], weight, horizon)
     return arrivals
 
 
@@ -146,7 +149,23 @@ def _random_members(n, size, rng, members, mark, stamp):
 
 @njit(cache=True)
 def lns_iterations(
-    iterations, size, paths, occ, nbr, tables, slots, goals, tails, count, lifelong, costs, lower, rng, astar, work
+    iterations,
+    size,
+    paths,
+    occ,
+    nbr,
+    tables,
+    slots,
+    goals,
+    tails,
+    count,
+    lifelong,
+    weight,
+    costs,
+    lower,
+    rng,
+    astar,
+    work,
 ):
     """`iterations` LNS iterations on the window plan `paths` (n, T + 1) with its occupancy `occ` and per-agent
     window costs `costs`, all updated in place; returns the iterations accepted.
@@ -175,7 +194,18 @@ def lns_iterations(
         for q in range(m):
             j = members[q]
             c = window_astar(
-                occ, nbr, tables, slots[j], goals[j], tails[j], count[j], lifelong, paths[j, 0], astar, trial[q]
+                occ,
+                nbr,
+                tables,
+                slots[j],
+                goals[j],
+                tails[j],
+                count[j],
+                lifelong,
+                weight,
+                paths[j, 0],
+                astar,
+                trial[q],
             )
             if c == NO_PATH:
                 break
