@@ -9,7 +9,8 @@ runs, so the user's own cache is neither read nor changed. The main job is the R
 command (its flags parsed from README.md, so the figure follows the README); the snippet is the README's Python
 block. Printed: seconds cold, seconds warm (the best of `--repeats`), and cold / warm, the ratio the README
 states. `--profile` adds the numba compilation time per function of the cold main job (inclusive of the
-functions each compiles), from numba's compile events, in process with one worker.
+functions each compiles), from numba's compile events, in process with one worker, and names every function of
+ours compiled for more than one type signature (each one more full compile).
 """
 
 from __future__ import annotations
@@ -38,12 +39,19 @@ class Timer(event.Listener):
         starts[id(ev.data["dispatcher"]), str(ev.data["args"])] = time.perf_counter()
     def on_end(self, ev):
         d = ev.data["dispatcher"]
-        totals[f"{d.py_func.__module__}.{d.py_func.__qualname__}"] += time.perf_counter() - starts.pop((id(d), str(ev.data["args"])))
+        totals[name(d)] += time.perf_counter() - starts.pop((id(d), str(ev.data["args"])))
+def name(d):
+    return f"{d.py_func.__module__}.{d.py_func.__qualname__}".replace("<locals>.", "")
 event.register("numba:compile", Timer())
 from hybrid.eval.cli import main
 main(sys.argv[1:])
-for name, seconds in sorted(totals.items(), key=lambda kv: -kv[1])[:15]:
-    print(f"COMPILE {seconds:7.2f} s  {name}")
+for fn, seconds in sorted(totals.items(), key=lambda kv: -kv[1])[:15]:
+    print(f"COMPILE {seconds:7.2f} s  {fn}")
+import gc
+from numba.core.registry import CPUDispatcher
+for d in gc.get_objects():  # a second signature of one of our functions is a second full compile
+    if isinstance(d, CPUDispatcher) and len(d.signatures) > 1 and not d.py_func.__module__.startswith("numba"):
+        print(f"COMPILE {len(d.signatures)} signatures: {name(d)}")
 """
 
 

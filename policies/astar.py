@@ -181,9 +181,13 @@ def astar_actions(free, dist, positions, active, stuck, rng, scratch, out):
             continue
         r, c = positions[i, 0], positions[i, 1]
         blocked[r, c] = False
-        action, length = astar_search(free, blocked, True, dist[i], r, c, scratch)
-        if length == NO_PATH:
-            action, length = astar_search(free, blocked, False, dist[i], r, c, scratch)
+        # A* with the other agents as obstacles, then ignoring them: one call site with a runtime flag, so one
+        # compiled signature (the literals True and False at two call sites compiled astar_search twice)
+        action = 0
+        for attempt in range(2):
+            action, length = astar_search(free, blocked, attempt == 0, dist[i], r, c, scratch)
+            if length != NO_PATH:
+                break
         blocked[r, c] = True
         out[i] = action
     for i in range(n):

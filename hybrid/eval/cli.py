@@ -160,7 +160,6 @@ def _run_eval(args: argparse.Namespace) -> int:
     from envs.settings import PAPER_SETTINGS
     from envs.suites import suite_agent_counts, suite_settings
     from hybrid.eval import report as rep
-    from hybrid.eval.agents import make_agent
     from hybrid.eval.evaluate import EvalPlan, EvaluationInterrupted, load_named_suite, run_evaluation
     from hybrid.eval.paper_tables import paper_table
 
@@ -192,14 +191,7 @@ def _run_eval(args: argparse.Namespace) -> int:
         first_map=args.first_map,
     )
     plan.check(scenarios)
-    for label in algos:  # bad overrides and impossible sizes fail here, in one line, before any episode runs
-        agent = make_agent(label, seed=0, settings=plan.settings)
-        check_memory = getattr(agent, "check_memory", None)
-        if check_memory is not None:
-            try:
-                check_memory(max(plan.agents))
-            except ValueError as exc:
-                raise UsageError(f"{label}: {exc}") from None
+    _check_agents(plan)
     compare = args.compare_paper
     if compare is None:
         compare = paper_table(suite) is not None and plan.settings == PAPER_SETTINGS
@@ -232,13 +224,70 @@ def _run_eval(args: argparse.Namespace) -> int:
     if run.foreign:
         print(f"left out {run.foreign} record(s) of {run.path} that do not belong to this run", file=sys.stderr)
     report = rep.build_report(
-        run.records, suite=plan.suite, maps=plan.maps, seed=plan.seed, paper=paper, command=args.command_line
+        run.records,
+        suite=plan.suite,
+        maps=plan.maps,
+        seed=plan.seed,
+        paper=paper,
+        command=args.command_line,
+        recorded=_recorded(plan, scenarios),
     )
     paths = _write_tables(rep.write_report, report, Path(args.out))
     print(rep.format_table(report))
     print(rep.format_timing_table(report))
     print("wrote " + ", ".join(str(p) for p in [run.path, *paths.values()]))
     return 0
+
+
+def _check_agents(plan: Any) -> None:
+    """Build each algorithm once, so bad overrides and impossible sizes fail in one line before any episode runs;
+    under lifelong rules (on_target "restart") every algorithm that does not plan for them is named in one line."""
+    from hybrid.eval.agents import AlgorithmError, make_agent
+    from hybrid.eval.lifelong import is_lifelong
+    from policies.interface import LIFELONG_AGENTS, RulesError
+
+    refused = []
+    for label in plan.algos:
+        try:
+            agent = make_agent(label, seed=0, settings=plan.settings)
+        except AlgorithmError as exc:
+            if is_lifelong(plan.settings.on_target) and isinstance(exc.__cause__, RulesError):
+                refused.append(label)
+                continue
+            raise
+        check_memory = getattr(agent, "check_memory", None)
+        if check_memory is not None:
+            try:
+                check_memory(max(plan.agents))
+            except ValueError as exc:
+                raise UsageError(f"{label}: {exc}") from None
+    if refused:
+        raise UsageError(
+            f"{', '.join(map(repr, refused))} cannot play lifelong MAPF (on_target 'restart', the rules of "
+            f"{plan.suite!r}); the algorithms that can: {', '.join(LIFELONG_AGENTS)}"
+        )
+
+
+def _recorded(plan: Any, scenarios: Any) -> list[Any]:
+    """The POGEMA benchmark's recorded results of a lifelong suite (`hybrid.eval.lifelong.recorded_results`) for the
+    tables; none outside lifelong rules, none (with a note) under other rules than the suite's (another step limit
+    changes POGEMA's throughput) or when its files cannot be read."""
+    from envs.errors import EnvsError
+    from envs.suites import suite_settings
+    from hybrid.eval import lifelong
+
+    if not lifelong.is_lifelong(plan.settings.on_target):
+        return []
+    try:
+        results = lifelong.recorded_results(plan.suite)
+    except EnvsError as exc:
+        print(f"{PROG} eval: note: no recorded results beside ours: {exc}", file=sys.stderr)
+        return []
+    if results and plan.settings != suite_settings(scenarios):
+        print(f"{PROG} eval: note: no recorded results beside ours: they were made under the suite's rules, "
+              f"{suite_settings(scenarios)}", file=sys.stderr)  # fmt: skip
+        return []
+    return results
 
 
 def _user_suite(args: argparse.Namespace) -> tuple[Any, Any, tuple[int, ...]]:
@@ -408,7 +457,12 @@ COMMANDS: dict[str, Command] = {
             "results.csv, results.md, results.png and the decision time per step. Example: "
             "mapf-hybrid eval --suite cooperative-16x16 --agents 4 8 16 --algos subgoal_mamcts astar "
             "--maps 100 --workers 2 --out results/coop. Your own MovingAI files instead of a suite: "
-            "mapf-hybrid eval --map-file my.map --scen my-1.scen --agents 10 20 --algos lacam pibt --out results/mine"
+            "mapf-hybrid eval --map-file my.map --scen my-1.scen --agents 10 20 --algos lacam pibt --out results/mine. "
+            "Lifelong MAPF (a pogema-lifelong-* suite, or --on-target restart: an agent on its goal gets a new one; "
+            "only the algorithms that plan for it): the table is avg_throughput (POGEMA's: arrivals / max steps, "
+            "mean ± Student t 95%), arrivals, ms per step and n, beside the benchmark's recorded RHCR, Follower and "
+            "MATS-LP on the same instances, e.g. mapf-hybrid eval --suite pogema-lifelong-random --agents 8 16 "
+            "--algos pibt --maps 4 --workers 2 --out results/lifelong (docs/evaluation.md)"
         ),
         configure=_configure_eval,
         run=_run_eval,

@@ -94,6 +94,11 @@ def configure_render(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def lifelong_line(metrics: Any) -> str:
+    """A lifelong episode's metrics as `render` and `view` print them (without the steps)."""
+    return f"avg_throughput {metrics['avg_throughput']:.3f}, arrivals {metrics['arrivals']:g}"
+
+
 def run_render(args: argparse.Namespace) -> int:
     from hybrid.eval.pictures import episode_frames, episode_svg
     from hybrid.eval.viewer import check_output, trace_episode, write_output
@@ -130,9 +135,10 @@ def run_render(args: argparse.Namespace) -> int:
         )
         what = f"{len(images)} frames, steps 0 to {last}"
     m = trace.metrics
+    shown = lifelong_line(m) if trace.lifelong else f"CSR {m['CSR']:g}, ISR {m['ISR']:.2f}, EL {m['EL']:.2f}"
     print(
-        f"{args.suite} map {map_index}, {k} agents, {args.algo}, seed {seed}: CSR {m['CSR']:g}, ISR {m['ISR']:.2f}, "
-        f"EL {m['EL']:.2f}, {m['steps']:g} steps; wrote {args.out} ({what})"
+        f"{args.suite} map {map_index}, {k} agents, {args.algo}, seed {seed}: {shown}, {m['steps']:g} steps; "
+        f"wrote {args.out} ({what})"
     )
     return 0
 
@@ -218,7 +224,8 @@ def run_view(args: argparse.Namespace) -> int:
     path = write_viewer(traces, f"{suite} map {map_index}, {k} agents", args.out)
     for t in traces:
         m = t.metrics
-        print(f"{t.label}: CSR {m['CSR']:g}, ISR {m['ISR']:.2f}, SoC {m['SoC']:g}, {m['steps']:g} steps")
+        shown = lifelong_line(m) if t.lifelong else f"CSR {m['CSR']:g}, ISR {m['ISR']:.2f}, SoC {m['SoC']:g}"
+        print(f"{t.label}: {shown}, {m['steps']:g} steps")
     print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB); open it in a browser")
     return 0
 

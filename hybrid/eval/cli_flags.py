@@ -102,8 +102,9 @@ def add_env_flags(parser: argparse.ArgumentParser) -> None:
         "--on-target",
         default=None,
         choices=list(ON_TARGET_MODES),
-        help="finish: an agent leaves the grid at its goal (the paper's); nothing: it stays (classic MAPF). "
-        "Default: the suite's (finish for the paper's suites, nothing for the pogema-* ones)",
+        help="finish: an agent leaves the grid at its goal (the paper's); nothing: it stays (classic MAPF); "
+        "restart: it gets a new goal at once (lifelong MAPF, scored by throughput). Default: the suite's (finish "
+        "for the paper's suites, nothing for the pogema-* ones, restart for the pogema-lifelong-* ones)",
     )
     parser.add_argument(
         "--max-steps",
@@ -111,7 +112,7 @@ def add_env_flags(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="K",
         help="episode length limit K_max in joint steps. Default: the suite's (64 for the paper's "
-        "suites, the benchmark's 128 or 256 for the pogema-* ones)",
+        "suites, the benchmark's 128 or 256 for the pogema-* and pogema-lifelong-* ones)",
     )
     parser.add_argument(
         "--seed",

@@ -37,6 +37,7 @@ from envs.settings import EnvSettings
 from envs.suites import suite_instance
 from envs.suites.suite import POGEMA_PLACEMENT, Suite, instance_name
 from hybrid.eval.agents import parse_spec
+from hybrid.eval.lifelong import score
 from hybrid.eval.records import check_record, record_key, repeated_records
 from hybrid.eval.tasks import (
     RECORD_FORMAT,
@@ -45,9 +46,11 @@ from hybrid.eval.tasks import (
     EvaluationError,
     RunStopped,
     Task,
+    first_compiles,
     package_version,
     run_task,
     settings_record,
+    warm_up_task,
 )
 
 # Re-exported: one episode, and the names callers have always taken from here (hybrid.eval.tasks has them).
@@ -407,15 +410,18 @@ class _Pool:
                 initializer=_worker_start,
                 initargs=(os.getpid(), log_fd),
             )
-            # Submitted in plan order; the fork context starts every worker at the first submit.
-            self._episodes: dict[Future, Episode] = {self._executor.submit(run_task, t): t.episode for t in tasks}
-            self._pending: set[Future] = set(self._episodes)
+            # A first run's kernels compile in parallel, once, before the episodes (tasks.first_compiles); the fork
+            # context starts every worker at the first submit.
+            self._warming = [self._executor.submit(warm_up_task, t) for t in first_compiles(tasks)]
 
     def results(self) -> Iterator[dict[str, Any]]:
         if self._executor is None:
             for task in self._tasks:
                 yield run_task(task)
             return
+        wait(self._warming)
+        self._episodes: dict[Future, Episode] = {self._executor.submit(run_task, t): t.episode for t in self._tasks}
+        self._pending: set[Future] = set(self._episodes)
         while self._pending:
             finished, self._pending = wait(self._pending, return_when=FIRST_COMPLETED)
             lost = None  # the episodes a dead worker took with it: every finished one is yielded first
@@ -525,7 +531,7 @@ def run_evaluation(
         todo = [ep for ep in wanted if ep.key not in done]
         skipped = len(wanted) - len(todo)
         tasks = [Task(ep, suite_instance(scenarios, ep.map, ep.agents), plan.settings) for ep in todo]
-        isr = [done[ep.key]["ISR"] for ep in wanted if ep.key in done]
+        scores = [score(done[ep.key]) for ep in wanted if ep.key in done]  # ISR, or a lifelong throughput
         ran = 0
         try:
             with (
@@ -533,19 +539,24 @@ def run_evaluation(
                 _make_pool(tasks, workers, log.fileno(), backend, address, ray_mode) as pool,
                 _progress_bar(len(wanted), skipped, progress) as bar,
             ):
-                if isr:
-                    bar.set_postfix(ISR=f"{np.mean(isr):.3f}")
+                if scores:
+                    _show_score(bar, scores)
                 for record in pool.results():
                     log.append(record)
                     done[record_key(record)] = record
                     ran += 1
-                    isr.append(record["ISR"])
+                    scores.append(score(record))
                     bar.update(1)
-                    bar.set_postfix(ISR=f"{np.mean(isr):.3f}")
+                    _show_score(bar, scores)
         except KeyboardInterrupt:
             raise EvaluationInterrupted(skipped + ran, len(wanted), log.path) from None
     records = tuple(done[ep.key] for ep in wanted)
     return EvalRun(plan=plan, records=records, ran=ran, skipped=skipped, path=log.path, foreign=len(foreign))
+
+
+def _show_score(bar: Any, scores: Sequence[tuple[str, float]]) -> None:
+    """The mean headline number so far (ISR, or a lifelong run's throughput) beside the progress bar."""
+    bar.set_postfix({scores[0][0]: f"{np.mean([value for _, value in scores]):.3f}"})
 
 
 @contextlib.contextmanager

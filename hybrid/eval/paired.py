@@ -18,9 +18,11 @@ from typing import Any
 import numpy as np
 
 from hybrid.eval.evaluate import EvaluationError, read_episodes
+from hybrid.eval.lifelong import is_lifelong
 from hybrid.eval.report import METRICS, Interval, t_interval
 
 PAIR_KEY = ("suite", "map", "agents", "seed", "collision", "on_target", "max_steps")
+LIFELONG_COMPARED = ("avg_throughput", "arrivals")  # what a lifelong (on_target "restart") comparison shows
 
 
 @dataclass(frozen=True)
@@ -75,18 +77,21 @@ def paired_cells(records: Iterable[Mapping[str, Any]], algo_a: str, algo_b: str)
     for key in common:
         groups.setdefault((key[0], key[2]), []).append(key)
     for (suite, agents), keys in groups.items():
-        a = {m: np.array([played[algo_a][k][m] for k in keys], dtype=float) for m in METRICS}
-        b = {m: np.array([played[algo_b][k][m] for k in keys], dtype=float) for m in METRICS}
+        metrics = LIFELONG_COMPARED if is_lifelong(keys[0][PAIR_KEY.index("on_target")]) else METRICS
+        a = {m: np.array([played[algo_a][k][m] for k in keys], dtype=float) for m in metrics}
+        b = {m: np.array([played[algo_b][k][m] for k in keys], dtype=float) for m in metrics}
         cells.append(
             PairedCell(
                 suite=suite,
                 agents=int(agents),
                 pairs=len(keys),
-                mean_a={m: float(a[m].mean()) for m in METRICS},
-                mean_b={m: float(b[m].mean()) for m in METRICS},
-                difference={m: t_interval(b[m] - a[m]) for m in METRICS},
+                mean_a={m: float(a[m].mean()) for m in metrics},
+                mean_b={m: float(b[m].mean()) for m in metrics},
+                difference={m: t_interval(b[m] - a[m]) for m in metrics},
             )
         )
+    if len({tuple(c.mean_a) for c in cells}) > 1:
+        raise EvaluationError("the records mix lifelong (on_target 'restart') and classic episodes: compare each apart")
     return cells
 
 
@@ -95,16 +100,17 @@ def format_paired(cells: Sequence[PairedCell], algo_a: str, algo_b: str) -> str:
 
     def one(cell: PairedCell, m: str) -> str:
         d = cell.difference[m]
-        digits = 1 if m == "EL" else 3
+        digits = 1 if m in ("EL", "arrivals") else 3
         bounds = "n/a" if np.isnan(d.low) else f"{d.low:+.{digits}f}, {d.high:+.{digits}f}"
         return f"{cell.mean_a[m]:.{digits}f} -> {cell.mean_b[m]:.{digits}f}, {d.mean:+.{digits}f} [{bounds}]"
 
+    shown = tuple(cells[0].mean_a) if cells else METRICS  # a lifelong comparison: throughput and arrivals
     lines = [
         f"A = {algo_a}",
         f"B = {algo_b}",
         "",
-        "| suite | agents | pairs | " + " | ".join(f"{m}: A -> B, B - A [95% CI]" for m in METRICS) + " |",
-        "|---|---|---|" + "---|" * len(METRICS),
+        "| suite | agents | pairs | " + " | ".join(f"{m}: A -> B, B - A [95% CI]" for m in shown) + " |",
+        "|---|---|---|" + "---|" * len(shown),
     ]
-    lines += [f"| {c.suite} | {c.agents} | {c.pairs} | " + " | ".join(one(c, m) for m in METRICS) + " |" for c in cells]
+    lines += [f"| {c.suite} | {c.agents} | {c.pairs} | " + " | ".join(one(c, m) for m in shown) + " |" for c in cells]
     return "\n".join(lines)

@@ -15,7 +15,8 @@ Per algorithm and agent count over the episodes (one per map); docs/evaluation.m
   (`± n/a`), identical values `± 0.00`.
 - Decision time: the mean and 95th percentile of the per-step `act` times pooled over the episodes.
 With the paper's numbers (`hybrid.eval.paper_tables`), a paper row follows each agent count; a `*` marks a
-paper value outside our interval.
+paper value outside our interval. Lifelong records (on_target "restart") have no CSR, ISR or EL: their tables
+(throughput, arrivals, ms per step, the benchmark's recorded methods) are `hybrid.eval.report_lifelong`'s.
 """
 
 from __future__ import annotations
@@ -27,103 +28,34 @@ import textwrap
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 
+from hybrid.eval.intervals import CONFIDENCE as CONFIDENCE  # re-exported: the names callers take from here
+from hybrid.eval.intervals import MARKERS as MARKERS
+from hybrid.eval.intervals import RATES as RATES
+from hybrid.eval.intervals import Interval, format_interval, md_table, t_interval, timing_rows
+from hybrid.eval.intervals import dodge_offsets as dodge_offsets
+from hybrid.eval.intervals import format_seconds as format_seconds
+from hybrid.eval.intervals import rate_interval as rate_interval
+from hybrid.eval.intervals import wilson_interval as wilson_interval
+from hybrid.eval.lifelong import RecordedResult
 from hybrid.eval.paper_tables import PAPER_DECISION_SECONDS_16, PaperCell, PaperTable
+from hybrid.eval.report_lifelong import (
+    LifelongCell,
+    RecordedCell,
+    check_one_mode,
+    format_lifelong_table,
+    lifelong_csv,
+    lifelong_instances,
+    lifelong_markdown,
+    plot_lifelong,
+    recorded_cells,
+    summarize_lifelong_cell,
+)
 
-CONFIDENCE = 0.95
 METRICS = ("ISR", "CSR", "EL")
-RATES = ("ISR", "CSR")  # in [0, 1], with Wilson intervals
-MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")  # one per algorithm in the plot, so equal values stay apart
-
-
-# --- confidence intervals -----------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Interval:
-    """A mean with a confidence interval [low, high] (NaN bounds when there is too little data)."""
-
-    mean: float
-    low: float
-    high: float
-
-    @property
-    def half(self) -> float:
-        """Half the interval's width (the `±` of a symmetric interval)."""
-        return (self.high - self.low) / 2
-
-    def contains(self, value: float, tol: float = 1e-9) -> bool:
-        return not math.isnan(self.low) and self.low - tol <= value <= self.high + tol
-
-
-def t_interval(
-    values: Sequence[float], confidence: float = CONFIDENCE, within: tuple[float, float] | None = None
-) -> Interval:
-    """The mean of `values` and Student's t confidence interval (n-1 degrees of freedom), cut to `within`
-    (the values' possible range) if given: the mean lies there, so cutting keeps the coverage."""
-    from scipy import stats
-
-    x = np.asarray(values, dtype=float)
-    if x.size == 0:
-        raise ValueError("t_interval needs at least one value")
-    mean = float(x.mean())
-    if x.size == 1:
-        return Interval(mean, math.nan, math.nan)
-    sem = float(stats.sem(x))
-    if sem == 0.0:
-        return Interval(mean, mean, mean)
-    half = float(stats.t.ppf((1 + confidence) / 2, x.size - 1)) * sem
-    low, high = within if within is not None else (-math.inf, math.inf)
-    return Interval(mean, max(low, mean - half), min(high, mean + half))
-
-
-def _wilson_bounds(p: float, n: float, confidence: float) -> tuple[float, float]:
-    """The Wilson score interval of a proportion `p` observed over `n` (possibly fractional) trials."""
-    z = NormalDist().inv_cdf((1 + confidence) / 2)
-    shrink = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / shrink
-    spread = z / shrink * math.sqrt(max(p * (1 - p), 0.0) / n + z * z / (4 * n * n))
-    return (0.0 if p <= 0 else max(0.0, centre - spread)), (1.0 if p >= 1 else min(1.0, centre + spread))
-
-
-def wilson_interval(successes: int, n: int, confidence: float = CONFIDENCE) -> Interval:
-    """The success proportion `successes / n` and its Wilson score interval."""
-    if n < 1 or not 0 <= successes <= n:
-        raise ValueError(f"wilson_interval needs 0 <= successes <= n and n >= 1, got {successes} of {n}")
-    return Interval(successes / n, *_wilson_bounds(successes / n, n, confidence))
-
-
-def rate_interval(fractions: Sequence[float], units: int, confidence: float = CONFIDENCE) -> Interval:
-    """The mean of per-episode `fractions` (each the share of `units` agents that succeeded) and its Wilson
-    interval at the effective sample size `p (1 - p) / var` (`var`: the variance of the mean between episodes),
-    at most the `len(fractions) * units` agents, times `(z / t_{n-1})^2` since `var` is estimated from n
-    episodes (Korn and Graubard, 1998: a proportion from a clustered sample; agents of one episode succeed or
-    fail together). Never fewer than the n episodes: a fraction's variance is at most `p (1 - p)`, so the
-    Wilson interval over the episodes holds whatever the agents do together; and n when the episodes show no
-    spread (all equal: nothing tells independent agents from all-or-nothing ones). Inside [0, 1]; a single
-    episode has no interval (NaN bounds)."""
-    from scipy import stats
-
-    x = np.asarray(fractions, dtype=float)
-    if x.size == 0 or units < 1:
-        raise ValueError(f"rate_interval needs at least one fraction and units >= 1, got {x.size} and {units}")
-    if not np.all((x >= 0) & (x <= 1)):
-        raise ValueError(f"rate_interval needs fractions in [0, 1], got {x[(x < 0) | (x > 1)][0]!r}")
-    p = float(x.mean())
-    if x.size == 1:
-        return Interval(p, math.nan, math.nan)
-    var = float(x.var(ddof=1)) / x.size
-    effective = float(x.size)
-    if var > 0.0:
-        level = (1 + confidence) / 2
-        few = (NormalDist().inv_cdf(level) / float(stats.t.ppf(level, x.size - 1))) ** 2
-        effective = max(effective, min(float(x.size * units), p * (1 - p) / var) * few)
-    return Interval(p, *_wilson_bounds(p, effective, confidence))
-
 
 # --- aggregation --------------------------------------------------------------------------------
 
@@ -182,14 +114,19 @@ class Report:
     suite: str
     algos: tuple[str, ...]
     agents: tuple[int, ...]
-    cells: Mapping[tuple[str, int], CellSummary]
+    cells: Mapping[tuple[str, int], Any]  # CellSummary; in a lifelong report LifelongCell (hybrid.eval.report_lifelong)
     maps: int
     seed: int
     rules: Mapping[str, Any]  # collision, on_target, max_steps, as the records hold them
     paper: PaperTable | None = None
     command: str | None = field(default=None, compare=False)
+    lifelong: bool = False  # the records are of lifelong MAPF (on_target "restart"): throughput tables
+    recorded: tuple[RecordedCell, ...] = ()  # lifelong: the benchmark's recorded methods on the same instances
 
     def cell(self, algo: str, agents: int) -> CellSummary | None:
+        return self.cells.get((algo, agents))
+
+    def lifelong_cell(self, algo: str, agents: int) -> LifelongCell | None:
         return self.cells.get((algo, agents))
 
     def paper_cell(self, algo: str, agents: int) -> PaperCell | None:
@@ -205,11 +142,15 @@ def build_report(
     seed: int = 0,
     paper: PaperTable | None = None,
     command: str | None = None,
+    recorded: Sequence[RecordedResult] = (),
 ) -> Report:
-    """Group `records` by (algo, agents) and summarize; algorithms in first-seen order, agent counts sorted."""
+    """Group `records` by (algo, agents) and summarize; algorithms in first-seen order, agent counts sorted.
+    Lifelong records (on_target "restart", never mixed with classic ones) make a throughput report, with the
+    `recorded` results (`hybrid.eval.lifelong.recorded_results`) of exactly the instances the records played."""
     records = list(records)
     if not records:
         raise ValueError("no episode records to report")
+    lifelong = check_one_mode(records)
     groups: dict[tuple[str, int], list[Mapping[str, Any]]] = {}
     algos: list[str] = []
     for r in records:
@@ -217,8 +158,10 @@ def build_report(
             algos.append(r["algo"])
         groups.setdefault((r["algo"], int(r["agents"])), []).append(r)
     agents = tuple(sorted({k for _, k in groups}))
-    cells = {key: summarize_cell(key[0], key[1], rs) for key, rs in groups.items()}
+    summarize = summarize_lifelong_cell if lifelong else summarize_cell
+    cells = {key: summarize(key[0], key[1], rs) for key, rs in groups.items()}
     rules = {k: records[0].get(k) for k in ("collision", "on_target", "max_steps")}
+    matched = recorded_cells(recorded, lifelong_instances(records), int(rules["max_steps"] or 1)) if lifelong else ()
     return Report(
         suite=suite or records[0]["suite"],
         algos=tuple(algos),
@@ -229,40 +172,18 @@ def build_report(
         rules=rules,
         paper=paper,
         command=command,
+        lifelong=lifelong,
+        recorded=matched,
     )
 
 
 # --- formatting ---------------------------------------------------------------------------------
 
 
-def _num(x: float, digits: int = 2) -> str:
-    return "n/a" if math.isnan(x) else f"{x:.{digits}f}"
-
-
-def format_interval(metric: str, iv: Interval) -> str:
-    """`mean [low, high]` for the rates (ISR, CSR) and any interval that is not symmetric about its mean (an EL
-    interval cut at 0 or max steps), `mean ± half` for the others; `n/a` for no interval."""
-    if math.isnan(iv.low):
-        return f"{_num(iv.mean)} [n/a]" if metric in RATES else f"{_num(iv.mean)} ± n/a"
-    symmetric = math.isclose(iv.high - iv.mean, iv.mean - iv.low, rel_tol=1e-9, abs_tol=1e-12)
-    if metric in RATES or not symmetric:
-        return f"{_num(iv.mean)} [{_num(iv.low)}, {_num(iv.high)}]"
-    return f"{_num(iv.mean)} ± {_num(iv.half)}"
-
-
 def format_paper_value(metric: str, value: float, ours: Interval | None) -> str:
     """The paper's number as printed, `*` when it lies outside our interval."""
     outside = ours is not None and not math.isnan(ours.low) and not ours.contains(value)
     return f"{float(value)!r}{'*' if outside else ''}"  # repr: the shortest text, as the paper prints it (1.0, 18.8)
-
-
-def format_seconds(seconds: float) -> str:
-    """A duration with a unit that keeps 3 significant figures readable: 850 µs, 12.3 ms, 4.20 s."""
-    if seconds < 1e-3:
-        return f"{seconds * 1e6:.0f} µs"
-    if seconds < 1.0:
-        return f"{seconds * 1e3:.3g} ms"
-    return f"{seconds:.3g} s"
 
 
 def _metric_rows(report: Report) -> tuple[list[str], list[list[str]]]:
@@ -305,7 +226,10 @@ def _legend(report: Report) -> str:
 
 
 def format_table(report: Report) -> str:
-    """The paper-layout table as aligned text: rows = agent counts, column groups = algorithms."""
+    """The paper-layout table as aligned text: rows = agent counts, column groups = algorithms (a lifelong report:
+    `hybrid.eval.report_lifelong.format_lifelong_table`)."""
+    if report.lifelong:
+        return format_lifelong_table(report)
     header, body = _metric_rows(report)
     width = [max(len(r[j]) for r in [header] + body) for j in range(len(header))]
     groups = []
@@ -330,18 +254,6 @@ def format_table(report: Report) -> str:
     return "\n".join(lines) + "\n" + textwrap.fill(_legend(report), width=max(100, len(lines[-1]))) + "\n"
 
 
-def _timing_rows(report: Report) -> tuple[list[str], list[list[str]]]:
-    header = ["Agents"] + list(report.algos)
-    body = []
-    for k in report.agents:
-        row = [str(k)]
-        for algo in report.algos:
-            cell = report.cell(algo, k)
-            row.append(f"{format_seconds(cell.decision_mean)} / {format_seconds(cell.decision_p95)}" if cell else "")
-        body.append(row)
-    return header, body
-
-
 def _paper_timing_note(report: Report) -> str | None:
     if report.paper is None:
         return None
@@ -351,7 +263,7 @@ def _paper_timing_note(report: Report) -> str | None:
 
 def format_timing_table(report: Report) -> str:
     """Decision time per step (mean / 95th percentile of `act`) by agent count and algorithm."""
-    header, body = _timing_rows(report)
+    header, body = timing_rows(report)
     width = [max(len(r[j]) for r in [header] + body) for j in range(len(header))]
     lines = ["Decision time per step, mean / p95:"]
     for row in [header] + body:
@@ -393,7 +305,10 @@ TIMING_COLUMNS = ("decision_mean_s", "decision_p95_s", "decision_max_s", "wall_t
 
 
 def to_csv(report: Report) -> str:
-    """One row per (algorithm, agent count): every interval bound, means, timings, the paper's numbers."""
+    """One row per (algorithm, agent count): every interval bound, means, timings, the paper's numbers (a lifelong
+    report: `hybrid.eval.report_lifelong.lifelong_csv`)."""
+    if report.lifelong:
+        return lifelong_csv(report)
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(CSV_COLUMNS)
@@ -433,48 +348,32 @@ def to_csv(report: Report) -> str:
     return out.getvalue()
 
 
-def _md_table(header: list[str], body: list[list[str]]) -> str:
-    lines = [
-        "| " + " | ".join(header) + " |",
-        "|" + "|".join("---:" if j else ":---" for j in range(len(header))) + "|",
-    ]
-    lines += ["| " + " | ".join(row) + " |" for row in body]
-    return "\n".join(lines) + "\n"
-
-
 def to_markdown(report: Report) -> str:
     """The results page: the command, the paper-layout table, the decision-time table."""
+    if report.lifelong:
+        return lifelong_markdown(report)
     header, body = _metric_rows(report)
     header = [header[0]] + [f"{algo} {m}" for algo in report.algos for m in METRICS]
     parts = [f"# Evaluation: {report.suite}\n"]
     if report.command:
         parts.append(f"Made with:\n\n```\n{report.command}\n```\n")
     parts.append(_legend(report) + "\n")
-    parts.append(_md_table(header, body))
-    theader, tbody = _timing_rows(report)
+    parts.append(md_table(header, body))
+    theader, tbody = timing_rows(report)
     parts.append("\nDecision time per step (mean / 95th percentile of `act`):\n")
-    parts.append(_md_table(theader, tbody))
+    parts.append(md_table(theader, tbody))
     note = _paper_timing_note(report)
     if note:
         parts.append(f"\n{note[0].upper()}{note[1:]}.\n")
     return "\n".join(parts)
 
 
-def dodge_offsets(agents: Sequence[int], algorithms: int) -> np.ndarray:
-    """The horizontal shift of each algorithm's points in the plot, centred on the true count: 8% of the closest
-    gap between agent counts from one algorithm to the next (at most 30% in all), so equal values side by side
-    stay visible and every point stays nearer its own count than any other."""
-    gaps = np.diff(np.sort(np.unique(np.asarray(agents, dtype=float))))
-    gap = float(gaps.min()) if gaps.size else 1.0
-    if algorithms < 2:
-        return np.zeros(max(algorithms, 0))
-    span = min(0.08 * (algorithms - 1), 0.3) * gap
-    return np.linspace(-span / 2, span / 2, algorithms)
-
-
 def plot(report: Report, path: str | Path) -> Path:
     """ISR, CSR and EL against agent count, one line per algorithm with 95% CI error bars (PNG); each algorithm
-    has its own colour and marker and a small horizontal shift, so equal values do not hide each other."""
+    has its own colour and marker and a small horizontal shift, so equal values do not hide each other (a lifelong
+    report: throughput, `hybrid.eval.report_lifelong.plot_lifelong`)."""
+    if report.lifelong:
+        return plot_lifelong(report, path)
     import matplotlib
     from matplotlib.figure import Figure  # no pyplot: no global backend, nothing left open
 

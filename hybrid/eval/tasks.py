@@ -8,9 +8,10 @@ parent. The errors both pools raise live here too, so neither pool module import
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,6 +21,7 @@ from envs.settings import EnvSettings
 from hybrid.errors import HybridError
 from hybrid.errors import RunStopped as RunStopped
 from hybrid.eval.agents import Agent, AlgorithmError, make_agent, parse_spec
+from hybrid.eval.lifelong import GoalTrack, metric_fields
 
 RECORD_FORMAT = 1
 
@@ -56,9 +58,11 @@ class Episode:
 class EpisodeOutcome:
     """What one played episode gives: the env's end metrics, the time of each `act` call, the wall time."""
 
-    metrics: Mapping[str, float]  # CSR, ISR, EL, makespan, SoC, steps (envs.metrics.episode_metrics)
+    metrics: Mapping[str, float]  # CSR, ISR, EL, makespan, SoC, steps (envs.metrics.episode_metrics); lifelong:
+    # avg_throughput, arrivals, goals_per_agent, throughput, steps (envs.metrics.lifelong_metrics)
     decision_times: tuple[float, ...]  # seconds per act() call, one per step
     wall_time: float  # seconds for the whole episode, validation included
+    goal_changes: Mapping[str, list[int]] | None = None  # lifelong: each agent's goals (hybrid.eval.lifelong)
 
 
 def run_episode(
@@ -69,16 +73,19 @@ def run_episode(
 
     Each `agent.act(observation)` is timed with `time.perf_counter`. The recorded positions are checked
     with `envs.validate.validate_episode`; a broken rule raises `envs.validate.InvalidSolution`.
-    `observer(env)` (rendering) is called after the reset and after every step.
+    `observer(env)` (rendering) is called after the reset and after every step. A lifelong episode (restart)
+    runs to its step limit and keeps its goals as they change (`EpisodeOutcome.goal_changes`).
     """
     import envs
     from envs.metrics import episode_metrics
     from envs.validate import validate_episode
 
     started = time.perf_counter()
-    env = envs.MAPFEnv(scenario, observation_type="MAPF", settings=settings)
+    future = int(getattr(agent, "future_goals_needed", 0))  # a lifelong planner told the future goals says how many
+    env = envs.MAPFEnv(scenario, observation_type="MAPF", settings=settings, future_goals=future)
     observation, info = env.reset(seed=int(seed))
     agent.reset()
+    track = GoalTrack(info["goals"]) if env.world.lifelong else None
     if observer is not None:
         observer(env)
     positions: list[np.ndarray] = []
@@ -93,13 +100,20 @@ def run_episode(
         observation, _, terminated, truncated, info = env.step(actions)
         positions.append(info["positions"])
         active.append(info["active"])
+        if track is not None and env.state.reached is not None:
+            track.add(info["goals"], env.state.reached)
         if observer is not None:
             observer(env)
         done = terminated or truncated
         if done:
             metrics = info["metrics"]  # the env adds them at the episode's end
     validate_episode(env.world.free, env.world.goals, scenario.starts, positions, active, env.world.on_target)
-    return EpisodeOutcome(metrics=dict(metrics), decision_times=tuple(times), wall_time=time.perf_counter() - started)
+    return EpisodeOutcome(
+        metrics=dict(metrics),
+        decision_times=tuple(times),
+        wall_time=time.perf_counter() - started,
+        goal_changes=track.changes() if track is not None else None,
+    )
 
 
 def package_version() -> str:
@@ -110,10 +124,9 @@ def package_version() -> str:
 
 
 def episode_record(episode: Episode, scenario: Any, settings: EnvSettings, outcome: EpisodeOutcome) -> dict[str, Any]:
-    """The JSON line of a finished episode."""
+    """The JSON line of a finished episode (a lifelong one's metrics: `hybrid.eval.lifelong.metric_fields`)."""
     times = np.asarray(outcome.decision_times, dtype=float)
     spec = parse_spec(episode.algo)
-    m = outcome.metrics
     return {
         "suite": episode.suite,
         "map": episode.map,
@@ -124,12 +137,7 @@ def episode_record(episode: Episode, scenario: Any, settings: EnvSettings, outco
         "overrides": dict(spec.overrides),
         "scenario": getattr(scenario, "name", ""),
         **settings_record(settings),
-        "CSR": float(m["CSR"]),
-        "ISR": float(m["ISR"]),
-        "EL": float(m["EL"]),
-        "makespan": int(m["makespan"]),
-        "SoC": int(m["SoC"]),
-        "steps": int(m["steps"]),
+        **metric_fields(settings.on_target, outcome.metrics, outcome.goal_changes),
         "decision_time": {
             "mean": float(times.mean()) if times.size else 0.0,
             "p95": float(np.percentile(times, 95)) if times.size else 0.0,
@@ -172,6 +180,38 @@ def warm_up(label: str, scenario: Any, settings: EnvSettings, seed: int) -> None
         agent.reset()
         agent.act(observation)
     _WARMED.add(label)
+
+
+def warm_up_task(task: Task) -> None:
+    """`warm_up` for the task's algorithm in a pool worker; a failure is left to the episode itself, which
+    reports it in its own words."""
+    ep = task.episode
+    with contextlib.suppress(Exception):
+        warm_up(ep.algo, task.scenario, task.settings, ep.seed)
+
+
+def first_compiles(tasks: Sequence[Task]) -> list[Task]:
+    """The tasks a pool warms up in parallel before its episodes on a first run (empty when every heavy kernel is
+    in numba's cache): one per distinct set of heavy kernels (`first_run`), those first, then one per other
+    algorithm. Each worker then compiles different kernels at the same time, once, and the others load them from
+    the cache: without it every worker's first episode of each algorithm compiled the same kernels side by side,
+    and a worker reaching a kernel another was still compiling compiled it again."""
+    from hybrid.eval.first_run import _kernels, to_compile
+
+    firsts: dict[str, Task] = {}
+    for task in tasks:
+        firsts.setdefault(task.episode.algo, task)
+    if not to_compile(firsts):
+        return []
+    heavy: dict[frozenset, Task] = {}
+    light: list[Task] = []
+    for label, task in firsts.items():
+        kernels = frozenset(_kernels(label))
+        if not kernels:
+            light.append(task)
+        elif kernels not in heavy:
+            heavy[kernels] = task
+    return [*heavy.values(), *light]
 
 
 def run_task(task: Task) -> dict[str, Any]:

@@ -9,53 +9,65 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from hybrid.mcts.rollouts import policy_actions
+from hybrid.mcts.rollouts import policy_actions, uses_learned
 from hybrid.mcts.tree import NO_NODE, ROOT, UNEXPANDED
 
 
-@njit(cache=True)
-def agents_decide(tree, world, p, root, rng, ps, actions, decided, counts):
-    """Follow the most visited chain from the root through the agent levels of the first joint step (ties:
-    higher mean, then lower action); the agents below its end, and the followers, get fill-policy actions.
-    Writes `actions` (n,), `decided` (n,) and `counts` (n, 5) (children's visits at each agent's level);
-    returns the node the chain reaches after the last level (the next root for tree reuse) or NO_NODE."""
-    actions[:] = 0
-    decided[:] = False
-    counts[:, :] = 0
-    m = tree.agents.shape[0]
-    node, lvl = ROOT, 0
-    while lvl < m:
-        agent = tree.agents[lvl]
-        best, best_a, best_v, best_q = NO_NODE, 0, -1, -np.inf
-        for a in range(5):
-            ch = tree.children[node, a]
-            if ch == UNEXPANDED:
-                continue
-            counts[agent, a] = tree.visits[ch]
-            q = tree.value_sum[ch] / tree.visits[ch]
-            if tree.visits[ch] > best_v or (tree.visits[ch] == best_v and q > best_q):
-                best, best_a, best_v, best_q = ch, a, tree.visits[ch], q
-        if best == NO_NODE:
-            break
-        actions[agent] = best_a
-        decided[agent] = True
-        node = best
-        lvl += 1
-    policy_actions(
-        p.fill_policy,
-        world,
-        root.positions,
-        root.active,
-        tree.agents,
-        lvl,
-        m,
-        tree.followers,
-        p.epsilon,
-        rng,
-        ps,
-        actions,
-    )
-    return node if lvl == m else NO_NODE
+def _make_agents_decide(learned):
+    @njit(cache=True)
+    def agents_decide(tree, world, p, root, rng, ps, actions, decided, counts):
+        """Follow the most visited chain from the root through the agent levels of the first joint step (ties:
+        higher mean, then lower action); the agents below its end, and the followers, get fill-policy actions.
+        Writes `actions` (n,), `decided` (n,) and `counts` (n, 5) (children's visits at each agent's level);
+        returns the node the chain reaches after the last level (the next root for tree reuse) or NO_NODE."""
+        actions[:] = 0
+        decided[:] = False
+        counts[:, :] = 0
+        m = tree.agents.shape[0]
+        node, lvl = ROOT, 0
+        while lvl < m:
+            agent = tree.agents[lvl]
+            best, best_a, best_v, best_q = NO_NODE, 0, -1, -np.inf
+            for a in range(5):
+                ch = tree.children[node, a]
+                if ch == UNEXPANDED:
+                    continue
+                counts[agent, a] = tree.visits[ch]
+                q = tree.value_sum[ch] / tree.visits[ch]
+                if tree.visits[ch] > best_v or (tree.visits[ch] == best_v and q > best_q):
+                    best, best_a, best_v, best_q = ch, a, tree.visits[ch], q
+            if best == NO_NODE:
+                break
+            actions[agent] = best_a
+            decided[agent] = True
+            node = best
+            lvl += 1
+        policy_actions(
+            p.fill_policy,
+            world,
+            root.positions,
+            root.active,
+            tree.agents,
+            lvl,
+            m,
+            tree.followers,
+            p.epsilon,
+            rng,
+            ps,
+            actions,
+            learned,
+        )
+        return node if lvl == m else NO_NODE
+
+    return agents_decide
+
+
+AGENTS_DECIDE = _make_agents_decide(False), _make_agents_decide(True)  # see hybrid.mcts.kernels' `_variants`
+
+
+def agents_decide(tree, world, p, root, rng, ps, actions, decided, counts) -> int:
+    """`AGENTS_DECIDE`'s variant for the search's policies (`hybrid.mcts.rollouts.uses_learned`)."""
+    return AGENTS_DECIDE[uses_learned(p)](tree, world, p, root, rng, ps, actions, decided, counts)
 
 
 @njit(cache=True)

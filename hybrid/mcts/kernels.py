@@ -14,11 +14,17 @@ An iteration has four steps (mctx's simulate / expand / backward, with the env's
 - BACKUP (`_backup`): every node on the path gets the return of the joint step its incoming action
   belongs to, G_t = r_t + gamma * G_{t+1} (all agent levels of step t alike; discounting once per joint step).
 
-`run_iterations` is that loop, `count` times, in the kernel of the tree's kind (`run_agent_iterations`,
-`run_joint_iterations`: the same loop around the kind's walk, so a search compiles only the walk it uses). With Python evaluators (`hybrid.mcts.search`) the steps are
-called one by one instead (`select_leaf` = the walk, `evaluate_leaf`, `backup_leaf`; `agents_collect`
-gathers a batch of walks), the evaluator running in between; the state between calls lives in
-`Scratch.info`.
+`run_iterations` is that loop, `count` times, in the kernel of the tree's kind (`AGENT_ITERATIONS`,
+`JOINT_ITERATIONS`: the same loop around the kind's walk, so a search compiles only the walk it uses), each in
+two variants, without and with the learned policies' code (`_variants`). With Python evaluators
+(`hybrid.mcts.search`) the steps are called one by one instead (`select_leaf` = the walk, `evaluate_leaf`,
+`backup_leaf`; `hybrid.mcts.batches.agents_collect` gathers a batch of walks), the evaluator running in between;
+the state between calls lives in `Scratch.info`.
+
+Compile time (a first run's cost: numba compiles each kernel on first use) grows with every inlined copy of a
+helper, since each copy is typed, lowered and optimised again: the walk fills the agents the tree did not decide
+at one call site of `policy_actions` (the followers after the last level and COMPLETE's agents below a new node
+alike), which cut a quarter of the agents kernels' compile time.
 
 Performance note: numba reference-counts every array handed to a helper, inlined (`inline="always"`)
 or not, the arrays inside a NamedTuple argument included: ~10 ns per array per call, and a tree, a
@@ -43,7 +49,7 @@ from numba import njit
 
 from envs.random import random_below, random_unit
 from envs.rules import MOVES
-from hybrid.mcts.rollouts import PolicyScratch, make_policy_scratch, policy_actions, rollout_return
+from hybrid.mcts.rollouts import PolicyScratch, make_policy_scratch, policy_actions, rollout_return, uses_learned
 from hybrid.mcts.sim import SimState, copy_state, step_reward
 from hybrid.mcts.tree import NO_NODE, ROOT, UNEXPANDED
 
@@ -169,13 +175,14 @@ def _any_active(active):
 
 
 @njit(cache=True, inline="always")
-def _end_walk(info, plen, steps, leaf, status):
-    """Record how the walk ended in `info` (5,) (nothing filled yet)."""
+def _end_walk(info, plen, steps, leaf, status, filled):
+    """Record how the walk ended in `info` (5,): `filled` 1 when its last joint step was completed by the fill policy
+    (the rollout's first step)."""
     info[PATH_LEN] = plen
     info[NUM_STEPS] = steps
     info[LEAF] = leaf
     info[STATUS] = status
-    info[FILLED] = 0
+    info[FILLED] = filled
 
 
 @njit(cache=True, inline="always")
@@ -247,7 +254,7 @@ def _expand_agent(tree, node, a, last_level):
 
 
 @njit(cache=True, inline="always")
-def _agents_walk(tree, world, p, root, s, rng, ws):
+def _agents_walk(tree, world, p, root, s, rng, ws, learned):
     """SELECT and COMPLETE in the agents tree. SELECT: at each level its agent picks among the actions that
     stay on free cells (from its cell in this walk's state): with a prior by PUCT over all of them (an
     unvisited edge's Q is 0, or the node's mean with `p.first_play`; P is the agent's row at the joint
@@ -255,7 +262,8 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
     (`_untried_action`), else by UCT. Ties go to the first action in action order. An agent that has
     finished in this walk only waits. After the last level the followers get fill-policy actions and the
     joint step is applied. COMPLETE: a walk that created a node below level 0 fills the agents below it (and
-    the followers) by the fill policy and applies that joint step (FILLED: the rollout's first step).
+    the followers) by the fill policy and applies that joint step (FILLED: the rollout's first step). `learned`:
+    the kernel's variant (see `uses_learned`).
     (The per-level loop is spelled out with its arrays unpacked once: see the performance note.)"""
     st, actions, path, rewards = s.state, s.actions, s.path, s.rewards
     positions, active, step = st.positions, st.active, st.step
@@ -269,7 +277,7 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
     n, m, nf = active.shape[0], agents.shape[0], followers.shape[0]
     node = ROOT
     path[0] = ROOT
-    plen, steps, status = 1, 0, TERMINAL
+    plen, steps, status, filled = 1, 0, TERMINAL, 0
     anchor = ROOT  # the level-0 node of the current joint step: its prior rows hold this state's priors
     while step[0] < p.max_episode_steps:
         lvl = level[node]
@@ -325,41 +333,34 @@ def _agents_walk(tree, world, p, root, s, rng, ws):
         actions[agent] = a
         path[plen] = child
         plen += 1
-        if last_level:
-            if nf > 0:
-                policy_actions(
-                    p.fill_policy,
-                    world,
-                    positions,
-                    active,
-                    followers,
-                    0,
-                    nf,
-                    world.nobody,
-                    p.epsilon,
-                    rng,
-                    s.policy,
-                    actions,
-                )
+        node = child
+        complete = expand and not last_level  # COMPLETE: the agents below the new node, then the followers
+        if last_level or complete:  # one fill site for both (each inlined copy of the policies costs compile time)
+            listed, first, extra = (agents, lvl + 1, followers) if complete else (followers, 0, world.nobody)
+            policy_actions(
+                p.fill_policy,
+                world,
+                positions,
+                active,
+                listed,
+                first,
+                m if complete else nf,
+                extra,
+                p.epsilon,
+                rng,
+                s.policy,
+                actions,
+                learned,
+            )
             rewards[steps] = step_reward(
                 world.free, world.goals, world.subgoal_cells, p, st, actions, rng, ws, s.arrived, s.hit, s.counters
             )
             steps += 1
-        node = child
         if expand:
             status = EXPANDED
+            filled = 1 if complete else 0
             break
-    _end_walk(s.info, plen, steps, node, status)
-    lvl = level[node]
-    if status == EXPANDED and lvl != 0:  # COMPLETE
-        policy_actions(
-            p.fill_policy, world, positions, active, agents, lvl, m, followers, p.epsilon, rng, s.policy, actions
-        )
-        rewards[steps] = step_reward(
-            world.free, world.goals, world.subgoal_cells, p, st, actions, rng, ws, s.arrived, s.hit, s.counters
-        )
-        s.info[NUM_STEPS] = steps + 1
-        s.info[FILLED] = 1
+    _end_walk(s.info, plen, steps, node, status, filled)
 
 
 # --- joint tree (Joint MCTS): one joint action per node ------------------------------------------------------
@@ -456,7 +457,7 @@ def _expand_joint(tree, node, actions, key):
 
 
 @njit(cache=True, inline="always")
-def _draw_new_joint(tree, world, p, node, s, rng):
+def _draw_new_joint(tree, world, p, node, s, rng, learned):
     """Up to JOINT_DRAWS joint actions drawn into `s.actions` from the prior (or the fill policy) until one is
     not yet a child of `node`; that one is expanded and returned, else NO_NODE."""
     st, actions = s.state, s.actions
@@ -478,6 +479,7 @@ def _draw_new_joint(tree, world, p, node, s, rng):
                 rng,
                 s.policy,
                 actions,
+                learned,
             )
         key = joint_key(actions)
         if not _has_child(tree, node, actions, key):
@@ -500,7 +502,7 @@ def _uct_child(visits, value_sum, first_child, next_sibling, node, c_p, shift, s
 
 
 @njit(cache=True, inline="always")
-def _joint_walk(tree, world, p, root, s, rng, ws):
+def _joint_walk(tree, world, p, root, s, rng, ws, learned):
     """SELECT in the joint tree (it has no COMPLETE: the tree decides every agent). At a node: while it has
     fewer children than the joint actions of non-obstacle moves here (or than progressive widening
     allows), a fresh joint action is drawn and expanded (`_draw_new_joint`); else (or when every draw
@@ -526,7 +528,7 @@ def _joint_walk(tree, world, p, root, s, rng, ws):
             nchild = _count_children(first_child, next_sibling, node)
         child, expand = NO_NODE, False
         if nchild < allowed:
-            child = _draw_new_joint(tree, world, p, node, s, rng)
+            child = _draw_new_joint(tree, world, p, node, s, rng, learned)
             expand = child != NO_NODE
         if child == NO_NODE:  # UCT among the joint actions drawn so far
             child = _uct_child(visits, value_sum, first_child, next_sibling, node, p.c_p, shift, scale)
@@ -542,23 +544,23 @@ def _joint_walk(tree, world, p, root, s, rng, ws):
         if expand:
             status = EXPANDED
             break
-    _end_walk(s.info, plen, steps, node, status)
+    _end_walk(s.info, plen, steps, node, status, 0)
 
 
 # --- one iteration, both tree kinds ------------------------------------------------------------------------
 
 
 @njit(cache=True, inline="always")
-def _walk(tree, world, p, root, s, rng, ws):
+def _walk(tree, world, p, root, s, rng, ws, learned):
     """SELECT (and COMPLETE) of the tree's kind: `_joint_walk` or `_agents_walk`."""
     if tree.first_child.shape[0] > 0:
-        _joint_walk(tree, world, p, root, s, rng, ws)
+        _joint_walk(tree, world, p, root, s, rng, ws, learned)
     else:
-        _agents_walk(tree, world, p, root, s, rng, ws)
+        _agents_walk(tree, world, p, root, s, rng, ws, learned)
 
 
 @njit(cache=True, inline="always")
-def _evaluate(world, p, s, rng, ws):
+def _evaluate(world, p, s, rng, ws, learned):
     """EVALUATE: the leaf value of the walk in `s`, the default policy's rollout return over the rollout depth
     left (0 for a walk that ended in a terminal state)."""
     if s.info[STATUS] != EXPANDED:
@@ -576,203 +578,140 @@ def _evaluate(world, p, s, rng, ws):
         s.arrived,
         s.hit,
         s.counters,
+        learned,
     )
+
+
+# Every kernel that runs a default policy is compiled in two variants, built by a `_make_*(learned)` below: with
+# `learned` False the learned policies' branches (`rollouts.LEARNED_CODES`) are pruned from its code (numba takes
+# the closure's constant as a compile-time one), True keeps them. `uses_learned(p)` picks the variant, so the
+# presets without a learned policy (every paper preset, the README's) never compile the linear policy's code, and
+# their kernels compile about a fifth faster. numba caches each variant apart (its index key hashes the closure).
+
+
+def _variants(make):
+    """(variant without the learned policies, variant with them) of the kernel `make(learned)` builds."""
+    return make(False), make(True)
+
+
+# EVALUATE and BACKUP are spelled out on arrays unpacked once in both iteration kernels, rather than through
+# `_evaluate` / `_backup_walk` (see the performance note).
+
+
+def _make_agent_iterations(learned):
+    @njit(cache=True)
+    def run_agent_iterations(tree, world, p, root, s, rng, ws, count):
+        """`run_iterations` in the agents tree (MAMCTS)."""
+        st, info = s.state, s.info
+        visits, value_sum, stops, depth = tree.visits, tree.value_sum, tree.stops, tree.depth
+        bounds = tree.value_bounds
+        for _ in range(count):
+            _agents_walk(tree, world, p, root, s, rng, ws, learned)
+            value = 0.0
+            if info[STATUS] == EXPANDED:
+                value = rollout_return(
+                    p.rollout_policy,
+                    world,
+                    p,
+                    st,
+                    p.rollout_depth - info[FILLED],
+                    rng,
+                    ws,
+                    s.policy,
+                    s.actions,
+                    s.arrived,
+                    s.hit,
+                    s.counters,
+                    learned,
+                )
+            _backup(
+                visits, value_sum, stops, depth, bounds, s.path, s.rewards, s.returns, info, s.counters, value, p.gamma
+            )
+
+    return run_agent_iterations
+
+
+def _make_joint_iterations(learned):
+    @njit(cache=True)
+    def run_joint_iterations(tree, world, p, root, s, rng, ws, count):
+        """`run_iterations` in the joint tree (Joint MCTS): `run_agent_iterations` with the joint walk."""
+        st, info = s.state, s.info
+        visits, value_sum, stops, depth = tree.visits, tree.value_sum, tree.stops, tree.depth
+        bounds = tree.value_bounds
+        for _ in range(count):
+            _joint_walk(tree, world, p, root, s, rng, ws, learned)
+            value = 0.0
+            if info[STATUS] == EXPANDED:
+                value = rollout_return(
+                    p.rollout_policy,
+                    world,
+                    p,
+                    st,
+                    p.rollout_depth - info[FILLED],
+                    rng,
+                    ws,
+                    s.policy,
+                    s.actions,
+                    s.arrived,
+                    s.hit,
+                    s.counters,
+                    learned,
+                )
+            _backup(
+                visits, value_sum, stops, depth, bounds, s.path, s.rewards, s.returns, info, s.counters, value, p.gamma
+            )
+
+    return run_joint_iterations
+
+
+AGENT_ITERATIONS = _variants(_make_agent_iterations)
+JOINT_ITERATIONS = _variants(_make_joint_iterations)
 
 
 def run_iterations(tree, world, p, root, s, rng, ws, count):
     """`count` iterations with the compiled parts: the walk (SELECT, COMPLETE), EVALUATE (the rollout return),
-    BACKUP, in the kernel of the tree's kind. The two kernels differ only in their walk: one kernel for both
-    kinds compiled both walks into every search, a third more of the first run's compile time (the MAMCTS
-    presets never use the joint walk)."""
-    if tree.first_child.shape[0] > 0:
-        run_joint_iterations(tree, world, p, root, s, rng, ws, count)
-    else:
-        run_agent_iterations(tree, world, p, root, s, rng, ws, count)
+    BACKUP, in the kernel of the tree's kind (`AGENT_ITERATIONS`, `JOINT_ITERATIONS`) and of the search's
+    policies (`uses_learned`). The two kinds' kernels differ only in their walk: one kernel for both kinds
+    compiled both walks into every search, a third more of the first run's compile time (the MAMCTS presets
+    never use the joint walk)."""
+    kernels = JOINT_ITERATIONS if tree.first_child.shape[0] > 0 else AGENT_ITERATIONS
+    kernels[uses_learned(p)](tree, world, p, root, s, rng, ws, count)
 
 
-# EVALUATE and BACKUP are spelled out on arrays unpacked once in both kernels, rather than through
-# `_evaluate` / `_backup_walk` (see the performance note).
+def _make_select_leaf(learned):
+    @njit(cache=True)
+    def select_leaf(tree, world, p, root, s, rng, ws):
+        """SELECT and COMPLETE of one iteration, for a Python driver (the walk's end is in `s.info`, its state in
+        `s.state`)."""
+        _walk(tree, world, p, root, s, rng, ws, learned)
+
+    return select_leaf
 
 
-@njit(cache=True)
-def run_agent_iterations(tree, world, p, root, s, rng, ws, count):
-    """`run_iterations` in the agents tree (MAMCTS)."""
-    st, info = s.state, s.info
-    visits, value_sum, stops, depth, bounds = tree.visits, tree.value_sum, tree.stops, tree.depth, tree.value_bounds
-    for _ in range(count):
-        _agents_walk(tree, world, p, root, s, rng, ws)
-        value = 0.0
-        if info[STATUS] == EXPANDED:
-            value = rollout_return(
-                p.rollout_policy,
-                world,
-                p,
-                st,
-                p.rollout_depth - info[FILLED],
-                rng,
-                ws,
-                s.policy,
-                s.actions,
-                s.arrived,
-                s.hit,
-                s.counters,
-            )
-        _backup(visits, value_sum, stops, depth, bounds, s.path, s.rewards, s.returns, info, s.counters, value, p.gamma)
+def _make_evaluate_leaf(learned):
+    @njit(cache=True)
+    def evaluate_leaf(world, p, s, rng, ws):
+        """EVALUATE of the walk `select_leaf` left in `s`: the compiled rollout return, for a Python driver."""
+        return _evaluate(world, p, s, rng, ws, learned)
+
+    return evaluate_leaf
 
 
-@njit(cache=True)
-def run_joint_iterations(tree, world, p, root, s, rng, ws, count):
-    """`run_iterations` in the joint tree (Joint MCTS): `run_agent_iterations` with the joint walk."""
-    st, info = s.state, s.info
-    visits, value_sum, stops, depth, bounds = tree.visits, tree.value_sum, tree.stops, tree.depth, tree.value_bounds
-    for _ in range(count):
-        _joint_walk(tree, world, p, root, s, rng, ws)
-        value = 0.0
-        if info[STATUS] == EXPANDED:
-            value = rollout_return(
-                p.rollout_policy,
-                world,
-                p,
-                st,
-                p.rollout_depth - info[FILLED],
-                rng,
-                ws,
-                s.policy,
-                s.actions,
-                s.arrived,
-                s.hit,
-                s.counters,
-            )
-        _backup(visits, value_sum, stops, depth, bounds, s.path, s.rewards, s.returns, info, s.counters, value, p.gamma)
+SELECT_LEAF = _variants(_make_select_leaf)
+EVALUATE_LEAF = _variants(_make_evaluate_leaf)
 
 
-@njit(cache=True)
 def select_leaf(tree, world, p, root, s, rng, ws):
-    """SELECT and COMPLETE of one iteration, for a Python driver (the walk's end is in `s.info`, its state in
-    `s.state`)."""
-    _walk(tree, world, p, root, s, rng, ws)
+    """SELECT and COMPLETE of one iteration (`SELECT_LEAF`'s variant for the search's policies)."""
+    SELECT_LEAF[uses_learned(p)](tree, world, p, root, s, rng, ws)
 
 
-@njit(cache=True)
-def evaluate_leaf(world, p, s, rng, ws):
-    """EVALUATE of the walk `select_leaf` left in `s`: the compiled rollout return, for a Python driver."""
-    return _evaluate(world, p, s, rng, ws)
+def evaluate_leaf(world, p, s, rng, ws) -> float:
+    """EVALUATE of the walk `select_leaf` left in `s` (`EVALUATE_LEAF`'s variant for the search's policies)."""
+    return EVALUATE_LEAF[uses_learned(p)](world, p, s, rng, ws)
 
 
 @njit(cache=True)
 def backup_leaf(tree, s, value, gamma):
     """BACKUP of the walk `select_leaf` left in `s` with the leaf value `value`, for a Python driver."""
     _backup_walk(tree, s, value, gamma)
-
-
-# --- leaf batches for Python evaluators (agents tree) -----------------------------------------------------
-
-
-class Slots(NamedTuple):
-    """The walks of one leaf batch, waiting for their evaluation (one row per walk)."""
-
-    path: np.ndarray  # (K, N + 1) int64
-    rewards: np.ndarray  # (K, N + 2) float64
-    info: np.ndarray  # (K, 5) int64
-    positions: np.ndarray  # (K, n, 2) int64, the walk's state after COMPLETE (what the evaluator sees)
-    active: np.ndarray  # (K, n) bool
-    subgoals: np.ndarray  # (K, n, 2) int64
-    step: np.ndarray  # (K,) int64
-    anchor: np.ndarray  # (K,) int64, the new level-0 node whose priors this state gives, or NO_NODE
-    filled: np.ndarray  # (1,) int64, rows in use
-
-
-def make_slots(size: int, capacity: int, num_agents: int) -> Slots:
-    n = num_agents
-    return Slots(
-        np.zeros((size, capacity + 1), np.int64),
-        np.zeros((size, capacity + 2)),
-        np.zeros((size, 5), np.int64),
-        np.zeros((size, n, 2), np.int64),
-        np.zeros((size, n), np.bool_),
-        np.zeros((size, n, 2), np.int64),
-        np.zeros(size, np.int64),
-        np.full(size, NO_NODE, np.int64),
-        np.zeros(1, np.int64),
-    )
-
-
-@njit(cache=True)
-def agents_collect(tree, world, p, root, s, rng, ws, count, defer_value, slots):
-    """Up to `count` MAMCTS iterations whose evaluations wait for one Python call (see `agents_settle`).
-
-    Each walk runs SELECT and COMPLETE. With `defer_value` (a Python leaf value) a walk that created a
-    node is parked in a slot, its path counted as visited once (a virtual visit of value 0, so the next
-    walks of the batch spread out) until `agents_settle` backs its value up; a terminal walk is backed
-    up at once with value 0. Without it the compiled rollout evaluates and backs up at once, and only
-    a walk that created a level-0 node (a new joint state, whose priors the prior evaluator must give)
-    takes a slot. Stops early when the slots are full. Returns the iterations run.
-    """
-    st = s.state
-    info = s.info
-    k = slots.filled[0]
-    done = 0
-    while done < count and k < slots.anchor.shape[0]:
-        _agents_walk(tree, world, p, root, s, rng, ws)
-        done += 1
-        expanded = info[STATUS] == EXPANDED
-        new_anchor = expanded and tree.level[info[LEAF]] == 0 and p.use_prior
-        if (defer_value and expanded) or new_anchor:
-            plen, steps = info[PATH_LEN], info[NUM_STEPS]
-            for j in range(plen):
-                slots.path[k, j] = s.path[j]
-            for t in range(steps):
-                slots.rewards[k, t] = s.rewards[t]
-            for f in range(5):
-                slots.info[k, f] = info[f]
-            for i in range(st.active.shape[0]):
-                slots.positions[k, i, 0] = st.positions[i, 0]
-                slots.positions[k, i, 1] = st.positions[i, 1]
-                slots.active[k, i] = st.active[i]
-                slots.subgoals[k, i, 0] = st.subgoals[i, 0]
-                slots.subgoals[k, i, 1] = st.subgoals[i, 1]
-            slots.step[k] = st.step[0]
-            slots.anchor[k] = info[LEAF] if new_anchor else NO_NODE
-            k += 1
-        if defer_value:
-            if expanded:
-                for j in range(info[PATH_LEN]):
-                    tree.visits[s.path[j]] += 1
-            else:
-                _backup_walk(tree, s, 0.0, p.gamma)
-        else:
-            _backup_walk(tree, s, _evaluate(world, p, s, rng, ws), p.gamma)
-    slots.filled[0] = k
-    return done
-
-
-@njit(cache=True)
-def agents_settle(tree, s, slots, defer_value, values, priors, gamma):
-    """Store the batch's priors (rows of each new level-0 node, (K, n, 5) already masked; empty: none) and,
-    with `defer_value`, take back each parked walk's virtual visit and back up its value; empties the slots."""
-    n = slots.active.shape[1]
-    for k in range(slots.filled[0]):
-        node = slots.anchor[k]
-        if node != NO_NODE and priors.shape[0] > 0:
-            for i in range(n):
-                for a in range(5):
-                    tree.prior[node * n + i, a] = priors[k, i, a]
-        if defer_value:
-            path, info = slots.path[k], slots.info[k]
-            for j in range(info[PATH_LEN]):
-                tree.visits[path[j]] -= 1
-            _backup(
-                tree.visits,
-                tree.value_sum,
-                tree.stops,
-                tree.depth,
-                tree.value_bounds,
-                path,
-                slots.rewards[k],
-                s.returns,
-                info,
-                s.counters,
-                values[k],
-                gamma,
-            )
-    slots.filled[0] = 0

@@ -3,7 +3,9 @@
 A policy is picked by an integer code (`POLICIES`), not passed as a numba function: one compiled
 search loop then serves every policy (`cache=True` keeps working, and there is no specialisation
 per function object), and a new compiled policy is one more branch in `policy_actions` and
-`rollout_return`. Policies that
+`rollout_return`. The learned policies' branches (`LEARNED_CODES`) are left out of the variant of each
+search kernel that the other policies run (`uses_learned`, `hybrid.mcts.kernels`' `_variants`), so a
+first run without them does not compile their code. Policies that
 are not compiled (a torch network) plug in as the leaf value or the prior instead (`hybrid.mcts.parts`).
 
 - "random": a uniform choice among the actions that do not run into an obstacle or off the grid
@@ -54,6 +56,13 @@ POLICIES = {
     "linear_pibt": LINEAR_PIBT,
 }
 LEARNED_POLICIES = ("linear", "linear_pibt")  # the policies that read `PolicyScratch.weights`
+LEARNED_CODES = (LINEAR, LINEAR_PIBT)  # their codes: a search kernel is compiled with or without their branches
+
+
+def uses_learned(p) -> bool:
+    """Whether the search of `Params` p rolls out or fills with a learned policy: which compiled variant of each
+    kernel it runs (the variant without them leaves out their code and compiles in a fraction of the time)."""
+    return p.rollout_policy in LEARNED_CODES or p.fill_policy in LEARNED_CODES
 
 
 @njit(cache=True)
@@ -133,15 +142,16 @@ def _agent_action(code, world, r, c, i, epsilon, rng):
 
 
 @njit(cache=True, inline="always")
-def policy_actions(code, world, positions, active, agents, start, stop, extra, epsilon, rng, ps, actions):
+def policy_actions(code, world, positions, active, agents, start, stop, extra, epsilon, rng, ps, actions, learned=True):
     """actions[i] for i in agents[start:stop] and then in extra: policy `code`'s action if agent i is active,
     else 0 (wait). "pibt" plans one PIBT step for all active agents in the priority order `ps.ranking`
-    and hands out the listed agents' moves (no plan, and no draw, when no agent is listed)."""
+    and hands out the listed agents' moves (no plan, and no draw, when no agent is listed). `learned`: whether
+    `code` may be a learned policy (see LEARNED_CODES; a constant False leaves their branches out of the code)."""
     first = stop - start
     total = first + extra.shape[0]
     if total == 0:
         return
-    if code == PIBT or code == LINEAR_PIBT:  # the active agents not listed keep their actions, planned around
+    if code == PIBT or (learned and code == LINEAR_PIBT):  # the active agents not listed keep theirs, planned around
         for i in range(active.shape[0]):
             ps.fixed[i] = True
             ps.plan[i] = actions[i]
@@ -153,7 +163,7 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
             if active[i] and not ps.fixed[i]:
                 ps.order[m] = i
                 m += 1
-        if code == LINEAR_PIBT:
+        if learned and code == LINEAR_PIBT:
             linear_keys(
                 world.free, world.dist, ps.pibt.occupied_now, positions, world.goals, active, ps.weights, ps.keys
             )
@@ -169,13 +179,13 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
             rng,
             ps.pibt,
             ps.plan,
-            ps.keys if code == LINEAR_PIBT else ps.keys[:0],
+            ps.keys if learned and code == LINEAR_PIBT else ps.keys[:0],
         )
         for t in range(total):
             i = agents[start + t] if t < first else extra[t - first]
             actions[i] = ps.plan[i] if active[i] else 0
         return
-    if code == LINEAR:  # every active agent seen where it stands; the listed ones choose
+    if learned and code == LINEAR:  # every active agent seen where it stands; the listed ones choose
         linear_actions(
             world.free,
             world.dist,
@@ -201,11 +211,11 @@ def policy_actions(code, world, positions, active, agents, start, stop, extra, e
 
 
 @njit(cache=True, inline="always")
-def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, hit, counters):
+def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, hit, counters, learned=True):
     """Discounted return sum_j gamma^j r_j of at most `steps` joint steps of policy `code` from `state`
     (advanced in place), stopping early when every agent has finished or the episode's last step is done;
     with `p.rollout_tail`, plus the discounted goal reward of every agent still active at the end, as if
-    it walked its shortest path alone (if it would arrive within the episode).
+    it walked its shortest path alone (if it would arrive within the episode). `learned` as in `policy_actions`.
     The step is `hybrid.mcts.sim.simulate_step` spelled out (see the note above)."""
     value = 0.0
     discount = 1.0
@@ -215,14 +225,14 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
     done = 0
     while done < last:
         m = 0
-        if code == PIBT or code == LINEAR_PIBT:
+        if code == PIBT or (learned and code == LINEAR_PIBT):
             for k in range(n):
                 if active[ps.ranking[k]]:
                     ps.order[m] = ps.ranking[k]
                     m += 1
             if m == 0:
                 break
-            if code == LINEAR_PIBT:
+            if learned and code == LINEAR_PIBT:
                 linear_keys(
                     world.free, world.dist, ps.pibt.occupied_now, positions, world.goals, active, ps.weights, ps.keys
                 )
@@ -238,9 +248,9 @@ def rollout_return(code, world, p, state, steps, rng, ws, ps, actions, arrived, 
                 rng,
                 ps.pibt,
                 actions,
-                ps.keys if code == LINEAR_PIBT else ps.keys[:0],
+                ps.keys if learned and code == LINEAR_PIBT else ps.keys[:0],
             )
-        elif code == LINEAR:
+        elif learned and code == LINEAR:
             for i in range(n):
                 m += active[i]
             if m == 0:

@@ -18,6 +18,7 @@ from envs.core import make_workspace
 from envs.grid_tables import goal_distances, legal_actions
 from envs.state import EnvState, StateError, World, check_cells
 from hybrid.errors import ConfigError, SearchInputError
+from hybrid.mcts.batches import Slots, agents_collect, agents_settle, make_slots
 from hybrid.mcts.config import SearchConfig
 from hybrid.mcts.decision import agents_decide, joint_decide
 from hybrid.mcts.kernels import (
@@ -27,13 +28,9 @@ from hybrid.mcts.kernels import (
     LEAF,
     SIM_STEPS,
     STATUS,
-    Slots,
-    agents_collect,
-    agents_settle,
     backup_leaf,
     evaluate_leaf,
     make_scratch,
-    make_slots,
     run_iterations,
     select_leaf,
 )
