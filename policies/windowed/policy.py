@@ -128,6 +128,8 @@ class WindowedPolicy(AgentInterface):
 
     def act(self, source: Any) -> np.ndarray:
         world, state = self._input.read(source)
+        if world.num_agents == 0:  # nothing to plan (the compiled search assumes a team)
+            return np.zeros(0, dtype=np.int64)
         goals = state.current_goals(world)
         if self._tracker.observe(world, state.step) == Continuity.NEW_EPISODE:
             self._start_episode(world, goals)
