@@ -16,6 +16,7 @@ from envs.mapf_observation import MAPFObserver, check_observation_type, joint_sp
 from envs.metrics import episode_metrics, lifelong_metrics
 from envs.observation import local_observations
 from envs.pogema_config import pogema_fields
+from envs.pomapf_observation import POMAPFObserver, pomapf_joint_space
 from envs.random import new_rng
 from envs.render import render_ansi, render_rgb
 from envs.rules import NUM_ACTIONS
@@ -29,7 +30,8 @@ class MAPFEnv(gymnasium.Env):
 
     Observations (`observation_type`): "default", (n, 3, 2r+1, 2r+1) float32, POGEMA's default view per
     agent (obstacles, agents, target); "MAPF", POGEMA's MAPF observation in joint form plus `active` and
-    `step` (`envs.mapf_observation`), which is all an agent needs to act (`agent.act(obs)`).
+    `step` (`envs.mapf_observation`), which is all an agent needs to act (`agent.act(obs)`); "POMAPF",
+    POGEMA's POMAPF observation in joint form, each agent's own local view only (`envs.pomapf_observation`).
     `info` holds `positions` (n, 2), `active` (n,), `goals` (n, 2, each agent's current goal), `step`,
     `arrivals` (agents that reached their goal in this step; 0 at reset), and at episode end `metrics`.
 
@@ -83,6 +85,10 @@ class MAPFEnv(gymnasium.Env):
                 n, rows, cols, self.obs_radius, self.max_episode_steps, self.future_goals
             )
             self._mapf = MAPFObserver(self.world.free, self.world.goals, scenario.starts, self.obs_radius)
+        elif self.observation_type == "POMAPF":
+            rows, cols = self.world.free.shape
+            self.observation_space = pomapf_joint_space(n, rows, cols, self.obs_radius)
+            self._pomapf = POMAPFObserver(self.world.free, scenario.starts, self.obs_radius)
         else:
             self.observation_space = spaces.Box(0.0, 1.0, shape=(n, 3, size, size), dtype=np.float32)
         self._ws = self.world.workspace()
@@ -219,6 +225,8 @@ class MAPFEnv(gymnasium.Env):
         if self.observation_type == "default":
             return self.local_views()
         state = self._require_state()
+        if self.observation_type == "POMAPF":
+            return self._pomapf.joint(state.positions, state.active, state.current_goals(self.world))
         observation = self._mapf.joint(state.positions, state.active, state.step, state.goals)
         if self.future_goals:
             observation["future_goals"] = self.upcoming_goals(self.future_goals)

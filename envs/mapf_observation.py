@@ -36,7 +36,7 @@ from envs.errors import EnvsError
 from envs.observation import occupancy
 from envs.state import first_off_map, first_shared_cell
 
-OBSERVATION_TYPES = ("default", "MAPF")
+OBSERVATION_TYPES = ("default", "MAPF", "POMAPF")
 POGEMA_KEYS = ("obstacles", "agents", "xy", "target_xy", "global_obstacles", "global_xy", "global_target_xy")
 EXTRA_KEYS = ("active", "step")
 PER_AGENT_KEYS = (

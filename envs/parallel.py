@@ -2,7 +2,8 @@
 
 With `observation_type="MAPF"` each agent's observation is its slice of the joint MAPF form
 (`envs.mapf_observation.agent_view`: POGEMA's per-agent dict plus the team's `active` and `step`),
-so `agent.act_parallel(observations)` plays every agent in play.
+so `agent.act_parallel(observations)` plays every agent in play. With `observation_type="POMAPF"` each gets
+POGEMA's POMAPF view (`envs.pomapf_observation.pomapf_view`): its own local view only.
 
 Every agent gets the team reward of the paper (shared by all agents); a finished agent is
 terminated and leaves `agents`; at the step limit everyone left is truncated.
@@ -18,6 +19,7 @@ from pettingzoo import ParallelEnv
 
 from envs.env import MAPFEnv
 from envs.mapf_observation import agent_space, agent_view
+from envs.pomapf_observation import pomapf_agent_space, pomapf_view
 from envs.rules import NUM_ACTIONS
 from envs.scenario import Scenario
 from envs.settings import EnvSettings
@@ -36,11 +38,13 @@ class MAPFParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         size = 2 * self._env.obs_radius + 1
         self._obs_space: spaces.Space = spaces.Box(0.0, 1.0, shape=(3, size, size), dtype=np.float32)
+        rows, cols = self._env.world.free.shape
         if self._env.observation_type == "MAPF":
-            rows, cols = self._env.world.free.shape
             self._obs_space = agent_space(
                 scenario.num_agents, rows, cols, self._env.obs_radius, self._env.max_episode_steps
             )
+        elif self._env.observation_type == "POMAPF":
+            self._obs_space = pomapf_agent_space(rows, cols, self._env.obs_radius)
         self._act_space = spaces.Discrete(NUM_ACTIONS)
 
     @property
@@ -99,7 +103,8 @@ class MAPFParallelEnv(ParallelEnv):
         self._env.close()
 
     def _view(self, obs: Any, i: int) -> Any:
-        return agent_view(obs, i) if self._env.observation_type == "MAPF" else obs[i]
+        kind = self._env.observation_type
+        return agent_view(obs, i) if kind == "MAPF" else pomapf_view(obs, i) if kind == "POMAPF" else obs[i]
 
     @staticmethod
     def _agent_info(info: dict, i: int) -> dict:

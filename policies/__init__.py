@@ -9,6 +9,7 @@ state (reading only `env.world` and `env.get_state()`), `reset()` clears per-epi
 from envs.grid_tables import UNREACHABLE, distance_tables, goal_distances  # grid facts, defined in envs
 from policies.astar import AStarPolicy
 from policies.base import Policy, PolicyError
+from policies.decentralized import DecentralizedAgent, DecentralizedGreedy
 from policies.lacam import LaCAMLNSPolicy, LaCAMPolicy, LaCAMResult, lacam_search
 from policies.linear_policy import LinearPolicy, load_linear, save_linear
 from policies.lns import LNSResult, refine_plan
@@ -18,6 +19,8 @@ from policies.windowed import WindowedPolicy
 
 __all__ = [
     "AStarPolicy",
+    "DecentralizedAgent",
+    "DecentralizedGreedy",
     "LaCAMLNSPolicy",
     "LaCAMPolicy",
     "LNSResult",

@@ -185,7 +185,7 @@ def test_parallel_env_mapf_observations_pass_the_api_test():
 
     parallel_api_test(envs.MAPFParallelEnv(scenario(), observation_type="MAPF"), num_cycles=30)
     with pytest.raises(ObservationError, match="unknown observation_type"):
-        envs.MAPFEnv(scenario(), observation_type="POMAPF")
+        envs.MAPFEnv(scenario(), observation_type="pomapf")  # the names are POGEMA's, case and all
 
 
 # --- the loops we do not own -----------------------------------------------------------------------

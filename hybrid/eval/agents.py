@@ -45,6 +45,7 @@ POLICY_CLASSES: Mapping[str, str] = MappingProxyType(
         "lacam_lns": "LaCAMLNSPolicy",
         "linear": "LinearPolicy",
         "learned": "LearnedPolicy",
+        "decentralized_greedy": "DecentralizedGreedy",
     }
 )
 
