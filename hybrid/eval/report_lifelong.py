@@ -172,7 +172,8 @@ def legend(report: Report) -> str:
     text = (
         f"{report.suite}, {report.maps} maps, seed {report.seed} (lifelong MAPF: {rules.get('collision')}, "
         f"on_target={rules.get('on_target')}, {steps} steps). avg_throughput: POGEMA's, all arrivals / {steps} "
-        "(max_steps), mean ± Student t 95% half-width over the n episodes; arrivals: goals reached per episode, "
+        "(max_steps), mean [a Student t 95% interval over the n episodes, kept inside 0..agents]; arrivals: goals "
+        "reached per episode, "
         "mean; ms/step: mean decision time (act) per step."
     )
     if report.recorded:
