@@ -88,7 +88,8 @@ def test_settings_of_any_values_are_valid_or_one_line_settings_errors(collision,
     except SettingsError as error:
         assert "\n" not in str(error)
         return
-    assert made.collision in ("soft", "priority", "random_priority") and made.on_target in ("finish", "nothing", "restart")
+    assert made.collision in ("soft", "priority", "random_priority")
+    assert made.on_target in ("finish", "nothing", "restart")
     assert type(made.max_episode_steps) is int and 1 <= made.max_episode_steps <= 2**62
     assert type(made.obs_radius) is int and 0 <= made.obs_radius <= 2**62
 
