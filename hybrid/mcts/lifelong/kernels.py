@@ -11,10 +11,11 @@ node is made for an edge on its first visit, so each iteration adds at most one 
 
 Simulated arrivals follow the rules being planned for: classic MAPF's "finish" takes the agent off the grid,
 "nothing" leaves it on its goal (leaving it again costs the arrival back); in lifelong MAPF ("restart") the
-agent gets a next goal drawn by the rollout's own generator uniformly over its component (`resample`; never
-the env's generators, which would be knowing the future) or, without `resample`, stays parked and scores no
-more. The BFS tables of drawn goals come from a cache per map (`GoalTables`); the rows of the shared
-distance array a rollout changed are put back before it returns.
+agent takes its next known goal while it has one (`future`: the env's future goals, given only with the
+agent's `future_goals` option), then one drawn by the rollout's own generator uniformly over its component
+(`resample`; never the env's generators) or, without `resample`, stays parked and scores no more. The BFS
+tables of drawn goals come from a cache per map (`GoalTables`); the rows of the shared distance array a
+rollout changed are put back before it returns.
 
 `reference.py` holds the plain-Python twins the tests compare these with.
 """
@@ -62,6 +63,7 @@ class RolloutScratch(NamedTuple):
     arrived: np.ndarray  # (n,) bool, step_agents' output
     touched: np.ndarray  # (n,) bool, the agent's row of `dist` holds a drawn goal's table
     key: np.ndarray  # (n,) float64, minus the priority (sort key)
+    known: np.ndarray  # (n,) int64, how many of the agent's known future goals it has taken in this rollout
     unfixed: np.ndarray  # (n,) bool, all False
     env_rng: np.ndarray  # (1,) uint64, the collision rule's draws
 
@@ -91,6 +93,7 @@ def make_rollout_scratch(n: int) -> RolloutScratch:
         flags(),
         flags(),
         np.zeros(n, dtype=np.float64),
+        np.zeros(n, dtype=np.int64),
         flags(),
         np.zeros(1, dtype=np.uint64),
     )
@@ -139,15 +142,23 @@ def _draw_goal(goal_tables, cols, r, c, rng):
 
 
 @njit(cache=True)
-def _next_goal(free, dist, goal_tables, sim, true_goals, i, rng):
-    """Agent i reached its goal in a rollout: draw its next one and put that goal's table in dist[i]; False (the
-    agent parks) when the cache cannot hold the tables needed."""
+def _next_goal(free, dist, goal_tables, sim, true_goals, future, resample, i, rng):
+    """Agent i reached its goal in a rollout: give it its next one (its next known future goal, else, with
+    `resample`, one drawn from `rng`) and put that goal's table in dist[i]; False (the agent parks) when it
+    has none or the cache cannot hold the tables needed."""
     cols = free.shape[1]
+    known = sim.known[i] < future.shape[1]
+    if not known and not resample:
+        return False
     if not sim.touched[i] and cached_table(free, goal_tables, true_goals[i, 0], true_goals[i, 1]) == NO_SLOT:
         return False  # its own table could not be put back afterwards
-    gr, gc = _draw_goal(goal_tables, cols, sim.positions[i, 0], sim.positions[i, 1], rng)
-    if gr == sim.positions[i, 0] and gc == sim.positions[i, 1]:
-        return False
+    if known:
+        gr, gc = future[i, sim.known[i], 0], future[i, sim.known[i], 1]
+        sim.known[i] += 1
+    else:
+        gr, gc = _draw_goal(goal_tables, cols, sim.positions[i, 0], sim.positions[i, 1], rng)
+        if gr == sim.positions[i, 0] and gc == sim.positions[i, 1]:
+            return False
     s = cached_table(free, goal_tables, gr, gc)
     if s == NO_SLOT:
         return False
@@ -183,6 +194,7 @@ def rollout_value(
     on_target,
     positions,
     goals,
+    future,
     active,
     last,
     tie,
@@ -202,7 +214,8 @@ def rollout_value(
     """The discounted score of playing `first_actions` from the state (positions, goals, active, last: the
     priorities' last goal steps, at `step`) and then PIBT for the rest of `horizon` steps (not past
     `max_steps`): per step, each arrival scores 1 plus `progress` per cell each agent came nearer its goal
-    (classic "nothing": leaving a goal costs the arrival back). `dist` is left as it was; `rng` advances."""
+    (classic "nothing": leaving a goal costs the arrival back). `future` (n, k, 2): each agent's next k known
+    goals, taken in turn on arrivals (k = 0: none known). `dist` is left as it was; `rng` advances."""
     n = positions.shape[0]
     sim.positions[:] = positions
     sim.goals[:] = goals
@@ -212,6 +225,7 @@ def rollout_value(
     for i in range(n):
         sim.done[i] = False
         sim.touched[i] = False
+        sim.known[i] = 0
     total, discount = 0.0, 1.0
     steps = min(horizon, max_steps - step)
     for t in range(steps):
@@ -242,8 +256,8 @@ def rollout_value(
             if was_at_goal:
                 continue  # "nothing": stayed on it
             reward += 1.0
-            if on_target == FINISH or (on_target == RESTART and not (resample and _next_goal(
-                    free, dist, goal_tables, sim, goals, i, rng))):  # fmt: skip
+            if on_target == FINISH or (on_target == RESTART and not _next_goal(
+                    free, dist, goal_tables, sim, goals, future, resample, i, rng)):  # fmt: skip
                 sim.done[i] = True  # off the grid, or parked at its goal for the rest of the rollout
         total += discount * reward
         discount *= gamma
@@ -331,6 +345,7 @@ def tree_iterations(
     on_target,
     positions,
     goals,
+    future,
     active,
     last,
     tie,
@@ -403,8 +418,9 @@ def tree_iterations(
         fill_actions(free, dist, moves, num_moves, positions, active, order, fixed, fill_seed, pscratch, actions)
         rng[0] = seeds[it % seeds.shape[0]]
         value = rollout_value(
-            free, moves, num_moves, dist, goal_tables, collision, on_target, positions, goals, active, last, tie,
-            step, max_steps, actions, horizon, gamma, progress, resample, rng, pscratch, ws, sim, rollout_order,
+            free, moves, num_moves, dist, goal_tables, collision, on_target, positions, goals, future, active, last,
+            tie, step, max_steps, actions, horizon, gamma, progress, resample, rng, pscratch, ws, sim,
+            rollout_order,
         )  # fmt: skip
         edges.bounds[0] = min(edges.bounds[0], value)
         edges.bounds[1] = max(edges.bounds[1], value)
@@ -434,8 +450,8 @@ def best_moves(edges, tree, out):
 
 @njit(cache=True)
 def paired_values(
-    free, moves, num_moves, dist, goal_tables, collision, on_target, positions, goals, active, last, tie, step,
-    max_steps, candidates, seeds, horizon, gamma, progress, resample, pscratch, ws, sim,
+    free, moves, num_moves, dist, goal_tables, collision, on_target, positions, goals, future, active, last, tie,
+    step, max_steps, candidates, seeds, horizon, gamma, progress, resample, pscratch, ws, sim,
 ):  # fmt: skip
     """(c, runs) returns of each candidate joint action (rows of `candidates`) over the same rollout seeds."""
     out = np.zeros((candidates.shape[0], seeds.shape[0]))
@@ -445,9 +461,9 @@ def paired_values(
         for c in range(candidates.shape[0]):
             rng[0] = seeds[j]
             out[c, j] = rollout_value(
-                free, moves, num_moves, dist, goal_tables, collision, on_target, positions, goals, active, last,
-                tie, step, max_steps, candidates[c], horizon, gamma, progress, resample, rng, pscratch, ws, sim,
-                order,
+                free, moves, num_moves, dist, goal_tables, collision, on_target, positions, goals, future, active,
+                last, tie, step, max_steps, candidates[c], horizon, gamma, progress, resample, rng, pscratch, ws,
+                sim, order,
             )  # fmt: skip
     return out
 

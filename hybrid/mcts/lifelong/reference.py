@@ -64,6 +64,7 @@ def reference_rollout_value(
     on_target: int,
     positions: np.ndarray,
     goals: np.ndarray,
+    future: np.ndarray,
     active: np.ndarray,
     last: np.ndarray,
     tie: np.ndarray,
@@ -77,7 +78,9 @@ def reference_rollout_value(
     rng: list[int],
     cache: GoalCache,
 ) -> float:
-    """`kernels.rollout_value`: the discounted score of `first_actions` then PIBT, over `horizon` steps."""
+    """`kernels.rollout_value`: the discounted score of `first_actions` then PIBT, over `horizon` steps; an
+    arrival takes the agent's next goal of `future` (n, k, 2) while it has one, then (with `resample`) a drawn
+    one, else it parks."""
     n = len(positions)
     pos, goal = np.array(positions, dtype=np.int64), np.array(goals, dtype=np.int64)
     act, last = np.array(active, dtype=bool), np.array(last, dtype=np.int64)
@@ -85,6 +88,7 @@ def reference_rollout_value(
     components = _components(free)
     done = [False] * n
     touched = [False] * n
+    known = [0] * n
     actions = np.array(first_actions, dtype=np.int64)
     total, discount = 0.0, 1.0
     for t in range(min(horizon, max_steps - step)):
@@ -111,16 +115,20 @@ def reference_rollout_value(
             parked = on_target == FINISH
             if on_target == RESTART:
                 parked = True
-                if resample and (touched[i] or cache.has((int(goals[i][0]), int(goals[i][1])))):
-                    comp = components[after]
-                    if len(comp) > 1:
-                        nxt = after
+                has_known = known[i] < future.shape[1]
+                own = (int(goals[i][0]), int(goals[i][1]))
+                if (has_known or resample) and (touched[i] or cache.has(own)):
+                    nxt = after
+                    if has_known:
+                        nxt = (int(future[i, known[i], 0]), int(future[i, known[i], 1]))
+                        known[i] += 1
+                    elif len(components[after]) > 1:
                         while nxt == after:
-                            nxt = comp[py_random_below(rng, len(comp))]
-                        if cache.has(nxt):
-                            goal[i] = nxt
-                            dist[i] = reference_distance_tables(free, np.array([nxt]))[0]
-                            touched[i], parked = True, False
+                            nxt = components[after][py_random_below(rng, len(components[after]))]
+                    if (has_known or nxt != after) and cache.has(nxt):
+                        goal[i] = nxt
+                        dist[i] = reference_distance_tables(free, np.array([nxt]))[0]
+                        touched[i], parked = True, False
             done[i] = parked
         pos, act = new_pos, new_act
         total += discount * reward
