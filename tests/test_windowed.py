@@ -16,7 +16,7 @@ from policies import PIBTPolicy, PolicyError
 from policies.lns import neighbour_table
 from policies.windowed import WindowedPolicy
 from policies.windowed.kernels import NO_PATH, make_astar_scratch, path_cost, window_astar
-from policies.windowed.policy import joint_action
+from policies.windowed.policy import auto_window, joint_action
 from policies.windowed.reference import reference_path_cost, reference_window_cost
 from policies.windowed.tables import goal_chains
 
@@ -197,6 +197,7 @@ def test_a_plan_that_fails_its_check_falls_back_to_pibt():
         {"iterations": -1},
         {"time_budget": 0},
         {"replan_every": 9, "window": 4},
+        {"replan_every": 17},
         {"future_goals": 1},
         {"arrival_weight": -1},
         {"arrival_weight": 1.5},
@@ -219,3 +220,19 @@ def test_the_arrival_weight_unties_a_dead_end_jam():
     _, unweighted = _play(WindowedPolicy(seed=0, settings=env.settings, arrival_weight=0), env)
     _, weighted = _play(WindowedPolicy(seed=0, settings=env.settings), env)
     assert weighted > 1.5 * unweighted
+
+
+def test_the_default_window_shrinks_with_the_agents_and_an_explicit_one_is_kept():
+    """The default window is 32 steps up to 2,048 agents, never longer, and 16 from 4,096 on (the 10,000-agent
+    decision stays under a second); a given window is used as it is."""
+    windows = [auto_window(n) for n in (1, 64, 2048, 2049, 3000, 4096, 10_000, 10**6)]
+    assert windows[:3] == [32, 32, 32] and 16 < windows[3] < 32 and windows[-3:] == [16, 16, 16]
+    assert windows == sorted(windows, reverse=True)
+    env = _env()
+    agent = WindowedPolicy(settings=env.settings)
+    env.reset(seed=0)
+    agent.act(env)
+    assert agent.horizon == 32
+    agent = WindowedPolicy(settings=env.settings, window=5)
+    agent.act(env)
+    assert agent.horizon == 5 and agent._paths is not None and agent._paths.shape[1] == 6

@@ -1,7 +1,8 @@
 """`WindowedPolicy`: rolling-horizon planning for lifelong MAPF (in the spirit of RHCR and of windowed PIBT + LNS).
 
 Every `replan_every` steps it plans a window of `window` steps for all agents toward their current goals, and
-executes it step by step until the next replan:
+executes it step by step until the next replan (default window: `auto_window`, 32 steps up to 2,048 agents, down
+to 16 from 4,096; default 100 LNS iterations: both chosen on generated warehouses, see docs/lifelong.md):
 
 1. two first plans: a PIBT rollout over the window from now (`search.pibt_rollout`), and the previous plan
    shifted by the steps executed since, extended by PIBT to the window's end; the one of lower window cost
@@ -47,6 +48,10 @@ from policies.windowed.tables import goal_chains
 
 NO_TABLES = np.zeros((1, 1, 1), dtype=np.int64)  # pibt_step's dist when keys are given (never read)
 CHUNK = 8  # LNS iterations per compiled call between two looks at the clock (with a time budget)
+WINDOW_RANGE = (16, 32)  # the default window's least and most steps (`auto_window`)
+ROLLOUT_STEPS = (
+    65_536  # the default window keeps agents x window at most this (the PIBT rollout's work) past 2,048 agents
+)
 ACTION_OF_DELTA = np.array([[-1, 1, -1], [3, 0, 4], [-1, 2, -1]], dtype=np.int64)  # [dr + 1, dc + 1] -> action
 
 
@@ -54,6 +59,14 @@ def _positive_int(value: object, name: str, low: int = 1) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or int(value) < low:
         raise PolicyError(f"{name} must be an integer >= {low}, got {value!r}")
     return int(value)
+
+
+def auto_window(num_agents: int) -> int:
+    """The default window for `num_agents` agents: 32 steps (chosen on generated warehouses) up to 2,048 agents,
+    then shorter, down to 16 from 4,096 agents on, so the PIBT rollout (O(agents x window)) keeps a 10,000-agent
+    decision well under a second."""
+    low, high = WINDOW_RANGE
+    return max(low, min(high, ROLLOUT_STEPS // max(1, num_agents)))
 
 
 def joint_action(free: np.ndarray, positions: np.ndarray, nxt: np.ndarray) -> np.ndarray | None:
@@ -84,9 +97,9 @@ class WindowedPolicy(AgentInterface):
         self,
         seed: int = 0,
         settings: EnvSettings | None = None,
-        window: int = 16,
+        window: int | None = None,
         replan_every: int = 1,
-        iterations: int = 40,
+        iterations: int = 100,
         neighbourhood: int = 8,
         time_budget: float | None = None,
         future_goals: bool = False,
@@ -95,10 +108,12 @@ class WindowedPolicy(AgentInterface):
     ):
         self.seed = check_seed(seed)
         self._input = AgentInput(settings, lifelong=True)
-        self.window = _positive_int(window, "window")
+        self.window = None if window is None else _positive_int(window, "window")
         self.replan_every = _positive_int(replan_every, "replan_every")
-        if self.replan_every > self.window:
-            raise PolicyError(f"replan_every ({replan_every}) must be at most the window ({window})")
+        if self.replan_every > (self.window or WINDOW_RANGE[0]):
+            shortest = self.window or f"{WINDOW_RANGE[0]}, the shortest default one"
+            raise PolicyError(f"replan_every ({replan_every}) must be at most the window ({shortest})")
+        self.horizon: int = self.window or WINDOW_RANGE[1]  # the window in use (set per episode: `auto_window`)
         self.iterations = _positive_int(iterations, "iterations", 0)
         self.neighbourhood = _positive_int(neighbourhood, "neighbourhood")
         if time_budget is not None and (isinstance(time_budget, bool) or not float(time_budget) > 0):
@@ -166,7 +181,7 @@ class WindowedPolicy(AgentInterface):
         """A new window plan: the better of a fresh PIBT rollout and the shifted old plan, then LNS."""
         lifelong = self._input.lifelong
         tables = self._tables.flat
-        n, horizon = len(here), self.window
+        n, horizon = len(here), self.horizon
         fresh = np.zeros((n, horizon + 1), dtype=np.int64)
         fresh[:, 0] = here
         candidates = [fresh]
@@ -253,8 +268,9 @@ class WindowedPolicy(AgentInterface):
         self._nbr = neighbour_table(self._free).astype(np.int64)
         self._pibt_scratch = make_pibt_scratch(rows, cols, n)
         self._keys = np.zeros((n, 5), dtype=np.float64)  # what PIBT sorts on: distance after each action
-        self._occ = np.zeros((self.window + 1, rows * cols), dtype=np.int64)
-        self._astar = make_astar_scratch(self.window, rows * cols, self.chain)
-        self._lns_work = make_lns_work(n, rows * cols, self.window, max(1, min(self.neighbourhood, n)))
+        self.horizon = self.window or auto_window(n)  # this episode's window
+        self._occ = np.zeros((self.horizon + 1, rows * cols), dtype=np.int64)
+        self._astar = make_astar_scratch(self.horizon, rows * cols, self.chain)
+        self._lns_work = make_lns_work(n, rows * cols, self.horizon, max(1, min(self.neighbourhood, n)))
         self._priorities = ElapsedPriorities(n, self._rng)
         self._paths, self._plan_step = None, -1
