@@ -24,30 +24,10 @@ import numpy as np
 from numba import njit
 
 from envs.errors import GridError
+from envs.grid_tables import bfs_into
 from envs.rules import MOVES
 
 DEFAULT_CACHE_BYTES = 1 << 30  # tables kept for goals nobody targets now, before the oldest are evicted
-
-
-@njit(cache=True)
-def _bfs_into(free, source, out, queue, unreachable):
-    """BFS distances from flat cell `source` into `out` (rows, cols), `unreachable` elsewhere."""
-    rows, cols = free.shape
-    out[:, :] = unreachable
-    out[source // cols, source % cols] = 0
-    queue[0] = source
-    head, tail = 0, 1
-    while head < tail:
-        cell = queue[head]
-        head += 1
-        r, c = cell // cols, cell % cols
-        d = out[r, c] + 1
-        for a in range(1, 5):
-            nr, nc = r + MOVES[a, 0], c + MOVES[a, 1]
-            if 0 <= nr < rows and 0 <= nc < cols and free[nr, nc] and out[nr, nc] == unreachable:
-                out[nr, nc] = d
-                queue[tail] = nr * cols + nc
-                tail += 1
 
 
 @njit(cache=True)
@@ -156,7 +136,8 @@ class GoalDistanceCache:
                 self._grow()
             s = self.used
             self.used += 1
-        _bfs_into(self.free, cell, self.tables[s], self._queue, self.unreachable)
+        r, c = divmod(cell, self.free.shape[1])
+        bfs_into(self.free, r, c, self.tables[s], self._queue, self.unreachable)
         self.bfs_runs += 1
         self.slot_of_cell[cell], self.cell_of_slot[s] = s, cell
         return s

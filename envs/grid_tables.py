@@ -29,9 +29,11 @@ UNREACHABLE = np.iinfo(np.int64).max // 4  # large enough to never be a path len
 
 
 @njit(cache=True)
-def _bfs_from(free, source_r, source_c, out, queue):
+def bfs_into(free, source_r, source_c, out, queue, unreachable):
+    """BFS distances from (source_r, source_c) into `out` (rows, cols; any integer dtype that holds them),
+    `unreachable` on blocked cells and other components; `queue` is (rows * cols,) int64 scratch."""
     rows, cols = free.shape
-    out[:, :] = UNREACHABLE
+    out[:, :] = unreachable
     out[source_r, source_c] = 0
     queue[0] = source_r * cols + source_c
     head, tail = 0, 1
@@ -42,7 +44,7 @@ def _bfs_from(free, source_r, source_c, out, queue):
         d = out[r, c] + 1
         for a in range(1, 5):
             nr, nc = r + MOVES[a, 0], c + MOVES[a, 1]
-            if 0 <= nr < rows and 0 <= nc < cols and free[nr, nc] and out[nr, nc] == UNREACHABLE:
+            if 0 <= nr < rows and 0 <= nc < cols and free[nr, nc] and out[nr, nc] == unreachable:
                 out[nr, nc] = d
                 queue[tail] = nr * cols + nc
                 tail += 1
@@ -81,7 +83,7 @@ def _distance_tables(free, sources):
     out = np.empty((n, rows, cols), dtype=np.int64)
     queue = np.empty(rows * cols, dtype=np.int64)
     for i in range(n):
-        _bfs_from(free, sources[i, 0], sources[i, 1], out[i], queue)
+        bfs_into(free, sources[i, 0], sources[i, 1], out[i], queue, UNREACHABLE)
     return out
 
 
@@ -140,7 +142,7 @@ def _refresh_tables(free, goals, known, table, queue):
     """BFS again for every agent whose goal differs from the one its table was made for."""
     for i in range(goals.shape[0]):
         if goals[i, 0] != known[i, 0] or goals[i, 1] != known[i, 1]:
-            _bfs_from(free, goals[i, 0], goals[i, 1], table[i], queue)
+            bfs_into(free, goals[i, 0], goals[i, 1], table[i], queue, UNREACHABLE)
             known[i, 0], known[i, 1] = goals[i, 0], goals[i, 1]
 
 

@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit
 
 from envs.core import make_workspace, step_agents
-from envs.grid_tables import _bfs_from
+from envs.grid_tables import UNREACHABLE, bfs_into
 from envs.random import random_below, random_u64
 from envs.rules import FINISH, MOVES, NOTHING, RESTART
 from policies.pibt import DISTANCE_ORDER, make_pibt_scratch, pibt_step
@@ -120,7 +120,7 @@ def cached_table(free, goal_tables, r, c):
     s = goal_tables.used[0]
     if s >= goal_tables.tables.shape[0]:
         return NO_SLOT
-    _bfs_from(free, r, c, goal_tables.tables[s], goal_tables.queue)
+    bfs_into(free, r, c, goal_tables.tables[s], goal_tables.queue, UNREACHABLE)
     goal_tables.slot[r * cols + c] = s
     goal_tables.used[0] = s + 1
     return s
