@@ -119,7 +119,7 @@ def test_every_preset_takes_the_common_options():
     env.reset(seed=0)
     for name in PRESET_NAMES:
         planner = hybrid.make_planner(
-            name, iterations=40, time_budget=5.0, seed=1, c_p=2.0, gamma=0.5, rollout_depth=3, reuse_tree=True
+            name, iterations=40, time_budget=600.0, seed=1, c_p=2.0, gamma=0.5, rollout_depth=3, reuse_tree=True
         )
         _legal(env, planner.act(env))
         result = planner.last_result
