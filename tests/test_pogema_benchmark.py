@@ -112,8 +112,10 @@ def test_unknown_benchmark_names_and_missing_files() -> None:
         pb.set_path("pogema-nope")
     with pytest.raises(SuiteError, match="benchmark suite file missing; rebuild it with"):
         load_suite("pogema-random", data_dir="/nonexistent")
-    with pytest.raises(SuiteError, match="no recorded results for 'DCC'"):
-        pb.recorded_results("pogema-random", "DCC")
+    with pytest.raises(SuiteError, match="no recorded results for 'PRIMAL'"):
+        pb.recorded_results("pogema-random", "PRIMAL")
+    with pytest.raises(SuiteError, match="a suite's name, got a Suite"):
+        pb.recorded_results(load_suite("pogema-random"), "DCC")  # type: ignore[arg-type]
 
 
 # --- against real POGEMA 1.4.0 (tests/data/pogema_benchmark_instances.json) -----------------------

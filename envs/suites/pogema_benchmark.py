@@ -1,4 +1,4 @@
-"""The POGEMA benchmark's classic-MAPF sets as suites, and its recorded LaCAM and SCRIMP results.
+"""The POGEMA benchmark's classic-MAPF sets as suites, and its recorded LaCAM, SCRIMP and DCC results.
 
 The benchmark (Cognitive-AI-Systems/pogema-benchmark, commit c5dd4fd, Apache-2.0) evaluates classic
 MAPF (soft collisions, agents stay on their goals, 128 or 256 steps) on five sets of maps in
@@ -47,7 +47,7 @@ LICENSE = "Apache-2.0"
 DATA_DIR = Path(__file__).resolve().parent.parent / "data" / "pogema-benchmark"
 RESULTS_FILE = "recorded-results.json"
 FORMAT_VERSION = 1
-RECORDED_ALGORITHMS: tuple[str, ...] = ("LaCAM", "SCRIMP")
+RECORDED_ALGORITHMS: tuple[str, ...] = ("LaCAM", "SCRIMP", "DCC")
 OBS_RADIUS = 5  # POGEMA's default view, which the benchmark keeps
 
 
@@ -121,6 +121,8 @@ def set_path(name: str, data_dir: str | Path | None = None) -> Path:
 
 
 def _check_name(name: str) -> None:
+    if not isinstance(name, str):
+        raise SuiteError(f"a POGEMA benchmark suite is named by a suite's name, got a {type(name).__name__}")
     if name not in SETS:
         raise SuiteError(f"unknown POGEMA benchmark suite {name!r}; known: {', '.join(SUITE_NAMES)}")
 
@@ -212,7 +214,7 @@ RESULT_COLUMNS = ("num_agents", "CSR", "ISR", "SoC", "makespan", "ep_length")
 def recorded_results(
     suite: str, algorithm: str, data_dir: str | Path | None = None
 ) -> Mapping[tuple[int, int], RecordedResult]:
-    """The benchmark's recorded results of `algorithm` (LaCAM or SCRIMP) on `suite`, keyed (entry index, agents)."""
+    """The benchmark's recorded results of `algorithm` (LaCAM, SCRIMP or DCC) on `suite`, keyed (entry index, agents)."""
     _check_name(suite)
     if algorithm not in RECORDED_ALGORITHMS:
         raise SuiteError(f"no recorded results for {algorithm!r}; recorded: {', '.join(RECORDED_ALGORITHMS)}")
@@ -374,7 +376,7 @@ def build_set_document(source: BenchmarkSource, name: str) -> dict[str, Any]:
 
 
 def build_results_document(source: BenchmarkSource) -> dict[str, Any]:
-    """The recorded LaCAM and SCRIMP results of every set, keyed `map_name@seed`, one row per agent count."""
+    """The recorded results (`RECORDED_ALGORITHMS`) of every set, keyed `map_name@seed`, one row per agent count."""
     results: dict[str, dict[str, dict[str, list[list[Any]]]]] = {}
     for name, spec in SETS.items():
         config = source.read(spec.config_path)
