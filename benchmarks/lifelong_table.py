@@ -4,8 +4,10 @@ the same instances, and the benchmark's own scores with ours among the algorithm
     python benchmarks/lifelong_table.py                                          # pibt, every 8th instance
     python benchmarks/lifelong_table.py --algos pibt windowed lifelong_mamcts --sets random mazes --workers 2
     python benchmarks/lifelong_table.py --stride 1 --algos pibt                  # every instance
+    python benchmarks/lifelong_table.py --offset 4 --algos windowed              # another held-out eighth
 
-Instances: of each set, the entries with index m % stride == 0 (stride 8: 16 of 128, 20 of the puzzles' 160),
+Instances: of each set, the entries with index m % stride == offset (stride 8, offset 0: 16 of 128, 20 of the
+puzzles' 160; offset 4 is the third look of docs/lifelong.md),
 at every agent count of the set (`--agents` to narrow): a rule fixed before any result was seen. Nothing was
 tuned on these sets (the planners' options were chosen on instances we generated ourselves; see
 docs/lifelong.md), so the whole subset is held out. Each (algorithm, instance, agent count) episode is played
@@ -198,20 +200,23 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sets", nargs="+", default=list(SETS), choices=SETS)
     parser.add_argument("--algos", nargs="+", default=["pibt"])
-    parser.add_argument("--stride", type=int, default=8, help="play the entries with index m %% stride == 0")
+    parser.add_argument("--stride", type=int, default=8, help="play the entries with index m %% stride == offset")
+    parser.add_argument("--offset", type=int, default=0, help="which entries of each stride (0 .. stride - 1)")
     parser.add_argument("--agents", type=int, nargs="+", help="only these agent counts (default: the set's)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("results/lifelong-table"))
     args = parser.parse_args(argv)
+    if not 0 <= args.offset < args.stride:
+        parser.error(f"--offset must be in 0 .. --stride - 1 ({args.stride - 1}), got {args.offset}")
     plan, counts, indices = [], {}, {}
     for s in args.sets:
         suite = load_suite(f"pogema-lifelong-{s}")
         counts[s] = [k for k in suite.agent_counts if args.agents is None or k in args.agents]
-        indices[s] = list(range(0, len(suite), args.stride))
+        indices[s] = list(range(args.offset, len(suite), args.stride))
         plan += [(s, a, m, k) for a in args.algos for m in indices[s] for k in counts[s]]
     run_all(plan, args.out, args.workers)
     print(
-        f"# lifelong benchmark table: {', '.join(args.algos)}; every {args.stride}th instance; "
+        f"# lifelong benchmark table: {', '.join(args.algos)}; every {args.stride}th instance from {args.offset}; "
         f"{time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs\n"
     )
     records_by_set = {}
