@@ -206,15 +206,19 @@ class DecentralizedAgent(AgentInterface):
 
     def _act(self, i: int, start: tuple[int, int], view: Mapping[str, Any]) -> int:
         """Agent i's action from its view, by its `LocalAgent` (built for its start on the current map)."""
+        action = self._local_of(i, start).act_one(view)
+        if isinstance(action, bool) or not isinstance(action, (int, np.integer)) or not 0 <= action < NUM_ACTIONS:
+            raise PolicyError(f"agent {i}'s act_one gave {action!r}, not an action in 0..{NUM_ACTIONS - 1}")
+        return int(action)
+
+    def _local_of(self, i: int, start: tuple[int, int]) -> LocalAgent:
+        """Agent i's `LocalAgent`, built at its first view for its start on the current map and kept."""
         known = self._locals.get(i)
         if known is None or known[0] != start:
             assert self._free is not None
             known = (start, self.local_agent(StaticMap(self._free, start, self.settings.obs_radius, i)))
             self._locals[i] = known
-        action = known[1].act_one(view)
-        if isinstance(action, bool) or not isinstance(action, (int, np.integer)) or not 0 <= action < NUM_ACTIONS:
-            raise PolicyError(f"agent {i}'s act_one gave {action!r}, not an action in 0..{NUM_ACTIONS - 1}")
-        return int(action)
+        return known[1]
 
     def _left(self, view: Mapping[str, Any]) -> bool:
         """Whether a POMAPF view shows an agent that has left (on_target "finish": it stands on its goal)."""

@@ -47,7 +47,7 @@ class RulesError(PolicyError):
 
 
 # the registry names whose agents act under on_target="restart"
-LIFELONG_AGENTS = ("pibt", "random", "lifelong_mamcts", "windowed", "decentralized_greedy")
+LIFELONG_AGENTS = ("pibt", "random", "lifelong_mamcts", "windowed", "decentralized_greedy", "decentralized_policy")
 
 
 def check_settings(settings: object) -> EnvSettings:

@@ -27,7 +27,7 @@ import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 from torch import nn
@@ -38,6 +38,7 @@ from policies.features import FEATURES_VERSION, MAX_LAYER, MAX_RADIUS, NUM_EXTRA
 
 ILLEGAL_LOGIT = -1e9  # what a masked (illegal) action's logit is set to; softmax gives it probability 0
 WEIGHTS_FILE, CONFIG_FILE = "model.pt", "model.json"
+C = TypeVar("C")  # a config dataclass read from a checkpoint
 
 
 class CheckpointError(ValueError):
@@ -131,16 +132,23 @@ class NetConfig:
     @classmethod
     def from_dict(cls, data: Any) -> NetConfig:
         """The config from `to_dict`'s output; a `CheckpointError` naming unknown or missing keys."""
-        if not isinstance(data, dict):
-            raise CheckpointError(f"a NetConfig must be a JSON object, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown, missing = sorted(set(data) - known), sorted(known - set(data))
-        if unknown or missing:
-            raise CheckpointError(f"not a NetConfig: unknown keys {unknown}, missing keys {missing}")
-        try:
-            return cls(**data)
-        except (TypeError, ValueError) as exc:
-            raise CheckpointError(f"not a valid NetConfig: {exc}") from None
+        return config_from_dict(cls, data)
+
+
+def config_from_dict(cls: type[C], data: Any) -> C:
+    """A config dataclass `cls` from its `dataclasses.asdict` form read off a checkpoint's JSON; a one-line
+    `CheckpointError` naming unknown or missing keys, or what the constructor refused."""
+    name = cls.__name__
+    if not isinstance(data, dict):
+        raise CheckpointError(f"a {name} must be a JSON object, got {type(data).__name__}")
+    known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown, missing = sorted(set(data) - known), sorted(known - set(data))
+    if unknown or missing:
+        raise CheckpointError(f"not a {name}: unknown keys {unknown}, missing keys {missing}")
+    try:
+        return cls(**data)
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"not a valid {name}: {exc}") from None
 
 
 @contextlib.contextmanager

@@ -10,6 +10,7 @@ from envs.generators.cooperative import (
     shortest_path_lengths,
 )
 from envs.generators.labmaze_maps import PAPER_MAZE_PARAMS, grid_from_labmaze_text, labmaze_grid, labmaze_scenario
+from envs.generators.mazes import maze_grid
 from envs.generators.pogema import (
     max_placeable_agents,
     pogema_cell_orders,
@@ -33,6 +34,7 @@ __all__ = [
     "labmaze_grid",
     "labmaze_scenario",
     "max_placeable_agents",
+    "maze_grid",
     "pogema_grid_placement",
     "pogema_obstacles",
     "pogema_placement",

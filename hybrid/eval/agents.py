@@ -125,6 +125,17 @@ def _lifelong_mamcts_factory() -> AgentFactory:
     return build
 
 
+def _decentralized_policy_factory() -> AgentFactory:
+    """ "decentralized_policy": policies.local_policy.DecentralizedPolicy, the learned net from each agent's view."""
+
+    def build(seed: int, **overrides: Any) -> Agent:
+        return importlib.import_module("policies.local_policy").DecentralizedPolicy(seed=seed, **overrides)
+
+    build.__doc__ = "policies.local_policy.DecentralizedPolicy(seed=seed, **overrides) (docs/decentralized.md)"
+    build.options = lambda: _class_options(importlib.import_module("policies.local_policy").DecentralizedPolicy)  # type: ignore[attr-defined]
+    return build
+
+
 def _planner_factory(name: str) -> AgentFactory:
     from hybrid.mcts.config import NETWORK_PRESETS
 
@@ -183,6 +194,7 @@ class _Algorithms(Mapping[str, AgentFactory]):
         table: dict[str, AgentFactory] = {name: _policy_factory(name) for name in POLICY_CLASSES}
         table["learned"] = _learned_factory()
         table["lifelong_mamcts"] = _lifelong_mamcts_factory()
+        table["decentralized_policy"] = _decentralized_policy_factory()
         table.update({name: _planner_factory(name) for name in preset_names()})
         table.update(_REGISTERED)
         return table
