@@ -267,11 +267,13 @@ def test_ctrl_c_exits_130_keeping_the_finished_shards(tmp_path: Path) -> None:
     out = tmp_path / "killed"
     argv = [sys.executable, "-m", "train.local_data", "--out", str(out), "--pairs", "100000", *TINY]
     proc = subprocess.Popen(argv, cwd=ROOT, stderr=subprocess.PIPE, text=True, env={**os.environ})
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 600  # the first shard compiles the teacher's kernels: minutes on a cold CI cache
     while not finished_shards(out) and time.monotonic() < deadline:
         time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    # a signal waits for a numba compilation in progress (a kernel the next episode is the first to need): minutes
+    # on a loaded 2-core CI machine, so the bound is generous; the exit status and the shards are the test
+    _, err = proc.communicate(timeout=600)
     assert proc.returncode == 130, err
     kept = finished_shards(out)
     assert kept and "interrupted" in err and not list(out.glob(".shard_*"))
