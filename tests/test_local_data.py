@@ -266,14 +266,15 @@ def test_shard_rows_are_a_function_of_seed_and_shard() -> None:
 def test_ctrl_c_exits_130_keeping_the_finished_shards(tmp_path: Path) -> None:
     out = tmp_path / "killed"
     argv = [sys.executable, "-m", "train.local_data", "--out", str(out), "--pairs", "100000", *TINY]
-    proc = subprocess.Popen(argv, cwd=ROOT, stderr=subprocess.PIPE, text=True, env={**os.environ})
+    proc = subprocess.Popen(
+        argv, cwd=ROOT, stderr=subprocess.PIPE, text=True, env={**os.environ},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # a test worker (xdist) may ignore SIGINT
+    )  # fmt: skip
     deadline = time.monotonic() + 600  # the first shard compiles the teacher's kernels: minutes on a cold CI cache
     while not finished_shards(out) and time.monotonic() < deadline:
         time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
-    # a signal waits for a numba compilation in progress (a kernel the next episode is the first to need): minutes
-    # on a loaded 2-core CI machine, so the bound is generous; the exit status and the shards are the test
-    _, err = proc.communicate(timeout=600)
+    _, err = proc.communicate(timeout=600)  # a numba compilation in progress delays the signal
     assert proc.returncode == 130, err
     kept = finished_shards(out)
     assert kept and "interrupted" in err and not list(out.glob(".shard_*"))
