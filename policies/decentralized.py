@@ -172,13 +172,16 @@ class DecentralizedAgent(AgentInterface):
         """(n,) int64 joint action: each active agent's `act_one` of its own view, 0 for the others."""
         views, starts, active = self._team(source)
         out = np.zeros(len(views), dtype=np.int64)
-        for i, view in enumerate(views):
-            if active is not None and not active[i]:
-                continue
-            if active is None and self._left(view):
-                continue
-            out[i] = self._act(i, starts[i], view)
+        for i in self._deciding(views, active):
+            out[i] = self._act(i, starts[i], views[i])
         return out
+
+    def _deciding(self, views: Views, active: np.ndarray | None) -> list[int]:
+        """The agents that decide this step: the active ones (the MAPF forms' flags), or, where the input has no
+        flags, those that have not left."""
+        if active is not None:
+            return [i for i in range(len(views)) if active[i]]
+        return [i for i, view in enumerate(views) if not self._left(view)]
 
     def act_parallel(self, observations: Mapping[str, Any]) -> dict[str, int]:
         """PettingZoo's shape: `{"agent_i": view}` (POMAPF or MAPF views) to `{"agent_i": action}` for the agents

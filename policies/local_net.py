@@ -60,10 +60,9 @@ from policies.network import (
     ILLEGAL_LOGIT,
     WEIGHTS_FILE,
     CheckpointError,
+    checked_state,
     config_from_dict,
-    load_tensors,
     read_checkpoint_meta,
-    tensor_bytes_limit,
     torch_threads,
     write_atomically,
 )
@@ -290,22 +289,7 @@ def load_local(path: str | Path) -> LocalNet:
     this kind, other features, a weights file larger than its config allows, shapes that do not fit, nan)."""
     path = Path(path)
     config, _ = read_local_meta(path)
-    weights = path / WEIGHTS_FILE
-    state = load_tensors(weights, tensor_bytes_limit(config.num_parameters()), str(weights))
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise CheckpointError(f"{weights} does not hold a state_dict of tensors")
-    expected = config.shapes()
-    missing, unexpected = sorted(set(expected) - set(state)), sorted(set(state) - set(expected))
-    if missing or unexpected:
-        raise CheckpointError(
-            f"{weights} does not fit the architecture in {CONFIG_FILE}: missing {missing[:3]}, unexpected "
-            f"{unexpected[:3]}"
-        )
-    for key, shape in expected.items():
-        if tuple(state[key].shape) != shape:
-            raise CheckpointError(f"{weights}: {key!r} has shape {tuple(state[key].shape)}, the config needs {shape}")
-        if state[key].is_floating_point() and not bool(torch.isfinite(state[key]).all()):
-            raise CheckpointError(f"{weights}: {key!r} holds nan or inf values")
+    state = checked_state(path / WEIGHTS_FILE, config.num_parameters(), config.shapes())
     with torch_threads():
         net = LocalNet(config, seed=None)
         net.load_state_dict(state)

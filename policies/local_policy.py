@@ -161,7 +161,7 @@ class DecentralizedPolicy(DecentralizedAgent):
         for the team, each agent's choice from its own row (as its `act_one` would choose); 0 for the others."""
         views, starts, active = self._team(source)
         out = np.zeros(len(views), dtype=np.int64)
-        chosen = [i for i, view in enumerate(views) if (active[i] if active is not None else not self._left(view))]
+        chosen = self._deciding(views, active)
         if not chosen:
             return out
         agents = []

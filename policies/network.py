@@ -359,6 +359,33 @@ def _first_line(exc: BaseException) -> str:
     return text.splitlines()[0][:300] if text else ""
 
 
+def checked_state(weights: Path, parameters: int, expected: dict[str, tuple[int, ...]]) -> dict[str, torch.Tensor]:
+    """The state_dict in `weights`, read within the bytes `parameters` allow, with exactly the `expected` keys and
+    shapes (checked before any net is built: a config the weights do not fit builds nothing) and finite values;
+    a one-line `CheckpointError` naming what does not fit."""
+    state = load_tensors(weights, tensor_bytes_limit(parameters), str(weights))
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"{weights} does not hold a state_dict of tensors")
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    if missing or unexpected:
+        raise CheckpointError(
+            f"{weights} does not match the architecture in {CONFIG_FILE}: "
+            f"missing keys {missing}, unexpected keys {unexpected}"
+        )
+    for key, shape in expected.items():
+        if tuple(state[key].shape) != shape:
+            raise CheckpointError(
+                f"{weights}: tensor {key!r} has shape {tuple(state[key].shape)}, "
+                f"but the architecture in {CONFIG_FILE} needs {shape}"
+            )
+    with torch_threads():
+        for key, tensor in state.items():
+            if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+                raise CheckpointError(f"{weights}: tensor {key!r} holds nan or inf values")
+    return state
+
+
 def load_checkpoint(path: str | Path) -> PolicyValueNet:
     """The network saved at `path`, in eval mode; a `CheckpointError` saying what does not match.
 
@@ -367,28 +394,8 @@ def load_checkpoint(path: str | Path) -> PolicyValueNet:
     architecture needs."""
     path = Path(path)
     config = read_net_config(path)
-    weights = path / WEIGHTS_FILE
-    state = load_tensors(weights, tensor_bytes_limit(config.num_parameters()), str(weights))
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise CheckpointError(f"{path / WEIGHTS_FILE} does not hold a state_dict of tensors")
-    expected = config.shapes()  # checked before the net is built: a config the weights do not fit builds nothing
-    missing = [k for k in expected if k not in state]
-    unexpected = [k for k in state if k not in expected]
-    if missing or unexpected:
-        raise CheckpointError(
-            f"{path / WEIGHTS_FILE} does not match the architecture in {CONFIG_FILE}: "
-            f"missing keys {missing}, unexpected keys {unexpected}"
-        )
-    for key, shape in expected.items():
-        if tuple(state[key].shape) != shape:
-            raise CheckpointError(
-                f"{path / WEIGHTS_FILE}: tensor {key!r} has shape {tuple(state[key].shape)}, "
-                f"but the architecture in {CONFIG_FILE} needs {shape}"
-            )
+    state = checked_state(path / WEIGHTS_FILE, config.num_parameters(), config.shapes())
     with torch_threads():  # one thread, as everywhere in the parent: forked workers must not inherit a pool
-        for key, tensor in state.items():
-            if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
-                raise CheckpointError(f"{path / WEIGHTS_FILE}: tensor {key!r} holds nan or inf values")
         net = PolicyValueNet(config, seed=None)
         net.load_state_dict(state)
     net.eval()

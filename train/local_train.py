@@ -49,6 +49,7 @@ from train.run import (
     OPTIMIZER_FILE,
     CsvLog,
     NonFiniteLoss,
+    adam,
     command_line,
     latest_loadable,
     numbered_dirs,
@@ -273,20 +274,11 @@ def prune(out: Path, keep: int) -> None:
 
 def load_resumed(out: Path, lr: float) -> tuple[LocalNet, torch.optim.Optimizer, Position]:
     """The newest checkpoint of `out` that loads (net, Adam state, position); older ones are tried in turn."""
-    import torch
-
     from policies.local_net import load_local
-    from policies.network import CheckpointError, load_tensors, tensor_bytes_limit
 
     def load(path: Path) -> tuple[LocalNet, torch.optim.Optimizer, Position]:
         net = load_local(path).train()
-        optimizer = torch.optim.Adam(net.parameters(), lr=lr)
-        file = path / OPTIMIZER_FILE
-        state = load_tensors(file, tensor_bytes_limit(3 * net.num_parameters()), str(file))
-        try:
-            optimizer.load_state_dict(state)
-        except Exception as exc:  # torch raises many types for a foreign file
-            raise CheckpointError(f"{file} is not this net's optimizer state ({type(exc).__name__})") from None
+        optimizer = adam(net, lr, path)  # the Adam state beside it (its presence is what `needs` asks)
         extra = json.loads((path / "model.json").read_text())["extra"]
         at = Position(int(extra["epoch"]), int(extra["batch"]), int(extra["step"]), int(extra["pairs_seen"]))
         return net, optimizer, at
@@ -339,7 +331,7 @@ def train(args: Args) -> int:
         out.mkdir(parents=True, exist_ok=True)
         (out / PLAN_FILE).write_text(json.dumps(plan, indent=1, sort_keys=True) + "\n")
         net = LocalNet(net_config(args), seed=args.seed).train()
-        optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)
+        optimizer = adam(net, args.lr)
         at = Position()
     train_set = ShardSet(args.data, plan["train"])
     val = ShardSet(args.data, plan["val"]) if plan["val"] else None

@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     import torch
     from torch.utils.tensorboard import SummaryWriter
 
+    from policies.local_net import LocalNet
     from policies.network import PolicyValueNet
 
 EXIT_INTERRUPTED = 130  # the shell's status for a process stopped by Ctrl-C (SIGINT)
@@ -140,7 +141,7 @@ def save_with_optimizer(
     return saved
 
 
-def adam(net: PolicyValueNet, lr: float, checkpoint: Path | None = None) -> torch.optim.Adam:
+def adam(net: PolicyValueNet | LocalNet, lr: float, checkpoint: Path | None = None) -> torch.optim.Adam:
     """Adam over `net`'s parameters, with the state saved beside `checkpoint` when there is one (resume)."""
     import torch
 

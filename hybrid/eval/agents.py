@@ -114,25 +114,15 @@ def _learned_factory() -> AgentFactory:
     return build
 
 
-def _lifelong_mamcts_factory() -> AgentFactory:
-    """ "lifelong_mamcts": hybrid.mcts.lifelong.LifelongMAMCTS, MCTS over the agents that matter most, on PIBT."""
+def _lazy_class_factory(module: str, name: str, doc: str) -> AgentFactory:
+    """An agent built by `module.name(seed=seed, **overrides)`, the module imported on first use (torch or the
+    lifelong search only load for the algorithms that need them); `doc` names where it is documented."""
 
     def build(seed: int, **overrides: Any) -> Agent:
-        return importlib.import_module("hybrid.mcts.lifelong").LifelongMAMCTS(seed=seed, **overrides)
+        return getattr(importlib.import_module(module), name)(seed=seed, **overrides)
 
-    build.__doc__ = "hybrid.mcts.lifelong.LifelongMAMCTS(seed=seed, **overrides) (docs/lifelong.md)"
-    build.options = lambda: _class_options(importlib.import_module("hybrid.mcts.lifelong").LifelongMAMCTS)  # type: ignore[attr-defined]
-    return build
-
-
-def _decentralized_policy_factory() -> AgentFactory:
-    """ "decentralized_policy": policies.local_policy.DecentralizedPolicy, the learned net from each agent's view."""
-
-    def build(seed: int, **overrides: Any) -> Agent:
-        return importlib.import_module("policies.local_policy").DecentralizedPolicy(seed=seed, **overrides)
-
-    build.__doc__ = "policies.local_policy.DecentralizedPolicy(seed=seed, **overrides) (docs/decentralized.md)"
-    build.options = lambda: _class_options(importlib.import_module("policies.local_policy").DecentralizedPolicy)  # type: ignore[attr-defined]
+    build.__doc__ = f"{module}.{name}(seed=seed, **overrides) ({doc})"
+    build.options = lambda: _class_options(getattr(importlib.import_module(module), name))  # type: ignore[attr-defined]
     return build
 
 
@@ -193,8 +183,10 @@ class _Algorithms(Mapping[str, AgentFactory]):
     def _table(self) -> dict[str, AgentFactory]:
         table: dict[str, AgentFactory] = {name: _policy_factory(name) for name in POLICY_CLASSES}
         table["learned"] = _learned_factory()
-        table["lifelong_mamcts"] = _lifelong_mamcts_factory()
-        table["decentralized_policy"] = _decentralized_policy_factory()
+        table["lifelong_mamcts"] = _lazy_class_factory("hybrid.mcts.lifelong", "LifelongMAMCTS", "docs/lifelong.md")
+        table["decentralized_policy"] = _lazy_class_factory(
+            "policies.local_policy", "DecentralizedPolicy", "docs/decentralized.md"
+        )
         table.update({name: _planner_factory(name) for name in preset_names()})
         table.update(_REGISTERED)
         return table
